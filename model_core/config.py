@@ -1,0 +1,235 @@
+"""Configuration dataclasses and TOML loading.
+
+Every option has exactly one default: the field default below. A TOML file only overrides.
+Unknown sections or keys raise `ConfigError` naming the key and the allowed ones, so a
+misspelled option never goes silently unused.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+CONFIG_DIR = Path(__file__).parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is wrong; the message says what to fix."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of one stage's denoiser (body and hand stages share these)."""
+
+    d_model: int = 256
+    decoder_layers: int = 6
+    encoder_layers: int = 2
+    heads: int = 4
+    ffn: int = 1024
+    dropout: float = 0.1
+    # "cost": CoST-XA, one (N*J) x (N*J) cross-attention (the paper).
+    # "spatial_temporal": spatial then temporal cross-attention (the "w/o CoST-XA" ablation).
+    cross_attention: str = "cost"
+
+    def __post_init__(self) -> None:
+        if self.d_model % self.heads:
+            raise ConfigError(f"model.d_model={self.d_model} must be divisible by "
+                              f"model.heads={self.heads}")
+        if self.cross_attention not in ("cost", "spatial_temporal"):
+            raise ConfigError("model.cross_attention must be 'cost' or 'spatial_temporal', "
+                              f"not {self.cross_attention!r}")
+        for name in ("d_model", "decoder_layers", "heads", "ffn"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"model.{name} must be at least 1")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError("model.dropout must be in [0, 1)")
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """The forward process: T steps and a beta schedule (the paper: 500, linear 2e-4..0.02)."""
+
+    steps: int = 500
+    beta_start: float = 2e-4
+    beta_end: float = 0.02
+    schedule: str = "linear"
+
+    def __post_init__(self) -> None:
+        if self.steps < 2:
+            raise ConfigError("diffusion.steps must be at least 2")
+        if self.schedule not in ("linear", "cosine"):
+            raise ConfigError(f"diffusion.schedule must be 'linear' or 'cosine', not {self.schedule!r}")
+        if not 0 < self.beta_start < self.beta_end < 1:
+            raise ConfigError("diffusion betas need 0 < beta_start < beta_end < 1")
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """How to sample: DDPM (all T steps, the paper) or DDIM with `steps` steps."""
+
+    method: str = "ddim"
+    steps: int = 50
+    eta: float = 0.0
+    guidance: float = 1e-3
+    contact_threshold: float = 0.35  # metres, wrist to nearest body joint of the other person
+    window_overlap: int = 8          # frames shared by consecutive windows on long clips
+
+    def __post_init__(self) -> None:
+        if self.method not in ("ddpm", "ddim"):
+            raise ConfigError(f"sampler.method must be 'ddpm' or 'ddim', not {self.method!r}")
+        if self.steps < 1:
+            raise ConfigError("sampler.steps must be at least 1")
+        if self.eta < 0:
+            raise ConfigError("sampler.eta must be >= 0")
+        if self.guidance < 0:
+            raise ConfigError("sampler.guidance must be >= 0")
+        if self.contact_threshold <= 0:
+            raise ConfigError("sampler.contact_threshold must be > 0 (metres)")
+        if self.window_overlap < 0:
+            raise ConfigError("sampler.window_overlap must be >= 0")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights from the paper (Sec. 3.3 and appendix A)."""
+
+    reconstruction: float = 10.0
+    reaction: float = 10.0
+    kinematic: float = 1.0
+    velocity: float = 10.0
+    acceleration: float = 1.0
+    bone: float = 1.0
+    foot: float = 20.0
+    foot_start_epoch: int = 100
+    foot_contact_speed: float = 0.01  # m/frame below which a foot counts as in contact
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where training pairs come from and how they are cut into windows."""
+
+    format: str = "cmu_pairs"          # cmu_pairs | remocap | npz | somof
+    root: str = "../shared/data/cmu_pairs"
+    skeleton: str = "cmu"
+    fps: float = 30.0
+    window: int = 50
+    stride: int = 2
+    holdout: str = "time"               # time: a contiguous time range | windows: whole windows
+    holdout_fraction: float = 0.25
+    holdout_start: float = 0.75         # where the held-out time range starts (fraction)
+    drop_first_frame: bool = True       # the CMU calibration pose
+    mirror: bool = True
+    swap_roles: bool = True
+    yaw: bool = True
+    time_warp: float = 0.1              # +-10 % speed
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation; the paper: Adam 1e-5, batch 64, StepLR(5 epochs, 0.99)."""
+
+    stages: tuple[str, ...] = ("body", "hand")
+    lr: float = 1e-5
+    batch_size: int = 64
+    steps: int = 64000
+    lr_step_epochs: int = 5
+    lr_gamma: float = 0.99
+    grad_clip: float = 1.0
+    log_every: int = 50
+    validate_every: int = 500
+    checkpoint_every: int = 1000
+    out_dir: str = "runs/train"
+    device: str = "auto"
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RemosConfig:
+    """Everything a run needs, one section each."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (stored in checkpoints)."""
+        return dataclasses.asdict(self)
+
+
+_SECTION_TYPES = {
+    "model": ModelConfig, "diffusion": DiffusionConfig, "sampler": SamplerConfig,
+    "loss": LossConfig, "data": DataConfig, "train": TrainConfig,
+}
+
+
+def build_section(cls: type, values: dict[str, Any], where: str):
+    """Make one section dataclass from a dict, refusing unknown keys and wrong types."""
+    allowed = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+    clean = {}
+    for key, value in values.items():
+        default = allowed[key].default
+        if default is dataclasses.MISSING and allowed[key].default_factory is not dataclasses.MISSING:
+            default = allowed[key].default_factory()
+        if isinstance(default, tuple):
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"{where}.{key} must be a list")
+            value = tuple(value)
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{where}.{key} must be true or false, not {value!r}")
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{where}.{key} must be a number, not {value!r}")
+            value = float(value)
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{where}.{key} must be an integer, not {value!r}")
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise ConfigError(f"{where}.{key} must be a string, not {value!r}")
+        clean[key] = value
+    return cls(**clean)
+
+
+def config_from_dict(data: dict[str, Any], where: str = "config") -> RemosConfig:
+    """Build a RemosConfig from nested dicts (TOML tables)."""
+    unknown = sorted(set(data) - set(_SECTION_TYPES))
+    if unknown:
+        raise ConfigError(f"{where}: unknown section(s) {unknown}; allowed: {sorted(_SECTION_TYPES)}")
+    parts = {}
+    for name, cls in _SECTION_TYPES.items():
+        table = data.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: [{name}] must be a table")
+        parts[name] = build_section(cls, table, f"{where} [{name}]")
+    return RemosConfig(**parts)
+
+
+def named_configs() -> list[str]:
+    """Names of the configs shipped in model_core/configs."""
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+
+
+def load_config(name_or_path: str | Path) -> RemosConfig:
+    """Load a shipped config by name ('paper', 'cpu', ...) or any TOML file by path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        candidate = CONFIG_DIR / f"{name_or_path}.toml"
+        if not candidate.exists():
+            raise ConfigError(f"no config named {name_or_path!r}; shipped configs: {named_configs()}")
+        path = candidate
+    if not path.exists():
+        raise ConfigError(f"config file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return config_from_dict(data, where=str(path))

@@ -1,0 +1,121 @@
+"""Window normalization (paper Sec. 5.1 plus yaw canonicalization) and its exact inverse.
+
+World positions (Y-up, metres) of both people become:
+- body joints relative to the actor's root on every frame, rotated about Y so the actor
+  faces +Z on the window's first frame;
+- hand joints relative to their own person's wrist, with the same rotation.
+Per-joint mean/std statistics then standardize what the networks see.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .skeleton import Skeleton
+
+UP = np.array([0.0, 1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class WindowFrame:
+    """The transform of one window: per-frame origin (actor root) and one yaw angle."""
+
+    origin: np.ndarray  # (N, 3) actor root in world space
+    yaw: float          # radians about +Y, applied after subtracting the origin
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """3x3 rotation world -> model (about +Y)."""
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def facing_direction(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """Horizontal unit forward vector per frame from hip and shoulder lines, (N, 3)."""
+    across = (positions[..., skeleton.index(skeleton.left_hip), :]
+              - positions[..., skeleton.index(skeleton.right_hip), :]
+              + positions[..., skeleton.index(skeleton.left_shoulder), :]
+              - positions[..., skeleton.index(skeleton.right_shoulder), :])
+    forward = np.cross(across, UP)
+    forward[..., 1] = 0.0
+    norm = np.linalg.norm(forward, axis=-1, keepdims=True)
+    return forward / np.maximum(norm, 1e-8)
+
+
+def window_frame(actor_world: np.ndarray, skeleton: Skeleton) -> WindowFrame:
+    """The canonical frame of a window from the actor's world joints (N, J, 3)."""
+    check_positions(actor_world, skeleton, "actor")
+    fwd = facing_direction(actor_world[0], skeleton)
+    yaw = -float(np.arctan2(fwd[0], fwd[2]))
+    return WindowFrame(origin=actor_world[:, skeleton.index(skeleton.root)].copy(), yaw=yaw)
+
+
+def check_positions(positions: np.ndarray, skeleton: Skeleton, who: str) -> None:
+    """Raise ValueError unless positions is a finite (N, J, 3) array for this skeleton."""
+    arr = np.asarray(positions)
+    if arr.ndim != 3 or arr.shape[1:] != (skeleton.num_joints, 3):
+        raise ValueError(
+            f"{who} positions must have shape (frames, {skeleton.num_joints}, 3) for skeleton "
+            f"{skeleton.name!r}; got {arr.shape}")
+    if arr.shape[0] < 1:
+        raise ValueError(f"{who} positions have no frames")
+    if not np.isfinite(arr).all():
+        bad = np.argwhere(~np.isfinite(arr).all(axis=-1))[0]
+        raise ValueError(f"{who} positions contain NaN or inf (first at frame {bad[0]}, "
+                         f"joint {skeleton.joint_names[bad[1]]!r})")
+
+
+def to_model(world: np.ndarray, frame: WindowFrame, skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """World joints (..., N, J, 3) -> (body (..., N, J_B, 3), hands (..., N, J_H, 3))."""
+    rot = frame.rotation
+    body_world = world[..., skeleton.body_indices, :]
+    body = (body_world - frame.origin[:, None, :]) @ rot.T
+    wrists = body_world[..., skeleton.hand_wrist_in_body, :]
+    hands = (world[..., skeleton.hand_indices, :] - wrists) @ rot.T
+    return body.astype(np.float32), hands.astype(np.float32)
+
+
+def to_world(body: np.ndarray, hands: np.ndarray, frame: WindowFrame, skeleton: Skeleton) -> np.ndarray:
+    """Exact inverse of `to_model`: (..., N, J_B, 3) and (..., N, J_H, 3) -> (..., N, J, 3)."""
+    rot = frame.rotation
+    body_world = body @ rot + frame.origin[:, None, :]
+    out = np.zeros(body.shape[:-2] + (skeleton.num_joints, 3), dtype=np.float64)
+    out[..., skeleton.body_indices, :] = body_world
+    if skeleton.num_hand:
+        wrists = body_world[..., skeleton.hand_wrist_in_body, :]
+        out[..., skeleton.hand_indices, :] = hands @ rot + wrists
+    return out
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Per-joint, per-axis mean and std of model-space positions for one stage."""
+
+    mean: np.ndarray  # (J, 3)
+    std: np.ndarray   # (J, 3)
+
+    @classmethod
+    def identity(cls, joints: int) -> "Stats":
+        """No standardization (an untrained model)."""
+        return cls(np.zeros((joints, 3), np.float32), np.ones((joints, 3), np.float32))
+
+    @classmethod
+    def fit(cls, samples: np.ndarray, floor: float = 1e-3) -> "Stats":
+        """Fit from (..., J, 3) samples; std floored so constant joints stay finite."""
+        flat = samples.reshape(-1, samples.shape[-2], 3)
+        return cls(flat.mean(0).astype(np.float32),
+                   np.maximum(flat.std(0), floor).astype(np.float32))
+
+
+YUP_FROM_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def yup_from_zup(points: np.ndarray) -> np.ndarray:
+    """Blender world (Z-up, -Y forward) -> model space (Y-up, +Z forward)."""
+    return np.asarray(points) @ YUP_FROM_ZUP.T
+
+
+def zup_from_yup(points: np.ndarray) -> np.ndarray:
+    """Model space (Y-up) -> Blender world (Z-up)."""
+    return np.asarray(points) @ YUP_FROM_ZUP

@@ -1,0 +1,27 @@
+"""Shared fixtures: the real data in ../shared/data, skipped with a reason when absent."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+CMU_PAIR = SHARED_DATA / "cmu_pairs" / "18_01-19_01"
+SOMOF = SHARED_DATA / "somof_3dpw" / "test_in.json"
+
+
+@pytest.fixture(scope="session")
+def cmu_pair_dir() -> Path:
+    """The real CMU two-person take (18_01 + 19_01)."""
+    if not (CMU_PAIR / "a.bvh").exists():
+        pytest.skip(f"real CMU pair not found at {CMU_PAIR} (../shared/data is absent in a fresh clone)")
+    return CMU_PAIR
+
+
+@pytest.fixture(scope="session")
+def somof_json() -> Path:
+    """The 3DPW SoMoF windows."""
+    if not SOMOF.exists():
+        pytest.skip(f"3DPW SoMoF file not found at {SOMOF} (../shared/data is absent)")
+    return SOMOF
