@@ -1,0 +1,1 @@
+"""Motion data: BVH, forward kinematics, datasets of pairs, resampling, augmentation."""
