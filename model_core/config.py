@@ -132,6 +132,9 @@ class TrainConfig:
     """Optimisation; the paper: Adam 1e-5, batch 64, StepLR(5 epochs, 0.99)."""
 
     stages: tuple[str, ...] = ("body", "hand")
+    # "diffusion": ReMoS; "regression": the same backbone as a direct regressor (the paper's
+    # "w/o diffusion" ablation), sampled with one forward pass.
+    objective: str = "diffusion"
     lr: float = 1e-5
     batch_size: int = 64
     steps: int = 64000
@@ -144,6 +147,13 @@ class TrainConfig:
     out_dir: str = "runs/train"
     device: str = "auto"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.objective not in ("diffusion", "regression"):
+            raise ConfigError(f"train.objective must be 'diffusion' or 'regression', not {self.objective!r}")
+        unknown = sorted(set(self.stages) - {"body", "hand"})
+        if unknown or not self.stages:
+            raise ConfigError(f"train.stages must be a non-empty subset of ['body', 'hand'], got {list(self.stages)}")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,104 @@
+"""Checkpoints: one file with weights, configs, skeleton, fps, window, statistics, version.
+
+Files are written with `torch.save` of plain containers and tensors only and read with
+`torch.load(..., weights_only=True)`, so a file carrying pickled code is refused.
+"""
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import torch
+
+from .config import ConfigError, config_from_dict
+from .model import ReMoS
+from .skeleton import Skeleton
+
+FORMAT = "remos-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint cannot be used; the message says why and what to do."""
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def save_checkpoint(path: str | Path, model: ReMoS, extra: dict | None = None) -> Path:
+    """Write the model and everything needed to use it to one file (atomically)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT, "version": VERSION,
+        "config": _plain(model.config.to_dict()),
+        "skeleton": _plain(model.skeleton.describe()),
+        "fps": float(model.fps), "window": int(model.window),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "extra": _plain(extra or {}),
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+    return path
+
+
+def read_payload(path: str | Path) -> dict:
+    """The raw checkpoint dict, validated for format and version (no model built)."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist; pick an installed model or "
+                              "train one with `python -m model_core train`")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(f"checkpoint {path} contains objects other than weights and plain data "
+                              f"(pickled code?) and was refused for safety: {str(exc).splitlines()[0]}") from None
+    except Exception as exc:  # zip errors, truncation, not a torch file
+        raise CheckpointError(f"checkpoint {path} is not a readable ReMoS checkpoint (corrupt or "
+                              f"not a torch file): {type(exc).__name__}: {exc}") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is a torch file but not a ReMoS checkpoint (format tag missing)")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"{path} has checkpoint format version {payload.get('version')}, this "
+                              f"code reads version {VERSION}; update the add-on or re-export the model")
+    return payload
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
+                    expect_skeleton: str | Skeleton | None = None) -> ReMoS:
+    """Build the model stored in `path`; refuses unsafe, corrupt or mismatched files."""
+    payload = read_payload(path)
+    try:
+        config = config_from_dict(payload["config"], where=f"{path} config")
+        skeleton = Skeleton.from_description(payload["skeleton"])
+    except (ConfigError, KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: stored config or skeleton is invalid: {exc}") from None
+    if expect_skeleton is not None:
+        want = expect_skeleton if isinstance(expect_skeleton, Skeleton) else None
+        name = want.name if want else expect_skeleton
+        if skeleton.name != name or (want and want.joint_names != skeleton.joint_names):
+            raise CheckpointError(f"{path} was trained for skeleton {skeleton.name!r} but "
+                                  f"{name!r} is needed; choose a checkpoint for that skeleton")
+    model = ReMoS(config, skeleton, payload["fps"], payload["window"])
+    try:
+        model.load_state_dict(payload["state_dict"])
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: weights do not fit the stored skeleton/config "
+                              f"(a checkpoint from another skeleton?): {str(exc).splitlines()[0]}") from None
+    model.checkpoint_extra = payload.get("extra", {})
+    model.checkpoint_path = str(path)
+    return model.to(device).eval()
+
+
+def describe_checkpoint(path: str | Path) -> dict:
+    """Skeleton, fps, window, config name and extra metadata without building the model."""
+    payload = read_payload(path)
+    return {"skeleton": payload["skeleton"]["name"], "fps": payload["fps"],
+            "window": payload["window"], "objective": payload["config"]["train"]["objective"],
+            "extra": payload.get("extra", {})}

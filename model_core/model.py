@@ -1,0 +1,161 @@
+"""The ReMoS cascade: body stage -> interaction masks -> hand stage, with its statistics.
+
+`ReMoS` holds both stage networks, the skeleton, the configs, the fps/window it was trained
+for and the per-joint standardization statistics (as buffers, so they travel in the
+checkpoint). Inputs and outputs of its public methods are in normalized model space
+(metres, actor root at the origin, hands relative to wrists); standardization is internal.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .config import RemosConfig
+from .diffusion import NoiseSchedule
+from .losses import stage_losses
+from .networks import StageDenoiser
+from .normalization import Stats
+from .skeleton import Skeleton
+
+
+def interaction_masks(actor_body: torch.Tensor, reactor_body: torch.Tensor, skeleton: Skeleton,
+                      threshold: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-frame hand-interaction flags (B, N, 2) for (left, right) wrists of actor, reactor.
+
+    A wrist is interacting when it is within `threshold` metres of the nearest body joint of
+    the other person (paper Sec. 3.2).
+    """
+    wrists = torch.as_tensor(skeleton.wrists_in_body, device=actor_body.device)
+
+    def near(wrist_owner, other):
+        w = wrist_owner[:, :, wrists]                                  # (B, N, 2, 3)
+        d = torch.cdist(w, other)                                      # (B, N, 2, J_B)
+        return (d.min(dim=-1).values < threshold).to(actor_body.dtype)
+
+    return near(actor_body, reactor_body), near(reactor_body, actor_body)
+
+
+def hand_token_masks(side_flags: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
+    """Expand (B, N, 2) per-side flags to (B, N, J_H) per hand joint (left joints first)."""
+    per = len(skeleton.hand_left)
+    return torch.cat([side_flags[..., :1].expand(*side_flags.shape[:-1], per),
+                      side_flags[..., 1:].expand(*side_flags.shape[:-1], per)], dim=-1)
+
+
+class ReMoS(nn.Module):
+    """Both stages of the cascade plus what is needed to use them."""
+
+    def __init__(self, config: RemosConfig, skeleton: Skeleton, fps: float, window: int,
+                 body_stats: Stats | None = None, hand_stats: Stats | None = None):
+        super().__init__()
+        if window < 4:
+            raise ValueError(f"window must be at least 4 frames, got {window}")
+        self.config, self.skeleton, self.fps, self.window = config, skeleton, float(fps), int(window)
+        self.objective = config.train.objective
+        self.schedule = NoiseSchedule(config.diffusion)
+        jb, jh = skeleton.num_body, skeleton.num_hand
+        T = config.diffusion.steps
+        self.body = StageDenoiser(config.model, jb, jb, T)
+        self.hand = StageDenoiser(config.model, jh, jh, T, context_features=jb * 3) if jh else None
+        body_stats = body_stats or Stats.identity(jb)
+        self.register_buffer("body_mean", torch.as_tensor(body_stats.mean, dtype=torch.float32))
+        self.register_buffer("body_std", torch.as_tensor(body_stats.std, dtype=torch.float32))
+        hand_stats = hand_stats or Stats.identity(jh)
+        self.register_buffer("hand_mean", torch.as_tensor(hand_stats.mean, dtype=torch.float32))
+        self.register_buffer("hand_std", torch.as_tensor(hand_stats.std, dtype=torch.float32))
+        self.register_buffer("bones_body", torch.as_tensor(skeleton.body_bones))
+        self.register_buffer("bones_hand", torch.as_tensor(skeleton.hand_bones))
+        self.register_buffer("hand_wrist_rooted", torch.as_tensor(self._wrist_rooted(skeleton)))
+        self.register_buffer("feet", torch.as_tensor(skeleton.feet_in_body))
+
+    @staticmethod
+    def _wrist_rooted(skeleton: Skeleton):
+        hand = set(skeleton.hand_names)
+        return [i for i, n in enumerate(skeleton.hand_names)
+                if skeleton.joint_names[skeleton.parents[skeleton.index(n)]] not in hand]
+
+    @classmethod
+    def from_config(cls, config: RemosConfig, skeleton: Skeleton, fps: float | None = None,
+                    window: int | None = None) -> "ReMoS":
+        """A model with random weights (fps/window default to the data config)."""
+        return cls(config, skeleton, fps or config.data.fps, window or config.data.window)
+
+    def set_stats(self, body: Stats, hand: Stats | None) -> None:
+        """Install standardization statistics fitted on the training split."""
+        self.body_mean.copy_(torch.as_tensor(body.mean))
+        self.body_std.copy_(torch.as_tensor(body.std))
+        if hand is not None and self.hand is not None:
+            self.hand_mean.copy_(torch.as_tensor(hand.mean))
+            self.hand_std.copy_(torch.as_tensor(hand.std))
+
+    # ---- standardization -----------------------------------------------------------------
+    def standardize(self, stage: str, x: torch.Tensor) -> torch.Tensor:
+        """Metres -> standardized network space for 'body' or 'hand'."""
+        mean, std = (self.body_mean, self.body_std) if stage == "body" else (self.hand_mean, self.hand_std)
+        return (x - mean) / std
+
+    def unstandardize(self, stage: str, x: torch.Tensor) -> torch.Tensor:
+        """Standardized network space -> metres."""
+        mean, std = (self.body_mean, self.body_std) if stage == "body" else (self.hand_mean, self.hand_std)
+        return x * std + mean
+
+    def stage_network(self, stage: str) -> StageDenoiser:
+        """The denoiser of 'body' or 'hand' (error if the skeleton has no hands)."""
+        if stage == "body":
+            return self.body
+        if stage == "hand" and self.hand is not None:
+            return self.hand
+        raise ValueError(f"no {stage!r} stage in this model (skeleton {self.skeleton.name!r})")
+
+    def hand_context(self, reactor_body_std: torch.Tensor) -> torch.Tensor:
+        """(B, N, J_B, 3) standardized reactor body -> (B, N, J_B*3) hand-stage condition."""
+        return reactor_body_std.flatten(2)
+
+    def hand_masks(self, actor_body: torch.Tensor, reactor_body: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """H-XA query mask (reactor hands) and key mask (actor hands), (B, N, J_H) each."""
+        a, r = interaction_masks(actor_body, reactor_body, self.skeleton,
+                                 self.config.sampler.contact_threshold)
+        return hand_token_masks(r, self.skeleton), hand_token_masks(a, self.skeleton)
+
+    # ---- training ------------------------------------------------------------------------
+    def stage_loss(self, stage: str, batch: dict, epoch: int = 0,
+                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """Loss of one stage on a batch of normalized windows (see module docstring)."""
+        net = self.stage_network(stage)
+        actor_body, reactor_body = batch["actor_body"], batch["reactor_body"]
+        b = actor_body.shape[0]
+        device = actor_body.device
+        if stage == "body":
+            target, actor = reactor_body, actor_body
+            context = q_mask = k_mask = None
+        else:
+            target, actor = batch["reactor_hands"], batch["actor_hands"]
+            context = self.hand_context(self.standardize("body", reactor_body))
+            q_mask, k_mask = self.hand_masks(actor_body, reactor_body)
+        x0 = self.standardize(stage, target)
+        if self.objective == "regression":
+            t = torch.full((b,), self.schedule.num_steps - 1, device=device, dtype=torch.long)
+            x_t = torch.zeros_like(x0)
+        else:
+            t = torch.randint(0, self.schedule.num_steps, (b,), device=device, generator=generator)
+            noise = torch.randn(x0.shape, device=device, generator=generator)
+            x_t = self.schedule.add_noise(x0, noise, t)
+        pred_std = net(x_t, t, self.standardize(stage, actor), context, q_mask, k_mask)
+        pred = self.unstandardize(stage, pred_std)
+        cfg = self.config.loss
+        if stage == "body":
+            return stage_losses(pred_std, x0, pred, target, actor, cfg, bones=self.bones_body,
+                                feet=self.feet, root_motion=batch.get("actor_root"),
+                                contact_speed=cfg.foot_contact_speed,
+                                use_foot=epoch >= cfg.foot_start_epoch)
+        # hands: reaction distances need both hands in the shared body frame
+        wr = torch.as_tensor(self.skeleton.hand_wrist_in_body, device=device)
+        shift_r, shift_a = reactor_body[:, :, wr], actor_body[:, :, wr]
+        return stage_losses(pred_std, x0, pred + shift_r, target + shift_r, actor + shift_a, cfg,
+                            bones=self.bones_hand, wrist_rooted=self.hand_wrist_rooted,
+                            bone_space=(pred, target))
+
+    def parameter_counts(self) -> dict[str, int]:
+        """Trainable parameters per stage."""
+        count = lambda m: sum(p.numel() for p in m.parameters() if p.requires_grad) if m else 0
+        return {"body": count(self.body), "hand": count(self.hand)}
