@@ -124,6 +124,8 @@ class DataConfig:
     swap_roles: bool = True
     yaw: bool = True
     time_warp: float = 0.1              # +-10 % speed
+    yaw_degrees: float = 15.0           # +- random turn of the canonical facing (train only)
+    bvh_scale: float = 0.0564           # metres per BVH unit (CMU 0.0564; centimetres 0.01)
     seed: int = 0
 
 
