@@ -1,0 +1,389 @@
+"""Scene <-> model arrays: read the actor, build constraints, run the sampler, bake the reactor.
+
+The only place the add-on touches `model_core`. Torch is imported lazily (first generation),
+never at register time, so the add-on registers in a Blender without PyTorch.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+# The shim: inside the installed extension model_core is staged as a subpackage of the add-on;
+# from the repository it is the top-level package.
+try:
+    from . import model_core as core  # type: ignore[attr-defined]
+except ImportError:
+    import model_core as core
+
+from . import torch_env
+
+CORE_NAME = core.__name__
+
+
+class GenerationError(Exception):
+    """Generation cannot run; the message says what to fix."""
+
+
+def core_module(name: str):
+    """A submodule of model_core (e.g. 'checkpoint', 'sampler', 'motion.resample')."""
+    return importlib.import_module(f"{CORE_NAME}.{name}")
+
+
+# ---- checkpoints ------------------------------------------------------------------------------
+def bundled_checkpoint_dir() -> Path:
+    """model_core/checkpoints (the starter model shipped with the add-on)."""
+    return Path(core.__file__).resolve().parent / "checkpoints"
+
+
+def user_checkpoint_dir(create: bool = False) -> Path | None:
+    """The extension's user checkpoint folder; None when not running as an extension."""
+    package = __package__ or ""
+    if not package.startswith("bl_ext."):
+        return None
+    import bpy
+    return Path(bpy.utils.extension_path_user(package, path="checkpoints", create=create))
+
+
+def installed_checkpoints() -> list[Path]:
+    """Bundled starter checkpoints, then the user's, sorted by name within each folder."""
+    found = []
+    for folder in (bundled_checkpoint_dir(), user_checkpoint_dir(create=True)):
+        if folder is not None and folder.is_dir():
+            found += sorted(folder.glob("*.pt"))
+    return found
+
+
+def default_checkpoint() -> Path | None:
+    """The first installed checkpoint (the bundled starter when present)."""
+    found = installed_checkpoints()
+    return found[0] if found else None
+
+
+_model_cache: dict[tuple, object] = {}
+
+
+def checkpoint_path(text: str) -> Path:
+    """The checkpoint a settings string names (empty: the default installed one)."""
+    if not text:
+        default = default_checkpoint()
+        if default is None:
+            raise GenerationError(
+                "no checkpoint is installed: choose a .pt file in the Model box or copy one into "
+                f"{bundled_checkpoint_dir()}")
+        return default
+    import bpy
+    return Path(bpy.path.abspath(text)).expanduser()
+
+
+def load_model(path: Path, device: str = "cpu"):
+    """Load a checkpoint once per (path, mtime, size, device); later calls reuse it."""
+    if not path.is_file():
+        raise GenerationError(f"checkpoint {path} does not exist: pick an installed model or fix the path")
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size, device)
+    model = _model_cache.get(key)
+    if model is None:
+        checkpoint = core_module("checkpoint")
+        try:
+            model = checkpoint.load_checkpoint(path, device=device)
+        except checkpoint.CheckpointError as exc:
+            raise GenerationError(f"checkpoint {path.name} cannot be used: {exc}") from None
+        except Exception as exc:  # corrupt zip, truncated file, ...
+            raise GenerationError(f"checkpoint {path.name} is damaged or not a ReMoS checkpoint "
+                                  f"({type(exc).__name__}: {exc}); pick another one") from None
+        for old in [k for k in _model_cache if k[0] == key[0]]:
+            del _model_cache[old]
+        _model_cache[key] = model
+    return model
+
+
+def cached_model_info(path: Path) -> str:
+    """'cmu, 31 joints, 30 fps, window 32' for a checkpoint already loaded, else ''."""
+    try:
+        resolved = str(path.resolve())
+    except OSError:
+        return ""
+    for key, model in _model_cache.items():
+        if key[0] == resolved:
+            skel = model.skeleton
+            return f"{skel.name}, {skel.num_joints} joints, {model.fps:g} fps, window {model.window}"
+    return ""
+
+
+def model_skeleton(text: str, device: str = "cpu"):
+    """The skeleton of the checkpoint a settings string names (cmu preset when torch is absent)."""
+    if torch_env.torch_status()[0]:
+        try:
+            return load_model(checkpoint_path(text), device).skeleton
+        except GenerationError:
+            pass
+    return core_module("skeleton").preset("cmu")
+
+
+# ---- one generation ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Request:
+    """What the user asked for, copied out of scene.remos (so later edits do not race a run)."""
+
+    actor: str
+    reactor: str
+    checkpoint: str
+    method: str = "ddim"
+    steps: int = 50
+    guidance: float = 1e-3
+    contact_threshold: float = 0.35
+    seed: int = 0
+    variations: int = 1
+    device: str = "AUTO"
+    frame_start: int = 1
+    frame_end: int = 60
+    pins: tuple[str, ...] = ()
+    inbetween: bool = False
+
+    @classmethod
+    def from_scene(cls, scene, inbetween: bool = False) -> "Request":
+        """Copy the settings in scene.remos."""
+        s = scene.remos
+        if s.use_scene_range:
+            f0, f1 = scene.frame_start, scene.frame_end
+        else:
+            f0, f1 = s.frame_start, s.frame_end
+        return cls(
+            actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
+            checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
+            contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
+            device=s.device, frame_start=f0, frame_end=f1,
+            pins=tuple(p.bone for p in s.pins), inbetween=inbetween)
+
+
+@dataclass
+class Plan:
+    """Everything read from the scene and loaded, ready to sample; nothing written yet."""
+
+    request: Request
+    model: object
+    sampler: object
+    actor_mapping: object
+    reactor_mapping: object
+    actor_model: np.ndarray              # (M, J, 3) model space at model fps
+    constraints: object | None
+    scene_fps: float
+    num_frames: int                      # F scene frames in the range
+    started: float = field(default_factory=time.perf_counter)
+
+    @property
+    def skeleton(self):
+        """The model's skeleton."""
+        return self.model.skeleton
+
+    def start(self):
+        """A fresh SamplingRun (iterate it to advance; close it to cancel)."""
+        return self.sampler.run(self.actor_model, constraints=self.constraints,
+                                variations=self.request.variations, seed=self.request.seed)
+
+
+def _armature(name: str, role: str, ui_name: str):
+    import bpy
+    if not name:
+        raise GenerationError(f"no {role} is set: pick the {role}'s armature in the ReMoS tab "
+                              f"({ui_name})")
+    obj = bpy.data.objects.get(name)
+    if obj is None:
+        raise GenerationError(f"the {role} {name!r} no longer exists: pick another armature")
+    if obj.type != "ARMATURE":
+        raise GenerationError(f"the {role} {name!r} is a {obj.type.lower()}, not an armature: "
+                              f"pick an armature object")
+    return obj
+
+
+def _mapping(obj, skeleton, role: str):
+    from . import rig_mapping
+    mapping = rig_mapping.resolve_mapping(obj, skeleton)
+    try:
+        rig_mapping.require_complete(mapping, obj)
+    except rig_mapping.MappingError as exc:
+        raise GenerationError(f"{role} {obj.name!r}: {exc}") from None
+    return mapping
+
+
+def _to_model_frames(n_scene: int, scene_fps: float, model_fps: float) -> np.ndarray:
+    """Fractional scene-frame index of each model frame over the same time span."""
+    m = int(np.floor((n_scene - 1) * model_fps / scene_fps + 1e-6)) + 1
+    return np.arange(m) * (scene_fps / model_fps)
+
+
+def _constraints(plan_req: Request, reactor, mapping, skeleton, scene, model_fps: float):
+    """Pins (every frame) and keyed frames (all joints) in model space at model fps."""
+    from . import scene_io
+    f0, f1 = plan_req.frame_start, plan_req.frame_end
+    n = f1 - f0 + 1
+    mask = np.zeros((n, skeleton.num_joints), dtype=bool)
+    positions = np.zeros((n, skeleton.num_joints, 3), dtype=np.float64)
+    if plan_req.pins:
+        missing = [b for b in plan_req.pins if b not in reactor.pose.bones]
+        if missing:
+            raise GenerationError(f"pinned bones {missing} are not bones of the reactor "
+                                  f"{reactor.name!r}: click Clear pins and pin again")
+        pin_mask, pin_pos = scene_io.read_pins(reactor, mapping, skeleton, list(plan_req.pins), f0, f1)
+        pin_mask = np.asarray(pin_mask, dtype=bool)
+        if not pin_mask.any():
+            raise GenerationError(f"none of the pinned bones {list(plan_req.pins)} is mapped to a "
+                                  "model joint: map them in the Bone mapping list or pin other bones")
+        positions[pin_mask] = np.asarray(pin_pos)[pin_mask]
+        mask |= pin_mask
+    if plan_req.inbetween:
+        frames, key_mask, key_pos = scene_io.keyed_frame_constraints(reactor, mapping, skeleton, f0, f1)
+        key_mask = np.asarray(key_mask, dtype=bool)
+        if len(frames) == 0 or not key_mask.any():
+            raise GenerationError(f"the reactor {reactor.name!r} has no keyed frames in {f0}-{f1}: "
+                                  "key a few reactor poses first (or use Generate reaction)")
+        positions[key_mask] = np.asarray(key_pos)[key_mask]
+        mask |= key_mask
+    if not mask.any():
+        return None
+    positions = scene_io.to_model_space(positions)
+    scene_fps = scene_io.scene_fps(scene)
+    if abs(scene_fps - model_fps) > 1e-6:
+        mask, positions = _resample_constraints(mask, positions, scene_fps, model_fps)
+    sampler = core_module("sampler")
+    return sampler.Constraints(mask=mask, positions=positions.astype(np.float32))
+
+
+def _resample_constraints(mask: np.ndarray, positions: np.ndarray, scene_fps: float,
+                          model_fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constraints at scene frames -> model frames (interpolated where both neighbours are set)."""
+    n = mask.shape[0]
+    src = _to_model_frames(n, scene_fps, model_fps)
+    lo = np.floor(src).astype(np.int64)
+    hi = np.minimum(lo + 1, n - 1)
+    w = (src - lo)[:, None, None]
+    new_mask = mask[lo] & mask[hi]
+    new_pos = (1.0 - w) * positions[lo] + w * positions[hi]
+    # an isolated key (in-betweening) that no model frame brackets snaps to the nearest model frame
+    for i in np.nonzero(mask.any(axis=1))[0]:
+        m = min(int(round(i * model_fps / scene_fps)), len(src) - 1)
+        add = mask[i] & ~new_mask[m]
+        new_mask[m] |= add
+        new_pos[m][add] = positions[i][add]
+    return new_mask, new_pos
+
+
+def prepare(context, request: Request) -> Plan:
+    """Validate the request, load the model and read the scene; raises GenerationError."""
+    actor = _armature(request.actor, "actor", "Actor")
+    reactor = _armature(request.reactor, "reactor", "Reactor, or click Create reactor")
+    if actor == reactor:
+        raise GenerationError("actor and reactor are the same armature: pick two different rigs "
+                              "(Create reactor makes one)")
+    f0, f1 = request.frame_start, request.frame_end
+    if f1 < f0:
+        raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
+    ok, _v, _d, reason = torch_env.torch_status()
+    if not ok:
+        raise GenerationError(reason)
+    try:
+        device = torch_env.resolve_device(request.device)
+    except ValueError as exc:
+        raise GenerationError(str(exc)) from None
+    model = load_model(checkpoint_path(request.checkpoint), device)
+    skeleton = model.skeleton
+    actor_mapping = _mapping(actor, skeleton, "actor")
+    reactor_mapping = _mapping(reactor, skeleton, "reactor")
+
+    from . import scene_io
+    scene = context.scene
+    frame, subframe = scene.frame_current, scene.frame_subframe
+    try:
+        tracks = scene_io.read_joint_tracks(context, actor, actor_mapping, skeleton, f0, f1)
+        constraints = _constraints(request, reactor, reactor_mapping, skeleton, scene, model.fps)
+    finally:
+        scene.frame_set(frame, subframe=subframe)
+    scene_fps = scene_io.scene_fps(scene)
+    resample = core_module("motion.resample")
+    actor_model = resample.resample(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64)),
+                                    scene_fps, model.fps).astype(np.float32)
+
+    sampler_mod = core_module("sampler")
+    try:
+        config = dataclasses.replace(model.config.sampler, method=request.method,
+                                     steps=request.steps, guidance=request.guidance,
+                                     contact_threshold=request.contact_threshold)
+    except ValueError as exc:  # ConfigError: an out-of-range setting
+        raise GenerationError(f"sampler settings: {exc}") from None
+    sampler = sampler_mod.ReactionSampler(model, config, device=device)
+    return Plan(request=request, model=model, sampler=sampler, actor_mapping=actor_mapping,
+                reactor_mapping=reactor_mapping, actor_model=actor_model, constraints=constraints,
+                scene_fps=scene_fps, num_frames=f1 - f0 + 1)
+
+
+def action_name(seed: int, variation: int, variations: int) -> str:
+    """ReMoS_seed42, or ReMoS_seed42_v2 for the second of several variations."""
+    return f"ReMoS_seed{seed}" if variations == 1 else f"ReMoS_seed{seed}_v{variation + 1}"
+
+
+def finish(context, plan: Plan, result: np.ndarray) -> list:
+    """Bake each variation as a new action on the reactor, assign the first; returns the actions."""
+    import bpy
+    from . import bake, scene_io
+    reactor = _armature(plan.request.reactor, "reactor", "Reactor")
+    result = np.asarray(result)
+    if result.ndim == 3:
+        result = result[None]
+    sample_at = core_module("motion.resample").sample_at
+    model_frames = np.arange(plan.num_frames) * (plan.model.fps / plan.scene_fps)
+    previous = reactor.animation_data.action if reactor.animation_data else None
+    previous_slot = getattr(reactor.animation_data, "action_slot", None) if previous else None
+    created = []
+    try:
+        for k in range(result.shape[0]):
+            joints = scene_io.from_model_space(sample_at(result[k], model_frames))
+            name = action_name(plan.request.seed, k, result.shape[0])
+            action = bake.bake_reaction(reactor, joints, plan.reactor_mapping, plan.skeleton,
+                                        plan.request.frame_start, name)
+            action.use_fake_user = True   # unassigned variations must survive save/reload
+            created.append(action)
+        _restore_assignment(reactor, previous, previous_slot)
+        bake.assign_result(reactor, created[0], keep_previous=True)
+    except Exception:
+        _restore_assignment(reactor, previous, previous_slot)
+        for action in created:
+            bpy.data.actions.remove(action)
+        raise
+    return created
+
+
+def _restore_assignment(obj, action, slot) -> None:
+    from . import anim_compat
+    ad = obj.animation_data
+    if action is None:
+        if ad is not None:
+            ad.action = None
+        return
+    if ad is None or ad.action != action:
+        anim_compat.assign_action(obj, action)
+    if slot is not None and getattr(obj.animation_data, "action_slot", None) != slot:
+        try:
+            obj.animation_data.action_slot = slot
+        except Exception:
+            pass
+
+
+def generate(context, request: Request) -> tuple[list, float]:
+    """Synchronous generation (scripts, --background): returns (actions, seconds)."""
+    plan = prepare(context, request)
+    result = plan.start().run_to_end()
+    actions = finish(context, plan, result)
+    return actions, time.perf_counter() - plan.started
+
+
+def checkpoint_label(path: Path) -> str:
+    """File name plus its folder kind for the model list."""
+    user = user_checkpoint_dir()
+    kind = "user" if user is not None and path.parent == user else "bundled"
+    return f"{path.stem} ({kind})" if os.path.exists(path) else path.stem

@@ -1,0 +1,405 @@
+"""ReMoS operators: generate (modal from the UI, synchronous from scripts), pins, reactor, mapping."""
+from __future__ import annotations
+
+import time
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty
+from mathutils import Matrix, Vector
+
+from . import model_bridge, properties, torch_env
+from .jobs import GenerationJob
+
+# events that keep the viewport navigable while a generation runs; everything else is held
+_NAVIGATION = {"MOUSEMOVE", "INBETWEEN_MOUSEMOVE", "MIDDLEMOUSE", "WHEELUPMOUSE", "WHEELDOWNMOUSE",
+               "TRACKPADPAN", "TRACKPADZOOM", "MOUSEROTATE", "WINDOW_DEACTIVATE", "NDOF_MOTION"}
+
+_active_job: GenerationJob | None = None
+
+
+def interactive(context) -> bool:
+    """True inside a Blender window (modal run); False from --background or the bpy module."""
+    return context.window is not None and not bpy.app.background
+
+
+def _redraw(context) -> None:
+    screen = context.screen
+    if screen is None:
+        return
+    for area in screen.areas:
+        if area.type in {"VIEW_3D", "STATUSBAR"}:
+            area.tag_redraw()
+
+
+class _Generate:
+    """Shared by Generate reaction and In-between keyed frames."""
+
+    bl_options = {"REGISTER", "UNDO"}
+    inbetween = False
+
+    _job: GenerationJob | None = None
+    _timer = None
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None:
+            return False
+        if _active_job is not None:
+            cls.poll_message_set("A ReMoS generation is already running (Esc cancels it)")
+            return False
+        return True
+
+    def _request(self, context) -> model_bridge.Request:
+        return model_bridge.Request.from_scene(context.scene, inbetween=self.inbetween)
+
+    def _fail(self, context, message: str):
+        context.scene.remos.status = f"Error: {message}"
+        self.report({"ERROR"}, message)
+        return {"CANCELLED"}
+
+    def _done(self, context, actions, seconds: float, request) -> None:
+        s = context.scene.remos
+        s.last_seed = request.seed
+        s.last_seconds = seconds
+        s.last_actions = ", ".join(a.name for a in actions)
+        s.progress = 1.0
+        s.status = f"Generated {s.last_actions} in {seconds:.1f} s"
+        self.report({"INFO"}, s.status)
+
+    def execute(self, context):
+        request = self._request(context)
+        try:
+            actions, seconds = model_bridge.generate(context, request)
+        except model_bridge.GenerationError as exc:
+            return self._fail(context, str(exc))
+        self._done(context, actions, seconds, request)
+        return {"FINISHED"}
+
+    def invoke(self, context, _event):
+        if not interactive(context):
+            return self.execute(context)
+        global _active_job
+        request = self._request(context)
+        try:
+            plan = model_bridge.prepare(context, request)
+        except model_bridge.GenerationError as exc:
+            return self._fail(context, str(exc))
+        self._job = _active_job = GenerationJob(plan).start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.01, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        s = context.scene.remos
+        s.running, s.progress, s.status = True, 0.0, "Starting"
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == "ESC":
+            job.cancel()
+            self._end(context)
+            context.scene.remos.status = "Cancelled; the scene is unchanged"
+            self.report({"WARNING"}, "ReMoS generation cancelled")
+            return {"CANCELLED"}
+        if event.type != "TIMER" or event.timer != self._timer:
+            return {"PASS_THROUGH"} if event.type in _NAVIGATION else {"RUNNING_MODAL"}
+        try:
+            done = job.tick()
+        except Exception as exc:  # a sampler failure must not leave the modal handler dangling
+            job.cancel()
+            self._end(context)
+            return self._fail(context, f"sampling failed: {type(exc).__name__}: {exc}")
+        s = context.scene.remos
+        s.progress = job.fraction
+        s.status = job.message()
+        context.window_manager.progress_update(int(100 * job.fraction))
+        if context.workspace is not None:
+            context.workspace.status_text_set(job.message())
+        _redraw(context)
+        if not done:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        try:
+            actions = job.finish(context)
+        except model_bridge.GenerationError as exc:
+            return self._fail(context, str(exc))
+        # the operator's UNDO flag makes Blender push exactly one undo step for this FINISHED
+        self._done(context, actions, time.perf_counter() - job.plan.started, job.plan.request)
+        return {"FINISHED"}
+
+    def _end(self, context) -> None:
+        global _active_job
+        _active_job = None
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        context.scene.remos.running = False
+        _redraw(context)
+
+
+class REMOS_OT_generate_reaction(_Generate, bpy.types.Operator):
+    """Generate the reactor's motion from the actor's (keeps pins; the previous action is kept)"""
+
+    bl_idname = "remos.generate_reaction"
+    bl_label = "Generate Reaction"
+
+
+class REMOS_OT_inbetween_keyed(_Generate, bpy.types.Operator):
+    """Fill the frames between the reactor's keyed poses, driven by the actor, hitting the keys"""
+
+    bl_idname = "remos.inbetween_keyed"
+    bl_label = "In-between Keyed Frames"
+    inbetween = True
+
+
+# ---- pins -------------------------------------------------------------------------------------
+def _selected_reactor_bones(context, reactor) -> list[str]:
+    """Names of the reactor's selected pose bones (PoseBone.select in 5.0, Bone.select before)."""
+    picked = getattr(context, "selected_pose_bones", None)
+    if picked:
+        return [pb.name for pb in picked if pb.id_data == reactor]
+    names = []
+    for pb in reactor.pose.bones:
+        selected = pb.select if hasattr(pb, "select") else pb.bone.select
+        if selected:
+            names.append(pb.name)
+    return names
+
+
+class _ReactorOperator:
+    bl_options = {"REGISTER", "UNDO"}
+
+    def _reactor(self, context):
+        reactor = context.scene.remos.reactor
+        if reactor is None:
+            self.report({"ERROR"}, "no reactor is set: pick the reactor armature (or Create reactor)")
+        return reactor
+
+
+class REMOS_OT_pin_selected(_ReactorOperator, bpy.types.Operator):
+    """Pin the reactor's selected pose bones: generation keeps them where the current animation puts them"""
+
+    bl_idname = "remos.pin_selected"
+    bl_label = "Pin Selected"
+
+    def execute(self, context):
+        reactor = self._reactor(context)
+        if reactor is None:
+            return {"CANCELLED"}
+        names = _selected_reactor_bones(context, reactor)
+        if not names:
+            self.report({"ERROR"}, f"no bones of the reactor {reactor.name!r} are selected: "
+                                   "select pose bones of the reactor, then Pin selected")
+            return {"CANCELLED"}
+        pins = context.scene.remos.pins
+        have = {p.bone for p in pins}
+        for name in names:
+            if name not in have:
+                pins.add().bone = name
+        self.report({"INFO"}, f"Pinned {', '.join(names)}")
+        return {"FINISHED"}
+
+
+class REMOS_OT_unpin_selected(_ReactorOperator, bpy.types.Operator):
+    """Unpin the reactor's selected pose bones"""
+
+    bl_idname = "remos.unpin_selected"
+    bl_label = "Unpin Selected"
+
+    def execute(self, context):
+        reactor = self._reactor(context)
+        if reactor is None:
+            return {"CANCELLED"}
+        names = set(_selected_reactor_bones(context, reactor))
+        pins = context.scene.remos.pins
+        for i in reversed(range(len(pins))):
+            if pins[i].bone in names:
+                pins.remove(i)
+        return {"FINISHED"}
+
+
+class REMOS_OT_clear_pins(bpy.types.Operator):
+    """Remove every pin"""
+
+    bl_idname = "remos.clear_pins"
+    bl_label = "Clear Pins"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        context.scene.remos.pins.clear()
+        return {"FINISHED"}
+
+
+# ---- reactor and mapping ----------------------------------------------------------------------
+def _rest_heads(obj) -> dict[str, Vector]:
+    return {b.name: obj.matrix_world @ b.head_local for b in obj.data.bones}
+
+
+def _facing(obj) -> Vector:
+    """World forward of a rig: from its hips' left-right line when mapped, else the object's -Y."""
+    try:
+        from . import rig_mapping
+        skel = model_bridge.model_skeleton(bpy.context.scene.remos.checkpoint)
+        mapping = rig_mapping.resolve_mapping(obj, skel)
+        heads = _rest_heads(obj)
+        left = heads[mapping.joint_to_bone[skel.left_hip]]
+        right = heads[mapping.joint_to_bone[skel.right_hip]]
+        forward = (left - right).cross(Vector((0.0, 0.0, 1.0)))
+        forward.z = 0.0
+        if forward.length > 1e-6:
+            return forward.normalized()
+    except Exception:  # unmapped hips: fall back to the Blender convention
+        pass
+    forward = obj.matrix_world.to_3x3() @ Vector((0.0, -1.0, 0.0))
+    forward.z = 0.0
+    return forward.normalized() if forward.length > 1e-6 else Vector((0.0, -1.0, 0.0))
+
+
+class REMOS_OT_create_reactor(bpy.types.Operator):
+    """Duplicate the actor's rig (no animation), facing the actor, in front of it"""
+
+    bl_idname = "remos.create_reactor"
+    bl_label = "Create Reactor"
+    bl_options = {"REGISTER", "UNDO"}
+
+    distance: FloatProperty(name="Distance", default=1.0, min=0.1, unit="LENGTH",
+                            description="How far in front of the actor the reactor stands")
+
+    def execute(self, context):
+        settings = context.scene.remos
+        actor = settings.actor
+        if actor is None or actor.type != "ARMATURE":
+            self.report({"ERROR"}, "no actor armature is set: pick the actor first")
+            return {"CANCELLED"}
+        forward = _facing(actor)
+        reactor = actor.copy()
+        reactor.data = actor.data.copy()
+        reactor.name = f"{actor.name}_reactor"
+        reactor.animation_data_clear()
+        for collection in actor.users_collection:
+            collection.objects.link(reactor)
+        for pb in reactor.pose.bones:  # the copy carries the actor's current pose; start at rest
+            pb.location = (0.0, 0.0, 0.0)
+            pb.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
+            pb.rotation_euler = (0.0, 0.0, 0.0)
+            pb.scale = (1.0, 1.0, 1.0)
+        # turn 180 degrees about the vertical through the actor's origin, then step forward
+        origin = actor.matrix_world.translation.copy()
+        turn = (Matrix.Translation(origin) @ Matrix.Rotation(3.141592653589793, 4, "Z")
+                @ Matrix.Translation(-origin))
+        scale = context.scene.unit_settings.scale_length or 1.0
+        reactor.matrix_world = Matrix.Translation(forward * (self.distance / scale)) @ turn @ actor.matrix_world
+        settings.reactor = reactor
+        self.report({"INFO"}, f"Created reactor {reactor.name}")
+        return {"FINISHED"}
+
+
+def fill_mapping_rows(context) -> None:
+    """Refresh the mapping review list for the rig mapping_target names."""
+    from . import rig_mapping
+    settings = context.scene.remos
+    obj = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
+    properties._filling_rows = True
+    try:
+        settings.mapping_rows.clear()
+        if obj is None or obj.type != "ARMATURE":
+            settings.mapping_message = "Pick an armature first"
+            return
+        skel = model_bridge.model_skeleton(settings.checkpoint)
+        mapping = rig_mapping.resolve_mapping(obj, skel)
+        body = set(skel.body_names)
+        for joint in skel.joint_names:
+            row = settings.mapping_rows.add()
+            row.joint = joint
+            row.bone = mapping.joint_to_bone.get(joint, "")
+            row.required = joint in body
+            row.missing = not row.bone
+            row.tail = joint in mapping.tail_joints
+        if mapping.missing_required:
+            settings.mapping_message = "Missing required: " + ", ".join(mapping.missing_required)
+        elif mapping.missing_optional:
+            settings.mapping_message = (f"Complete; {len(mapping.missing_optional)} finger joints "
+                                        "unmapped (fingers skipped)")
+        else:
+            settings.mapping_message = "Complete"
+    finally:
+        properties._filling_rows = False
+
+
+class REMOS_OT_detect_mapping(bpy.types.Operator):
+    """Detect the bone naming preset of the actor and reactor and list the mapping for review"""
+
+    bl_idname = "remos.detect_mapping"
+    bl_label = "Detect Mapping"
+    bl_options = {"REGISTER", "UNDO"}
+
+    reset: BoolProperty(name="Reset overrides", default=False,
+                        description="Forget manual overrides on the listed rig first")
+    target: EnumProperty(name="Rig", items=[("KEEP", "Listed rig", ""), ("ACTOR", "Actor", ""),
+                                            ("REACTOR", "Reactor", "")], default="KEEP")
+
+    def execute(self, context):
+        from . import rig_mapping
+        settings = context.scene.remos
+        if self.target != "KEEP":
+            settings.mapping_target = self.target
+        if settings.actor is None and settings.reactor is None:
+            self.report({"ERROR"}, "no actor or reactor is set: pick the armatures first")
+            return {"CANCELLED"}
+        for obj, attr in ((settings.actor, "actor_preset"), (settings.reactor, "reactor_preset")):
+            if obj is not None and obj.type == "ARMATURE":
+                name, score = rig_mapping.detect_preset(obj)
+                setattr(settings, attr, f"{name} ({score} landmarks)")
+        listed = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
+        if self.reset and listed is not None:
+            rig_mapping.clear_overrides(listed)
+        fill_mapping_rows(context)
+        self.report({"INFO"}, settings.mapping_message)
+        return {"FINISHED"}
+
+
+class REMOS_OT_use_checkpoint(bpy.types.Operator):
+    """Load the chosen checkpoint now (shows its skeleton, fps and window)"""
+
+    bl_idname = "remos.load_checkpoint"
+    bl_label = "Load Checkpoint"
+
+    def execute(self, context):
+        ok, _v, _d, reason = torch_env.torch_status()
+        if not ok:
+            self.report({"ERROR"}, reason)
+            return {"CANCELLED"}
+        settings = context.scene.remos
+        try:
+            path = model_bridge.checkpoint_path(settings.checkpoint)
+            model_bridge.load_model(path, torch_env.resolve_device(settings.device))
+        except (model_bridge.GenerationError, ValueError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{path.name}: {model_bridge.cached_model_info(path)}")
+        return {"FINISHED"}
+
+
+CLASSES = (REMOS_OT_generate_reaction, REMOS_OT_inbetween_keyed, REMOS_OT_pin_selected,
+           REMOS_OT_unpin_selected, REMOS_OT_clear_pins, REMOS_OT_create_reactor,
+           REMOS_OT_detect_mapping, REMOS_OT_use_checkpoint)
+
+
+def register() -> None:
+    """Register the operators."""
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    """Unregister the operators (a running job is cancelled)."""
+    global _active_job
+    if _active_job is not None:
+        _active_job.cancel()
+        _active_job = None
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,136 @@
+"""scene.remos: the ReMoS settings, pins, the mapping review list and the last run's results."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, PointerProperty, StringProperty)
+from bpy.types import PropertyGroup
+
+
+def _is_armature(_self, obj) -> bool:
+    return obj.type == "ARMATURE"
+
+
+class REMOS_PG_pin(PropertyGroup):
+    """One pinned reactor bone."""
+
+    bone: StringProperty(name="Bone", description="Reactor pose bone kept where its animation puts it")
+
+
+_filling_rows = False  # set while detect_mapping fills the list, so updates do not become overrides
+
+
+def _mapping_row_changed(self, context) -> None:
+    if _filling_rows:
+        return
+    settings = context.scene.remos
+    obj = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
+    if obj is None:
+        return
+    from . import rig_mapping
+    try:
+        rig_mapping.set_override(obj, self.joint, self.bone)
+    except rig_mapping.MappingError as exc:
+        settings.mapping_message = str(exc)
+        return
+    self.missing = not self.bone
+
+
+class REMOS_PG_mapping_row(PropertyGroup):
+    """A model joint and the rig bone it reads from / writes to."""
+
+    joint: StringProperty(name="Joint", description="Model joint")
+    bone: StringProperty(name="Bone", description="Rig bone mapped to this model joint (override)",
+                         update=_mapping_row_changed)
+    required: BoolProperty(name="Required", description="Generation needs this joint mapped")
+    missing: BoolProperty(name="Missing", description="No bone is mapped to this joint")
+    tail: BoolProperty(name="Tail", description="The joint is the bone's tail (an end site)")
+
+
+SAMPLERS = [
+    ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
+    ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
+]
+DEVICES = [
+    ("AUTO", "Auto", "CUDA when available, then MPS, else CPU"),
+    ("CPU", "CPU", "Run on the CPU"),
+    ("CUDA", "CUDA", "Run on an NVIDIA GPU"),
+    ("MPS", "MPS", "Run on Apple silicon"),
+]
+
+
+def _checkpoint_items(_self, _context):
+    from . import model_bridge
+    items = [(str(p), model_bridge.checkpoint_label(p), str(p)) for p in
+             model_bridge.installed_checkpoints()]
+    _checkpoint_items.cache = items or [("NONE", "No installed checkpoints", "")]
+    return _checkpoint_items.cache  # Blender needs the strings kept alive
+
+
+def _installed_chosen(self, _context) -> None:
+    if self.installed_checkpoint != "NONE":
+        self.checkpoint = self.installed_checkpoint
+
+
+class REMOS_PG_settings(PropertyGroup):
+    """Everything the ReMoS panel edits."""
+
+    actor: PointerProperty(name="Actor", type=bpy.types.Object, poll=_is_armature,
+                           description="Armature whose motion drives the reaction")
+    reactor: PointerProperty(name="Reactor", type=bpy.types.Object, poll=_is_armature,
+                             description="Armature that receives the generated reaction")
+    checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
+                               description="ReMoS checkpoint (.pt); empty uses the bundled starter model")
+    installed_checkpoint: EnumProperty(name="Installed", items=_checkpoint_items,
+                                       update=_installed_chosen,
+                                       description="Checkpoints found in the add-on and user folders")
+    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DDIM")
+    steps: IntProperty(name="Steps", default=50, min=1, max=1000,
+                       description="DDIM denoising steps (DDPM always runs every diffusion step)")
+    guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
+                            description="Spatial guidance strength pulling hands into contact")
+    contact_threshold: FloatProperty(name="Contact threshold", default=0.35, min=0.01, soft_max=1.0,
+                                     unit="LENGTH",
+                                     description="Wrist-to-partner distance below which guidance acts")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (reuse it to repeat a result)")
+    variations: IntProperty(name="Variations", default=1, min=1, max=16,
+                            description="Samples generated at once, one action each")
+    device: EnumProperty(name="Device", items=DEVICES, default="AUTO")
+    use_scene_range: BoolProperty(name="Scene range", default=True,
+                                  description="Use the scene's frame range; off: the custom range")
+    frame_start: IntProperty(name="Start", default=1, description="First frame (custom range)")
+    frame_end: IntProperty(name="End", default=120, description="Last frame (custom range)")
+
+    pins: CollectionProperty(type=REMOS_PG_pin)
+    pins_index: IntProperty()
+    mapping_rows: CollectionProperty(type=REMOS_PG_mapping_row)
+    mapping_index: IntProperty()
+    mapping_target: EnumProperty(name="Rig", items=[("ACTOR", "Actor", ""), ("REACTOR", "Reactor", "")],
+                                 default="ACTOR", description="Whose bone mapping the list shows")
+    actor_preset: StringProperty(name="Actor preset")
+    reactor_preset: StringProperty(name="Reactor preset")
+    mapping_message: StringProperty(name="Mapping")
+
+    running: BoolProperty(name="Running", options={"SKIP_SAVE"})
+    progress: FloatProperty(name="Progress", subtype="FACTOR", min=0.0, max=1.0, options={"SKIP_SAVE"})
+    status: StringProperty(name="Status")
+    last_seed: IntProperty(name="Last seed", default=-1)
+    last_seconds: FloatProperty(name="Last time", unit="TIME_ABSOLUTE")
+    last_actions: StringProperty(name="Last actions")
+
+
+CLASSES = (REMOS_PG_pin, REMOS_PG_mapping_row, REMOS_PG_settings)
+
+
+def register() -> None:
+    """Register the property groups and scene.remos."""
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.remos = PointerProperty(type=REMOS_PG_settings)
+
+
+def unregister() -> None:
+    """Remove scene.remos and the property groups."""
+    del bpy.types.Scene.remos
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,81 @@
+"""Is PyTorch importable inside Blender, which version, which devices (never imported at register)."""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+INSTALL_HINT = ("open Edit > Preferences > Add-ons > ReMoS and click Install PyTorch, "
+                "or point 'Existing site-packages' to a folder that contains torch")
+
+_status: tuple[bool, str, list[str], str] | None = None
+
+
+def torch_status(refresh: bool = False) -> tuple[bool, str, list[str], str]:
+    """(ok, version, devices, reason): whether `import torch` works here; cached until refresh."""
+    global _status
+    if _status is not None and not refresh:
+        return _status
+    try:
+        torch = importlib.import_module("torch")
+    except Exception as exc:  # ImportError, or a broken install raising anything else
+        _status = (False, "", [], f"PyTorch cannot be imported in Blender's Python "
+                                  f"({type(exc).__name__}: {exc}); {INSTALL_HINT}")
+        return _status
+    _status = (True, str(getattr(torch, "__version__", "?")), available_devices(torch), "")
+    return _status
+
+
+def available_devices(torch) -> list[str]:
+    """Devices this torch build can use, 'cpu' first."""
+    devices = ["cpu"]
+    try:
+        if torch.cuda.is_available():
+            devices += [f"cuda:{i} ({torch.cuda.get_device_name(i)})"
+                        for i in range(torch.cuda.device_count())]
+    except Exception:
+        pass
+    try:
+        if torch.backends.mps.is_available():
+            devices.append("mps")
+    except Exception:
+        pass
+    return devices
+
+
+def resolve_device(choice: str) -> str:
+    """Map the panel's AUTO/CPU/CUDA/MPS to a torch device string, or raise ValueError saying why not."""
+    ok, _version, devices, reason = torch_status()
+    if not ok:
+        raise ValueError(reason)
+    choice = choice.upper()
+    if choice == "AUTO":
+        if any(d.startswith("cuda") for d in devices):
+            return "cuda"
+        return "mps" if "mps" in devices else "cpu"
+    if choice == "CPU":
+        return "cpu"
+    wanted = choice.lower()
+    if not any(d.startswith(wanted) for d in devices):
+        raise ValueError(f"device {choice} is not available to this PyTorch build "
+                         f"(available: {', '.join(devices)}); choose Auto or CPU")
+    return wanted
+
+
+def add_site_packages(path: str) -> bool:
+    """Put an existing site-packages folder on sys.path (once); True when it is there now."""
+    if not path:
+        return False
+    path = os.path.abspath(os.path.expanduser(path))
+    if not os.path.isdir(path):
+        return False
+    if path not in sys.path:
+        sys.path.append(path)
+        importlib.invalidate_caches()
+    return True
+
+
+def forget() -> None:
+    """Drop the cached status (after an install or a sys.path change)."""
+    global _status
+    _status = None

@@ -1,0 +1,175 @@
+"""The ReMoS tab in the 3D View sidebar."""
+from __future__ import annotations
+
+import bpy
+from bpy.types import Panel, UIList
+
+from . import model_bridge, torch_env
+
+
+class _Tab:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "ReMoS"
+
+
+class REMOS_UL_mapping(UIList):
+    """Model joint -> rig bone, editable (an edit is stored as an override on the rig)."""
+
+    def draw_item(self, context, layout, _data, item, _icon, _active_data, _active_prop, _index=0):
+        s = context.scene.remos
+        obj = s.reactor if s.mapping_target == "REACTOR" else s.actor
+        row = layout.row(align=True)
+        icon = "ERROR" if item.missing and item.required else ("DOT" if item.missing else "BONE_DATA")
+        row.label(text=item.joint + (" (tail)" if item.tail else ""), icon=icon)
+        if obj is not None and obj.type == "ARMATURE":
+            row.prop_search(item, "bone", obj.data, "bones", text="")
+        else:
+            row.prop(item, "bone", text="")
+
+    def filter_items(self, _context, data, propname):
+        rows = getattr(data, propname)
+        flags = [self.bitflag_filter_item] * len(rows)
+        if self.filter_name:
+            needle = self.filter_name.lower()
+            flags = [self.bitflag_filter_item if needle in (r.joint + r.bone).lower() else 0
+                     for r in rows]
+        return flags, []
+
+
+class REMOS_UL_pins(UIList):
+    """Pinned reactor bones."""
+
+    def draw_item(self, _context, layout, _data, item, _icon, _a, _b, _index=0):
+        layout.label(text=item.bone, icon="PINNED")
+
+
+class REMOS_PT_main(_Tab, Panel):
+    """Actor, reactor and generation."""
+
+    bl_label = "ReMoS"
+    bl_idname = "REMOS_PT_main"
+
+    def draw(self, context):
+        s = context.scene.remos
+        layout = self.layout
+        col = layout.column(align=True)
+        col.prop(s, "actor")
+        col.prop(s, "reactor")
+        layout.operator("remos.create_reactor", icon="ARMATURE_DATA")
+
+        ok, _v, _d, reason = torch_env.torch_status()
+        col = layout.column()
+        col.enabled = ok and not s.running
+        col.scale_y = 1.4
+        col.operator("remos.generate_reaction", icon="PLAY")
+        sub = layout.column()
+        sub.enabled = ok and not s.running
+        sub.operator("remos.inbetween_keyed", icon="KEYFRAME")
+        if not ok:
+            box = layout.box()
+            box.label(text="PyTorch is not importable", icon="ERROR")
+            box.label(text="Preferences > Add-ons > ReMoS > Install PyTorch")
+        if s.running:
+            layout.progress(factor=s.progress, text=s.status or "Generating")
+            layout.label(text="Esc cancels", icon="CANCEL")
+        elif s.status:
+            layout.label(text=s.status)
+        if s.last_seed >= 0:
+            row = layout.row()
+            row.label(text=f"Last seed {s.last_seed}")
+            row.label(text=f"{s.last_seconds:.1f} s")
+
+
+class REMOS_PT_mapping(_Tab, Panel):
+    """Detected presets and the per-joint bone list."""
+
+    bl_label = "Bone Mapping"
+    bl_parent_id = "REMOS_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.remos
+        layout = self.layout
+        col = layout.column(align=True)
+        col.label(text=f"Actor: {s.actor_preset or 'not detected yet'}")
+        col.label(text=f"Reactor: {s.reactor_preset or 'not detected yet'}")
+        row = layout.row(align=True)
+        row.prop(s, "mapping_target", expand=True)
+        row = layout.row(align=True)
+        row.operator("remos.detect_mapping", icon="VIEWZOOM")
+        row.operator("remos.detect_mapping", text="Reset", icon="LOOP_BACK").reset = True
+        if s.mapping_message:
+            layout.label(text=s.mapping_message,
+                         icon="ERROR" if s.mapping_message.startswith("Missing") else "INFO")
+        layout.template_list("REMOS_UL_mapping", "", s, "mapping_rows", s, "mapping_index", rows=6)
+
+
+class REMOS_PT_model(_Tab, Panel):
+    """Checkpoint and sampler settings."""
+
+    bl_label = "Model"
+    bl_parent_id = "REMOS_PT_main"
+
+    def draw(self, context):
+        s = context.scene.remos
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(s, "installed_checkpoint")
+        layout.prop(s, "checkpoint")
+        try:
+            info = model_bridge.cached_model_info(model_bridge.checkpoint_path(s.checkpoint))
+        except model_bridge.GenerationError as exc:
+            info = str(exc)
+        row = layout.row()
+        row.label(text=info or "not loaded yet")
+        row.operator("remos.load_checkpoint", text="", icon="FILE_REFRESH")
+        layout.prop(s, "sampler")
+        steps = layout.row()
+        steps.enabled = s.sampler == "DDIM"
+        steps.prop(s, "steps")
+        layout.prop(s, "guidance")
+        layout.prop(s, "contact_threshold")
+        layout.prop(s, "seed")
+        layout.prop(s, "variations")
+        layout.prop(s, "device")
+        layout.prop(s, "use_scene_range")
+        col = layout.column(align=True)
+        col.enabled = not s.use_scene_range
+        col.prop(s, "frame_start")
+        col.prop(s, "frame_end")
+
+
+class REMOS_PT_pins(_Tab, Panel):
+    """Pinned reactor bones."""
+
+    bl_label = "Pins"
+    bl_parent_id = "REMOS_PT_main"
+
+    def draw(self, context):
+        s = context.scene.remos
+        layout = self.layout
+        row = layout.row(align=True)
+        row.operator("remos.pin_selected", icon="PINNED")
+        row.operator("remos.unpin_selected", icon="UNPINNED")
+        row.operator("remos.clear_pins", text="", icon="X")
+        if s.pins:
+            layout.template_list("REMOS_UL_pins", "", s, "pins", s, "pins_index", rows=3)
+        else:
+            layout.label(text="No pins: select reactor pose bones and Pin selected")
+
+
+CLASSES = (REMOS_UL_mapping, REMOS_UL_pins, REMOS_PT_main, REMOS_PT_mapping, REMOS_PT_model,
+           REMOS_PT_pins)
+
+
+def register() -> None:
+    """Register the sidebar panels and lists."""
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    """Unregister the sidebar panels and lists."""
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
