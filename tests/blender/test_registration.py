@@ -1,0 +1,165 @@
+"""Registration, settings, preferences and the torch check, with the real bpy."""
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+import textwrap
+
+import bpy
+import pytest
+
+import remos_blender
+from remos_blender import preferences, torch_env
+
+OPERATORS = ("generate_reaction", "pin_selected", "unpin_selected", "clear_pins", "inbetween_keyed",
+             "create_reactor", "detect_mapping")
+SETTINGS = ("actor", "reactor", "checkpoint", "sampler", "steps", "guidance", "contact_threshold",
+            "seed", "variations", "device", "use_scene_range", "frame_start", "frame_end", "progress",
+            "status", "last_seed", "last_seconds", "pins")
+
+
+def _registered() -> bool:
+    return hasattr(bpy.types.Scene, "remos") and hasattr(bpy.types, "REMOS_PT_main")
+
+
+def test_register_unregister_twice(scene):
+    assert _registered()
+    for _ in range(2):
+        remos_blender.unregister()
+        assert not _registered()
+        assert not hasattr(bpy.types, "REMOS_OT_generate_reaction")
+        remos_blender.register()
+        assert _registered()
+    remos_blender.register()  # registering while registered re-registers instead of failing
+    assert _registered()
+    for name in OPERATORS:
+        assert getattr(bpy.ops.remos, name).poll() in (True, False)  # exists and polls
+    assert bpy.ops.remos.clear_pins() == {"FINISHED"}
+
+
+def test_addon_disable_enable_twice(scene):
+    import addon_utils
+    for _ in range(2):
+        addon_utils.disable("remos_blender", default_set=True)
+        assert not _registered()
+        assert addon_utils.enable("remos_blender", default_set=True, handle_error=None) is not None
+        assert _registered()
+
+
+def test_public_surface(scene):
+    s = scene.remos
+    for name in SETTINGS:
+        assert hasattr(s, name), name
+    assert bpy.types.REMOS_PT_main.bl_category == "ReMoS"
+    assert bpy.types.REMOS_PT_main.bl_space_type == "VIEW_3D"
+    items = {i.identifier for i in s.bl_rna.properties["sampler"].enum_items}
+    assert items == {"DDIM", "DDPM"}
+    devices = {i.identifier for i in s.bl_rna.properties["device"].enum_items}
+    assert devices == {"AUTO", "CPU", "CUDA", "MPS"}
+    assert "UNDO" in bpy.types.REMOS_OT_generate_reaction.bl_options
+
+
+def test_actor_picker_takes_armatures_only(scene):
+    arm = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
+    empty = bpy.data.objects.new("Empty", None)
+    poll = scene.remos.bl_rna.properties["actor"]
+    assert poll.fixed_type.identifier == "Object"
+    from remos_blender.properties import _is_armature
+    assert _is_armature(None, arm) and not _is_armature(None, empty)
+
+
+def test_torch_status_reports_version_and_devices():
+    import torch
+    ok, version, devices, reason = torch_env.torch_status(refresh=True)
+    assert ok and reason == ""
+    assert version == torch.__version__
+    assert devices[0] == "cpu"
+
+
+def test_torch_status_when_torch_cannot_be_imported(monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` now raises ImportError
+    try:
+        ok, version, devices, reason = torch_env.torch_status(refresh=True)
+        assert not ok and version == "" and devices == []
+        assert "Install PyTorch" in reason
+    finally:
+        monkeypatch.undo()
+        torch_env.forget()
+    assert torch_env.torch_status()[0]
+
+
+def test_addon_registers_without_torch_and_says_why_generate_cannot_run(tmp_path):
+    # A fresh Blender process where torch is not importable at all.
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(remos_blender.__path__[0].rsplit('/', 1)[0])!r})
+        class NoTorch:
+            def find_spec(self, name, path=None, target=None):
+                if name == "torch" or name.startswith("torch."):
+                    raise ImportError("torch blocked for this test")
+        sys.meta_path.insert(0, NoTorch())
+        import bpy, addon_utils
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        assert addon_utils.enable("remos_blender", default_set=True, handle_error=None)
+        assert "torch" not in sys.modules
+        for name in ("Actor", "Reactor"):
+            arm = bpy.data.armatures.new(name)
+            obj = bpy.data.objects.new(name, arm)
+            bpy.context.scene.collection.objects.link(obj)
+        s = bpy.context.scene.remos
+        s.actor, s.reactor = bpy.data.objects["Actor"], bpy.data.objects["Reactor"]
+        try:
+            bpy.ops.remos.generate_reaction()
+        except RuntimeError as exc:
+            print("MESSAGE:", exc)
+        print("ACTIONS:", len(bpy.data.actions))
+        addon_utils.disable("remos_blender", default_set=True)
+        print("DISABLED")
+    """)
+    path = tmp_path / "no_torch.py"
+    path.write_text(script)
+    out = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "MESSAGE:" in out.stdout and "PyTorch cannot be imported" in out.stdout
+    assert "Install PyTorch" in out.stdout
+    assert "ACTIONS: 0" in out.stdout and "DISABLED" in out.stdout
+
+
+def test_install_torch_refuses_when_offline(scene):
+    assert not bpy.app.online_access  # the bpy module starts offline
+    prefs = preferences.addon_prefs()
+    assert prefs is not None
+    with pytest.raises(RuntimeError, match="Allow Online Access"):
+        bpy.ops.remos.install_torch()
+    assert "Allow Online Access" in prefs.install_result
+
+
+def test_site_packages_option_makes_a_module_importable(scene, tmp_path):
+    site = tmp_path / "site-packages"
+    (site / "remos_probe_pkg").mkdir(parents=True)
+    (site / "remos_probe_pkg" / "__init__.py").write_text("VALUE = 'from the chosen site-packages'\n")
+    with pytest.raises(ImportError):
+        importlib.import_module("remos_probe_pkg")
+    prefs = preferences.addon_prefs()
+    try:
+        prefs.site_packages = str(site)
+        module = importlib.import_module("remos_probe_pkg")
+        assert module.VALUE == "from the chosen site-packages"
+        assert "torch" in prefs.install_result  # says whether torch was found there
+    finally:
+        prefs.site_packages = ""
+        sys.modules.pop("remos_probe_pkg", None)
+        if str(site) in sys.path:
+            sys.path.remove(str(site))
+
+
+def test_missing_site_packages_folder_is_reported(scene, tmp_path):
+    prefs = preferences.addon_prefs()
+    before = list(sys.path)
+    try:
+        prefs.site_packages = str(tmp_path / "nope")
+        assert "does not exist" in prefs.install_result
+        assert sys.path == before
+    finally:
+        prefs.site_packages = ""
