@@ -119,9 +119,13 @@ class ReMoS(nn.Module):
 
     # ---- training ------------------------------------------------------------------------
     def stage_loss(self, stage: str, batch: dict, epoch: int = 0,
-                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
-        """Loss of one stage on a batch of normalized windows (see module docstring)."""
-        net = self.stage_network(stage)
+                   generator: torch.Generator | None = None,
+                   net: nn.Module | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """Loss of one stage on a batch of normalized windows (see module docstring).
+
+        net: a wrapper of the stage network to call instead (DistributedDataParallel).
+        """
+        net = net or self.stage_network(stage)
         actor_body, reactor_body = batch["actor_body"], batch["reactor_body"]
         b = actor_body.shape[0]
         device = actor_body.device

@@ -1,0 +1,190 @@
+"""Training: one stage at a time (body, then hands), CPU or GPU, torchrun/DDP ready.
+
+    python -m model_core train --config cmu_starter [--stage body] [--steps N] [--resume]
+
+Writes `<out_dir>/last.pt` (resumable: model + optimizer + position) every
+`checkpoint_every` steps and `<out_dir>/final.pt` at the end. Progress lines go to stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+
+from .checkpoint import load_checkpoint, read_payload, save_checkpoint
+from .config import RemosConfig, load_config
+from .model import ReMoS
+from .sampler import resolve_device
+from .skeleton import preset
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); initializes the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+    return (torch.distributed.get_rank() if world > 1 else 0), world
+
+
+def _loader(dataset, batch_size: int, seed: int, world: int, rank: int, shuffle: bool = True):
+    if world > 1:
+        sampler = torch.utils.data.distributed.DistributedSampler(dataset, world, rank, shuffle=shuffle, seed=seed)
+        return DataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=shuffle)
+    gen = torch.Generator().manual_seed(seed)
+    return DataLoader(dataset, batch_size=min(batch_size, len(dataset)), shuffle=shuffle,
+                      generator=gen, drop_last=shuffle and len(dataset) >= batch_size)
+
+
+def _forever(loader):
+    epoch = 0
+    while True:
+        if hasattr(loader.sampler, "set_epoch"):
+            loader.sampler.set_epoch(epoch)
+        for batch in loader:
+            yield epoch, batch
+        epoch += 1
+
+
+def _to(batch: dict, device) -> dict:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def validation_loss(model: ReMoS, stage: str, dataset, device, batch_size: int = 64, seed: int = 1234) -> float:
+    """Mean loss of one stage over a dataset with fixed noise (comparable across calls)."""
+    if dataset is None or len(dataset) == 0:
+        return float("nan")
+    model.eval()
+    gen = torch.Generator(device=device).manual_seed(seed)
+    total, count = 0.0, 0
+    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        batch = _to(batch, device)
+        loss, _ = model.stage_loss(stage, batch, epoch=10 ** 9, generator=gen)
+        n = batch["actor_body"].shape[0]
+        total, count = total + float(loss) * n, count + n
+    model.train()
+    return total / max(count, 1)
+
+
+def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bool = False,
+          steps: int | None = None, out_dir: str | None = None) -> Path:
+    """Train the configured stages; returns the path of the final checkpoint."""
+    from .motion.dataset import build_datasets
+
+    tcfg = config.train
+    stages = tuple(stages or tcfg.stages)
+    steps = steps or tcfg.steps
+    out = Path(out_dir or tcfg.out_dir)
+    rank, world = _distributed()
+    device = resolve_device(tcfg.device)
+    if world > 1 and device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    torch.manual_seed(tcfg.seed + rank)
+    skeleton = preset(config.data.skeleton)
+    train_set, val_set = build_datasets(config.data, skeleton)
+    if len(train_set) == 0:
+        raise ValueError(f"no training windows from {config.data.root}; check data.root/window/holdout")
+    if skeleton.num_hand == 0:
+        stages = tuple(s for s in stages if s == "body")
+    last = out / "last.pt"
+    state = {"stage_index": 0, "step": 0}
+    if resume and last.exists():
+        model = load_checkpoint(last, device)
+        state = read_payload(last)["extra"].get("resume", state)
+        _log(f"resumed from {last}: stage {stages[state['stage_index']] if state['stage_index'] < len(stages) else 'done'}, step {state['step']}")
+    else:
+        model = ReMoS.from_config(config, skeleton).to(device)
+        body_stats, hand_stats = train_set.fit_stats()
+        model.set_stats(body_stats, hand_stats)
+    model.train()
+    loader = _loader(train_set, tcfg.batch_size, tcfg.seed, world, rank)
+    steps_per_epoch = max(len(loader), 1)
+    info = {"data": dataclasses.asdict(config.data), "train_windows": len(train_set),
+            "val_windows": len(val_set) if val_set is not None else 0, "stages": {}}
+    started = time.time()
+    for si in range(state["stage_index"], len(stages)):
+        stage = stages[si]
+        net = model.stage_network(stage)
+        params = [p for p in net.parameters() if p.requires_grad]
+        opt = torch.optim.Adam(params, lr=tcfg.lr)
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=tcfg.lr_step_epochs * steps_per_epoch,
+                                                gamma=tcfg.lr_gamma)
+        first = state["step"] if si == state["stage_index"] else 0
+        if first and "optimizer" in state:
+            opt.load_state_dict(state["optimizer"])
+            sched.load_state_dict(state["lr_scheduler"])
+        ddp = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else None
+        stage_start, window_loss, window_terms, seen = time.time(), 0.0, {}, 0
+        batches = _forever(loader)
+        val = float("nan")
+        for step in range(first, steps):
+            epoch_in_loop, batch = next(batches)
+            epoch = (step * tcfg.batch_size * world) // max(len(train_set), 1)
+            loss, terms = model.stage_loss(stage, _to(batch, device), epoch=epoch, net=ddp)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if tcfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, tcfg.grad_clip)
+            opt.step()
+            sched.step()
+            window_loss += float(loss)
+            seen += 1
+            for k, v in terms.items():
+                window_terms[k] = window_terms.get(k, 0.0) + v
+            done = step + 1
+            if rank == 0 and (done % tcfg.log_every == 0 or done == steps):
+                rate = (done - first) / max(time.time() - stage_start, 1e-9)
+                eta = (steps - done) / max(rate, 1e-9)
+                parts = " ".join(f"{k}={v / seen:.4f}" for k, v in window_terms.items())
+                _log(f"[{stage}] step {done}/{steps} loss={window_loss / seen:.4f} {parts} "
+                     f"lr={sched.get_last_lr()[0]:.2e} {rate:.1f} it/s eta {eta / 60:.1f} min")
+                window_loss, window_terms, seen = 0.0, {}, 0
+            if rank == 0 and val_set is not None and (done % tcfg.validate_every == 0 or done == steps):
+                val = validation_loss(model, stage, val_set, device)
+                _log(f"[{stage}] step {done} validation loss={val:.4f}")
+            if rank == 0 and (done % tcfg.checkpoint_every == 0 or done == steps):
+                resume_state = {"stage_index": si, "step": done, "optimizer": opt.state_dict(),
+                                "lr_scheduler": sched.state_dict()}
+                if done == steps:
+                    resume_state = {"stage_index": si + 1, "step": 0}
+                save_checkpoint(last, model, {"resume": resume_state, "train": info})
+        info["stages"][stage] = {"steps": steps, "seconds": round(time.time() - stage_start, 1),
+                                 "final_validation_loss": val}
+        state = {"stage_index": si + 1, "step": 0}
+    info["seconds"] = round(time.time() - started, 1)
+    info["device"] = str(device)
+    final = out / "final.pt"
+    if rank == 0:
+        save_checkpoint(final, model, {"train": info})
+        _log(f"wrote {final} ({info['seconds']} s)")
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    return final
+
+
+def main(argv: list[str]) -> int:
+    """CLI entry: python -m model_core train --config NAME_OR_TOML [...]."""
+    p = argparse.ArgumentParser(prog="python -m model_core train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", required=True, help="shipped config name or a TOML file")
+    p.add_argument("--stage", choices=["body", "hand"], help="train only this stage")
+    p.add_argument("--steps", type=int, help="override train.steps (per stage)")
+    p.add_argument("--out", help="override train.out_dir")
+    p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
+    args = p.parse_args(argv)
+    config = load_config(args.config)
+    train(config, stages=(args.stage,) if args.stage else None, resume=args.resume,
+          steps=args.steps, out_dir=args.out)
+    return 0

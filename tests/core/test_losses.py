@@ -1,0 +1,57 @@
+import math
+
+import torch
+
+from model_core.config import LossConfig
+from model_core import losses
+
+
+def test_reconstruction_is_mean_squared_error():
+    a, b = torch.zeros(1, 2, 2, 3), torch.full((1, 2, 2, 3), 2.0)
+    assert math.isclose(float(losses.reconstruction_loss(a, b)), 4.0)
+
+
+def test_reaction_loss_hand_computed():
+    actor = torch.zeros(1, 1, 2, 3)
+    target = torch.tensor([[[[1.0, 0, 0], [3.0, 0, 0]]]])
+    pred = torch.tensor([[[[2.0, 0, 0], [3.0, 0, 0]]]])
+    # joint 0: weight exp(-1), |1 - 2| = 1; joint 1: exact -> mean over 2 joints
+    expected = math.exp(-1.0) * 1.0 / 2
+    assert math.isclose(float(losses.reaction_loss(pred, target, actor)), expected, rel_tol=1e-6)
+
+
+def test_velocity_and_acceleration_losses_hand_computed():
+    target = torch.zeros(1, 3, 1, 3)
+    pred = torch.zeros(1, 3, 1, 3)
+    pred[0, 1, 0, 0] = 1.0          # positions x: 0, 1, 0
+    # velocities 1, -1 vs 0, 0 -> mean of squares 1; acceleration -2 vs 0 -> 4
+    assert math.isclose(float(losses.velocity_loss(pred, target)), 1.0)
+    assert math.isclose(float(losses.acceleration_loss(pred, target)), 4.0)
+
+
+def test_bone_loss_and_wrist_rooted_lengths():
+    bones = torch.tensor([[1, 0]])
+    target = torch.tensor([[[[0.0, 0, 0], [1.0, 0, 0]]]])
+    pred = torch.tensor([[[[0.0, 0, 0], [3.0, 0, 0]]]])
+    assert math.isclose(float(losses.bone_loss(pred, target, bones)), 4.0)
+    lengths = losses.bone_lengths(pred, bones, torch.tensor([1]))
+    assert lengths.flatten().tolist() == [3.0, 3.0]
+
+
+def test_foot_loss_counts_only_frames_in_contact():
+    feet = torch.tensor([0])
+    target = torch.zeros(1, 3, 1, 3)
+    target[0, 2, 0, 0] = 1.0        # planted, then moves fast (no contact on the 2nd step)
+    contact = losses.foot_contact(target, feet, speed=0.01)
+    assert contact.flatten().tolist() == [1.0, 0.0]
+    pred = torch.zeros(1, 3, 1, 3)
+    pred[0, 1, 0, 0] = 0.5          # slides 0.5 while in contact, then stays
+    assert math.isclose(float(losses.foot_loss(pred, contact, feet)), 0.25 / 2)
+
+
+def test_total_uses_paper_weights():
+    cfg = LossConfig()
+    assert (cfg.reconstruction, cfg.reaction, cfg.velocity, cfg.acceleration, cfg.bone, cfg.foot) == (10, 10, 10, 1, 1, 20)
+    x = torch.randn(2, 4, 3, 3)
+    total, terms = losses.stage_losses(x, x, x, x, x * 0, cfg, bones=torch.tensor([[1, 0]]))
+    assert float(total) == 0.0 and all(v == 0.0 for v in terms.values())

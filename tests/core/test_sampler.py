@@ -1,0 +1,147 @@
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from model_core.config import load_config
+from model_core.model import ReMoS
+from model_core.sampler import Constraints, ReactionSampler, spatial_guidance, window_starts
+from model_core.skeleton import preset
+
+SKEL = preset("cmu")
+
+
+def standing_pose(offset=(0.0, 0.0, 0.0), facing=1.0):
+    """A crude upright pose in model space from the skeleton tree (good enough to normalize)."""
+    pos = np.zeros((SKEL.num_joints, 3))
+    for j, name in enumerate(SKEL.joint_names):
+        p = SKEL.parents[j]
+        if p < 0:
+            pos[j] = (0, 1.0, 0)
+            continue
+        step = np.array([0.0, 0.1, 0.0])
+        if "Left" in name or name.startswith("L"):
+            step = np.array([0.08, -0.1 if "Leg" in name or "Foot" in name or "Toe" in name or "Hip" in name else 0.0, 0.0])
+        if "Right" in name or name.startswith("R"):
+            step = np.array([-0.08, -0.1 if "Leg" in name or "Foot" in name or "Toe" in name or "Hip" in name else 0.0, 0.0])
+        pos[j] = pos[p] + step * np.array([facing, 1, 1])
+    return pos + np.asarray(offset)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return ReMoS.from_config(load_config("cpu"), SKEL, window=16)
+
+
+@pytest.fixture(scope="module")
+def actor():
+    rng = np.random.default_rng(0)
+    base = standing_pose()
+    return base[None] + 0.02 * rng.normal(size=(40, SKEL.num_joints, 3))
+
+
+def sampler(model, **over):
+    cfg = dataclasses.replace(model.config.sampler, steps=8, **over)
+    return ReactionSampler(model, cfg, device="cpu")
+
+
+def test_pins_and_keyframes_are_met_in_world_space(model, actor):
+    rng = np.random.default_rng(1)
+    targets = standing_pose(offset=(0.0, 0.0, 1.0))[None] + 0.05 * rng.normal(size=(40, SKEL.num_joints, 3))
+    pins = Constraints.pins([SKEL.index("LeftHand"), SKEL.index("RightHandIndex1End")], targets)
+    keys = Constraints.keyframes([0, 17, 39], targets)
+    both = pins.merged(keys)
+    out = sampler(model).run(actor, both, variations=2, seed=3).run_to_end()
+    err = np.linalg.norm(out[:, both.mask] - targets[both.mask], axis=-1)
+    assert err.max() < 1e-4, err.max()
+    free = ~both.mask
+    assert np.linalg.norm(out[:, free] - targets[free], axis=-1).mean() > 1e-2  # the rest is generated
+
+
+def test_long_clip_windows_cover_it_and_overlaps_are_shared(model, actor):
+    assert window_starts(40, 16, 4) == [0, 12, 24]
+    assert window_starts(10, 16, 4) == [0]
+    run = sampler(model).run(actor, seed=0)
+    out = run.run_to_end()
+    assert out.shape == (1, 40, SKEL.num_joints, 3) and np.isfinite(out).all()
+    # the first window alone gives the same first frames: later windows only extend it
+    alone = sampler(model).run(actor[:16], seed=0).run_to_end()
+    np.testing.assert_allclose(out[0, :16], alone[0], atol=1e-5)
+
+
+def test_short_clips_work(model, actor):
+    out = sampler(model).run(actor[:5], seed=0).run_to_end()
+    assert out.shape == (1, 5, SKEL.num_joints, 3)
+
+
+def test_same_seed_same_output_and_variations_are_reusable_seeds(model, actor):
+    s = sampler(model)
+    a = s.run(actor[:16], variations=3, seed=10).run_to_end()
+    b = s.run(actor[:16], variations=3, seed=10).run_to_end()
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a[0] - a[1]).mean() > 1e-3
+    single = s.run(actor[:16], variations=1, seed=11).run_to_end()
+    np.testing.assert_allclose(single[0], a[1], atol=1e-4)
+
+
+def test_progress_counts_steps_and_can_stop_anywhere(model, actor):
+    run = sampler(model).run(actor[:16], seed=0)
+    assert run.total == 16                      # 8 body + 8 hand steps
+    seen = [next(run) for _ in range(5)]
+    assert [p.step for p in seen] == [1, 2, 3, 4, 5] and seen[0].stage == "body"
+    run.close()
+    assert run.result is None
+    full = list(sampler(model).run(actor[:16], seed=0))
+    assert full[-1].step == full[-1].total == 16 and full[-1].stage == "hand"
+
+
+def test_ddpm_runs_every_step(model, actor):
+    s = sampler(model, method="ddpm")
+    assert s.steps_per_stage() == 500
+
+
+def test_spatial_guidance_lowers_the_arm_distance():
+    skel = SKEL
+    actor = torch.as_tensor(standing_pose(), dtype=torch.float32)[None, None].repeat(1, 4, 1, 1)
+    reactor = torch.as_tensor(standing_pose(offset=(0.0, 0.0, 0.5), facing=-1.0), dtype=torch.float32)[None, None].repeat(1, 4, 1, 1)
+    arms = torch.as_tensor(skel.arms_in_body)
+    body = torch.as_tensor(skel.body_indices)
+    a, r = actor[:, :, body], reactor[:, :, body]
+
+    def arm_distance(x):
+        return torch.cdist(x[:, :, arms.flatten()], a[:, :, arms.flatten()]).min(-1).values.mean()
+
+    guided = spatial_guidance(r, a, skel, strength=0.1, threshold=1.0)
+    assert arm_distance(guided) < arm_distance(r) - 1e-3
+    untouched = spatial_guidance(r, a, skel, strength=0.1, threshold=1e-3)   # no interaction
+    torch.testing.assert_close(untouched, r)
+
+
+def test_guidance_in_the_sampler_lowers_the_arm_distance(model, actor):
+    arms = SKEL.indices(SKEL.left_arm + SKEL.right_arm)
+
+    def arm_dist(out):
+        return np.linalg.norm(out[0][:, arms][:, :, None] - actor[:16][:, arms][:, None], axis=-1).min(-1).mean()
+
+    plain = sampler(model, guidance=0.0, contact_threshold=50.0).run(actor[:16], seed=4).run_to_end()
+    guided = sampler(model, guidance=0.2, contact_threshold=50.0).run(actor[:16], seed=4).run_to_end()
+    assert arm_dist(guided) < arm_dist(plain)
+
+
+def test_bad_inputs_say_what_is_wrong(model, actor):
+    s = sampler(model)
+    with pytest.raises(ValueError, match="shape"):
+        s.run(actor[:, :10])
+    bad = actor.copy()
+    bad[3, 2, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        s.run(bad)
+    c = Constraints.pins([0], np.zeros((50, SKEL.num_joints, 3)))
+    with pytest.raises(ValueError, match="inside the clip"):
+        s.run(actor, c)
+    with pytest.raises(ValueError, match="variations"):
+        s.run(actor, variations=0)
+    with pytest.raises(ValueError, match="cuda"):
+        ReactionSampler(model, device="cuda") if not torch.cuda.is_available() else (_ for _ in ()).throw(ValueError("cuda"))
