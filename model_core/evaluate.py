@@ -1,0 +1,434 @@
+"""`python -m model_core evaluate`: ReMoS against baselines and ablations on held-out windows.
+
+Only the validation split of `build_datasets` is evaluated; the feature encoder, the
+nearest-neighbour bank and the mean pose come from the training split. All metrics are
+computed in the actor-root frame of each window (the normalized window reassembled with
+an identity frame), except foot sliding, which needs the world trajectory: it uses the
+window's `origin`/`yaw` when the dataset provides them and otherwise says it could not.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import metrics as M
+from .baselines import NearestNeighbour, Predictor, SamplerPredictor, StaticMeanPose, identity_frame
+from .config import ConfigError, DataConfig, build_section, load_config
+from .features import FeatureConfig, FeatureEncoder, dataset_arrays, train_feature_encoder
+from .normalization import WindowFrame, to_world
+from .skeleton import Skeleton
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Options of one evaluation (CLI flags override these defaults)."""
+
+    samples: int = 5                   # K generated samples per actor window (paper: 5)
+    ddim_steps: int = 50
+    ablation_method: str = "ddim"      # sampler for ablation rows and "w/o spatial guidance"
+    skip_ddpm: bool = False            # leave out the (slow) DDPM row
+    max_windows: int = 0               # 0: every validation window; else an evenly spaced subset
+    seed: int = 0
+    diversity_pairs: int = 300         # S_d as in MDM (capped at half the set)
+    diversity_repeats: int = 10
+    contact_threshold: float = 0.15    # m: GT hand contact when the nearest hand joints are closer
+    foot_height: float = 0.05          # m above the foot joint's lowest point in the window
+    foot_speed: float = 0.01           # m/frame: slower counts as a planted foot
+    feature_steps: int = 1500
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.samples < 1:
+            raise ConfigError("evaluate: samples must be at least 1")
+        if self.ablation_method not in ("ddpm", "ddim"):
+            raise ConfigError(f"evaluate: ablation sampler must be 'ddpm' or 'ddim', not {self.ablation_method!r}")
+        if self.max_windows < 0 or self.ddim_steps < 1 or self.feature_steps < 1:
+            raise ConfigError("evaluate: max_windows >= 0, ddim_steps >= 1 and feature_steps >= 1 are required")
+
+
+COLUMNS = (  # key, header, format
+    ("mpjpe", "MPJPE (mm) ↓", ".1f"), ("mpjve", "MPJVE (mm/frame) ↓", ".2f"),
+    ("fid_body", "FID body ↓", ".3f"), ("fid_hands", "FID hands ↓", ".3f"),
+    ("diversity", "Div →", ".3f"), ("multimodality", "MModality ↑", ".3f"),
+    ("foot_sliding", "foot sliding (mm/frame) ↓", ".2f"),
+    ("bone_error", "bone-length err (mm) ↓", ".1f"), ("bone_std", "bone-length std (mm) ↓", ".1f"),
+    ("hand_contact", "hand-contact dist (mm) ↓", ".1f"), ("windows", "windows", "d"),
+    ("seconds_per_window", "s/window", ".2f"),
+)
+
+ABLATION_NAMES = {"no_diffusion": "w/o diffusion", "no_cost": "w/o CoST-XA",
+                  "no_cost_xa": "w/o CoST-XA", "no_reaction": "w/o reaction loss",
+                  "no_reaction_loss": "w/o reaction loss"}
+
+
+@dataclass
+class Report:
+    """Rows of metrics plus the notes needed to read them honestly."""
+
+    rows: list[tuple[str, dict]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)
+
+    def row(self, name: str) -> dict:
+        """Metrics of one row by name."""
+        for n, r in self.rows:
+            if n == name:
+                return r
+        raise KeyError(f"no row {name!r}; rows are {[n for n, _ in self.rows]}")
+
+    def table(self) -> str:
+        """The markdown table."""
+        lines = ["| method | " + " | ".join(h for _, h, _ in COLUMNS) + " |",
+                 "|---|" + "---:|" * len(COLUMNS)]
+        for name, r in self.rows:
+            lines.append(f"| {name} | " + " | ".join(_cell(r, k, f) for k, _, f in COLUMNS) + " |")
+        return "\n".join(lines)
+
+    def markdown(self) -> str:
+        """Table, settings and notes as a markdown section."""
+        meta = "\n".join(f"- {k}: {v}" for k, v in self.meta.items())
+        notes = "\n".join(f"- {n}" for n in self.notes)
+        return f"{self.table()}\n\nSettings:\n{meta}\n\nNotes:\n{notes}\n"
+
+    def to_dict(self) -> dict:
+        """Plain data (NaN -> None) for --json."""
+        clean = lambda v: None if isinstance(v, float) and not np.isfinite(v) else v
+        return {"rows": [{"method": n, **{k: clean(v) for k, v in r.items()}} for n, r in self.rows],
+                "notes": self.notes, "meta": self.meta}
+
+
+def _cell(row: dict, key: str, fmt: str) -> str:
+    v = row.get(key)
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    if key == "multimodality":
+        hw = row.get("multimodality_ci")
+        return f"{v:.3f} ± {hw:.3f}" if hw is not None and np.isfinite(hw) else f"{v:.3f}"
+    return format(v, fmt)
+
+
+# ---- core -------------------------------------------------------------------------------
+def skeleton_bones(skeleton: Skeleton) -> np.ndarray:
+    """(child, parent) pairs over the full joint array."""
+    return np.array([(j, p) for j, p in enumerate(skeleton.parents) if p >= 0], dtype=np.int64)
+
+
+def hand_set(skeleton: Skeleton) -> np.ndarray:
+    """Full-array indices of the joints used for hand contact: both wrists plus the hand joints."""
+    return np.concatenate([skeleton.indices([skeleton.left_wrist, skeleton.right_wrist]),
+                           skeleton.hand_indices]).astype(np.int64)
+
+
+def _assemble(body: np.ndarray, hands: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """Normalized (..., N, J_B, 3) + (..., N, J_H, 3) -> full joints in the actor-root frame."""
+    return to_world(body, hands, identity_frame(body.shape[-3]), skeleton)
+
+
+def _world(full: np.ndarray, origins: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """Actor-root-frame joints (W, [K,] N, J, 3) -> world, undoing each window's rotation and origin."""
+    out = np.empty_like(full)
+    for w in range(full.shape[0]):
+        rot = WindowFrame(origins[w], float(yaws[w])).rotation
+        out[w] = full[w] @ rot + origins[w][:, None, :]
+    return out
+
+
+def evenly_spaced(total: int, limit: int) -> np.ndarray:
+    """`limit` indices spread over range(total) (all of them when limit is 0 or >= total)."""
+    if limit <= 0 or limit >= total:
+        return np.arange(total)
+    return np.unique(np.linspace(0, total - 1, limit).round().astype(np.int64))
+
+
+def evaluate(predictors: list[tuple[str, Predictor]], val: dict[str, np.ndarray], skeleton: Skeleton,
+             config: EvalConfig, encoders: dict[str, FeatureEncoder],
+             log: Callable[[str], None] = lambda s: None) -> Report:
+    """Score each predictor on the validation windows `val` (arrays from `dataset_arrays`)."""
+    cfg = config
+    W, N = val["actor_body"].shape[:2]
+    if W < 1:
+        raise ValueError("no validation windows to evaluate")
+    report = Report()
+    gt_full = _assemble(val["reactor_body"], val["reactor_hands"], skeleton)
+    actor_full = _assemble(val["actor_body"], val["actor_hands"], skeleton)
+    has_world = "origin" in val and "yaw" in val
+    feet = skeleton.indices(skeleton.feet)
+    bones = skeleton_bones(skeleton)
+    hands_idx = hand_set(skeleton)
+    gt_feats = {part: enc.embed(val["reactor_body" if part == "body" else "reactor_hands"])
+                for part, enc in encoders.items()}
+    rng = lambda: np.random.default_rng(cfg.seed)
+
+    def physical(full: np.ndarray, row: dict) -> None:
+        flat = full.reshape(-1, N, skeleton.num_joints, 3)
+        if has_world:
+            k = full.shape[1] if full.ndim == 5 else 1
+            world = _world(full.reshape(W, k, N, -1, 3), val["origin"], val["yaw"]).reshape(flat.shape)
+            fs = M.foot_sliding(world[:, :, feet], height_threshold=cfg.foot_height,
+                                speed_threshold=cfg.foot_speed)
+            row["foot_sliding"], row["foot_contact_fraction"] = fs.value, fs.contact_fraction
+        row["bone_std"] = M.bone_length_std(flat, bones)
+
+    # Ground truth reference row: Diversity (and the physical values of real motion).
+    gt_row: dict = {"windows": W}
+    if "body" in gt_feats and W >= 2:
+        gt_row["diversity"] = M.diversity(gt_feats["body"], cfg.diversity_pairs, rng(), cfg.diversity_repeats).value
+    physical(gt_full, gt_row)
+    hc = M.hand_contact_distance(gt_full[..., hands_idx, :], gt_full[..., hands_idx, :],
+                                 actor_full[..., hands_idx, :], threshold=cfg.contact_threshold)
+    gt_row["hand_contact"], contact_frames = hc.value, hc.frames
+    report.rows.append(("GT", gt_row))
+
+    for name, predictor in predictors:
+        K = cfg.samples
+        pb = np.zeros((W, K) + val["reactor_body"].shape[1:], np.float32)
+        ph = np.zeros((W, K) + val["reactor_hands"].shape[1:], np.float32)
+        start = time.perf_counter()
+        for w in range(W):
+            pb[w], ph[w] = predictor.predict(val["actor_body"][w], val["actor_hands"][w], samples=K,
+                                             seed=cfg.seed + 1000 * w)
+            if W <= 10 or (w + 1) % max(1, W // 10) == 0 or w + 1 == W:
+                log(f"[{name}] window {w + 1}/{W} ({time.perf_counter() - start:.1f} s)")
+        seconds = time.perf_counter() - start
+        full = _assemble(pb, ph, skeleton)
+        row = {"windows": W, "seconds_per_window": seconds / W,
+               "mpjpe": M.mpjpe(full, gt_full[:, None]), "mpjve": M.mpjve(full, gt_full[:, None]),
+               "bone_error": M.bone_length_error(full, gt_full[:, None], bones)}
+        for part, enc in encoders.items():
+            motions = (pb if part == "body" else ph).reshape(W * K, N, -1, 3)
+            feats = enc.embed(motions)
+            fid = M.frechet_distance(gt_feats[part], feats)
+            row[f"fid_{part}"] = fid.value
+            row[f"fid_{part}_note"] = fid.note
+            if part == "body":
+                row["diversity"] = M.diversity(feats, cfg.diversity_pairs, rng(), cfg.diversity_repeats).value
+                if K >= 2:
+                    mm = M.multimodality(feats.reshape(W, K, -1))
+                    row["multimodality"], row["multimodality_ci"] = mm.mean, mm.half_width
+        physical(full, row)
+        hc = M.hand_contact_distance(full[..., hands_idx, :], gt_full[:, None][..., hands_idx, :],
+                                     actor_full[:, None][..., hands_idx, :], threshold=cfg.contact_threshold)
+        row["hand_contact"] = hc.value
+        report.rows.append((name, row))
+
+    _notes(report, cfg, W, N, contact_frames, has_world, encoders)
+    return report
+
+
+def _notes(report: Report, cfg: EvalConfig, W: int, N: int, contact_frames: int, has_world: bool,
+           encoders: dict[str, FeatureEncoder]) -> None:
+    notes = report.notes
+    notes.append(f"{W} validation windows of {N} frames; K = {cfg.samples} samples per window for every "
+                 "method (deterministic methods repeat one result, so their Multimodality is 0). "
+                 "MPJPE/MPJVE/bone error average over all K samples and over all joints (body and hands) "
+                 "in the actor-root frame of each window.")
+    fid_notes = {r.get("fid_body_note") for _, r in report.rows if r.get("fid_body_note")}
+    if fid_notes:
+        notes.append("FID/Diversity/Multimodality use a feature encoder trained on the training split "
+                     f"(D = {next(iter(encoders.values())).spec.dim}); FID body: {sorted(fid_notes)[0]}. "
+                     "With this few windows FID is a coarse, biased estimate: compare rows, not papers.")
+    if not encoders.get("hands"):
+        notes.append("FID hands: the skeleton has no hand joints.")
+    notes.append(f"Diversity is on body features, S_d = min({cfg.diversity_pairs}, half the set), "
+                 f"averaged over {cfg.diversity_repeats} random draws; Multimodality is mean ± 95 % CI "
+                 "(Student t) over windows.")
+    if has_world:
+        notes.append(f"Foot sliding: mean horizontal foot-joint speed on contact steps, contact = within "
+                     f"{cfg.foot_height * 100:.0f} cm of that joint's lowest point in the window and slower "
+                     f"than {cfg.foot_speed * 1000:.0f} mm/frame, in the world frame.")
+    else:
+        notes.append("Foot sliding: not computed, the dataset gives no per-window origin/yaw, so world "
+                     "foot trajectories cannot be recovered from actor-root-relative windows.")
+    if contact_frames:
+        notes.append(f"Hand-contact distance: mean nearest reactor-actor hand-joint distance (wrists and "
+                     f"hand joints) on the {contact_frames} GT frames where it is below "
+                     f"{cfg.contact_threshold * 100:.0f} cm.")
+    else:
+        notes.append(f"Hand-contact distance: the GT never comes within {cfg.contact_threshold * 100:.0f} cm "
+                     "hand to hand in these windows, so it is not defined here.")
+
+
+# ---- CLI --------------------------------------------------------------------------------
+def _log(msg: str) -> None:
+    print(f"evaluate: {msg}", file=sys.stderr, flush=True)
+
+
+SPLIT_FIELDS = ("format", "root", "skeleton", "fps", "holdout", "holdout_fraction", "holdout_start",
+                "drop_first_frame", "seed")
+
+
+def split_mismatch(trained: DataConfig, evaluated: DataConfig) -> list[str]:
+    """Data fields that define the train/val split and differ (so val could hold training frames)."""
+    fields = list(SPLIT_FIELDS) + (["window", "stride"] if evaluated.holdout == "windows" else [])
+    diff = []
+    for f in fields:
+        a, b = getattr(trained, f), getattr(evaluated, f)
+        if f == "root":
+            a, b = os.path.realpath(a), os.path.realpath(b)
+        if a != b:
+            diff.append(f"{f}: trained {getattr(trained, f)!r}, evaluating {getattr(evaluated, f)!r}")
+    return diff
+
+
+def feature_encoders(train, train_arrays: dict, skeleton: Skeleton, data: DataConfig, cfg: EvalConfig,
+                     folder: Path) -> dict[str, FeatureEncoder]:
+    """Load or train (and save) the body/hands feature encoders for this data split."""
+    fcfg = FeatureConfig()
+    key = json.dumps({"data": {f: getattr(data, f) for f in SPLIT_FIELDS + ("window", "stride")},
+                      "features": dataclasses.asdict(fcfg), "steps": cfg.feature_steps,
+                      "seed": cfg.seed}, sort_keys=True)
+    tag = hashlib.sha1(key.encode()).hexdigest()[:10]
+    out = {}
+    for part in ("body", "hands"):
+        joints = skeleton.num_body if part == "body" else skeleton.num_hand
+        if joints == 0:
+            continue
+        path = folder / f"features_{skeleton.name}_{part}_{tag}.pt"
+        if path.exists():
+            enc = FeatureEncoder.load(path)
+            enc.check_fits(part, joints, skeleton.name)
+            _log(f"feature encoder ({part}) loaded from {path}")
+        else:
+            _log(f"training the {part} feature encoder on {len(train)} training windows ({cfg.feature_steps} steps)")
+            enc = train_feature_encoder(train, part, cfg.feature_steps, cfg.seed, fcfg, skeleton.name, _log,
+                                        arrays=train_arrays)
+            enc.save(path)
+            _log(f"feature encoder ({part}) saved to {path}")
+        out[part] = enc
+    return out
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    d = EvalConfig()
+    p = argparse.ArgumentParser(prog="python -m model_core evaluate", description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", required=True, help="the ReMoS checkpoint to evaluate")
+    p.add_argument("--checkpoint-ablation", action="append", default=[], metavar="NAME=PATH",
+                   help="an extra checkpoint row, e.g. 'w/o diffusion=runs/reg/final.pt' (also no_diffusion, "
+                        "no_cost, no_reaction)")
+    p.add_argument("--data", help="config name or TOML whose [data] section picks the data "
+                                  "(default: the checkpoint's own data config)")
+    p.add_argument("--samples", type=int, default=d.samples, help="K samples per window")
+    p.add_argument("--ddim-steps", type=int, default=d.ddim_steps)
+    p.add_argument("--ablation-sampler", choices=("ddpm", "ddim"), default=d.ablation_method)
+    p.add_argument("--skip-ddpm", action="store_true", help="leave out the DDPM row (slow on CPU)")
+    p.add_argument("--max-windows", type=int, default=d.max_windows, help="0 = all validation windows")
+    p.add_argument("--contact-threshold", type=float, default=d.contact_threshold, help="metres")
+    p.add_argument("--feature-steps", type=int, default=d.feature_steps)
+    p.add_argument("--features", default="runs/eval", help="folder for the feature-encoder checkpoints")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--allow-split-mismatch", action="store_true",
+                   help="evaluate even if --data splits differently from the checkpoint's training data")
+    p.add_argument("--out", help="write the markdown section to this file")
+    p.add_argument("--json", action="store_true", help="print JSON instead of markdown")
+    return p.parse_args(argv)
+
+
+def _ablation(spec: str) -> tuple[str, str]:
+    if "=" not in spec:
+        raise ConfigError(f"--checkpoint-ablation {spec!r}: write NAME=PATH, e.g. 'no_cost=runs/nocost/final.pt'")
+    name, path = spec.split("=", 1)
+    name = ABLATION_NAMES.get(name.strip(), name.strip())
+    return name, path.strip()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry: build predictors, evaluate on the validation split, print/write the table."""
+    from .checkpoint import CheckpointError, load_checkpoint
+    from .motion.dataset import build_datasets
+
+    args = _parse(argv)
+    try:
+        cfg = build_section(EvalConfig, {
+            "samples": args.samples, "ddim_steps": args.ddim_steps, "ablation_method": args.ablation_sampler,
+            "skip_ddpm": args.skip_ddpm, "max_windows": args.max_windows, "seed": args.seed,
+            "contact_threshold": args.contact_threshold, "feature_steps": args.feature_steps,
+            "device": args.device}, "evaluate")
+        ablations = [_ablation(s) for s in args.checkpoint_ablation]
+        model = load_checkpoint(args.checkpoint)
+        data = load_config(args.data).data if args.data else model.config.data
+        diff = split_mismatch(model.config.data, data)
+        if diff and not args.allow_split_mismatch:
+            raise ConfigError("the evaluation data splits differently from the data the checkpoint was "
+                              "trained on, so validation windows could contain training frames: "
+                              + "; ".join(diff) + ". Use the training config or --allow-split-mismatch.")
+        if abs(data.fps - model.fps) > 1e-6:
+            raise ConfigError(f"data fps {data.fps} differs from the checkpoint's {model.fps}")
+        skeleton = model.skeleton
+        _log(f"data {data.format} at {data.root} (skeleton {skeleton.name}, {data.fps:g} fps, window {data.window})")
+        train, val = build_datasets(data, skeleton)
+        train_arrays = dataset_arrays(train, FeatureConfig().pool_passes)
+        bank = {k: v[:len(train)] for k, v in train_arrays.items()}  # first pass: one copy per window
+        val_arrays = dataset_arrays(val)
+        idx = evenly_spaced(len(val), cfg.max_windows)
+        val_arrays = {k: v[idx] for k, v in val_arrays.items()}
+        _log(f"{len(train)} training windows, {len(val)} validation windows, evaluating {len(idx)}")
+        encoders = feature_encoders(train, train_arrays, skeleton, data, cfg, Path(args.features))
+
+        base = model.config.sampler
+        ddim = replace(base, method="ddim", steps=cfg.ddim_steps)
+        abl = ddim if cfg.ablation_method == "ddim" else replace(base, method="ddpm")
+        predictors: list[tuple[str, Predictor]] = []
+        if not cfg.skip_ddpm:
+            p = SamplerPredictor(None, replace(base, method="ddpm"), cfg.device, model=model)
+            predictors.append((f"ReMoS {p.label}", p))
+        p = SamplerPredictor(None, ddim, cfg.device, model=model)
+        predictors.append((f"ReMoS {p.label}", p))
+        predictors.append(("nearest neighbour", NearestNeighbour(arrays=bank)))
+        others = []
+        for name, path in ablations:
+            other = load_checkpoint(path)
+            if other.skeleton.joint_names != skeleton.joint_names or other.fps != model.fps:
+                raise ConfigError(f"ablation {name!r} ({path}) uses another skeleton or fps than {args.checkpoint}")
+            diff = split_mismatch(other.config.data, data)
+            if diff and not args.allow_split_mismatch:
+                raise ConfigError(f"ablation {name!r} ({path}) was trained on another split: " + "; ".join(diff))
+            p = SamplerPredictor(None, replace(other.config.sampler, method=abl.method, steps=abl.steps),
+                                 cfg.device, model=other)
+            label = name if not p.stochastic else f"{name} ({p.label})"
+            (predictors if name == "w/o diffusion" else others).append((label, p))
+        predictors.append(("static mean pose", StaticMeanPose(arrays=bank)))
+        predictors += others
+        p = SamplerPredictor(None, replace(abl, guidance=0.0), cfg.device, model=model)
+        predictors.append((f"w/o spatial guidance ({p.label})", p))
+    except (ConfigError, CheckpointError, ValueError, FileNotFoundError) as exc:
+        _log(f"error: {exc}")
+        return 2
+
+    started = time.perf_counter()
+    report = evaluate(predictors, val_arrays, skeleton, cfg, encoders, _log)
+    device = predictors[-1][1].sampler.device
+    report.meta = {
+        "checkpoint": args.checkpoint, "ablations": {n: p for n, p in ablations} or "none",
+        "data": f"{data.format} {data.root} (holdout {data.holdout}, fraction {data.holdout_fraction})",
+        "skeleton / fps / window": f"{skeleton.name} / {model.fps:g} / {model.window}",
+        "samples K": cfg.samples, "guidance (checkpoint sampler)": base.guidance,
+        "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, torch "
+                   f"{torch.__version__}, device {device}"
+                   + (f" ({torch.cuda.get_device_name()})" if str(device).startswith("cuda") else ""),
+        "evaluation time": f"{time.perf_counter() - started:.0f} s",
+    }
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        print(report.markdown())
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(report.markdown())
+        os.replace(tmp, out)
+        _log(f"wrote {out}")
+    return 0
