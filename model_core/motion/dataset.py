@@ -29,6 +29,7 @@ away from the exact canonical facing, as it will when the facing estimate is noi
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -160,9 +161,9 @@ def load_pair_npz(path: str | Path, skeleton: Skeleton) -> Take:
                 raise DataError(f"{path}: missing arrays {missing}; needs actor, reactor, fps, skeleton")
             actor, reactor = data["actor"], data["reactor"]
             fps, desc = float(data["fps"]), str(data["skeleton"])
-    except (OSError, ValueError) as exc:
-        if isinstance(exc, DataError):
-            raise
+    except DataError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise DataError(f"{path}: not a readable .npz pair file: {exc}") from None
     try:
         names = json.loads(desc)["joint_names"]
@@ -255,23 +256,18 @@ def split_takes(takes: list[Take], cfg: DataConfig) -> tuple[list[Segment], list
             if h1 > h0:
                 val.append(seg(t, h0, h1))
     else:
-        blocks = []
-        for t in takes:
-            step, span = _span(cfg, t.fps)
-            length = int(np.ceil(span - 1e-9)) + 1  # source frames one window touches
-            blocks += [(t, k * length) for k in range(len(t.a) // length)]
-        rng = np.random.default_rng(cfg.seed)
+        def block(t: Take) -> int:  # source frames one window touches
+            return int(np.ceil(_span(cfg, t.fps)[1] - 1e-9)) + 1
+
+        blocks = [(ti, k * block(t)) for ti, t in enumerate(takes) for k in range(len(t.a) // block(t))]
         count = int(round(cfg.holdout_fraction * len(blocks)))
         count = min(max(count, 1 if len(blocks) > 1 else 0), max(len(blocks) - 1, 0))
-        held = {id(blocks[i][0]): set() for i in range(len(blocks))}
-        for i in rng.permutation(len(blocks))[:count]:
-            held[id(blocks[i][0])].add(blocks[i][1])
-        for t in takes:
-            step, span = _span(cfg, t.fps)
-            length = int(np.ceil(span - 1e-9)) + 1
-            marks = held.get(id(t), set())
-            lo = 0
-            for start in sorted(marks):
+        held: dict[int, list[int]] = {}
+        for i in np.random.default_rng(cfg.seed).permutation(len(blocks))[:count]:
+            held.setdefault(blocks[i][0], []).append(blocks[i][1])
+        for ti, t in enumerate(takes):
+            lo, length = 0, block(t)
+            for start in sorted(held.get(ti, [])):
                 val.append(seg(t, start, start + length))
                 if start > lo:
                     train.append(seg(t, lo, start))
@@ -334,7 +330,7 @@ class PairDataset(torch.utils.data.Dataset):
         return (b, a) if swapped else (a, b)
 
     def info(self, index: int) -> dict:
-        """Where an item comes from: take, start time (s) in the take, roles swapped."""
+        """Where an item comes from: take, start (s, after a dropped first frame), roles swapped."""
         seg_i, start, swapped = self.items[index]
         seg = self.segments[seg_i]
         return {"take": seg.take, "start_s": (seg.lo + start) / seg.fps, "swapped": swapped}
