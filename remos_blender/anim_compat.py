@@ -18,6 +18,14 @@ SLOTTED = bpy.app.version >= (4, 4, 0)
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
 
 
+def _first_object_slot(action):
+    from bpy_extras import anim_utils
+    helper = getattr(anim_utils, "action_get_first_suitable_slot", None)
+    if helper is not None:
+        return helper(action, "OBJECT")
+    return next((s for s in action.slots if s.target_id_type in {"OBJECT", "UNSPECIFIED"}), None)
+
+
 def _slot_for(action, obj, create: bool = False):
     """The slot of `action` that animates `obj` (assigned slot, then by name, then first fit)."""
     ad = obj.animation_data
@@ -25,8 +33,7 @@ def _slot_for(action, obj, create: bool = False):
         return ad.action_slot
     slot = action.slots.get("OB" + obj.name)
     if slot is None:
-        from bpy_extras import anim_utils
-        slot = anim_utils.action_get_first_suitable_slot(action, "OBJECT")
+        slot = _first_object_slot(action)
     if slot is None and create:
         slot = action.slots.new(id_type="OBJECT", name=obj.name)
     return slot
@@ -35,7 +42,15 @@ def _slot_for(action, obj, create: bool = False):
 def _channelbag(action, slot, ensure: bool):
     if not ensure:
         from bpy_extras import anim_utils
-        return anim_utils.action_get_channelbag_for_slot(action, slot)
+        helper = getattr(anim_utils, "action_get_channelbag_for_slot", None)
+        if helper is not None:
+            return helper(action, slot)
+        for layer in action.layers:
+            for strip in layer.strips:
+                bag = strip.channelbag(slot)
+                if bag is not None:
+                    return bag
+        return None
     # `anim_utils.action_ensure_channelbag_for_slot` only exists from 5.0: do what it does.
     layer = action.layers[0] if len(action.layers) else action.layers.new("Layer")
     strip = layer.strips[0] if len(layer.strips) else layer.strips.new(type="KEYFRAME")
@@ -63,7 +78,8 @@ def new_fcurve(action: bpy.types.Action, obj: bpy.types.Object, data_path: str, 
         return bag.fcurves.new(data_path, index=index, group_name=group)
     except TypeError:  # 4.4 channelbags have no group_name argument
         fc = bag.fcurves.new(data_path, index=index)
-        fc.group = bag.groups.get(group) or bag.groups.new(group)
+        grp = bag.groups.get(group)
+        fc.group = grp if grp is not None else bag.groups.new(group)
         return fc
 
 
@@ -85,8 +101,7 @@ def assign_action(obj: bpy.types.Object, action: bpy.types.Action | None) -> Non
     if SLOTTED and action is not None:
         slot = action.slots.get("OB" + obj.name)
         if slot is None:
-            from bpy_extras import anim_utils
-            slot = anim_utils.action_get_first_suitable_slot(action, "OBJECT")
+            slot = _first_object_slot(action)
         if slot is not None and ad.action_slot != slot:
             ad.action_slot = slot
 

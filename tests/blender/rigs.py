@@ -318,6 +318,46 @@ def key_actor_motion(obj, frames, fps: float | None = None, speed: float = 1.2) 
         pb.keyframe_insert("location", frame=frame)
 
 
+def _renames(convention: str) -> dict[str, str]:
+    """Mixamo core name (after `mixamorig:`) -> the convention's name, left side written out."""
+    if convention == "unreal":
+        body = {"Hips": "pelvis", "Spine": "spine_01", "Spine1": "spine_02", "Spine2": "spine_03",
+                "Neck": "neck_01", "Head": "head", "HeadTop_End": "head_end"}
+        side = {"Shoulder": "clavicle_{s}", "Arm": "upperarm_{s}", "ForeArm": "lowerarm_{s}",
+                "Hand": "hand_{s}", "UpLeg": "thigh_{s}", "Leg": "calf_{s}", "Foot": "foot_{s}",
+                "ToeBase": "ball_{s}", "Toe_End": "ball_end_{s}"}
+        finger = "{f}_0{k}_{s}"
+    elif convention == "smplx":
+        body = {"Hips": "pelvis", "Spine": "spine1", "Spine1": "spine2", "Spine2": "spine3",
+                "Neck": "neck", "Head": "head", "HeadTop_End": "head_end"}
+        side = {"Shoulder": "{side}_collar", "Arm": "{side}_shoulder", "ForeArm": "{side}_elbow",
+                "Hand": "{side}_wrist", "UpLeg": "{side}_hip", "Leg": "{side}_knee",
+                "Foot": "{side}_ankle", "ToeBase": "{side}_foot",
+                "Toe_End": "{side}_foot_end"}
+        finger = "{side}_{f}{k}"
+    else:
+        raise ValueError(f"no renaming for {convention!r}")
+    out = dict(body)
+    for s, sidename in (("Left", "left"), ("Right", "right")):
+        for core, fmt in side.items():
+            out[s + core] = fmt.format(s=sidename[0], side=sidename)
+        for f in ("Thumb", "Index", "Middle", "Ring", "Pinky"):
+            for k in (1, 2, 3, 4):
+                out[f"{s}Hand{f}{k}"] = finger.format(f=f.lower(), k=k, s=sidename[0], side=sidename)
+    return out
+
+
+def build_renamed_rig(convention: str, name: str | None = None, location=(0.0, 0.0, 0.0)
+                      ) -> bpy.types.Object:
+    """The Mixamo layout renamed to Unreal mannequin ("unreal") or SMPL-X ("smplx") names."""
+    obj = build_mixamo_rig(name or convention, location)
+    table = _renames(convention)
+    for bone in list(obj.data.bones):
+        core = bone.name.split(":", 1)[1]
+        bone.name = table.get(core, core)
+    return obj
+
+
 def all_rigs() -> dict[str, bpy.types.Object]:
     """One rig of each convention, side by side."""
     return {"cmu": build_cmu_rig(location=(0, 0, 0)), "mixamo": build_mixamo_rig(location=(2, 0, 0)),

@@ -1,0 +1,246 @@
+"""Reading joints from the evaluated scene and baking them back, with real bpy and rigs built in
+code (CMU/BVH names, Mixamo as an FBX import, Rigify DEF-), plus the real CMU BVH take."""
+from __future__ import annotations
+
+import json
+
+import bpy
+import numpy as np
+import pytest
+
+import rigs
+from model_core.skeleton import preset
+from remos_blender import anim_compat, bake, scene_io
+from remos_blender.rig_mapping import MappingError, RigMapping, resolve_mapping
+
+CMU = preset("cmu")
+F0, F1 = 1, 40
+
+# model bones whose direction any rig reproduces (branch offsets hip/shoulder depend on proportions)
+SEGMENTS = [("Hips", "Spine"), ("Spine", "Spine1"), ("Spine1", "Head")]
+for _s in ("Left", "Right"):
+    SEGMENTS += [(_s + "UpLeg", _s + "Leg"), (_s + "Leg", _s + "Foot"), (_s + "Foot", _s + "ToeBase"),
+                 (_s + "Arm", _s + "ForeArm"), (_s + "ForeArm", _s + "Hand"),
+                 (_s + "Hand", _s + "HandIndex1"), (_s + "HandIndex1", _s + "HandIndex1End"),
+                 (_s + "Hand", _s[0] + "ThumbEnd")]
+
+
+def _world_head(obj, bone: str, tail: bool = False) -> np.ndarray:
+    """A bone's evaluated world position, the long way (for checking the bulk reader)."""
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    pb = ev.pose.bones[bone]
+    return np.array(ev.matrix_world @ (pb.tail if tail else pb.head))
+
+
+def _segment_errors(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """Mean angle (degrees) per model segment between two (F, J, 3) joint tracks."""
+    out = {}
+    for p, c in SEGMENTS:
+        i, j = CMU.index(p), CMU.index(c)
+        u, v = a[:, j] - a[:, i], b[:, j] - b[:, i]
+        cos = np.einsum("fi,fi->f", u, v) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+        out[f"{p}->{c}"] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+    return out
+
+
+def _keys(action, obj) -> dict[str, np.ndarray]:
+    out = {}
+    for fc in anim_compat.fcurves_for(action, obj):
+        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[f"{fc.data_path}[{fc.array_index}]"] = co
+    return out
+
+
+@pytest.fixture
+def actor(scene):
+    obj = rigs.build_cmu_rig("Actor")
+    rigs.key_actor_motion(obj, range(F0, F1 + 1))
+    return obj
+
+
+# ---- reading ------------------------------------------------------------------------------
+def test_reading_matches_evaluated_bones_and_respects_fbx_scale(scene):
+    obj = rigs.build_mixamo_rig("Hero", location=(1.0, 2.0, 0.0))
+    rigs.key_actor_motion(obj, range(F0, F1 + 1))
+    mapping = resolve_mapping(obj, CMU)
+    tracks = scene_io.read_joint_tracks(bpy.context, obj, mapping, CMU, F0, F1)
+    assert tracks.shape == (F1 - F0 + 1, CMU.num_joints, 3) and np.isfinite(tracks).all()
+    for f in (F0, 17, F1):
+        scene.frame_set(f)
+        np.testing.assert_allclose(tracks[f - F0, CMU.index("LeftHand")],
+                                   _world_head(obj, "mixamorig:LeftHand"), atol=1e-5)
+        np.testing.assert_allclose(tracks[f - F0, CMU.index("LeftHandIndex1End")],
+                                   _world_head(obj, "mixamorig:LeftHandIndex3", tail=True), atol=1e-5)
+    # scale 0.01 of the FBX-style object: metres, not centimetres (head about 1.6 m up)
+    assert 1.4 < tracks[0, CMU.index("Head"), 2] < 1.8
+    # the walk goes forward (-Y) 1.2 m/s for 39 frames at 24 fps
+    moved = tracks[-1, 0] - tracks[0, 0]
+    assert moved[1] == pytest.approx(-1.2 * (F1 - F0) / scene_io.scene_fps(scene), rel=1e-3)
+    # coincident CMU joints sit on their parent; Neck1 halfway between Neck and Head
+    np.testing.assert_allclose(tracks[:, CMU.index("LeftShoulder")], tracks[:, CMU.index("Spine1")])
+    np.testing.assert_allclose(tracks[:, CMU.index("LHipJoint")], tracks[:, 0])
+    np.testing.assert_allclose(tracks[:, CMU.index("Neck1")],
+                               (tracks[:, CMU.index("Neck")] + tracks[:, CMU.index("Head")]) / 2)
+    # doubling the object scale doubles every offset from the object origin
+    origin = np.array(obj.matrix_world.translation)
+    obj.scale = (0.02, 0.02, 0.02)
+    twice = scene_io.read_joint_tracks(bpy.context, obj, mapping, CMU, F0, F0)
+    np.testing.assert_allclose(twice[0] - origin, 2 * (tracks[0] - origin), atol=1e-5)
+
+
+def test_reading_sees_constraints_and_nla(actor, scene):
+    mapping = resolve_mapping(actor, CMU)
+    plain = scene_io.read_joint_tracks(scene.view_layers[0].depsgraph, actor, mapping, CMU, F0, F1)
+    target = bpy.data.objects.new("Target", None)
+    scene.collection.objects.link(target)
+    target.location = (0.3, -0.5, 1.2)
+    con = actor.pose.bones["Hips"].constraints.new("COPY_LOCATION")  # (a connected bone would not move)
+    con.target = target
+    held = scene_io.read_joint_tracks(bpy.context, actor, mapping, CMU, F0, F1)
+    np.testing.assert_allclose(held[:, 0], np.tile(target.location, (F1, 1)), atol=1e-5)
+    assert np.abs(plain[:, 0] - held[:, 0]).max() > 0.1
+    # everything moved rigidly with the root
+    rel = held - held[:, :1]
+    np.testing.assert_allclose(rel, plain - plain[:, :1], atol=1e-5)
+    actor.pose.bones["Hips"].constraints.remove(con)
+    # the same motion from an NLA strip instead of the active action
+    ad = actor.animation_data
+    ad.nla_tracks.new().strips.new("walk", F0, ad.action)
+    ad.action = None
+    np.testing.assert_allclose(scene_io.read_joint_tracks(bpy.context, actor, mapping, CMU, F0, F1),
+                               plain, atol=1e-6)
+
+
+def test_reading_restores_the_frame_even_on_error(actor, scene):
+    scene.frame_set(7)
+    mapping = resolve_mapping(actor, CMU)
+    scene_io.read_joint_tracks(bpy.context, actor, mapping, CMU, F0, F1)
+    assert scene.frame_current == 7
+    rootless = RigMapping({k: v for k, v in mapping.joint_to_bone.items() if k != "Hips"},
+                          mapping.tail_joints, mapping.preset, ["Hips"], [])
+    with pytest.raises(MappingError, match="root joint 'Hips'"):
+        scene_io.read_joint_tracks(bpy.context, actor, rootless, CMU, F0, F1)
+    assert scene.frame_current == 7
+    with pytest.raises(ValueError, match="frame range 9-3 is empty"):
+        scene_io.read_joint_tracks(bpy.context, actor, mapping, CMU, 9, 3)
+
+
+def test_units_axes_and_fps(scene):
+    pts = np.array([[1.0, -2.0, 3.0]])
+    np.testing.assert_allclose(scene_io.to_model_space(pts), [[1.0, 3.0, 2.0]])
+    scene.unit_settings.scale_length = 0.01  # a centimetre scene: 1 unit = 1 cm
+    np.testing.assert_allclose(scene_io.to_model_space(pts), [[0.01, 0.03, 0.02]])
+    np.testing.assert_allclose(scene_io.from_model_space(scene_io.to_model_space(pts)), pts)
+    scene.render.fps, scene.render.fps_base = 30000, 1001.0
+    assert scene_io.scene_fps(scene) == pytest.approx(29.97002997)
+
+
+def test_pins_read_the_reactors_animation(scene):
+    reactor = rigs.build_rigify_rig("Reactor", location=(1.5, 0.0, 0.0))
+    rigs.key_actor_motion(reactor, range(F0, F1 + 1))
+    mapping = resolve_mapping(reactor, CMU)
+    mask, pos = scene_io.read_pins(reactor, mapping, CMU, ["DEF-hand.L", "DEF-pelvis.L"], F0, F1)
+    assert mask.shape == (F1, CMU.num_joints)
+    # DEF-pelvis.L is mapped to no CMU joint, so only the left wrist is pinned
+    assert set(np.flatnonzero(mask.any(axis=0))) == {CMU.index("LeftHand")} and mask.all(axis=0).any()
+    for f in (F0, 23, F1):
+        scene.frame_set(f)
+        np.testing.assert_allclose(pos[f - F0, CMU.index("LeftHand")], _world_head(reactor, "DEF-hand.L"),
+                                   atol=1e-5)
+    with pytest.raises(MappingError, match="not bones of 'Reactor'"):
+        scene_io.read_pins(reactor, mapping, CMU, ["nope"], F0, F1)
+
+
+def test_keyed_frames_become_all_joint_constraints(scene):
+    reactor = rigs.build_mixamo_rig("Reactor")
+    mapping = resolve_mapping(reactor, CMU)
+    assert scene_io.keyed_frame_constraints(reactor, mapping, CMU, F0, F1)[0] == []
+    rigs.key_actor_motion(reactor, [5, 20, 33, 60])
+    frames, mask, pos = scene_io.keyed_frame_constraints(reactor, mapping, CMU, F0, F1)
+    assert frames == [5, 20, 33]
+    rows = np.flatnonzero(mask.any(axis=1)) + F0
+    assert rows.tolist() == frames
+    exact = scene_io.constrained_joints(mapping, CMU)
+    assert (mask[4] == exact).all() and not exact[CMU.index("Neck1")] and exact[CMU.index("LeftShoulder")]
+    full = scene_io.read_joint_tracks(bpy.context, reactor, mapping, CMU, F0, F1)
+    np.testing.assert_allclose(pos[[f - F0 for f in frames]], full[[f - F0 for f in frames]], atol=1e-6)
+
+
+# ---- baking -------------------------------------------------------------------------------
+def test_bake_keys_every_mapped_bone_and_leaves_existing_actions_alone(actor, scene):
+    joints = scene_io.read_joint_tracks(bpy.context, actor, resolve_mapping(actor, CMU), CMU, F0, F1)
+    reactor = rigs.build_cmu_rig("Reactor", location=(2.0, 0.0, 0.0))
+    rigs.key_actor_motion(reactor, range(1, 11))
+    old = anim_compat.current_action(reactor)
+    old_keys = _keys(old, reactor)
+    mapping = resolve_mapping(reactor, CMU)
+    action = bake.bake_reaction(reactor, joints, mapping, CMU, 100, "ReMoS_seed1")
+    assert action != old and action.name == "ReMoS_seed1"
+    assert anim_compat.current_action(reactor) == old  # baking does not assign
+    old_after = _keys(old, reactor)
+    assert old_after.keys() == old_keys.keys()
+    assert all(np.array_equal(old_keys[k], old_after[k]) for k in old_keys)
+    keys = _keys(action, reactor)
+    frames = np.arange(100, 100 + F1 - F0 + 1, dtype=np.float32)
+    for bone in set(mapping.joint_to_bone.values()):
+        for i in range(4):
+            co = keys[f'pose.bones["{bone}"].rotation_quaternion[{i}]']
+            np.testing.assert_array_equal(co[0::2], frames)
+        assert reactor.pose.bones[bone].rotation_mode == "QUATERNION"
+    np.testing.assert_array_equal(keys['pose.bones["Hips"].location[0]'][0::2], frames)
+    assert json.loads(action[bake.PREV_MODES_KEY])["LeftHand"] == "ZXY"
+    assert anim_compat.action_keyed_frames(action, reactor) == frames.astype(int).tolist()
+    previous = bake.assign_result(reactor, action)
+    assert previous == old and old.use_fake_user
+    assert anim_compat.current_action(reactor) == action
+
+
+@pytest.mark.parametrize("builder", [rigs.build_cmu_rig, rigs.build_mixamo_rig, rigs.build_rigify_rig],
+                         ids=["cmu", "mixamo", "rigify"])
+def test_bake_fidelity(actor, scene, builder):
+    """Baked then evaluated reactor joint directions match the joints it was given (< 3 deg)."""
+    joints = scene_io.read_joint_tracks(bpy.context, actor, resolve_mapping(actor, CMU), CMU, F0, F1)
+    reactor = builder("Reactor", location=(1.0, 1.5, 0.0))
+    mapping = resolve_mapping(reactor, CMU)
+    bake.assign_result(reactor, bake.bake_reaction(reactor, joints, mapping, CMU, F0, "baked"))
+    back = scene_io.read_joint_tracks(bpy.context, reactor, mapping, CMU, F0, F1)
+    errors = _segment_errors(joints, back)
+    mean = float(np.mean(list(errors.values())))
+    limbs = float(np.mean([v for k, v in errors.items() if "Thumb" not in k]))
+    print(f"\nbake fidelity {builder.__name__}: mean {mean:.3f} deg, without thumbs {limbs:.3f} deg")
+    assert mean < 3.0, errors
+    assert limbs < 1.0, errors
+    # the root follows the model root horizontally
+    np.testing.assert_allclose(back[:, 0, :2], joints[:, 0, :2], atol=1e-4)
+
+
+def test_bake_fidelity_on_the_real_cmu_take(scene, cmu_pair_dir):
+    """The real CMU BVH, imported by Blender's BVH importer, read and baked onto Mixamo and Rigify."""
+    bpy.ops.import_anim.bvh(filepath=str(cmu_pair_dir / "a.bvh"), global_scale=rigs.CMU_UNIT_M,
+                            frame_start=1, update_scene_fps=False, update_scene_duration=False)
+    bvh = bpy.context.active_object
+    mapping = resolve_mapping(bvh, CMU)
+    assert mapping.preset == "cmu_bvh" and not mapping.missing_required and not mapping.missing_optional
+    joints = scene_io.read_joint_tracks(bpy.context, bvh, mapping, CMU, 2, 121)
+    for builder in (rigs.build_mixamo_rig, rigs.build_rigify_rig):
+        reactor = builder(builder.__name__, location=(0.0, 3.0, 0.0))
+        rm = resolve_mapping(reactor, CMU)
+        bake.assign_result(reactor, bake.bake_reaction(reactor, joints, rm, CMU, 2, "real"))
+        errors = _segment_errors(joints, scene_io.read_joint_tracks(bpy.context, reactor, rm, CMU, 2, 121))
+        mean = float(np.mean(list(errors.values())))
+        print(f"\nreal CMU take -> {builder.__name__}: mean {mean:.3f} deg")
+        assert mean < 3.0, errors
+
+
+def test_bake_rejects_bad_input(actor, scene):
+    mapping = resolve_mapping(actor, CMU)
+    with pytest.raises(ValueError, match=r"shape \(frames, 31, 3\)"):
+        bake.bake_reaction(actor, np.zeros((5, 30, 3)), mapping, CMU, 1, "bad")
+    mesh = bpy.data.objects.new("Cube", bpy.data.meshes.new("Cube"))
+    with pytest.raises(MappingError, match="not an armature"):
+        bake.bake_reaction(mesh, np.zeros((5, 31, 3)), mapping, CMU, 1, "bad")
+    n_actions = len(bpy.data.actions)
+    with pytest.raises(ValueError, match="NaN"):
+        bake.bake_reaction(actor, np.full((5, 31, 3), np.nan), mapping, CMU, 1, "bad")
+    assert len(bpy.data.actions) == n_actions  # nothing half-made left behind
