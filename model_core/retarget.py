@@ -8,14 +8,18 @@ head_p' + D_p (head_b - head_p) and the local rotation is L_b = R_b^T D_p^T D_b 
 
 Per mapped bone, parents first (DESIGN.md section 5):
 - swing: the shortest rotation, starting from the parent's delta, that turns the rest vector
-  from the bone's head to its aim point (head of the rig bone mapped to the model child joint,
-  else the bone's own tail) onto the model's direction joint[child] - joint[head]. Model
-  joints that sit on their parent (CMU LHipJoint, Neck, LeftShoulder, ...) are skipped.
+  from the bone's head to its aim point onto the model's direction joint[child] - joint[head].
+  The aim point is the head of the rig bone mapped to the model child joint (a descendant
+  first; if none, the next joint down the model chain that has one), else the bone's own
+  tail. Model joints that sit on their parent (CMU LHipJoint, Neck, LeftShoulder, ...) are
+  skipped; at branches the hips aim up the spine, the chest up the neck, the wrist at the
+  index base.
 - twist about that direction (two-vector alignment, the aim stays exact):
   hips: hip line; chest (joint where the shoulders branch): shoulder line; wrist: thumb;
   upper arm / thigh: the bend normal of the limb, only when the rest limb is bent and the
   target limb is bent enough to define a plane (faded in with the bend). Every other bone,
-  and a straight limb, keeps the minimal swing: it takes no twist of its own.
+  and a straight limb, keeps the minimal swing: it takes no twist of its own. Where a twist
+  is only partly faded in, it is followed continuously over time (frames are in time order).
 - fingers: every bone of a FingerChain points along its model finger direction.
 The root bone's head follows the model root joint: horizontal position exact, height along
 `up` scaled by rig leg length / model leg length, so feet meet the floor (the plane through
@@ -584,7 +588,23 @@ def _solve(dp: np.ndarray, plan: _BonePlan, joints: np.ndarray) -> np.ndarray:
     q = s - np.einsum("ni,ni->n", s, u)[:, None] * u
     theta = np.arctan2(np.einsum("ni,ni->n", u, np.cross(p, q)), np.einsum("ni,ni->n", p, q))
     w = _ramp(sin, *sec.ramp) * (nt > 0.0)
-    return _qmul(_qaxis_angle(u, w * theta), ds)
+    return _qmul(_qaxis_angle(u, w * _continuous_twist(theta, w)), ds)
+
+
+def _continuous_twist(theta: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Unwrap the twist over time inside each run of frames where it is only partly applied.
+
+    With 0 < w < 1, w * theta would jump where theta wraps at +-pi; inside such a run we
+    follow theta continuously from the run's first frame (where w rises from 0 or falls
+    from 1, so any branch is seamless). Elsewhere the principal value is exact.
+    """
+    partial = (w > 0.0) & (w < 1.0)
+    if not partial.any():
+        return theta
+    unwrapped = np.unwrap(theta)
+    start = partial & ~np.concatenate([[False], partial[:-1]])
+    first = np.maximum.accumulate(np.where(start, np.arange(theta.size), 0))
+    return np.where(partial, unwrapped - (unwrapped[first] - theta[first]), theta)
 
 
 def retarget(rest: RigRest, bone_joint: np.ndarray, joints: np.ndarray, skeleton: Skeleton,
@@ -593,7 +613,8 @@ def retarget(rest: RigRest, bone_joint: np.ndarray, joints: np.ndarray, skeleton
     """Per-bone local quaternions and root location that make `rest` follow `joints` (N, J, 3).
 
     bone_joint: (B,) model joint whose position the bone's head follows, -1 if unmapped.
-    joints: armature-space positions in the rig's units, in `skeleton` joint order.
+    joints: armature-space positions in the rig's units, in `skeleton` joint order, frames
+    in time order. fingers: chains skipped when the skeleton has no joints for them.
     up: the up axis in armature space. coincident_tol: distance (rig units) under which a
     model joint counts as sitting on its parent (default: 2% of the model leg length).
     """
@@ -696,7 +717,7 @@ def posed_heads(rest: RigRest, result: RetargetResult) -> np.ndarray:
 
 # ---- benchmark -------------------------------------------------------------------------------
 def _bench_case(frames: int, seed: int = 0):
-    """A CMU-topology rig (one bone per joint plus 3-bone finger chains) and random poses."""
+    """A 60-bone CMU-topology rig (a bone per joint, 3-bone finger chains) and random poses."""
     from .skeleton import preset
 
     skel = preset("cmu")
@@ -724,6 +745,13 @@ def _bench_case(frames: int, seed: int = 0):
         heads.append(rest_pos[c])
         tails.append(tail)
         bj.append(c)
+    for name, parent in (("LeftForeArmTwist", "LeftForeArm"), ("RightForeArmTwist", "RightForeArm"),
+                         ("HeadTop", "Head")):  # unmapped extras, as real rigs have
+        names.append(name)
+        parents.append(index_of[parent])
+        heads.append(tails[index_of[parent]])
+        tails.append(tails[index_of[parent]] + (0, 0, 0.05))
+        bj.append(-1)
     chains = []
     for side, hand in (("left", "LeftHand"), ("right", "RightHand")):
         for f, finger in enumerate(FINGERS):

@@ -97,6 +97,9 @@ def random_poses(skel: Skeleton, offsets: np.ndarray, n: int, rng: np.random.Gen
         rv = rng.normal(size=(n, j, 3)) * spread
         yaw = rotvec_matrix(np.array([0.0, 0.0, 1.0]) * rng.uniform(-np.pi, np.pi, (n, 1)))
         root_pos = rng.normal(size=(n, 3)) * (1.0, 1.0, 0.1) + (0.0, 0.0, 0.95)
+    # the CMU pelvis joints are zero-length stubs that place the hips: they barely turn
+    stubs = [i for i, name in enumerate(skel.joint_names) if name in ("LHipJoint", "RHipJoint")]
+    rv[:, stubs] *= 0.1
     local = rotvec_matrix(rv)
     local[:, 0] = yaw @ local[:, 0]
     return fk(skel.parents, offsets, local, root_pos)
@@ -309,3 +312,40 @@ def remocap_rig(skel: Skeleton, rng: np.random.Generator) -> Rig:
                 parent = name
             chains.append((side.lower(), finger.lower(), bones))
     return build_rig(spec, skel, rng, chains)
+
+
+# ---- somof (13 body joints + synthesized pelvis, no hands), Y-up metres -----------------------
+SOMOF_OFFSETS = {"Pelvis": (0, 0, 0), "LeftHip": (0.1, -0.05, 0), "RightHip": (-0.1, -0.05, 0),
+                 "LeftKnee": (0.01, -0.42, 0.01), "RightKnee": (-0.01, -0.42, 0.01),
+                 "LeftAnkle": (0, -0.42, -0.02), "RightAnkle": (0, -0.42, -0.02),
+                 "Neck": (0, 0.5, -0.02), "LeftShoulder": (0.17, -0.02, 0),
+                 "RightShoulder": (-0.17, -0.02, 0), "LeftElbow": (0.28, 0, 0),
+                 "RightElbow": (-0.28, 0, 0), "LeftWrist": (0.25, 0, 0), "RightWrist": (-0.25, 0, 0)}
+
+
+def somof_offsets(skel: Skeleton) -> np.ndarray:
+    """(J, 3) armature-space rest offsets for the somof preset."""
+    return zup(np.array([SOMOF_OFFSETS[n] for n in skel.joint_names], dtype=np.float64))
+
+
+def somof_rig(skel: Skeleton, rng: np.random.Generator) -> Rig:
+    """A plain game rig (hips, spine, neck, clavicles, limbs) mapped onto the somof joints."""
+    pos = rest_positions(skel, somof_offsets(skel) * 0.9, {"LeftShoulder": (0, 0.6, 0),
+                                                          "RightShoulder": (0, -0.6, 0)})
+    at = {n: pos[i] for i, n in enumerate(skel.joint_names)}
+    mid = 0.5 * (at["Pelvis"] + at["Neck"])
+    spec = [("hips", None, at["Pelvis"], mid, "Pelvis"), ("spine", "hips", mid, at["Neck"], None),
+            ("neck", "spine", at["Neck"], at["Neck"] + (0, 0, 0.1), "Neck")]
+    for s, side in (("l", "Left"), ("r", "Right")):
+        spec += [
+            (f"clavicle_{s}", "neck", at["Neck"] + (0, 0, -0.02), at[f"{side}Shoulder"], None),
+            (f"upperarm_{s}", f"clavicle_{s}", at[f"{side}Shoulder"], at[f"{side}Elbow"], f"{side}Shoulder"),
+            (f"forearm_{s}", f"upperarm_{s}", at[f"{side}Elbow"], at[f"{side}Wrist"], f"{side}Elbow"),
+            (f"hand_{s}", f"forearm_{s}", at[f"{side}Wrist"],
+             at[f"{side}Wrist"] + 0.3 * (at[f"{side}Wrist"] - at[f"{side}Elbow"]), f"{side}Wrist"),
+            (f"thigh_{s}", "hips", at[f"{side}Hip"], at[f"{side}Knee"], f"{side}Hip"),
+            (f"calf_{s}", f"thigh_{s}", at[f"{side}Knee"], at[f"{side}Ankle"], f"{side}Knee"),
+            (f"foot_{s}", f"calf_{s}", at[f"{side}Ankle"], at[f"{side}Ankle"] + (0, -0.12, -0.05),
+             f"{side}Ankle"),
+        ]
+    return build_rig(spec, skel, rng)
