@@ -139,7 +139,7 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
                 torch.nn.utils.clip_grad_norm_(params, tcfg.grad_clip)
             opt.step()
             sched.step()
-            window_loss += float(loss)
+            window_loss += float(loss.detach())
             seen += 1
             for k, v in terms.items():
                 window_terms[k] = window_terms.get(k, 0.0) + v
