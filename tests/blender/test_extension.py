@@ -1,0 +1,171 @@
+"""The built extension zip: Blender's validator accepts it, and a fresh bpy session installs it
+through the extensions operator, enables it, generates a reaction with it and disables it.
+
+The install runs in a subprocess of this Python with every Blender user folder pointed into
+tmp_path (the user's real config is never touched) and with the repository's editable install
+hidden, so the installed add-on can only use the model_core staged inside it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import zipfile
+from pathlib import Path
+
+import bpy
+import pytest
+import rigs
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "tools"))
+import build_extension  # noqa: E402
+
+F0, F1 = 1, 24
+PKG = "bl_ext.user_default.remos"
+
+# Runs in the fresh session. argv[1]: a JSON file with zip, blend, checkpoint, out.
+SESSION = textwrap.dedent(r'''
+    import importlib.util, json, shutil, sys
+    from pathlib import Path
+
+    # hide the repository's editable install: only the extension's own copy may be importable
+    sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in getattr(f, "__module__", "")]
+    sys.path[:] = [p for p in sys.path if "__editable__" not in p]
+    sys.path_hooks[:] = [h for h in sys.path_hooks if "editable" not in getattr(h, "__module__", "")]
+    sys.path_importer_cache.clear()
+    assert importlib.util.find_spec("model_core") is None, "the repository's model_core is importable"
+    assert importlib.util.find_spec("remos_blender") is None, "the repository's remos_blender is importable"
+
+    args = json.loads(Path(sys.argv[1]).read_text())
+    report = {}
+    import bpy
+    import addon_utils  # on sys.path once bpy is imported
+
+    repo = next(r for r in bpy.context.preferences.extensions.repos if r.module == "user_default")
+    report["repo_dir"] = repo.directory
+    result = bpy.ops.extensions.package_install_files(filepath=args["zip"], repo="user_default",
+                                                      enable_on_install=True)
+    report["install"] = sorted(result)
+    report["enabled_after_install"] = PKG in bpy.context.preferences.addons
+    addon = sys.modules[PKG]
+    report["addon_file"] = addon.__file__
+    report["core_name"] = addon.model_bridge.CORE_NAME
+
+    # the test checkpoint goes where users put theirs: the extension's user folder
+    user_ckpt = Path(bpy.utils.extension_path_user(PKG, path="checkpoints", create=True))
+    shutil.copy(args["checkpoint"], user_ckpt / "test_random.pt")
+
+    bpy.ops.wm.open_mainfile(filepath=args["blend"])
+    scene = bpy.context.scene
+    actor, reactor = bpy.data.objects["Actor"], bpy.data.objects["Reactor"]
+    actor_action = actor.animation_data.action.name
+    s = scene.remos
+    s.actor, s.reactor = actor, reactor
+    s.checkpoint = ""                      # the default installed model
+    s.sampler, s.steps, s.seed, s.variations, s.device = "DDIM", 3, 7, 1, "CPU"
+    report["default_checkpoint"] = str(addon.model_bridge.default_checkpoint())
+    report["generate"] = sorted(bpy.ops.remos.generate_reaction())
+    report["status"] = s.status
+    action = reactor.animation_data.action if reactor.animation_data else None
+    report["reactor_action"] = action.name if action else None
+    keys, frames, spread = 0, set(), 0.0
+    for fc in addon.anim_compat.fcurves_for(action, reactor) if action else []:
+        co = [tuple(k.co) for k in fc.keyframe_points]
+        keys += len(co)
+        frames.update(round(f) for f, _ in co)
+        values = [v for _, v in co]
+        spread = max(spread, max(values) - min(values))
+    report["keys"], report["key_frames"], report["value_spread"] = keys, sorted(frames), spread
+    report["actor_action_after"] = actor.animation_data.action.name
+    report["actor_action_before"] = actor_action
+    report["top_level_imported"] = sorted(m for m in ("model_core", "remos_blender") if m in sys.modules)
+
+    addon_utils.disable(PKG, default_set=True)
+    report["enabled_after_disable"] = PKG in bpy.context.preferences.addons
+    report["scene_prop_after_disable"] = hasattr(bpy.types.Scene, "remos")
+    report["operator_after_disable"] = hasattr(bpy.types, "REMOS_OT_generate_reaction")
+    report["uninstall"] = sorted(bpy.ops.extensions.package_uninstall(repo_directory=repo.directory,
+                                                                       pkg_id="remos"))
+    report["installed_after_uninstall"] = (Path(repo.directory) / "remos").exists()
+    Path(args["out"]).write_text(json.dumps(report))
+''').replace("PKG", repr(PKG))
+
+
+def _isolated_env(root: Path) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BLENDER_USER") and k != "PYTHONPATH"}
+    for name, sub in (("RESOURCES", ""), ("CONFIG", "config"), ("SCRIPTS", "scripts"),
+                      ("EXTENSIONS", "extensions"), ("DATAFILES", "datafiles")):
+        env[f"BLENDER_USER_{name}"] = str(root / sub) if sub else str(root)
+    return env
+
+
+@pytest.fixture(scope="module")
+def built_zip(tmp_path_factory) -> Path:
+    """The extension zip built (and validated) by tools/build_extension.py."""
+    return build_extension.build(tmp_path_factory.mktemp("dist"))
+
+
+def test_zip_layout(built_zip):
+    names = set(zipfile.ZipFile(built_zip).namelist())
+    assert {"blender_manifest.toml", "__init__.py", "model_bridge.py",
+            "model_core/__init__.py", "model_core/sampler.py", "model_core/motion/bvh.py",
+            "model_core/configs/cpu.toml"} <= names
+    assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc") or n.startswith("tests/")]
+    assert not [n for n in names if n.startswith("remos_blender/")], "the add-on must be the zip's root"
+    for ckpt in sorted((REPO / "model_core" / "checkpoints").glob("*.pt")):
+        assert f"model_core/checkpoints/{ckpt.name}" in names
+
+
+def test_validator_rejects_a_bad_manifest(tmp_path):
+    repo = tmp_path / "repo"
+    for part in ("remos_blender", "model_core"):
+        (repo / part).mkdir(parents=True)
+        (repo / part / "__init__.py").write_text("")
+    text = (REPO / "addon_manifest.toml").read_text()
+    (repo / "addon_manifest.toml").write_text(text.replace('type = "add-on"', 'type = "addon"'))
+    with pytest.raises(build_extension.BuildError, match="type"):
+        build_extension.build(tmp_path / "out", repo=repo)
+
+
+def test_cli_prints_zip_and_size(tmp_path, capsys):
+    assert build_extension.main(["--out", str(tmp_path)]) == 0
+    line = capsys.readouterr().out.strip()
+    zips = list(tmp_path.glob("remos-*.zip"))
+    assert len(zips) == 1 and line.startswith(str(zips[0])) and f"{zips[0].stat().st_size} bytes" in line
+
+
+def test_install_enable_generate_disable(built_zip, scene, random_checkpoint, tmp_path):
+    actor = rigs.build_cmu_rig("Actor")
+    rigs.key_actor_motion(actor, range(F0, F1 + 1))
+    reactor = rigs.build_cmu_rig("Reactor", location=(0.0, -1.2, 0.0))
+    reactor.rotation_euler.z = 3.14159
+    blend = tmp_path / "pair.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+
+    script, args, out = tmp_path / "session.py", tmp_path / "args.json", tmp_path / "report.json"
+    script.write_text(SESSION)
+    args.write_text(json.dumps({"zip": str(built_zip), "blend": str(blend),
+                                "checkpoint": str(random_checkpoint), "out": str(out)}))
+    home = tmp_path / "blender_user"
+    proc = subprocess.run([sys.executable, str(script), str(args)], cwd=tmp_path, env=_isolated_env(home),
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"fresh bpy session failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+    r = json.loads(out.read_text())
+
+    assert Path(r["repo_dir"]).is_relative_to(home), "the install must go to the redirected user folder"
+    assert r["install"] == ["FINISHED"] and r["enabled_after_install"]
+    assert Path(r["addon_file"]).is_relative_to(home)
+    assert r["core_name"] == f"{PKG}.model_core", "the add-on must use its staged model_core"
+    assert Path(r["default_checkpoint"]).is_relative_to(home)
+    assert r["generate"] == ["FINISHED"], r["status"]
+    assert r["reactor_action"] == "ReMoS_seed7"
+    assert r["key_frames"] == list(range(F0, F1 + 1)) and r["keys"] > 20 * (F1 - F0 + 1)
+    assert r["value_spread"] > 1e-3, "the reactor's keys do not move"
+    assert r["actor_action_after"] == r["actor_action_before"]
+    assert r["top_level_imported"] == []
+    assert not r["enabled_after_disable"]
+    assert not r["scene_prop_after_disable"] and not r["operator_after_disable"]
+    assert r["uninstall"] == ["FINISHED"] and not r["installed_after_uninstall"]
