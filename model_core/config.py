@@ -230,8 +230,14 @@ def named_configs() -> list[str]:
     return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
 
 
-def load_config(name_or_path: str | Path) -> RemosConfig:
-    """Load a shipped config by name ('paper', 'cpu', ...) or any TOML file by path."""
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _read_toml(name_or_path: str | Path, seen: tuple[str, ...] = ()) -> tuple[dict, Path]:
     path = Path(name_or_path)
     if not path.suffix:
         candidate = CONFIG_DIR / f"{name_or_path}.toml"
@@ -240,8 +246,27 @@ def load_config(name_or_path: str | Path) -> RemosConfig:
         path = candidate
     if not path.exists():
         raise ConfigError(f"config file {path} does not exist")
+    if str(path.resolve()) in seen:
+        raise ConfigError(f"{path}: 'base' chain loops back to itself")
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    base = data.pop("base", None)
+    if base is not None:
+        if not isinstance(base, str):
+            raise ConfigError(f"{path}: 'base' must name a config")
+        beside = path.parent / base
+        parent, _ = _read_toml(beside if beside.suffix and beside.exists() else base,
+                               seen + (str(path.resolve()),))
+        data = _merge(parent, data)
+    return data, path
+
+
+def load_config(name_or_path: str | Path) -> RemosConfig:
+    """Load a shipped config by name ('paper', 'cpu', ...) or any TOML file by path.
+
+    A top-level `base = "<name or path>"` starts from that config and overrides it.
+    """
+    data, path = _read_toml(name_or_path)
     return config_from_dict(data, where=str(path))
