@@ -61,3 +61,21 @@ def test_nan_input_is_named():
     actor[2, 3, 1] = np.nan
     with pytest.raises(ValueError, match="frame 2"):
         window_frame(actor, s)
+
+
+def test_base_inheritance_overrides_only_what_it_names(tmp_path):
+    child = tmp_path / "child.toml"
+    child.write_text('base = "cmu_starter"\n[model]\ncross_attention = "spatial_temporal"\n')
+    cfg, parent = load_config(child), load_config("cmu_starter")
+    assert cfg.model.cross_attention == "spatial_temporal"
+    assert cfg.model.d_model == parent.model.d_model and cfg.data == parent.data
+    loop = tmp_path / "loop.toml"
+    loop.write_text(f'base = "{loop}"\n')
+    with pytest.raises(ConfigError, match="loops"):
+        load_config(loop)
+
+
+def test_every_shipped_config_loads():
+    from model_core.config import named_configs
+    for name in named_configs():
+        load_config(name)
