@@ -26,8 +26,9 @@ import torch
 from . import metrics as M
 from .baselines import NearestNeighbour, Predictor, SamplerPredictor, StaticMeanPose, identity_frame
 from .config import ConfigError, DataConfig, build_section, load_config
+from .features import VERSION as FEATURES_VERSION
 from .features import FeatureConfig, FeatureEncoder, dataset_arrays, train_feature_encoder
-from .normalization import WindowFrame, to_world
+from .normalization import WindowFrame, to_model, to_world, window_frame
 from .skeleton import Skeleton
 
 
@@ -65,7 +66,7 @@ COLUMNS = (  # key, header, format
     ("foot_sliding", "foot sliding (mm/frame) ↓", ".2f"),
     ("bone_error", "bone-length err (mm) ↓", ".1f"), ("bone_std", "bone-length std (mm) ↓", ".1f"),
     ("hand_contact", "hand-contact dist (mm) ↓", ".1f"), ("windows", "windows", "d"),
-    ("seconds_per_window", "s/window", ".2f"),
+    ("seconds_per_window", "s/window (K samples, median)", ".2f"),
 )
 
 ABLATION_NAMES = {"no_diffusion": "w/o diffusion", "no_cost": "w/o CoST-XA",
@@ -111,6 +112,11 @@ class Report:
 
 def _cell(row: dict, key: str, fmt: str) -> str:
     v = row.get(key)
+    if key == "foot_sliding" and v is not None and row.get("foot_contact_fraction") is not None:
+        shown = "–" if not np.isfinite(v) else format(v, fmt)
+        frac = row["foot_contact_fraction"]
+        pct = "<1" if 0 < frac < 0.01 else f"{100 * frac:.0f}"
+        return f"{shown} ({pct}% contact)"
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "–"
     if key == "multimodality":
@@ -143,6 +149,30 @@ def _world(full: np.ndarray, origins: np.ndarray, yaws: np.ndarray) -> np.ndarra
         rot = WindowFrame(origins[w], float(yaws[w])).rotation
         out[w] = full[w] @ rot + origins[w][:, None, :]
     return out
+
+
+def plain_windows(dataset, skeleton: Skeleton) -> dict[str, np.ndarray]:
+    """Un-augmented normalized windows plus each window's frame (`origin` (W, N, 3), `yaw` (W,)).
+
+    Uses the dataset's `world_window(i)` (un-augmented world positions) when it has one, so
+    world trajectories (foot sliding) can be recovered; otherwise stacks the items as they are.
+    """
+    if not hasattr(dataset, "world_window"):
+        return dataset_arrays(dataset)
+    out: dict[str, list] = {k: [] for k in ("actor_body", "actor_hands", "reactor_body",
+                                            "reactor_hands", "origin", "yaw")}
+    for i in range(len(dataset)):
+        actor, reactor = dataset.world_window(i)
+        frame = window_frame(actor, skeleton)
+        for prefix, person in (("actor", actor), ("reactor", reactor)):
+            body, hands = to_model(person, frame, skeleton)
+            out[f"{prefix}_body"].append(body)
+            out[f"{prefix}_hands"].append(hands)
+        out["origin"].append(frame.origin)
+        out["yaw"].append(frame.yaw)
+    if not out["yaw"]:
+        raise ValueError("the dataset has no windows")
+    return {k: np.asarray(v, np.float64 if k in ("origin", "yaw") else np.float32) for k, v in out.items()}
 
 
 def evenly_spaced(total: int, limit: int) -> np.ndarray:
@@ -195,15 +225,16 @@ def evaluate(predictors: list[tuple[str, Predictor]], val: dict[str, np.ndarray]
         K = cfg.samples
         pb = np.zeros((W, K) + val["reactor_body"].shape[1:], np.float32)
         ph = np.zeros((W, K) + val["reactor_hands"].shape[1:], np.float32)
-        start = time.perf_counter()
+        start, durations = time.perf_counter(), []
         for w in range(W):
+            t0 = time.perf_counter()
             pb[w], ph[w] = predictor.predict(val["actor_body"][w], val["actor_hands"][w], samples=K,
                                              seed=cfg.seed + 1000 * w)
+            durations.append(time.perf_counter() - t0)
             if W <= 10 or (w + 1) % max(1, W // 10) == 0 or w + 1 == W:
                 log(f"[{name}] window {w + 1}/{W} ({time.perf_counter() - start:.1f} s)")
-        seconds = time.perf_counter() - start
         full = _assemble(pb, ph, skeleton)
-        row = {"windows": W, "seconds_per_window": seconds / W,
+        row = {"windows": W, "seconds_per_window": float(np.median(durations)),
                "mpjpe": M.mpjpe(full, gt_full[:, None]), "mpjve": M.mpjve(full, gt_full[:, None]),
                "bone_error": M.bone_length_error(full, gt_full[:, None], bones)}
         for part, enc in encoders.items():
@@ -287,7 +318,8 @@ def feature_encoders(train, train_arrays: dict, skeleton: Skeleton, data: DataCo
     """Load or train (and save) the body/hands feature encoders for this data split."""
     fcfg = FeatureConfig()
     key = json.dumps({"data": {f: getattr(data, f) for f in SPLIT_FIELDS + ("window", "stride")},
-                      "features": dataclasses.asdict(fcfg), "steps": cfg.feature_steps,
+                      "features": dataclasses.asdict(fcfg), "version": FEATURES_VERSION,
+                      "steps": cfg.feature_steps,
                       "seed": cfg.seed}, sort_keys=True)
     tag = hashlib.sha1(key.encode()).hexdigest()[:10]
     out = {}
@@ -310,6 +342,16 @@ def feature_encoders(train, train_arrays: dict, skeleton: Skeleton, data: DataCo
     return out
 
 
+def _check_same_windows(val, arrays: dict[str, np.ndarray]) -> None:
+    """The re-normalized validation windows must be exactly what the dataset yields."""
+    item = val[0]
+    for key in ("actor_body", "reactor_body", "reactor_hands"):
+        got = np.asarray(item[key])
+        if got.shape != arrays[key][0].shape or not np.allclose(got, arrays[key][0], atol=1e-4):
+            raise ValueError(f"validation windows from world_window() do not match the dataset's "
+                             f"{key!r}: is the validation split augmented?")
+
+
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     d = EvalConfig()
     p = argparse.ArgumentParser(prog="python -m model_core evaluate", description=__doc__.splitlines()[0])
@@ -329,6 +371,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--features", default="runs/eval", help="folder for the feature-encoder checkpoints")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default=d.device)
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--allow-split-mismatch", action="store_true",
                    help="evaluate even if --data splits differently from the checkpoint's training data")
     p.add_argument("--out", help="write the markdown section to this file")
@@ -346,6 +389,14 @@ def _ablation(spec: str) -> tuple[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI entry: build predictors, evaluate on the validation split, print/write the table."""
+    threads = torch.get_num_threads()
+    try:
+        return _main(argv)
+    finally:
+        torch.set_num_threads(threads)  # --threads must not leak into a calling process
+
+
+def _main(argv: list[str] | None) -> int:
     from .checkpoint import CheckpointError, load_checkpoint
     from .motion.dataset import build_datasets
 
@@ -357,6 +408,8 @@ def main(argv: list[str] | None = None) -> int:
             "contact_threshold": args.contact_threshold, "feature_steps": args.feature_steps,
             "device": args.device}, "evaluate")
         ablations = [_ablation(s) for s in args.checkpoint_ablation]
+        if args.threads:
+            torch.set_num_threads(args.threads)
         model = load_checkpoint(args.checkpoint)
         data = load_config(args.data).data if args.data else model.config.data
         diff = split_mismatch(model.config.data, data)
@@ -369,9 +422,12 @@ def main(argv: list[str] | None = None) -> int:
         skeleton = model.skeleton
         _log(f"data {data.format} at {data.root} (skeleton {skeleton.name}, {data.fps:g} fps, window {data.window})")
         train, val = build_datasets(data, skeleton)
-        train_arrays = dataset_arrays(train, FeatureConfig().pool_passes)
-        bank = {k: v[:len(train)] for k, v in train_arrays.items()}  # first pass: one copy per window
-        val_arrays = dataset_arrays(val)
+        with torch.random.fork_rng():  # the augmentation draws from torch's RNG: make them repeatable
+            torch.manual_seed(cfg.seed)
+            train_arrays = dataset_arrays(train, FeatureConfig().pool_passes)
+        bank = plain_windows(train, skeleton)  # nearest neighbour and mean pose: as recorded
+        val_arrays = plain_windows(val, skeleton)
+        _check_same_windows(val, val_arrays)
         idx = evenly_spaced(len(val), cfg.max_windows)
         val_arrays = {k: v[idx] for k, v in val_arrays.items()}
         _log(f"{len(train)} training windows, {len(val)} validation windows, evaluating {len(idx)}")

@@ -7,7 +7,8 @@ over time into D features. Two self-supervised objectives make the features mean
 something about reactions: (1) autoencoding the reactor window from its features, and
 (2) contrastive actor/reactor matching (InfoNCE against a tower over the actor's joints),
 so that a reaction that does not fit its actor lands elsewhere. `embed` uses only the
-reactor tower. Checkpoints hold tensors and plain data only (loaded with weights_only=True).
+reactor tower, and its features are standardized with their mean and std over the training
+windows (so a GT Diversity near sqrt(2 D) means "as spread as the training set"). Checkpoints hold tensors and plain data only (loaded with weights_only=True).
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 FORMAT = "remos-feature-encoder"
-VERSION = 1
+VERSION = 2
 PARTS = {"body": ("reactor_body", "actor_body"), "hands": ("reactor_hands", "actor_hands")}
 KEYS = ("actor_body", "actor_hands", "reactor_body", "reactor_hands")
 
@@ -113,6 +114,9 @@ class FeatureEncoder(nn.Module):
         for name, j in (("mean", spec.joints), ("std", spec.joints),
                         ("actor_mean", spec.actor_joints), ("actor_std", spec.actor_joints)):
             self.register_buffer(name, torch.zeros(j, 3) if "mean" in name else torch.ones(j, 3))
+        # Per-feature scale on the training windows: embeddings are reported in these units.
+        self.register_buffer("feature_mean", torch.zeros(spec.dim))
+        self.register_buffer("feature_std", torch.ones(spec.dim))
 
     def _reactor_features(self, x: torch.Tensor) -> torch.Tensor:
         return self.reactor((x - self.mean) / self.std)
@@ -128,8 +132,8 @@ class FeatureEncoder(nn.Module):
             raise ValueError(f"windows of {m.shape[1]} frames are too short to embed (need >= 4)")
         was = self.training
         self.eval()
-        out = [self._reactor_features(torch.from_numpy(m[i:i + batch])).double().numpy()
-               for i in range(0, len(m), batch)]
+        out = [((self._reactor_features(torch.from_numpy(m[i:i + batch])) - self.feature_mean)
+                / self.feature_std).double().numpy() for i in range(0, len(m), batch)]
         self.train(was)
         return np.concatenate(out) if out else np.zeros((0, self.spec.dim))
 
@@ -202,6 +206,18 @@ def train_feature_encoder(train_dataset, part: str, steps: int, seed: int,
     spec = FeatureSpec(part=part, joints=x.shape[2], actor_joints=y.shape[2], window=x.shape[1],
                        dim=cfg.dim, hidden=cfg.hidden, skeleton=skeleton, train_windows=len(x),
                        steps=steps, seed=seed)
+    threads = torch.get_num_threads()
+    # The network is tiny: one thread is as fast, and far faster on a busy CPU.
+    torch.set_num_threads(1)
+    try:
+        return _train(x, y, spec, cfg, steps, seed, log)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(x: torch.Tensor, y: torch.Tensor, spec: FeatureSpec, cfg: FeatureConfig, steps: int,
+           seed: int, log: Callable[[str], None] | None) -> FeatureEncoder:
+    part = spec.part
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         enc = FeatureEncoder(spec)
@@ -233,4 +249,9 @@ def train_feature_encoder(train_dataset, part: str, steps: int, seed: int,
                 rate = step / (time.perf_counter() - start)
                 log(f"features[{part}] step {step}/{steps} recon {recon.item():.4f} "
                     f"loss {loss.item():.4f} ({rate:.0f} steps/s)")
-    return enc.eval()
+        enc.eval()
+        with torch.no_grad():
+            z = torch.cat([enc._reactor_features(x[i:i + 256]) for i in range(0, len(x), 256)])
+            enc.feature_mean.copy_(z.mean(0))
+            enc.feature_std.copy_(z.std(0).clamp_min(1e-6) if len(z) > 1 else torch.ones_like(z[0]))
+    return enc

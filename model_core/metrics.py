@@ -214,20 +214,21 @@ class Frechet:
     n_a: int
     n_b: int
     dim: int
-    shrinkage: tuple[float, float]  # Ledoit-Wolf weights on the identity target (0 = sample cov)
+    shrinkage: tuple[float, float]  # Ledoit-Wolf weights on the identity target (0 = none)
 
     @property
     def regularized(self) -> bool:
         """True when too few samples forced shrunk covariances."""
-        return any(s > 0 for s in self.shrinkage)
+        return min(self.n_a, self.n_b) <= self.dim
 
     @property
     def note(self) -> str:
         """A sentence for the report saying how reliable the number is."""
         base = f"n={self.n_a} vs {self.n_b} samples in {self.dim} dims"
         if self.regularized:
-            return (base + f"; fewer samples than dims+1, so covariances were shrunk towards "
-                    f"a scaled identity (Ledoit-Wolf weights {self.shrinkage[0]:.2f}/{self.shrinkage[1]:.2f})")
+            return (base + "; no more samples than dims, so the sample covariances are singular "
+                    "and Ledoit-Wolf shrinkage towards a scaled identity was applied (weights "
+                    f"{self.shrinkage[0]:.2f}/{self.shrinkage[1]:.2f})")
         return base
 
 

@@ -72,6 +72,15 @@ def synthetic(windows, seed=0):
     return ListDataset(items)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """These models are tiny: one torch thread is faster, above all on a shared 2-core CPU."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def train_set():
     return synthetic(16, seed=0)
@@ -254,3 +263,60 @@ def test_eval_config_refuses_bad_values():
         EvalConfig(samples=0)
     with pytest.raises(ConfigError, match="ablation sampler"):
         EvalConfig(ablation_method="euler")
+
+
+def _toml(sections: dict) -> str:
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        return json.dumps(v)
+    return "\n".join(f"[{name}]\n" + "\n".join(f"{k} = {value(v)}" for k, v in table.items())
+                     for name, table in sections.items()) + "\n"
+
+
+def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
+    from model_core.checkpoint import save_checkpoint
+    from model_core.config import load_config
+    from model_core.evaluate import main
+
+    data = dataclasses.asdict(load_config("cmu_starter").data) | {"root": str(cmu_pair_dir.parent)}
+    tiny = {"d_model": 16, "decoder_layers": 1, "encoder_layers": 1, "heads": 2, "ffn": 32, "dropout": 0.0}
+    paths = {}
+    for name, train in (("remos", {}), ("regression", {"objective": "regression"})):
+        cfg_path = tmp_path / f"{name}.toml"
+        cfg_path.write_text(_toml({"model": tiny, "diffusion": {"steps": 8}, "data": data, "train": train}))
+        cfg = load_config(cfg_path)
+        torch.manual_seed(0)
+        paths[name] = save_checkpoint(tmp_path / f"{name}.pt", ReMoS.from_config(cfg, SKEL))
+    out = tmp_path / "docs" / "part.md"
+    argv = ["--checkpoint", str(paths["remos"]), "--data", str(tmp_path / "remos.toml"), "--samples", "2",
+            "--ddim-steps", "2", "--feature-steps", "20", "--features", str(tmp_path / "feat"),
+            "--device", "cpu", "--threads", "1", "--checkpoint-ablation", f"no_diffusion={paths['regression']}",
+            "--out", str(out), "--json"]
+    threads = torch.get_num_threads()
+    assert main(argv) == 0
+    assert torch.get_num_threads() == threads
+    result = json.loads(capsys.readouterr().out)
+    names = [r["method"] for r in result["rows"]]
+    assert names == ["GT", "ReMoS DDPM-8", "ReMoS DDIM-2", "nearest neighbour", "w/o diffusion",
+                     "static mean pose", "w/o spatial guidance (DDIM-2)"]
+    rows = {r["method"]: r for r in result["rows"]}
+    assert all(r["windows"] == 4 for r in result["rows"])  # the held-out end of the take, both roles
+    nn_ = rows["nearest neighbour"]
+    assert 50 < nn_["mpjpe"] < 3000 and nn_["fid_body"] > 0 and nn_["multimodality"] == 0.0
+    assert rows["w/o diffusion"]["multimodality"] == 0.0 and rows["ReMoS DDPM-8"]["multimodality"] > 0
+    assert rows["GT"]["foot_sliding"] is not None and rows["GT"]["bone_std"] < 1.0  # rigid BVH bones
+    text = out.read_text()
+    assert "| nearest neighbour |" in text and "Notes:" in text
+    assert len(list((tmp_path / "feat").glob("features_cmu_*.pt"))) == 2
+    # A second run reuses the saved feature encoders.
+    assert main(argv[:-1]) == 0
+    assert "loaded from" in capsys.readouterr().err
+
+    # An evaluation split that differs from the training split is refused.
+    moved = tmp_path / "moved.toml"
+    moved.write_text(_toml({"data": data | {"holdout_start": 0.0}}))
+    assert main(["--checkpoint", str(paths["remos"]), "--data", str(moved)]) == 2
+    assert "holdout_start" in capsys.readouterr().err
+    assert main(["--checkpoint", str(tmp_path / "missing.pt")]) == 2
+    assert "does not exist" in capsys.readouterr().err

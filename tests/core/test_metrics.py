@@ -153,7 +153,7 @@ def test_fid_matches_closed_form_for_diagonal_gaussians():
 def test_fid_with_few_samples_is_regularized_and_says_so():
     x = _rng(4).normal(size=(5, 16))
     out = M.frechet_distance(x, x + 1.0)
-    assert out.regularized and "shrunk" in out.note
+    assert out.regularized and "Ledoit-Wolf shrinkage" in out.note
     assert out.value == pytest.approx(16.0, rel=1e-6)   # same covariance, mean shift of 1 per dim
     assert np.isfinite(M.frechet_distance(x, _rng(5).normal(size=(7, 16))).value)
     with pytest.raises(ValueError, match="at least 2"):
