@@ -213,6 +213,24 @@ def test_bake_fidelity(actor, scene, builder):
     assert limbs < 1.0, errors
     # the root follows the model root horizontally
     np.testing.assert_allclose(back[:, 0, :2], joints[:, 0, :2], atol=1e-4)
+    if builder is rigs.build_cmu_rig:  # same proportions: every joint lands where it was
+        assert np.abs(back - joints).max() < 1e-3
+
+
+def test_clavicles_stay_rigid_when_the_model_has_no_clavicle_bone(actor, scene):
+    """CMU LeftShoulder sits on Spine1: a Mixamo clavicle is left rigid, a BVH one is solved."""
+    joints = scene_io.read_joint_tracks(bpy.context, actor, resolve_mapping(actor, CMU), CMU, F0, F1)
+    for builder, clavicle, solved in ((rigs.build_mixamo_rig, "mixamorig:LeftShoulder", False),
+                                      (rigs.build_cmu_rig, "LeftShoulder", True)):
+        reactor = builder("R_" + builder.__name__)
+        mapping = resolve_mapping(reactor, CMU)
+        rest = bake.rig_rest(reactor)
+        bone_joint = bake.bone_joint_array(rest, mapping, CMU)
+        assert (bone_joint[rest.bone_names.index(clavicle)] >= 0) == solved
+        action = bake.bake_reaction(reactor, joints, mapping, CMU, F0, "b")
+        w = _keys(action, reactor)[f'pose.bones["{clavicle}"].rotation_quaternion[0]'][1::2]
+        if not solved:
+            np.testing.assert_allclose(w, 1.0, atol=1e-6)
 
 
 def test_bake_fidelity_on_the_real_cmu_take(scene, cmu_pair_dir):
