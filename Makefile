@@ -16,7 +16,7 @@ $(STAMP): requirements-dev.txt pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m model_core demo
+	$(PY) -m remos_blender.demo
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -1,4 +1,4 @@
-"""Command line: python -m model_core {bench,train,evaluate,generate,demo} ..."""
+"""Command line: python -m model_core {bench,train,evaluate,generate} ..."""
 from __future__ import annotations
 
 import argparse
@@ -33,13 +33,8 @@ def _generate(argv: list[str]) -> int:
     return run(argv)
 
 
-def _demo(argv: list[str]) -> int:
-    from .demo import main as run
-    return run(argv)
-
-
 COMMANDS = {"bench": _bench, "train": _train, "evaluate": _evaluate,
-            "generate": _generate, "demo": _demo}
+            "generate": _generate}
 
 if __name__ == "__main__":
     sys.exit(main())

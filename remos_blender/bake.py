@@ -14,8 +14,10 @@ import json
 import bpy
 import numpy as np
 
-from model_core.retarget import RigRest, retarget
-from model_core.skeleton import Skeleton
+from ._core import core_module
+
+RigRest, retarget = core_module("retarget").RigRest, core_module("retarget").retarget
+Skeleton = core_module("skeleton").Skeleton
 
 from .anim_compat import assign_action, current_action, new_action_for, new_fcurve
 from .rig_mapping import (MappingError, RigMapping, bone_names_parent_first, finger_chains,

@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 
 import bpy
 
-from model_core.skeleton import Skeleton
+from ._core import core_module
+
+Skeleton = core_module("skeleton").Skeleton
 
 OVERRIDE_KEY = "remos_mapping"
 PRESET_KEY = "remos_preset"  # optional: force a naming preset instead of auto-detection
@@ -450,7 +452,7 @@ def bones_parent(obj, bone_name: str) -> str | None:
 
 def finger_chains(obj, mapping: RigMapping | None = None) -> list:
     """The rig's finger chains as `model_core.retarget.FingerChain` (indices in parent-first order)."""
-    from model_core.retarget import FingerChain
+    FingerChain = core_module("retarget").FingerChain
 
     order = {n: i for i, n in enumerate(bone_names_parent_first(obj))}
     return [FingerChain(side=side, finger=finger, bones=tuple(order[b] for b in chain))

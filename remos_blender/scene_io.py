@@ -17,8 +17,11 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from model_core.normalization import yup_from_zup, zup_from_yup
-from model_core.skeleton import Skeleton
+from ._core import core_module
+
+_normalization = core_module("normalization")
+yup_from_zup, zup_from_yup = _normalization.yup_from_zup, _normalization.zup_from_yup
+Skeleton = core_module("skeleton").Skeleton
 
 from .anim_compat import action_keyed_frames, current_action
 from .rig_mapping import MappingError, RigMapping, joint_specs
