@@ -172,7 +172,9 @@ class Plan:
     actor_mapping: object
     reactor_mapping: object
     actor_model: np.ndarray              # (M, J, 3) model space at model fps
-    constraints: object | None
+    constraints: object | None          # sampler Constraints at model fps
+    scene_constraints: tuple | None     # (mask, positions) model space at scene frames
+    reactor_rest: np.ndarray            # (J, 3) the reactor's rest joints, model space
     scene_fps: float
     num_frames: int                      # F scene frames in the range
     started: float = field(default_factory=time.perf_counter)
@@ -218,26 +220,26 @@ def _to_model_frames(n_scene: int, scene_fps: float, model_fps: float) -> np.nda
     return np.arange(m) * (scene_fps / model_fps)
 
 
-def _constraints(plan_req: Request, reactor, mapping, skeleton, scene, model_fps: float):
-    """Pins (every frame) and keyed frames (all joints) in model space at model fps."""
+def _scene_constraints(req: Request, reactor, mapping, skeleton, scene):
+    """(mask (F, J), positions (F, J, 3) model space) at scene frames from pins and keys, or None."""
     from . import scene_io
-    f0, f1 = plan_req.frame_start, plan_req.frame_end
+    f0, f1 = req.frame_start, req.frame_end
     n = f1 - f0 + 1
     mask = np.zeros((n, skeleton.num_joints), dtype=bool)
     positions = np.zeros((n, skeleton.num_joints, 3), dtype=np.float64)
-    if plan_req.pins:
-        missing = [b for b in plan_req.pins if b not in reactor.pose.bones]
+    if req.pins:
+        missing = [b for b in req.pins if b not in reactor.pose.bones]
         if missing:
             raise GenerationError(f"pinned bones {missing} are not bones of the reactor "
                                   f"{reactor.name!r}: click Clear pins and pin again")
-        pin_mask, pin_pos = scene_io.read_pins(reactor, mapping, skeleton, list(plan_req.pins), f0, f1)
+        pin_mask, pin_pos = scene_io.read_pins(reactor, mapping, skeleton, list(req.pins), f0, f1)
         pin_mask = np.asarray(pin_mask, dtype=bool)
         if not pin_mask.any():
-            raise GenerationError(f"none of the pinned bones {list(plan_req.pins)} is mapped to a "
+            raise GenerationError(f"none of the pinned bones {list(req.pins)} is mapped to a "
                                   "model joint: map them in the Bone mapping list or pin other bones")
         positions[pin_mask] = np.asarray(pin_pos)[pin_mask]
         mask |= pin_mask
-    if plan_req.inbetween:
+    if req.inbetween:
         frames, key_mask, key_pos = scene_io.keyed_frame_constraints(reactor, mapping, skeleton, f0, f1)
         key_mask = np.asarray(key_mask, dtype=bool)
         if len(frames) == 0 or not key_mask.any():
@@ -247,12 +249,31 @@ def _constraints(plan_req: Request, reactor, mapping, skeleton, scene, model_fps
         mask |= key_mask
     if not mask.any():
         return None
-    positions = scene_io.to_model_space(positions)
-    scene_fps = scene_io.scene_fps(scene)
+    return mask, scene_io.to_model_space(positions, scene)
+
+
+def _model_constraints(scene_constraints, scene_fps: float, model_fps: float):
+    """Scene-frame constraints -> sampler Constraints at the model's fps (or None)."""
+    if scene_constraints is None:
+        return None
+    mask, positions = scene_constraints
     if abs(scene_fps - model_fps) > 1e-6:
         mask, positions = _resample_constraints(mask, positions, scene_fps, model_fps)
     sampler = core_module("sampler")
     return sampler.Constraints(mask=mask, positions=positions.astype(np.float32))
+
+
+def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
+    """(J, 3) model-space joints of a rig in its rest pose (for its segment lengths)."""
+    from . import scene_io
+    arm = obj.data
+    old = arm.pose_position
+    arm.pose_position = "REST"
+    try:
+        rest = scene_io.read_joint_tracks(context, obj, mapping, skeleton, frame, frame)[0]
+    finally:
+        arm.pose_position = old
+    return scene_io.to_model_space(rest, context.scene)
 
 
 def _resample_constraints(mask: np.ndarray, positions: np.ndarray, scene_fps: float,
@@ -296,17 +317,21 @@ def prepare(context, request: Request) -> Plan:
     actor_mapping = _mapping(actor, skeleton, "actor")
     reactor_mapping = _mapping(reactor, skeleton, "reactor")
 
-    from . import scene_io
+    from . import rig_mapping, scene_io
     scene = context.scene
     frame, subframe = scene.frame_current, scene.frame_subframe
     try:
         tracks = scene_io.read_joint_tracks(context, actor, actor_mapping, skeleton, f0, f1)
-        constraints = _constraints(request, reactor, reactor_mapping, skeleton, scene, model.fps)
+        scene_constraints = _scene_constraints(request, reactor, reactor_mapping, skeleton, scene)
+        reactor_rest = _rest_joints(context, reactor, reactor_mapping, skeleton, f0)
+    except (rig_mapping.MappingError, ValueError) as exc:
+        raise GenerationError(str(exc)) from None
     finally:
         scene.frame_set(frame, subframe=subframe)
     scene_fps = scene_io.scene_fps(scene)
+    constraints = _model_constraints(scene_constraints, scene_fps, model.fps)
     resample = core_module("motion.resample")
-    actor_model = resample.resample(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64)),
+    actor_model = resample.resample(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene),
                                     scene_fps, model.fps).astype(np.float32)
 
     sampler_mod = core_module("sampler")
@@ -319,6 +344,7 @@ def prepare(context, request: Request) -> Plan:
     sampler = sampler_mod.ReactionSampler(model, config, device=device)
     return Plan(request=request, model=model, sampler=sampler, actor_mapping=actor_mapping,
                 reactor_mapping=reactor_mapping, actor_model=actor_model, constraints=constraints,
+                scene_constraints=scene_constraints, reactor_rest=reactor_rest,
                 scene_fps=scene_fps, num_frames=f1 - f0 + 1)
 
 
@@ -342,7 +368,9 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
     created = []
     try:
         for k in range(result.shape[0]):
-            joints = scene_io.from_model_space(sample_at(result[k], model_frames))
+            joints = fit_to_rig(sample_at(result[k], model_frames), plan.reactor_rest,
+                                plan.skeleton, plan.scene_constraints)
+            joints = scene_io.from_model_space(joints, context.scene)
             name = action_name(plan.request.seed, k, result.shape[0])
             action = bake.bake_reaction(reactor, joints, plan.reactor_mapping, plan.skeleton,
                                         plan.request.frame_start, name)
@@ -387,3 +415,118 @@ def checkpoint_label(path: Path) -> str:
     user = user_checkpoint_dir()
     kind = "user" if user is not None and path.parent == user else "bundled"
     return f"{path.stem} ({kind})" if os.path.exists(path) else path.stem
+
+
+# ---- fitting generated joints to the reactor's proportions (pure numpy) -----------------------
+# Baking turns joint positions into bone rotations, so the rig's own segment lengths decide
+# where its joints land. Giving the baker joints that already have the rig's lengths (and hit
+# the pins and keys) makes what is baked what was asked for: pinned joints and keyed poses
+# come out exactly instead of being off by the model-vs-rig proportion difference.
+def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.where(n > 1e-9, v / np.maximum(n, 1e-12), fallback)
+
+
+def _legs(skeleton) -> list[list[int]]:
+    """Joint paths hip -> nearest foot joint, for each side that has one."""
+    parents = skeleton.parents
+    legs = []
+    for hip in (skeleton.index(skeleton.left_hip), skeleton.index(skeleton.right_hip)):
+        best = None
+        for foot in skeleton.feet:
+            path = [skeleton.index(foot)]
+            while path[-1] > hip:
+                path.append(parents[path[-1]])
+            if path[-1] == hip and (best is None or len(path) < len(best)):
+                best = path[::-1]
+        if best is not None:
+            legs.append(best)
+    return legs
+
+
+def _leg_length(points: np.ndarray, legs) -> float:
+    """Median over frames of the summed leg segment lengths (points (..., J, 3))."""
+    points = points.reshape((-1,) + points.shape[-2:])
+    total = sum(np.linalg.norm(np.diff(points[:, path], axis=1), axis=-1).sum(axis=1) for path in legs)
+    return float(np.median(total)) if legs else 0.0
+
+
+def _fk(out: np.ndarray, dirs: np.ndarray, lengths: np.ndarray, parents, which) -> None:
+    """Place the joints `which` (J,) bool at parent + length * direction, parents first (in place)."""
+    for j in range(1, len(parents)):
+        if which[j]:
+            out[:, j] = out[:, parents[j]] + lengths[j] * dirs[:, j]
+
+
+def fit_to_rig(joints: np.ndarray, rest: np.ndarray, skeleton, constraints=None) -> np.ndarray:
+    """(F, J, 3) generated joints -> the rig's segment lengths, meeting (mask, targets).
+
+    Directions come from the generated joints; the root keeps its horizontal path and its
+    height is scaled by rig leg / generated leg (feet stay on the floor). Constrained joints
+    sit on their targets; the joints between them and their nearest constrained ancestor (or
+    the root) are solved by multi-end FABRIK; when a target is out of reach of the chain
+    from the root, the root moves toward it. Other joints follow their parents rigidly.
+    """
+    parents = np.asarray(skeleton.parents)
+    joints = np.asarray(joints, dtype=np.float64)
+    rest = np.asarray(rest, dtype=np.float64)
+    J = joints.shape[1]
+    lengths = np.concatenate([[0.0], np.linalg.norm(rest[1:] - rest[parents[1:]], axis=-1)])
+    rest_dirs = _unit(rest - rest[np.maximum(parents, 0)], np.array([0.0, 1.0, 0.0]))
+    dirs = _unit(joints - joints[:, np.maximum(parents, 0)], rest_dirs[None])
+    out = joints.copy()
+    legs = _legs(skeleton)
+    generated_leg = _leg_length(joints, legs)
+    if generated_leg > 1e-6:
+        out[:, 0, 1] *= _leg_length(rest, legs) / generated_leg
+    _fk(out, dirs, lengths, parents, np.ones(J, dtype=bool))
+    if constraints is None:
+        return out
+    mask, targets = (np.asarray(a) for a in constraints)
+    mask = mask.astype(bool)
+    rows, inverse = np.unique(mask, axis=0, return_inverse=True)
+    for g, row in enumerate(rows):
+        if row.any():
+            frames = inverse.reshape(-1) == g
+            out[frames] = _solve_constrained(out[frames], dirs[frames], targets[frames], row,
+                                             lengths, parents)
+    return out
+
+
+def _solve_constrained(pos, dirs, targets, fixed, lengths, parents, iters: int = 200,
+                       tol: float = 1e-5) -> np.ndarray:
+    """Multi-end FABRIK for frames sharing one constraint pattern `fixed` (J,) bool."""
+    J = len(parents)
+    chain = np.zeros(J, dtype=bool)  # joints between a constrained joint and its anchor
+    for c in np.flatnonzero(fixed):
+        p = parents[c]
+        while p >= 0 and not fixed[p]:
+            chain[p] = True
+            p = parents[p]
+    pos = pos.copy()
+    pos[:, fixed] = targets[:, fixed]
+    kids = [[c for c in range(J) if parents[c] == p and (chain[c] or fixed[c])] for p in range(J)]
+    ends = [c for c in np.flatnonzero(fixed) if c > 0 and chain[parents[c]]]
+    base = pos[:, 0].copy()
+    for it in range(iters):
+        for p in range(J - 1, -1, -1):  # backward: pull each chain joint toward its children
+            if chain[p]:
+                pos[:, p] = np.mean([pos[:, c] + lengths[c] * _unit(pos[:, p] - pos[:, c], 0.0)
+                                     for c in kids[p]], axis=0)
+        if chain[0]:
+            pos[:, 0] = base
+        for j in range(1, J):           # forward: restore lengths from the anchors out
+            if chain[j]:
+                pos[:, j] = pos[:, parents[j]] + lengths[j] * _unit(pos[:, j] - pos[:, parents[j]], 0.0)
+        if not ends:
+            break
+        gaps = np.stack([targets[:, c] - pos[:, parents[c]] for c in ends], axis=1)
+        dist = np.linalg.norm(gaps, axis=-1)
+        excess = dist - lengths[ends][None]
+        if np.abs(excess).max() < tol:
+            break
+        if chain[0] and it >= 10:       # still out of reach: walk the root toward the targets
+            pull = np.maximum(excess, 0.0)[..., None] * gaps / np.maximum(dist, 1e-12)[..., None]
+            base = base + pull.mean(axis=1)
+    _fk(pos, dirs, lengths, parents, ~fixed & ~chain)
+    return pos
