@@ -21,6 +21,7 @@ class Predictor(Protocol):
     """Anything that produces reactor samples for a normalized actor window."""
 
     stochastic: bool
+    hands: bool  # False: the hand output is not trained and must not be scored
 
     def predict(self, actor_body: np.ndarray, actor_hands: np.ndarray, samples: int = 1,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -45,6 +46,7 @@ class NearestNeighbour:
     """The reactor of the training window whose actor body is closest (MPJPE over actor joints)."""
 
     stochastic = False
+    hands = True
 
     def __init__(self, train_dataset=None, arrays: dict[str, np.ndarray] | None = None):
         data = arrays if arrays is not None else dataset_arrays(train_dataset)
@@ -68,19 +70,29 @@ class StaticMeanPose:
     """The mean training reactor pose (normalized space), held on every frame."""
 
     stochastic = False
+    hands = True
 
     def __init__(self, train_dataset=None, arrays: dict[str, np.ndarray] | None = None):
         data = arrays if arrays is not None else dataset_arrays(train_dataset)
-        self.body = data["reactor_body"].reshape(-1, *data["reactor_body"].shape[2:]).mean(0)
-        self.hands = data["reactor_hands"].reshape(-1, *data["reactor_hands"].shape[2:]).mean(0)
+        self.mean_body = data["reactor_body"].reshape(-1, *data["reactor_body"].shape[2:]).mean(0)
+        self.mean_hands = data["reactor_hands"].reshape(-1, *data["reactor_hands"].shape[2:]).mean(0)
 
     def predict(self, actor_body, actor_hands, samples=1, seed=0):
         """The mean pose repeated over the query's frames, K times."""
-        a = _check_actor(actor_body, self.body.shape[0])
+        a = _check_actor(actor_body, self.mean_body.shape[0])
         n = a.shape[0]
-        body = np.repeat(self.body[None], n, axis=0)
-        hands = np.repeat(self.hands[None], n, axis=0)
+        body = np.repeat(self.mean_body[None], n, axis=0)
+        hands = np.repeat(self.mean_hands[None], n, axis=0)
         return _repeat(body, samples), _repeat(hands, samples)
+
+
+def trained_stages(model) -> set[str]:
+    """Stages a checkpoint really trained (the trainer's record), else those its config names."""
+    info = getattr(model, "checkpoint_extra", {}) or {}
+    stages = info.get("train", {}).get("stages") if isinstance(info.get("train"), dict) else None
+    if isinstance(stages, dict) and stages:
+        return set(stages)
+    return set(model.config.train.stages)
 
 
 def identity_frame(frames: int) -> WindowFrame:
@@ -112,6 +124,7 @@ class SamplerPredictor:
         self.sampler = ReactionSampler(model, sampler_config, device=device)
         self.config = self.sampler.config
         self.stochastic = model.objective != "regression"
+        self.hands = model.hand is not None and "hand" in trained_stages(model)
         self.progress = progress
 
     @property

@@ -1,10 +1,11 @@
 """`python -m model_core evaluate`: ReMoS against baselines and ablations on held-out windows.
 
 Only the validation split of `build_datasets` is evaluated; the feature encoder, the
-nearest-neighbour bank and the mean pose come from the training split. All metrics are
-computed in the actor-root frame of each window (the normalized window reassembled with
-an identity frame), except foot sliding, which needs the world trajectory: it uses the
-window's `origin`/`yaw` when the dataset provides them and otherwise says it could not.
+nearest-neighbour bank and the mean pose come from the training split. Body metrics are
+computed on the body joints in the actor-root frame of each window (the normalized space),
+hand MPJPE on the wrist-relative hand joints, hand contact on the window reassembled with an
+identity frame; foot sliding needs the world trajectory and uses each window's frame
+(`origin`/`yaw`, recovered from the dataset's `world_window`), or says it could not.
 """
 from __future__ import annotations
 
@@ -60,7 +61,8 @@ class EvalConfig:
 
 
 COLUMNS = (  # key, header, format
-    ("mpjpe", "MPJPE (mm) ↓", ".1f"), ("mpjve", "MPJVE (mm/frame) ↓", ".2f"),
+    ("mpjpe", "MPJPE body (mm) ↓", ".1f"), ("mpjve", "MPJVE body (mm/frame) ↓", ".2f"),
+    ("mpjpe_hands", "MPJPE hands (mm) ↓", ".1f"),
     ("fid_body", "FID body ↓", ".3f"), ("fid_hands", "FID hands ↓", ".3f"),
     ("diversity", "Div →", ".3f"), ("multimodality", "MModality ↑", ".3f"),
     ("foot_sliding", "foot sliding (mm/frame) ↓", ".2f"),
@@ -126,11 +128,6 @@ def _cell(row: dict, key: str, fmt: str) -> str:
 
 
 # ---- core -------------------------------------------------------------------------------
-def skeleton_bones(skeleton: Skeleton) -> np.ndarray:
-    """(child, parent) pairs over the full joint array."""
-    return np.array([(j, p) for j, p in enumerate(skeleton.parents) if p >= 0], dtype=np.int64)
-
-
 def hand_set(skeleton: Skeleton) -> np.ndarray:
     """Full-array indices of the joints used for hand contact: both wrists plus the hand joints."""
     return np.concatenate([skeleton.indices([skeleton.left_wrist, skeleton.right_wrist]),
@@ -182,49 +179,64 @@ def evenly_spaced(total: int, limit: int) -> np.ndarray:
     return np.unique(np.linspace(0, total - 1, limit).round().astype(np.int64))
 
 
+def _has_hands(predictor: Predictor) -> bool:
+    """Whether a predictor's hand output means anything (False for body-only checkpoints)."""
+    return bool(getattr(predictor, "hands", True))
+
+
 def evaluate(predictors: list[tuple[str, Predictor]], val: dict[str, np.ndarray], skeleton: Skeleton,
              config: EvalConfig, encoders: dict[str, FeatureEncoder],
              log: Callable[[str], None] = lambda s: None) -> Report:
-    """Score each predictor on the validation windows `val` (arrays from `dataset_arrays`)."""
+    """Score each predictor on the validation windows `val` (arrays from `plain_windows`).
+
+    Body metrics (MPJPE, MPJVE, bone length, foot sliding) use the body joints in the actor-root
+    frame; hand metrics (MPJPE hands, wrist-relative; FID hands; hand contact) are left out for
+    predictors whose `hands` attribute is False (checkpoints whose hand stage was not trained).
+    """
     cfg = config
     W, N = val["actor_body"].shape[:2]
     if W < 1:
         raise ValueError("no validation windows to evaluate")
     report = Report()
-    gt_full = _assemble(val["reactor_body"], val["reactor_hands"], skeleton)
-    actor_full = _assemble(val["actor_body"], val["actor_hands"], skeleton)
+    gt_body, gt_hands = val["reactor_body"], val["reactor_hands"]
     has_world = "origin" in val and "yaw" in val
-    feet = skeleton.indices(skeleton.feet)
-    bones = skeleton_bones(skeleton)
+    feet = skeleton.feet_in_body
+    bones = skeleton.body_bones
     hands_idx = hand_set(skeleton)
-    gt_feats = {part: enc.embed(val["reactor_body" if part == "body" else "reactor_hands"])
-                for part, enc in encoders.items()}
+    actor_hand_joints = _assemble(val["actor_body"], val["actor_hands"], skeleton)[..., hands_idx, :]
+    gt_feats = {part: enc.embed(gt_body if part == "body" else gt_hands) for part, enc in encoders.items()}
     rng = lambda: np.random.default_rng(cfg.seed)
 
-    def physical(full: np.ndarray, row: dict) -> None:
-        flat = full.reshape(-1, N, skeleton.num_joints, 3)
+    def physical(body: np.ndarray, row: dict) -> None:
+        """Foot sliding (world frame) and bone-length std of (W, [K,] N, J_B, 3) body joints."""
+        flat = body.reshape(-1, N, skeleton.num_body, 3)
         if has_world:
-            k = full.shape[1] if full.ndim == 5 else 1
-            world = _world(full.reshape(W, k, N, -1, 3), val["origin"], val["yaw"]).reshape(flat.shape)
+            k = body.shape[1] if body.ndim == 5 else 1
+            world = _world(body.reshape(W, k, N, -1, 3), val["origin"], val["yaw"]).reshape(flat.shape)
             fs = M.foot_sliding(world[:, :, feet], height_threshold=cfg.foot_height,
                                 speed_threshold=cfg.foot_speed)
             row["foot_sliding"], row["foot_contact_fraction"] = fs.value, fs.contact_fraction
         row["bone_std"] = M.bone_length_std(flat, bones)
 
+    def contact(body: np.ndarray, hands: np.ndarray) -> M.HandContact:
+        """Nearest reactor-actor hand distance on GT contact frames (pred has a samples axis)."""
+        pred = _assemble(body, hands, skeleton)[..., hands_idx, :]
+        gt = _assemble(gt_body, gt_hands, skeleton)[:, None][..., hands_idx, :]
+        return M.hand_contact_distance(pred, gt, actor_hand_joints[:, None], threshold=cfg.contact_threshold)
+
     # Ground truth reference row: Diversity (and the physical values of real motion).
     gt_row: dict = {"windows": W}
     if "body" in gt_feats and W >= 2:
         gt_row["diversity"] = M.diversity(gt_feats["body"], cfg.diversity_pairs, rng(), cfg.diversity_repeats).value
-    physical(gt_full, gt_row)
-    hc = M.hand_contact_distance(gt_full[..., hands_idx, :], gt_full[..., hands_idx, :],
-                                 actor_full[..., hands_idx, :], threshold=cfg.contact_threshold)
+    physical(gt_body, gt_row)
+    hc = contact(gt_body[:, None], gt_hands[:, None])
     gt_row["hand_contact"], contact_frames = hc.value, hc.frames
     report.rows.append(("GT", gt_row))
 
     for name, predictor in predictors:
         K = cfg.samples
-        pb = np.zeros((W, K) + val["reactor_body"].shape[1:], np.float32)
-        ph = np.zeros((W, K) + val["reactor_hands"].shape[1:], np.float32)
+        pb = np.zeros((W, K) + gt_body.shape[1:], np.float32)
+        ph = np.zeros((W, K) + gt_hands.shape[1:], np.float32)
         start, durations = time.perf_counter(), []
         for w in range(W):
             t0 = time.perf_counter()
@@ -233,25 +245,26 @@ def evaluate(predictors: list[tuple[str, Predictor]], val: dict[str, np.ndarray]
             durations.append(time.perf_counter() - t0)
             if W <= 10 or (w + 1) % max(1, W // 10) == 0 or w + 1 == W:
                 log(f"[{name}] window {w + 1}/{W} ({time.perf_counter() - start:.1f} s)")
-        full = _assemble(pb, ph, skeleton)
+        hands_ok = _has_hands(predictor)
         row = {"windows": W, "seconds_per_window": float(np.median(durations)),
-               "mpjpe": M.mpjpe(full, gt_full[:, None]), "mpjve": M.mpjve(full, gt_full[:, None]),
-               "bone_error": M.bone_length_error(full, gt_full[:, None], bones)}
+               "mpjpe": M.mpjpe(pb, gt_body[:, None]), "mpjve": M.mpjve(pb, gt_body[:, None]),
+               "bone_error": M.bone_length_error(pb, gt_body[:, None], bones)}
+        if hands_ok and skeleton.num_hand:
+            row["mpjpe_hands"] = M.mpjpe(ph, gt_hands[:, None])
         for part, enc in encoders.items():
-            motions = (pb if part == "body" else ph).reshape(W * K, N, -1, 3)
-            feats = enc.embed(motions)
+            if part == "hands" and not hands_ok:
+                continue
+            feats = enc.embed((pb if part == "body" else ph).reshape(W * K, N, -1, 3))
             fid = M.frechet_distance(gt_feats[part], feats)
-            row[f"fid_{part}"] = fid.value
-            row[f"fid_{part}_note"] = fid.note
+            row[f"fid_{part}"], row[f"fid_{part}_note"] = fid.value, fid.note
             if part == "body":
                 row["diversity"] = M.diversity(feats, cfg.diversity_pairs, rng(), cfg.diversity_repeats).value
                 if K >= 2:
                     mm = M.multimodality(feats.reshape(W, K, -1))
                     row["multimodality"], row["multimodality_ci"] = mm.mean, mm.half_width
-        physical(full, row)
-        hc = M.hand_contact_distance(full[..., hands_idx, :], gt_full[:, None][..., hands_idx, :],
-                                     actor_full[:, None][..., hands_idx, :], threshold=cfg.contact_threshold)
-        row["hand_contact"] = hc.value
+        physical(pb, row)
+        if hands_ok or not skeleton.num_hand:
+            row["hand_contact"] = contact(pb, ph).value
         report.rows.append((name, row))
 
     _notes(report, cfg, W, N, contact_frames, has_world, encoders)
@@ -263,8 +276,10 @@ def _notes(report: Report, cfg: EvalConfig, W: int, N: int, contact_frames: int,
     notes = report.notes
     notes.append(f"{W} validation windows of {N} frames; K = {cfg.samples} samples per window for every "
                  "method (deterministic methods repeat one result, so their Multimodality is 0). "
-                 "MPJPE/MPJVE/bone error average over all K samples and over all joints (body and hands) "
-                 "in the actor-root frame of each window.")
+                 "MPJPE/MPJVE/bone-length values average over all K samples; body values are over the "
+                 "body joints in the actor-root frame of each window, MPJPE hands over the hand joints "
+                 "relative to their wrist. '–' in hand columns: that checkpoint's hand stage was not "
+                 "trained (body-only), so its hands are not scored.")
     fid_notes = {r.get("fid_body_note") for _, r in report.rows if r.get("fid_body_note")}
     if fid_notes:
         notes.append("FID/Diversity/Multimodality use a feature encoder trained on the training split "

@@ -226,7 +226,7 @@ def test_evaluate_end_to_end_on_synthetic_pairs(train_set, val_set, body_encoder
     # A held pose keeps its bone lengths (std 0) but averaging poses shortens the bones.
     assert static["bone_std"] == pytest.approx(0.0, abs=1e-6) and static["bone_error"] > 1.0
     for row in (remos, nn_, static):
-        for key in ("mpjpe", "mpjve", "fid_body", "fid_hands", "diversity", "foot_sliding",
+        for key in ("mpjpe", "mpjpe_hands", "mpjve", "fid_body", "fid_hands", "diversity", "foot_sliding",
                     "bone_error", "bone_std", "hand_contact"):
             assert np.isfinite(row[key]), key
     # GT bones are rigid; the static pose has zero MPJVE error only if GT were still: it is not.
@@ -282,7 +282,7 @@ def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
     data = dataclasses.asdict(load_config("cmu_starter").data) | {"root": str(cmu_pair_dir.parent)}
     tiny = {"d_model": 16, "decoder_layers": 1, "encoder_layers": 1, "heads": 2, "ffn": 32, "dropout": 0.0}
     paths = {}
-    for name, train in (("remos", {}), ("regression", {"objective": "regression"})):
+    for name, train in (("remos", {}), ("regression", {"objective": "regression", "stages": ["body"]})):
         cfg_path = tmp_path / f"{name}.toml"
         cfg_path.write_text(_toml({"model": tiny, "diffusion": {"steps": 8}, "data": data, "train": train}))
         cfg = load_config(cfg_path)
@@ -305,6 +305,9 @@ def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
     nn_ = rows["nearest neighbour"]
     assert 50 < nn_["mpjpe"] < 3000 and nn_["fid_body"] > 0 and nn_["multimodality"] == 0.0
     assert rows["w/o diffusion"]["multimodality"] == 0.0 and rows["ReMoS DDPM-8"]["multimodality"] > 0
+    # The body-only regressor is not scored on hands it never learned; the others are.
+    assert "fid_hands" not in rows["w/o diffusion"] and "mpjpe_hands" not in rows["w/o diffusion"]
+    assert rows["ReMoS DDIM-2"]["fid_hands"] > 0 and rows["static mean pose"]["mpjpe_hands"] > 0
     assert rows["GT"]["foot_sliding"] is not None and rows["GT"]["bone_std"] < 1.0  # rigid BVH bones
     text = out.read_text()
     assert "| nearest neighbour |" in text and "Notes:" in text
