@@ -1,0 +1,454 @@
+"""Headless generation: `python -m model_core generate --actor actor.bvh --out reactor.bvh`.
+
+Inputs (actor, --pin-from, --keyframes-from) are BVH files or .npz files:
+- BVH: Y-up (the BVH convention), any unit. `--bvh-scale` is metres per file unit; by default
+  it is the CMU unit (CMU_UNIT_M, 0.0564 m) for files with the CMU conversion's joint names,
+  otherwise it is told from the rest pose's height (metres, centimetres, millimetres, inches,
+  CMU units) and printed; pass it when the guess is refused.
+- .npz: `positions` (F, J, 3) metres Y-up, `fps`, `skeleton` (JSON of Skeleton.describe()).
+Joints are picked by name for the checkpoint's skeleton (`--mapping` names the preset the files
+follow and must be the checkpoint's; by default the checkpoint's own skeleton is used). The clip is resampled to the model's
+fps, sampled, and resampled back to the actor's fps and frame count.
+
+Outputs:
+- .bvh: the actor file's hierarchy (its joint names and bone lengths) driven so that every
+  bone points where the sampled reactor's does and the root sits where the model put it, so
+  Blender, Maya or MotionBuilder import it. With --variations K > 1: `<name>_1.bvh`..`<name>_K.bvh`.
+  Bone lengths are the actor's, so joint positions (and pins) hold exactly only in the .npz.
+- .npz: `positions` (K, F, J, 3) float32 metres Y-up in the skeleton's joint order, `fps`,
+  `skeleton` (JSON), `seed` (variation k used seed + k).
+Pins: --pin-joints joints follow their positions in --pin-from on every frame. Keyframes:
+--keyframes frames (0-based, the actor file's numbering) take all joints from --keyframes-from.
+The sampler meets both at the model's frames (a key at the nearest one); the written positions
+are then set to the targets on every actor frame, so they hold exactly in the .npz output.
+Progress goes to stderr, written paths to stdout.
+Bad input exits with code 2 and a one-line message saying what to fix.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .motion.bvh import (CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, motion_from_positions,
+                         read_bvh, write_bvh)
+from .motion.resample import sample_at
+from .skeleton import Skeleton, preset
+
+STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
+# Standing heights (file units) -> metres per unit, for BVH files that do not say.
+_HEIGHT_UNITS = ((0.8, 2.5, 1.0, "metres"), (10.0, 40.0, CMU_UNIT_M, "CMU units"),
+                 (40.0, 80.0, 0.0254, "inches"), (80.0, 250.0, 0.01, "centimetres"),
+                 (800.0, 2500.0, 0.001, "millimetres"))
+_CMU_NAMES = {"LHipJoint", "RHipJoint", "LowerBack", "Neck1"}
+
+
+class GenerateError(ValueError):
+    """The command cannot run as asked; the message says what to fix."""
+
+
+@dataclass(frozen=True)
+class Clip:
+    """One input file: joint names, world positions (F, J, 3) metres Y-up, fps, BVH hierarchy if any."""
+
+    path: Path
+    names: tuple[str, ...]
+    positions: np.ndarray
+    fps: float
+    template: BvhSkeleton | None = None
+    scale: float = 1.0
+    frame_time: float | None = None
+
+    @property
+    def frames(self) -> int:
+        """Number of frames."""
+        return int(self.positions.shape[0])
+
+    def pick(self, skeleton: Skeleton, names: list[str] | None = None, role: str = "") -> np.ndarray:
+        """(F, len(names), 3) positions of skeleton joints by name (all joints by default)."""
+        names = list(skeleton.joint_names) if names is None else names
+        lookup = {n: i for i, n in enumerate(self.names)}
+        picks, missing = [], []
+        for name in names:
+            j = skeleton.index(name)
+            parent = skeleton.joint_names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else None
+            if name in lookup:
+                picks.append(lookup[name])
+            elif parent is not None and name == f"{parent}Wrist" and parent in lookup:
+                picks.append(lookup[parent])  # remocap's duplicate wrist slot
+            else:
+                missing.append(name)
+        if missing:
+            raise GenerateError(f"{self.path} lacks joints that the {skeleton.name!r} skeleton{role} needs: "
+                                f"{missing}; rename them in the file or use a checkpoint trained for its skeleton")
+        return self.positions[:, picks]
+
+
+# ---- reading -------------------------------------------------------------------------------------
+def guess_bvh_scale(motion: BvhMotion) -> tuple[float, str]:
+    """(metres per unit, why) for a BVH that does not state its units."""
+    names = set(motion.skeleton.names)
+    if _CMU_NAMES <= names:
+        return CMU_UNIT_M, "CMU joint names"
+    rest = forward_kinematics(BvhMotion(motion.skeleton, motion.frame_time,
+                                        np.zeros((1, motion.skeleton.num_channels))))[0]
+    height = float(rest[:, 1].max() - rest[:, 1].min())
+    for low, high, scale, unit in _HEIGHT_UNITS:
+        if low <= height < high:
+            return scale, f"rest pose {height:.3g} units tall, read as {unit}"
+    raise GenerateError(f"cannot tell the units of the BVH (its rest pose is {height:.3g} units tall); "
+                        "pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, 0.0564 for CMU)")
+
+
+def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
+    """Read an actor/pin/key file (.bvh or .npz); scale None means guess it for a BVH."""
+    path = Path(path)
+    if not path.is_file():
+        raise GenerateError(f"{what} file {path} does not exist; check the path")
+    suffix = path.suffix.lower()
+    if suffix == ".bvh":
+        try:
+            motion = read_bvh(path)
+        except BvhError as exc:
+            raise GenerateError(f"{what} file is not a readable BVH: {exc}") from None
+        scale = bvh_scale
+        if scale is None:
+            scale, why = guess_bvh_scale(motion)
+            info(f"{path.name}: {scale:g} m per BVH unit ({why}); pass --bvh-scale to override")
+        return Clip(path, motion.skeleton.names, forward_kinematics(motion, scale), motion.fps,
+                    motion.skeleton, scale, motion.frame_time)
+    if suffix == ".npz":
+        return _read_npz(path, what)
+    raise GenerateError(f"{what} file {path} must be a .bvh or .npz file")
+
+
+def _read_npz(path: Path, what: str) -> Clip:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in ("positions", "fps", "skeleton") if k not in data]
+            if missing:
+                raise GenerateError(f"{what} file {path} lacks {missing}; it needs positions (F, J, 3) "
+                                    "metres Y-up, fps and skeleton (JSON of Skeleton.describe())")
+            positions = np.asarray(data["positions"], dtype=np.float64)
+            fps = float(data["fps"])
+            desc = json.loads(str(data["skeleton"]))
+    except GenerateError:
+        raise
+    except Exception as exc:  # not a zip, bad JSON, object arrays
+        raise GenerateError(f"{what} file {path} is not a readable .npz clip: {type(exc).__name__}: {exc}") from None
+    names = tuple(desc.get("joint_names", ())) if isinstance(desc, dict) else ()
+    if positions.ndim == 4 and positions.shape[0] == 1:
+        positions = positions[0]  # a one-variation output of this command
+    if positions.ndim != 3 or positions.shape[1:] != (len(names), 3):
+        raise GenerateError(f"{what} file {path}: positions must be (frames, {len(names)}, 3) for its "
+                            f"skeleton's {len(names)} joints; got {positions.shape}")
+    if fps <= 0 or not np.isfinite(positions).all():
+        raise GenerateError(f"{what} file {path}: fps must be positive and positions finite")
+    parents = tuple(desc.get("parents", ()))
+    return Clip(path, names, positions, fps, _template_from(names, parents, positions[0]))
+
+
+def _template_from(names: tuple[str, ...], parents: tuple[int, ...], pose: np.ndarray) -> BvhSkeleton | None:
+    """A BVH hierarchy (metres, ZYX) whose rest pose is `pose`; leaves get an End Site."""
+    if len(parents) != len(names) or any(not (p == -1 and j == 0) and not 0 <= p < j for j, p in enumerate(parents)):
+        return None
+    out_names, out_parents, offsets, channels, ends = [], [], [], [], []
+    rot = ("Zrotation", "Yrotation", "Xrotation")
+    has_kids = {p for p in parents if p >= 0}
+    index = {}
+    for j, (name, p) in enumerate(zip(names, parents)):
+        leaf_end = j not in has_kids and p >= 0 and name == f"{names[p]}End"
+        index[j] = len(out_names)
+        out_names.append(name)
+        out_parents.append(index[p] if p >= 0 else -1)
+        offsets.append(pose[j] - pose[p] if p >= 0 else np.zeros(3))
+        channels.append(() if leaf_end else (("Xposition", "Yposition", "Zposition") + rot if p < 0 else rot))
+        ends.append(leaf_end)
+        if j not in has_kids and not leaf_end:  # a named leaf joint keeps its name and gets an end site
+            out_names.append(f"{name}End")
+            out_parents.append(index[j])
+            bone = pose[j] - pose[p] if p >= 0 else np.array([0.0, 0.1, 0.0])
+            offsets.append(0.25 * bone)
+            channels.append(())
+            ends.append(True)
+    return BvhSkeleton(tuple(out_names), tuple(out_parents), np.array(offsets), tuple(channels), tuple(ends))
+
+
+# ---- constraints ---------------------------------------------------------------------------------
+def _names(text: str, skeleton: Skeleton, flag: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in skeleton.joint_names]
+    if not names or unknown:
+        raise GenerateError(f"{flag}: unknown joint names {unknown or [text]}; the {skeleton.name!r} "
+                            f"skeleton's joints are {list(skeleton.joint_names)}")
+    return names
+
+
+def _frames(text: str, frames: int) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise GenerateError(f"--keyframes {text!r}: give comma-separated whole frame numbers, e.g. 10,40") from None
+    bad = [v for v in values if not 0 <= v < frames]
+    if not values or bad:
+        raise GenerateError(f"--keyframes: bad frame numbers {bad or [text]}; the actor file has {frames} "
+                            f"frames, numbered 0 to {frames - 1}")
+    return values
+
+
+def _at_times(clip: Clip, seconds: np.ndarray, picked: np.ndarray, flag: str, need: float) -> np.ndarray:
+    """`picked` (F, J, 3) of `clip` sampled at the given times; the clip must last `need` seconds."""
+    last = (clip.frames - 1) / clip.fps
+    if last + 0.5 / clip.fps < need:
+        raise GenerateError(f"{flag} {clip.path} covers {last:.3f} s ({clip.frames} frames at {clip.fps:g} fps) "
+                            f"but the constraints need {need:.3f} s; give a file as long as the actor's")
+    return sample_at(picked, seconds * clip.fps)
+
+
+@dataclass
+class Targets:
+    """Pins and keys: sampler Constraints at model fps, and the same targets at the actor's frames."""
+
+    model: object | None          # sampler.Constraints or None
+    mask: np.ndarray              # (F, J) bool at the actor's frames
+    positions: np.ndarray         # (F, J, 3)
+
+    def apply(self, results: np.ndarray) -> np.ndarray:
+        """Put the targets on the actor-rate results (K, F, J, 3): resampling from the model's
+        fps leaves them off by the motion between two model frames."""
+        return np.where(self.mask[None, ..., None], self.positions[None], results)
+
+
+def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip, model_fps: float,
+                      model_frames: int, scale: float | None) -> Targets:
+    """Pins and keyframes from the command line (empty Targets when none are asked for)."""
+    from .sampler import Constraints
+
+    J = skeleton.num_joints
+    model, mask, positions = None, np.zeros((actor.frames, J), dtype=bool), np.zeros((actor.frames, J, 3))
+    model_times, clip_times = np.arange(model_frames) / model_fps, np.arange(actor.frames) / actor.fps
+    if bool(args.pin_joints) != bool(args.pin_from):
+        raise GenerateError("--pin-joints and --pin-from go together: name the joints and the file to pin them to")
+    if args.pin_joints:
+        names = _names(args.pin_joints, skeleton, "--pin-joints")
+        joints = skeleton.indices(names)
+        source = read_clip(args.pin_from, scale, "--pin-from")
+        picked = source.pick(skeleton, names, " (pins)")
+        need = clip_times[-1]
+        pinned = np.zeros((model_frames, J, 3))
+        pinned[:, joints] = _at_times(source, model_times, picked, "--pin-from", need)
+        model = Constraints.pins(list(joints), pinned)
+        mask[:, joints] = True
+        positions[:, joints] = _at_times(source, clip_times, picked, "--pin-from", need)
+    if bool(args.keyframes) != bool(args.keyframes_from):
+        raise GenerateError("--keyframes and --keyframes-from go together: list the frames and the file with the poses")
+    if args.keyframes:
+        frames = _frames(args.keyframes, actor.frames)
+        source = read_clip(args.keyframes_from, scale, "--keyframes-from")
+        seconds = clip_times[frames]
+        poses = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"), "--keyframes-from",
+                          float(seconds.max()))
+        slots = np.minimum(np.rint(seconds * model_fps).astype(int), model_frames - 1)  # nearest model frame
+        keyed = np.zeros((model_frames, J, 3))
+        keyed[slots] = poses
+        keys = Constraints.keyframes(sorted(set(slots.tolist())), keyed)
+        model = keys if model is None else model.merged(keys)
+        mask[frames] = True
+        positions[frames] = poses
+    return Targets(model, mask, positions)
+
+
+# ---- writing -------------------------------------------------------------------------------------
+def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton, seed: int) -> list[Path]:
+    """Write (K, F, J, 3) reactor positions as .npz or BVH (one per variation); returns the paths."""
+    out = Path(out)
+    if out.suffix.lower() == ".npz":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(out, positions=results.astype(np.float32), fps=np.float64(actor.fps),
+                 skeleton=json.dumps(skeleton.describe()), seed=np.int64(seed))
+        return [out]
+    _check_bvh_output(actor, skeleton)
+    lookup = {n: i for i, n in enumerate(actor.template.names)}
+    slots = [(lookup[n], j) for j, n in enumerate(skeleton.joint_names) if n in lookup]
+    frame_time = actor.frame_time or 1.0 / actor.fps
+    paths = []
+    for k, positions in enumerate(results):
+        full = np.full((positions.shape[0], actor.template.num_joints, 3), np.nan)
+        for t, j in slots:
+            full[:, t] = positions[:, j]
+        motion = motion_from_positions(actor.template, full, actor.scale, frame_time)
+        path = out if len(results) == 1 else out.with_name(f"{out.stem}_{k + 1}{out.suffix}")
+        write_bvh(path, motion)
+        paths.append(path)
+    return paths
+
+
+# ---- progress ------------------------------------------------------------------------------------
+def info(message: str) -> None:
+    """One status line on stderr."""
+    print(message, file=sys.stderr, flush=True)
+
+
+class ProgressLine:
+    """A tqdm-style line on stderr (stage, window, step/total, bar, rate, ETA); no tqdm needed."""
+
+    def __init__(self, stream=None, width: int = 24):
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.width, self.started, self.last_tenth = width, time.perf_counter(), -1
+
+    def update(self, progress) -> None:
+        """Show one Progress (rewritten in place on a terminal, every 10 % otherwise)."""
+        step, total = progress.step, max(progress.total, 1)
+        tenth = 10 * step // total
+        if not self.tty and tenth == self.last_tenth and step != total:
+            return
+        self.last_tenth = tenth
+        elapsed = max(time.perf_counter() - self.started, 1e-9)
+        rate = step / elapsed
+        eta = (total - step) / rate if rate > 0 else 0.0
+        filled = self.width * step // total
+        line = (f"{progress.stage:<4} window {progress.window + 1}/{progress.windows} "
+                f"{step}/{total} [{'#' * filled}{'.' * (self.width - filled)}] "
+                f"{rate:.1f} step/s ETA {int(eta) // 60}:{int(eta) % 60:02d}")
+        self.stream.write(("\r" + line) if self.tty else (line + "\n"))
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the line."""
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# ---- command -------------------------------------------------------------------------------------
+def parser() -> argparse.ArgumentParser:
+    """The `generate` arguments."""
+    p = argparse.ArgumentParser(prog="python -m model_core generate", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--actor", required=True, type=Path, help="actor motion: .bvh or .npz")
+    p.add_argument("--out", required=True, type=Path, help="reactor output: .bvh or .npz")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help=f"model file (default: the starter model {STARTER.parent.name}/{STARTER.name})")
+    p.add_argument("--mapping", default=None, help="skeleton preset whose joint names the files use (cmu, "
+                   "remocap, somof); it must be the checkpoint's (the default)")
+    p.add_argument("--bvh-scale", type=float, default=None,
+                   help="metres per BVH unit (default: CMU unit for CMU files, else told from the height)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
+    p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
+    p.add_argument("--guidance", type=float, default=None, help="spatial guidance strength (paper: 1e-3)")
+    p.add_argument("--variations", type=int, default=1, help="K samples (seeds seed..seed+K-1)")
+    p.add_argument("--pin-joints", default="", help="comma-separated joints to pin, e.g. LeftHand,RightHand")
+    p.add_argument("--pin-from", type=Path, default=None, help=".bvh/.npz whose joints the pins follow")
+    p.add_argument("--keyframes", default="", help="comma-separated 0-based actor frames to key, e.g. 10,40")
+    p.add_argument("--keyframes-from", type=Path, default=None, help=".bvh/.npz holding the key poses")
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps")
+    return p
+
+
+def _load_model(path: Path | None):
+    from .checkpoint import CheckpointError, load_checkpoint
+
+    if path is None:
+        if not STARTER.is_file():
+            raise GenerateError(f"no --checkpoint given and the starter model {STARTER} is not present; pass "
+                                "--checkpoint PATH, or train one with `python -m model_core train --config "
+                                "cmu_starter` and copy its .pt there")
+        path = STARTER
+    try:
+        return load_checkpoint(path, device="cpu")
+    except CheckpointError as exc:
+        raise GenerateError(str(exc)) from None
+
+
+def _skeleton(mapping: str | None, model) -> Skeleton:
+    if mapping is None:
+        return model.skeleton
+    try:
+        chosen = preset(mapping)
+    except KeyError as exc:
+        raise GenerateError(f"--mapping: {exc.args[0]}") from None
+    missing = [n for n in model.skeleton.joint_names if n not in chosen.joint_names]
+    if chosen.joint_names != model.skeleton.joint_names:
+        raise GenerateError(f"--mapping {mapping} does not give the checkpoint's {model.skeleton.name!r} skeleton "
+                            f"(missing joints {missing or 'none; the order differs'}); use --mapping "
+                            f"{model.skeleton.name} or a checkpoint trained for {mapping}")
+    return model.skeleton
+
+
+def _check_bvh_output(actor: Clip, skeleton: Skeleton) -> None:
+    if actor.template is None:
+        raise GenerateError(f"{actor.path}: its skeleton has no valid parent list, so no BVH can be written; "
+                            "write .npz instead")
+    root = actor.template.names[0]
+    if root not in skeleton.joint_names:
+        raise GenerateError(f"the actor's root joint {root!r} is not a {skeleton.name!r} joint, so the "
+                            "reactor's root cannot be placed in a BVH; write .npz instead")
+
+
+def run(args: argparse.Namespace) -> list[Path]:
+    """Everything after argument parsing; raises GenerateError for bad input."""
+    from .sampler import ReactionSampler
+
+    if args.out.suffix.lower() not in (".bvh", ".npz"):
+        raise GenerateError(f"--out {args.out} must end in .bvh or .npz")
+    if args.variations < 1:
+        raise GenerateError(f"--variations must be at least 1, got {args.variations}")
+    if args.bvh_scale is not None and not args.bvh_scale > 0:
+        raise GenerateError(f"--bvh-scale must be a positive number of metres per unit, got {args.bvh_scale}")
+    actor = read_clip(args.actor, args.bvh_scale, "actor")
+    model = _load_model(args.checkpoint)
+    skeleton = _skeleton(args.mapping, model)
+    if args.out.suffix.lower() == ".bvh":
+        _check_bvh_output(actor, skeleton)
+    actor_world = actor.pick(skeleton)
+    # model frames cover the whole clip (the last one may sit just past its end: clamped)
+    model_frames = int(np.ceil((actor.frames - 1) * model.fps / actor.fps - 1e-6)) + 1
+    actor_model = sample_at(actor_world, np.arange(model_frames) * (actor.fps / model.fps))
+    bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
+    targets = build_constraints(args, skeleton, actor, model.fps, model_frames, bvh_scale)
+    overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance))
+                 if v is not None}
+    try:
+        config = dataclasses.replace(model.config.sampler, **overrides)
+        sampler = ReactionSampler(model, config, device=args.device)
+        job = sampler.run(actor_model, constraints=targets.model, variations=args.variations, seed=args.seed)
+    except ValueError as exc:  # ConfigError, unavailable device, constraints outside the clip
+        raise GenerateError(str(exc)) from None
+    info(f"actor {actor.path.name}: {actor.frames} frames at {actor.fps:g} fps -> {model_frames} frames at "
+         f"{model.fps:g} fps; {config.method} {sampler.steps_per_stage()} steps, {args.variations} "
+         f"variation(s), seed {args.seed}, device {sampler.device}")
+    started, bar = time.perf_counter(), ProgressLine()
+    try:
+        for progress in job:
+            bar.update(progress)
+    finally:
+        bar.close()
+    back = np.arange(actor.frames) * (model.fps / actor.fps)
+    results = targets.apply(np.stack([sample_at(r.astype(np.float64), back) for r in job.result]))
+    paths = write_result(args.out, results, actor, skeleton, args.seed)
+    info(f"sampled in {time.perf_counter() - started:.1f} s")
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m model_core generate ...`; returns the exit code (2 for bad input)."""
+    try:
+        args = parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, message already printed)
+        return int(exc.code or 0)
+    try:
+        paths = run(args)
+    except (GenerateError, BvhError) as exc:
+        print(f"generate: error: {exc}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(path)
+    return 0

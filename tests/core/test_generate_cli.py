@@ -1,0 +1,245 @@
+"""`python -m model_core generate` on the real CMU take with a tiny random-weight checkpoint:
+BVH and npz outputs, pins and keyframes, an npz actor, and every bad-input message."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+
+import numpy as np
+import pytest
+import torch
+
+from model_core import generate
+from model_core.checkpoint import save_checkpoint
+from model_core.config import ModelConfig, load_config
+from model_core.model import ReMoS
+from model_core.motion.bvh import CMU_UNIT_M, forward_kinematics, joint_positions_for, read_bvh
+from model_core.skeleton import Skeleton, preset
+
+SKEL = preset("cmu")
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A real checkpoint (cmu skeleton, 30 fps, window 32) with a tiny random network."""
+    torch.manual_seed(0)
+    cfg = load_config("cpu")
+    cfg = dataclasses.replace(cfg, model=ModelConfig(d_model=16, decoder_layers=1, encoder_layers=1,
+                                                     heads=2, ffn=32, dropout=0.0))
+    model = ReMoS.from_config(cfg, SKEL, fps=30.0, window=32)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
+
+
+@pytest.fixture(scope="module")
+def runs(cmu_pair_dir, tiny_checkpoint, tmp_path_factory):
+    """One BVH run and one npz run (two variations, the first with the BVH run's seed)."""
+    out = tmp_path_factory.mktemp("gen")
+    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--checkpoint", str(tiny_checkpoint),
+              "--steps", "1", "--seed", "5", "--device", "cpu"]
+    assert generate.main(common + ["--out", str(out / "reactor.bvh")]) == 0
+    assert generate.main(common + ["--out", str(out / "reactor.npz"), "--variations", "2"]) == 0
+    return out
+
+
+def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cos = np.einsum("...i,...i", a, b) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _bone_directions_match(fk: np.ndarray, sampled: np.ndarray) -> tuple[float, int]:
+    """Max angle (deg) between each model bone in the BVH's FK and in the samples, and how many bones
+    were compared (the 6 CMU joints with zero offsets, e.g. LHipJoint, have no direction)."""
+    worst, compared = 0.0, 0
+    for j, p in enumerate(SKEL.parents):
+        if p < 0:
+            continue
+        a, b = fk[:, j] - fk[:, p], sampled[:, j] - sampled[:, p]
+        ok = (np.linalg.norm(a, axis=-1) > 1e-6) & (np.linalg.norm(b, axis=-1) > 1e-2)
+        if ok.any():
+            worst = max(worst, float(_angles_deg(a[ok], b[ok]).max()))
+            compared += 1
+    return worst, compared
+
+
+def test_bvh_output_is_the_actor_skeleton_with_the_sampled_directions(runs, cmu_pair_dir):
+    actor, out = read_bvh(cmu_pair_dir / "a.bvh"), read_bvh(runs / "reactor.bvh")
+    assert out.skeleton.names == actor.skeleton.names
+    assert out.skeleton.channels == actor.skeleton.channels
+    np.testing.assert_array_equal(out.skeleton.offsets, actor.skeleton.offsets)
+    assert out.num_frames == actor.num_frames == 304
+    assert out.frame_time == pytest.approx(actor.frame_time, rel=1e-12)
+
+    sampled = np.load(runs / "reactor.npz")["positions"][0].astype(np.float64)   # same seed, variation 0
+    fk = joint_positions_for(SKEL, out, CMU_UNIT_M)
+    worst, compared = _bone_directions_match(fk, sampled)
+    assert compared == 24 and worst < 1.0, f"{compared} bones, worst {worst:.3f} deg"
+    np.testing.assert_allclose(fk[:, 0], sampled[:, 0], atol=1e-4)   # the root where the model put it
+    # the reactor is not a copy of the actor
+    assert np.abs(fk - joint_positions_for(SKEL, actor, CMU_UNIT_M)).max() > 0.05
+
+
+def test_npz_output_layout(runs):
+    data = np.load(runs / "reactor.npz")
+    assert data["positions"].shape == (2, 304, SKEL.num_joints, 3)
+    assert data["positions"].dtype == np.float32
+    assert float(data["fps"]) == pytest.approx(1 / 0.0083333)
+    assert int(data["seed"]) == 5
+    assert Skeleton.from_description(json.loads(str(data["skeleton"]))) == SKEL
+    assert np.isfinite(data["positions"]).all()
+    assert np.abs(data["positions"][0] - data["positions"][1]).max() > 1e-3   # two different samples
+
+
+def test_pins_and_keyframes_are_honoured(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
+    partner = cmu_pair_dir / "b.bvh"
+    out = tmp_path / "pinned.npz"
+    code = generate.main(["--actor", str(cmu_pair_dir / "a.bvh"), "--checkpoint", str(tiny_checkpoint),
+                          "--steps", "1", "--out", str(out), "--pin-joints", "LeftHand,RightHand",
+                          "--pin-from", str(partner), "--keyframes", "40,200",
+                          "--keyframes-from", str(partner)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    got = np.load(out)["positions"][0].astype(np.float64)
+    truth = joint_positions_for(SKEL, read_bvh(partner), CMU_UNIT_M)
+    hands = SKEL.indices(["LeftHand", "RightHand"])
+    pin_err = np.linalg.norm(got[:, hands] - truth[:, hands], axis=-1)
+    assert pin_err.max() < 0.01, f"pins off by up to {pin_err.max():.4f} m"
+    for frame in (40, 200):
+        key_err = np.linalg.norm(got[frame] - truth[frame], axis=-1)
+        assert key_err.max() < 0.01, f"keyframe {frame} off by up to {key_err.max():.4f} m"
+        # the sampler itself met the key on model frame frame/4: the actor frames after it
+        # interpolate model frames frame/4 and frame/4 + 1, so 2*got[f+1] - got[f+2] recovers it
+        free = np.setdiff1d(np.arange(SKEL.num_joints), hands)
+        recovered = 2 * got[frame + 1, free] - got[frame + 2, free]
+        assert np.linalg.norm(recovered - truth[frame, free], axis=-1).max() < 0.01
+    free = np.setdiff1d(np.arange(SKEL.num_joints), hands)
+    assert np.linalg.norm(got[100, free] - truth[100, free], axis=-1).max() > 0.05   # the rest is generated
+    # progress on stderr: stage, step/total, bar, rate, ETA, ending at total/total
+    assert re.search(r"body window 1/\d+ 1/(\d+) \[#*\.*\] [\d.]+ step/s ETA \d+:\d\d", err)
+    assert re.search(r"hand window (\d+)/\1 (\d+)/\2 \[#+\]", err)
+
+
+def test_model_rate_constraints(cmu_pair_dir, tiny_checkpoint):
+    """What the sampler gets: pins on every model frame at the model frame's time, keys on the
+    nearest model frame."""
+    partner = cmu_pair_dir / "b.bvh"
+    actor = generate.read_clip(cmu_pair_dir / "a.bvh", CMU_UNIT_M, "actor")
+    args = generate.parser().parse_args(["--actor", "x.bvh", "--out", "y.npz", "--pin-joints", "RightHand",
+                                         "--pin-from", str(partner), "--keyframes", "41",
+                                         "--keyframes-from", str(partner)])
+    targets = generate.build_constraints(args, SKEL, actor, 30.0, 77, CMU_UNIT_M)
+    truth = joint_positions_for(SKEL, read_bvh(partner), CMU_UNIT_M)
+    c, rh = targets.model, SKEL.index("RightHand")
+    assert c.mask.shape == (77, SKEL.num_joints) and c.mask[:, rh].all()
+    assert c.mask.sum() == 77 + SKEL.num_joints - 1 and c.mask[10].all()    # frame 41 -> model frame 10
+    at = np.arange(77) * (actor.fps / 30.0)                                 # model frame times, in file frames
+    lo = np.minimum(np.floor(at).astype(int), 302)
+    w = (np.minimum(at, 303) - lo)[:, None]
+    pinned = np.arange(77) != 10                                            # the key wins on its frame
+    np.testing.assert_allclose(c.positions[pinned, rh], ((1 - w) * truth[lo, rh] + w * truth[lo + 1, rh])[pinned],
+                               atol=1e-9)
+    np.testing.assert_allclose(c.positions[10], truth[41], atol=1e-9)
+    assert targets.mask[:, rh].all() and targets.mask[41].all() and targets.mask.sum() == 304 + SKEL.num_joints - 1
+
+
+def test_npz_actor_to_bvh_variations(cmu_pair_dir, tiny_checkpoint, tmp_path):
+    actor = read_bvh(cmu_pair_dir / "a.bvh")
+    positions = joint_positions_for(SKEL, actor, CMU_UNIT_M)[1:61]          # 0.5 s after the calibration pose
+    clip = tmp_path / "actor.npz"
+    np.savez(clip, positions=positions, fps=actor.fps, skeleton=json.dumps(SKEL.describe()))
+    base = tmp_path / "out" / "reactor.bvh"
+    assert generate.main(["--actor", str(clip), "--checkpoint", str(tiny_checkpoint), "--steps", "1",
+                          "--variations", "2", "--out", str(base)]) == 0
+    assert not base.exists()
+    for k in (1, 2):
+        motion = read_bvh(base.with_name(f"reactor_{k}.bvh"))
+        assert motion.num_frames == 60 and motion.fps == pytest.approx(actor.fps)
+        assert set(SKEL.joint_names) <= set(motion.skeleton.names)
+        # bone lengths are the npz actor's first frame
+        fk = joint_positions_for(SKEL, motion, 1.0)
+        for j, p in enumerate(SKEL.parents[1:], start=1):
+            np.testing.assert_allclose(np.linalg.norm(fk[:, j] - fk[:, p], axis=-1),
+                                       np.linalg.norm(positions[0, j] - positions[0, p]), atol=1e-6)
+    first, second = (forward_kinematics(read_bvh(base.with_name(f"reactor_{k}.bvh"))) for k in (1, 2))
+    assert np.abs(first - second).max() > 1e-3
+
+
+# ---- bad input: exit code 2 and one line that says what to fix -------------------------------
+def _fails(capsys, argv) -> str:
+    assert generate.main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()   # status lines may come first
+    assert lines and lines[-1].startswith("generate: error: "), lines
+    assert sum("error" in line for line in lines) == 1, lines
+    return lines[-1]
+
+
+def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
+    actor = str(cmu_pair_dir / "a.bvh")
+    ck = ["--checkpoint", str(tiny_checkpoint)]
+    out = ["--out", str(tmp_path / "r.bvh")]
+
+    assert "does not exist" in _fails(capsys, ["--actor", str(tmp_path / "nope.bvh")] + ck + out)
+
+    broken = tmp_path / "broken.bvh"
+    broken.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0\n")
+    assert "not a readable BVH" in _fails(capsys, ["--actor", str(broken)] + ck + out)
+
+    renamed = tmp_path / "renamed.bvh"
+    renamed.write_text((cmu_pair_dir / "a.bvh").read_text().replace("JOINT LeftForeArm", "JOINT LeftElbow"))
+    msg = _fails(capsys, ["--actor", str(renamed), "--bvh-scale", str(CMU_UNIT_M)] + ck + out)
+    assert "lacks joints" in msg and "['LeftForeArm']" in msg and "rename" in msg
+
+    msg = _fails(capsys, ["--actor", actor, "--mapping", "somof"] + ck + out)
+    assert "--mapping somof" in msg and "'Hips'" in msg
+
+    msg = _fails(capsys, ["--actor", actor, "--mapping", "mixamo"] + ck + out)
+    assert "unknown skeleton preset" in msg
+
+    msg = _fails(capsys, ["--actor", actor, "--keyframes", "10,304", "--keyframes-from", actor] + ck + out)
+    assert "bad frame numbers [304]" in msg and "0 to 303" in msg
+    assert "whole frame numbers" in _fails(capsys, ["--actor", actor, "--keyframes", "ten",
+                                                    "--keyframes-from", actor] + ck + out)
+
+    msg = _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand,LeftPinky", "--pin-from", actor] + ck + out)
+    assert "unknown joint names ['LeftPinky']" in msg
+    assert "go together" in _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand"] + ck + out)
+
+    short = tmp_path / "short.npz"
+    np.savez(short, positions=joint_positions_for(SKEL, read_bvh(actor), CMU_UNIT_M)[:50], fps=120.0,
+             skeleton=json.dumps(SKEL.describe()))
+    assert "as long as the actor's" in _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand",
+                                                       "--pin-from", str(short)] + ck + out)
+
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    msg = _fails(capsys, ["--actor", actor, "--checkpoint", str(junk)] + out)
+    assert f"checkpoint {junk}" in msg and "refused" in msg
+
+    assert "must end in .bvh or .npz" in _fails(capsys, ["--actor", actor] + ck + ["--out", str(tmp_path / "r.fbx")])
+    assert not list(tmp_path.glob("r.*")), "a failed run must not write output"
+
+
+def test_missing_default_checkpoint(cmu_pair_dir, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(generate, "STARTER", tmp_path / "checkpoints" / "remos_cmu_starter.pt")
+    msg = _fails(capsys, ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.bvh")])
+    assert "--checkpoint PATH" in msg and "python -m model_core train" in msg
+
+
+def test_bvh_units_are_told_from_the_height(cmu_pair_dir, tmp_path):
+    text = (cmu_pair_dir / "a.bvh").read_text()
+    for old, new in (("LHipJoint", "LeftHipJoint"), ("RHipJoint", "RightHipJoint")):
+        text = text.replace(old, new)              # no longer the CMU names: the height decides
+    motion = read_bvh(_write(tmp_path / "cmu_like.bvh", text))
+    scale, why = generate.guess_bvh_scale(motion)
+    assert scale == CMU_UNIT_M and "CMU units" in why
+    cm = motion.skeleton.offsets * (CMU_UNIT_M / 0.01)
+    scaled = dataclasses.replace(motion, skeleton=dataclasses.replace(motion.skeleton, offsets=cm))
+    assert generate.guess_bvh_scale(scaled)[0] == 0.01
+    tiny = dataclasses.replace(motion, skeleton=dataclasses.replace(motion.skeleton, offsets=cm * 1e-4))
+    with pytest.raises(generate.GenerateError, match="--bvh-scale"):
+        generate.guess_bvh_scale(tiny)
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
