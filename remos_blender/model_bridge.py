@@ -1,12 +1,11 @@
 """Scene <-> model arrays: read the actor, build constraints, run the sampler, bake the reactor.
 
-The only place the add-on touches `model_core`. Torch is imported lazily (first generation),
-never at register time, so the add-on registers in a Blender without PyTorch.
+Checkpoints are found, loaded once and cached here. Torch is imported lazily (first
+generation), never at register time, so the add-on registers in a Blender without PyTorch.
 """
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -14,25 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-# The shim: inside the installed extension model_core is staged as a subpackage of the add-on;
-# from the repository it is the top-level package.
-try:
-    from . import model_core as core  # type: ignore[attr-defined]
-except ImportError:
-    import model_core as core
-
 from . import torch_env
-
-CORE_NAME = core.__name__
+from ._core import core, core_module  # the one model_core import shim
 
 
 class GenerationError(Exception):
     """Generation cannot run; the message says what to fix."""
-
-
-def core_module(name: str):
-    """A submodule of model_core (e.g. 'checkpoint', 'sampler', 'motion.resample')."""
-    return importlib.import_module(f"{CORE_NAME}.{name}")
 
 
 # ---- checkpoints ------------------------------------------------------------------------------

@@ -1,5 +1,4 @@
 """ReMoS operators: generate (modal from the UI, synchronous from scripts), pins, reactor, mapping."""
-from __future__ import annotations
 
 import time
 

@@ -1,5 +1,4 @@
 """Add-on preferences: is torch importable, Install PyTorch, an existing site-packages folder."""
-from __future__ import annotations
 
 import os
 import subprocess

@@ -1,5 +1,4 @@
 """scene.remos: the ReMoS settings, pins, the mapping review list and the last run's results."""
-from __future__ import annotations
 
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
