@@ -52,7 +52,6 @@ SESSION = textwrap.dedent(r'''
     report["enabled_after_install"] = PKG in bpy.context.preferences.addons
     addon = sys.modules[PKG]
     report["addon_file"] = addon.__file__
-    report["core_name"] = addon.model_bridge.CORE_NAME
 
     # the test checkpoint goes where users put theirs: the extension's user folder
     user_ckpt = Path(bpy.utils.extension_path_user(PKG, path="checkpoints", create=True))
@@ -82,6 +81,8 @@ SESSION = textwrap.dedent(r'''
     report["actor_action_after"] = actor.animation_data.action.name
     report["actor_action_before"] = actor_action
     report["top_level_imported"] = sorted(m for m in ("model_core", "remos_blender") if m in sys.modules)
+    report["staged_core_used"] = sorted(m.rpartition(".")[2] for m in sys.modules
+                                        if m.startswith(PKG + ".model_core."))
 
     addon_utils.disable(PKG, default_set=True)
     report["enabled_after_disable"] = PKG in bpy.context.preferences.addons
@@ -137,6 +138,7 @@ def test_cli_prints_zip_and_size(tmp_path, capsys):
     assert len(zips) == 1 and line.startswith(str(zips[0])) and f"{zips[0].stat().st_size} bytes" in line
 
 
+@pytest.mark.slow  # a fresh bpy session plus an install: ~6-12 s on 2 cores
 def test_install_enable_generate_disable(built_zip, scene, random_checkpoint, tmp_path):
     actor = rigs.build_cmu_rig("Actor")
     rigs.key_actor_motion(actor, range(F0, F1 + 1))
@@ -158,7 +160,6 @@ def test_install_enable_generate_disable(built_zip, scene, random_checkpoint, tm
     assert Path(r["repo_dir"]).is_relative_to(home), "the install must go to the redirected user folder"
     assert r["install"] == ["FINISHED"] and r["enabled_after_install"]
     assert Path(r["addon_file"]).is_relative_to(home)
-    assert r["core_name"] == f"{PKG}.model_core", "the add-on must use its staged model_core"
     assert Path(r["default_checkpoint"]).is_relative_to(home)
     assert r["generate"] == ["FINISHED"], r["status"]
     assert r["reactor_action"] == "ReMoS_seed7"
@@ -166,6 +167,7 @@ def test_install_enable_generate_disable(built_zip, scene, random_checkpoint, tm
     assert r["value_spread"] > 1e-3, "the reactor's keys do not move"
     assert r["actor_action_after"] == r["actor_action_before"]
     assert r["top_level_imported"] == []
+    assert {"checkpoint", "sampler", "retarget"} <= set(r["staged_core_used"]), "the add-on must use its staged model_core"
     assert not r["enabled_after_disable"]
     assert not r["scene_prop_after_disable"] and not r["operator_after_disable"]
     assert r["uninstall"] == ["FINISHED"] and not r["installed_after_uninstall"]
