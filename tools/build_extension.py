@@ -26,6 +26,7 @@ CORE_DIR = "model_core"
 # What goes into the staged model_core besides its python files (paths relative to model_core).
 CORE_DATA = ("configs/*.toml", "checkpoints/*.pt", "checkpoints/MODEL_CARD.md")
 SKIP_DIRS = {"__pycache__", "tests", ".pytest_cache"}
+LICENSE_FILES = ("LICENSE", "LICENSE.txt", "COPYING")
 
 
 class BuildError(RuntimeError):
@@ -112,6 +113,9 @@ def stage(repo: Path, dest: Path) -> dict[str, int]:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
             counts["data"] += 1
+    for name in LICENSE_FILES:  # shipped beside the code when the repository has one
+        if (repo / name).is_file():
+            shutil.copy2(repo / name, dest / name)
     manifest = repo / MANIFEST
     read_manifest(manifest)
     shutil.copy2(manifest, dest / "blender_manifest.toml")
