@@ -6,11 +6,14 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Dispatch to a subcommand; each subcommand module owns its own arguments."""
-    parser = argparse.ArgumentParser(prog="python -m model_core", description=__doc__)
-    parser.add_argument("command", choices=sorted(COMMANDS), help="what to run")
-    args, rest = parser.parse_known_args(argv)
-    return COMMANDS[args.command](rest)
+    """Dispatch on the first word; each subcommand module owns its own arguments and --help."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] not in COMMANDS:
+        parser = argparse.ArgumentParser(prog="python -m model_core", description=__doc__)
+        parser.add_argument("command", choices=sorted(COMMANDS), help="what to run")
+        parser.parse_args(argv[:1] or ["--help"])
+        return 2
+    return COMMANDS[argv[0]](argv[1:])
 
 
 def _bench(argv: list[str]) -> int:

@@ -6,6 +6,7 @@ Files are written with `torch.save` of plain containers and tensors only and rea
 from __future__ import annotations
 
 import pickle
+import zipfile
 from pathlib import Path
 
 import torch
@@ -54,6 +55,9 @@ def read_payload(path: str | Path) -> dict:
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist; pick an installed model or "
                               "train one with `python -m model_core train`")
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(f"checkpoint {path} is not a readable ReMoS checkpoint (corrupt, "
+                              "truncated or not a torch file); re-download or re-train it")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
