@@ -15,7 +15,11 @@ Per mapped bone, parents first (DESIGN.md section 5):
   skipped; at branches the hips aim up the spine, the chest up the neck, the wrist at the
   index base.
 - twist about that direction (two-vector alignment, the aim stays exact):
-  hips: hip line; chest (joint where the shoulders branch): shoulder line; wrist: thumb;
+  hips: hip line; chest (joint where the shoulders branch): shoulder line (between the first
+  joints off the chest that have bones: CMU upper arms, ReMoCap clavicles), also on the rig
+  bone the two arm chains hang from when that lies below the chest's bone (Mixamo Spine2
+  under the Neck mapped to the CMU chest: it turns about its axis to the next mapped bone
+  up, which stays put; the arms follow the shoulder line); wrist: thumb;
   upper arm / thigh: the bend normal of the limb, only when the rest limb is bent and the
   target limb is bent enough to define a plane (faded in with the bend). Every other bone,
   and a straight limb, keeps the minimal swing: it takes no twist of its own. Where a twist
@@ -228,7 +232,7 @@ def make_compatible(q: np.ndarray) -> np.ndarray:
 @dataclass
 class _Aim:
     rest: np.ndarray                  # rest vector (3,) in armature space
-    pairs: tuple[tuple[int, int], ...]  # model joint pairs (a, b): target J[b] - J[a]; two = cross
+    pairs: tuple[tuple[int, int], ...]  # (a, b): target J[b] - J[a]; two = cross; none = parent
     ramp: tuple[float, float] = (0.0, 0.0)
 
 
@@ -425,7 +429,8 @@ class _Planner:
                     out[b] = _BonePlan(found[0], aim_bone=found[1])
         root = skel.index(skel.root)
         lhip, rhip = skel.index(skel.left_hip), skel.index(skel.right_hip)
-        lsh, rsh = skel.index(skel.left_shoulder), skel.index(skel.right_shoulder)
+        lsh, rsh = (self._shoulder_joint(skel.index(n))
+                    for n in (skel.left_shoulder, skel.right_shoulder))
         upper = {skel.index(skel.left_arm[0]), skel.index(skel.right_arm[0]), lhip, rhip}
         wrists = {skel.index(skel.left_wrist): "left", skel.index(skel.right_wrist): "right"}
         for b, j in enumerate(self.map):
@@ -439,8 +444,50 @@ class _Planner:
                 self._plan_wrist(out, b, j, wrists[j])
             elif j in upper and out[b] is not None and out[b].aim_bone >= 0:
                 self._add_plane(out, b)
+        self._plan_arm_branch(out, (lsh, rsh))
         self._plan_fingers(out)
         return out
+
+    def _shoulder_joint(self, shoulder: int) -> int:
+        """The first joint from the chest toward `shoulder` that is off its parent and has a
+        bone (ReMoCap: the clavicle, which the chest carries rigidly; CMU: the upper arm)."""
+        path, k = [], shoulder
+        while k >= 0 and k != self.model.chest:
+            path.append(k)
+            k = int(self.model.parents[k])
+        for k in reversed(path):
+            if not self.model.coincident[k] and self.bone_for(k, None) >= 0:
+                return k
+        return shoulder
+
+    def _plan_arm_branch(self, out: list, line: tuple[int, int]) -> None:
+        """Shoulder-line twist on the rig bone the arm chains hang from, where that is not the
+        bone mapped to the model chest or one below it: Mixamo Spine2 under Neck = the CMU
+        Spine1, or no bone mapped to the chest at all (ReMoCap Spine3). Unmapped, it keeps its
+        parent's aim and turns about its axis to the first mapped bone on the way up to the
+        chest, so that bone's head stays put. (The hips need no such step: the root moves the
+        bone mapped to the model root, so legs hang from it or below and follow its twist.)"""
+        chest = self.bone_for(self.model.chest, None)
+        root = self.bone_for(self.model.skel.index(self.model.skel.root), None)
+        l, r = (self.bone_for(k, None) for k in line)
+        if min(l, r) < 0:
+            return
+        common = (self.ancestors[l] | {l}) & (self.ancestors[r] | {r})
+        branch = max(common, key=lambda c: self.depth[c]) if common else -1
+        if branch < 0 or root not in self.ancestors[branch]:
+            return  # never turn the hips by the shoulder line
+        if chest >= 0 and (branch == chest or chest in self.ancestors[branch]):
+            return  # arms on the chest bone or below it follow its twist already
+        if out[branch] is None:  # unmapped: keep the parent's aim, take only the twist
+            axis, k = None, chest
+            while chest >= 0 and k != branch and k >= 0:
+                if self.map[k] >= 0:
+                    axis = self.vec(branch, self.rest.heads[k])
+                k = int(self.rest.parents[k])
+            if k != branch or axis is None:  # no mapped bone above it on the way to the chest
+                axis = self.rest.tails[branch] - self.rest.heads[branch]
+            out[branch] = _BonePlan(_Aim(axis, ()))
+        self._add_line(out, branch, line)
 
     def _add_line(self, out: list, b: int, line: tuple[int, int]) -> None:
         l, r = (self.bone_for(k, None) for k in line)
@@ -570,8 +617,11 @@ def _descends(parents: np.ndarray, child: int, ancestor: int) -> bool:
 # ---- the solver ------------------------------------------------------------------------------
 def _solve(dp: np.ndarray, plan: _BonePlan, joints: np.ndarray) -> np.ndarray:
     """Delta rotation (N, 4) of one bone: swing from the parent's delta, then the twist."""
-    t = _target(joints, plan.primary)
-    ds = _qmul(_qbetween(_qrot(dp, plan.primary.rest), t), dp)
+    if plan.primary.pairs:
+        t = _target(joints, plan.primary)
+        ds = _qmul(_qbetween(_qrot(dp, plan.primary.rest), t), dp)
+    else:  # no aim of its own: the parent's delta carries the primary
+        t, ds = _qrot(dp, np.broadcast_to(plan.primary.rest, dp[:, 1:].shape)), dp
     sec = plan.secondary
     if sec is None:
         return ds

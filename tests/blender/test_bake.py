@@ -262,3 +262,49 @@ def test_bake_rejects_bad_input(actor, scene):
     with pytest.raises(ValueError, match="NaN"):
         bake.bake_reaction(actor, np.full((5, 31, 3), np.nan), mapping, CMU, 1, "bad")
     assert len(bpy.data.actions) == n_actions  # nothing half-made left behind
+
+
+@pytest.mark.parametrize("builder, branch", [(rigs.build_mixamo_rig, "mixamorig:Spine2"),
+                                             (rigs.build_rigify_rig, "DEF-spine.003")],
+                         ids=["mixamo", "rigify"])
+def test_chest_twist_reaches_arms_hanging_below_the_chest_bone(scene, builder, branch):
+    """The clavicles hang from a bone (Mixamo Spine2, Rigify DEF-spine.003) below the one mapped
+    to the cmu chest Spine1 (Neck, DEF-spine.004): a chest yaw must still move the arms.
+
+    Fair comparison: the joints are read from an actor of the same rig walking with a +-8 deg
+    spine yaw against a -+6 deg hips yaw (plus arm swing and a right-arm reach), so the reactor
+    has exactly the joints' proportions (height scale 1, no scaling needed) and must put the
+    shoulders and wrists back where they were; evaluated world positions are compared as they
+    are. Before the twist went to the branch bone they were off by 4.1 cm, now < 1 mm."""
+    actor = builder("Actor")
+    rigs.key_actor_motion(actor, range(F0, F1 + 1))
+    joints = scene_io.read_joint_tracks(bpy.context, actor, resolve_mapping(actor, CMU), CMU, F0, F1)
+    reactor = builder("Reactor", location=(1.0, 1.5, 0.0))
+    mapping = resolve_mapping(reactor, CMU)
+    rest = bake.rig_rest(reactor)
+    bone_joint = bake.bone_joint_array(rest, mapping, CMU)
+    b = rest.bone_names.index(branch)
+    chest = rest.bone_names.index(mapping.joint_to_bone["Spine1"])
+    arm = rest.bone_names.index(mapping.joint_to_bone["LeftArm"])
+    assert bone_joint[b] == -1 and chest != b  # the case at issue
+    assert all(_descends_from(rest, k, b) for k in (chest, arm)) and not _descends_from(rest, arm, chest)
+    # the data really turns the chest against the hips (shoulder line vs hip line, about up)
+    def heading(left, right):
+        v = joints[:, CMU.index(left)] - joints[:, CMU.index(right)]
+        return np.degrees(np.arctan2(v[:, 1], v[:, 0]))
+    twist = heading("LeftArm", "RightArm") - heading("LeftUpLeg", "RightUpLeg")
+    assert np.ptp(twist) > 20.0
+    bake.assign_result(reactor, bake.bake_reaction(reactor, joints, mapping, CMU, F0, "twist"))
+    back = scene_io.read_joint_tracks(bpy.context, reactor, mapping, CMU, F0, F1)
+    err = {n: float(np.linalg.norm(back[:, CMU.index(n)] - joints[:, CMU.index(n)], axis=-1).max())
+           for n in ("LeftArm", "RightArm", "LeftHand", "RightHand", "Head")}
+    print(f"\nchest twist {builder.__name__}: max error (cm) " +
+          ", ".join(f"{k} {100 * v:.3f}" for k, v in err.items()))
+    assert max(err.values()) < 0.01, err
+
+
+def _descends_from(rest, child: int, ancestor: int) -> bool:
+    p = int(rest.parents[child])
+    while p >= 0 and p != ancestor:
+        p = int(rest.parents[p])
+    return p == ancestor

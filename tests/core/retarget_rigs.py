@@ -176,6 +176,66 @@ def cmu_rig(skel: Skeleton, rng: np.random.Generator | None, a_pose: float = 0.0
     return build_rig(spec, skel, rng, chains)
 
 
+def mixamo_branch_rig(skel: Skeleton, rng: np.random.Generator | None, a_pose: float = 0.0) -> Rig:
+    """The model's exact proportions with Mixamo's branching: the (unmapped) clavicles hang from
+    an unmapped upper-spine bone "Spine2" that starts halfway up the model's Spine->Spine1
+    segment, below the bone "Neck" mapped to the chest joint Spine1 (as mixamorig:Spine2 below
+    mixamorig:Neck); the legs hang straight from the hips (no hip-joint stubs)."""
+    offsets = cmu_offsets(skel)
+    pos = rest_positions(skel, offsets, {"LeftArm": (0, a_pose, 0), "RightArm": (0, -a_pose, 0)})
+    at = {n: pos[i] for i, n in enumerate(skel.joint_names)}
+    ends = {n: at[n] + zup(v) * CMU_UNIT for n, v in CMU_END_SITES.items()}
+    up = np.array([0.0, 0.0, 1.0])
+    mid = 0.5 * (at["Spine"] + at["Spine1"])
+    spec = [("Hips", None, at["Hips"], at["Spine"], "Hips"),
+            ("Spine", "Hips", at["Spine"], mid, "Spine"),
+            ("Spine2", "Spine", mid, at["Spine1"], None),
+            ("Neck", "Spine2", at["Spine1"], at["Neck1"], "Spine1"),
+            ("Neck1", "Neck", at["Neck1"], at["Head"], "Neck1"),
+            ("Head", "Neck1", at["Head"], ends["Head"], "Head")]
+    for side, s in (("Left", "L"), ("Right", "R")):
+        clav = at["Spine1"] + 0.3 * (at[f"{side}Arm"] - at["Spine1"]) - 0.04 * up
+        spec += [
+            (f"{side}Shoulder", "Spine2", clav, at[f"{side}Arm"], None),
+            (f"{side}Arm", f"{side}Shoulder", at[f"{side}Arm"], at[f"{side}ForeArm"], f"{side}Arm"),
+            (f"{side}ForeArm", f"{side}Arm", at[f"{side}ForeArm"], at[f"{side}Hand"], f"{side}ForeArm"),
+            (f"{side}Hand", f"{side}ForeArm", at[f"{side}Hand"], at[f"{side}HandIndex1"], f"{side}Hand"),
+            (f"{side}HandIndex1", f"{side}Hand", at[f"{side}HandIndex1"],
+             at[f"{side}HandIndex1End"], f"{side}HandIndex1"),
+            (f"{s}Thumb", f"{side}Hand", at[f"{side}Hand"], at[f"{s}ThumbEnd"], None),
+            (f"{side}UpLeg", "Hips", at[f"{side}UpLeg"], at[f"{side}Leg"], f"{side}UpLeg"),
+            (f"{side}Leg", f"{side}UpLeg", at[f"{side}Leg"], at[f"{side}Foot"], f"{side}Leg"),
+            (f"{side}Foot", f"{side}Leg", at[f"{side}Foot"], at[f"{side}ToeBase"], f"{side}Foot"),
+            (f"{side}ToeBase", f"{side}Foot", at[f"{side}ToeBase"], ends[f"{side}ToeBase"],
+             f"{side}ToeBase"),
+        ]
+    chains = [("left", "thumb", ["LThumb"]), ("right", "thumb", ["RThumb"]),
+              ("left", "index", ["LeftHandIndex1"]), ("right", "index", ["RightHandIndex1"])]
+    return build_rig(spec, skel, rng, chains)
+
+
+def chest_twist_poses(skel: Skeleton, offsets: np.ndarray, n: int, rng: np.random.Generator,
+                      degrees: float = 15.0, spread: float = 0.4, chest: str = "Spine1",
+                      axis: str = "Spine1",
+                      rigid=("LHipJoint", "RHipJoint", "LowerBack", "LeftShoulder", "RightShoulder"),
+                      ) -> np.ndarray:
+    """(N, J, 3) poses whose `chest` twists by +-`degrees` (alternating) about the rest offset
+    of joint `axis` (cmu: Spine1's own segment, the spine below it) against its parent, every
+    other joint turned at random (`spread` rad) except the `rigid` ones (cmu: the zero-length
+    stubs), so that a rig with the model's proportions can reproduce every joint exactly."""
+    j = skel.num_joints
+    rv = rng.normal(size=(n, j, 3)) * spread
+    for name in rigid:
+        rv[:, skel.index(name)] = 0.0
+    u = offsets[skel.index(axis)] / np.linalg.norm(offsets[skel.index(axis)])
+    sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)[:, None]
+    rv[:, skel.index(chest)] = np.radians(degrees) * sign * u
+    local = rotvec_matrix(rv)
+    yaw = rotvec_matrix(np.array([0.0, 0.0, 1.0]) * rng.uniform(-np.pi, np.pi, (n, 1)))
+    local[:, 0] = yaw @ local[:, 0]
+    root_pos = rng.normal(size=(n, 3)) * (1.0, 1.0, 0.05) + (0.0, 0.0, 0.95)
+    return fk(skel.parents, offsets, local, root_pos)
+
 def _finger_spec(side: str, hand: str, wrist, index_dir, thumb_dir, scale: float, curl: float,
                  map_index: str | None, fingers=("thumb", "index", "middle", "ring", "pinky")):
     """Three-bone finger chains for a hand (curled by `curl` radians per bone)."""
@@ -205,10 +265,11 @@ def _finger_spec(side: str, hand: str, wrist, index_dir, thumb_dir, scale: float
     return spec, chains
 
 
-def stylized_rig(skel: Skeleton, rng: np.random.Generator) -> Rig:
+def stylized_rig(skel: Skeleton, rng: np.random.Generator, clavicles_on: str = "Chest") -> Rig:
     """A Mixamo-like rig for the cmu model with other proportions and rest pose: longer legs,
     shorter arms, A-pose with bent elbows and knees, an unmapped root bone at the origin, an
-    extra unmapped spine bone, clavicles away from the chest head, 3-bone finger chains."""
+    extra unmapped spine bone, clavicles away from the chest head, 3-bone finger chains.
+    clavicles_on: their parent, "Chest" (mapped to Spine1) or "SpineMid" (unmapped, below)."""
     offsets = cmu_offsets(skel).copy()
     scale = {"LeftLeg": 1.15, "LeftFoot": 1.1, "RightLeg": 1.15, "RightFoot": 1.1,
              "LeftForeArm": 0.85, "LeftHand": 0.9, "RightForeArm": 0.85, "RightHand": 0.9,
@@ -235,7 +296,7 @@ def stylized_rig(skel: Skeleton, rng: np.random.Generator) -> Rig:
     for side, s in (("Left", "L"), ("Right", "R")):
         clav = at["Spine1"] + 0.25 * (at[f"{side}Arm"] - at["Spine1"]) + 0.03 * up
         spec += [
-            (f"{side}Shoulder", "Chest", clav, at[f"{side}Arm"], f"{side}Shoulder"),
+            (f"{side}Shoulder", clavicles_on, clav, at[f"{side}Arm"], f"{side}Shoulder"),
             (f"{side}Arm", f"{side}Shoulder", at[f"{side}Arm"], at[f"{side}ForeArm"], f"{side}Arm"),
             (f"{side}ForeArm", f"{side}Arm", at[f"{side}ForeArm"], at[f"{side}Hand"], f"{side}ForeArm"),
             (f"{side}Hand", f"{side}ForeArm", at[f"{side}Hand"],

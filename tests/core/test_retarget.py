@@ -7,8 +7,9 @@ import pytest
 from model_core.retarget import (FingerChain, RetargetResult, RigRest, make_compatible,
                                  posed_heads, posed_matrices, retarget)
 from model_core.skeleton import preset
-from retarget_rigs import (cmu_offsets, cmu_rig, random_poses, remocap_offsets, remocap_rig,
-                           rest_positions, rotvec_matrix, somof_offsets, somof_rig, stylized_rig)
+from retarget_rigs import (chest_twist_poses, cmu_offsets, cmu_rig, mixamo_branch_rig,
+                           random_poses, remocap_offsets, remocap_rig, rest_positions,
+                           rotvec_matrix, somof_offsets, somof_rig, stylized_rig)
 
 CMU = preset("cmu")
 REMOCAP = preset("remocap")
@@ -267,6 +268,75 @@ def test_posed_heads_follow_blender_pose_math_by_hand():
     np.testing.assert_allclose(heads[0], [1.0, 0.0, 2.0], atol=1e-12)  # location in the rest frame
     np.testing.assert_allclose(heads[1], heads[0] + rz @ [0.0, 1.0, 0.0], atol=1e-12)
 
+
+
+# ---- where the arms branch: the chest twist must reach the bone the clavicles hang from -------
+def test_chest_twist_reaches_arms_hanging_below_the_chest_bone():
+    """Mixamo branching (clavicles on an unmapped Spine2 below the Neck mapped to the cmu chest
+    Spine1) with the model's exact proportions: a chest twisted +-15 deg against the spine, arms
+    posed at random, and every mapped head, shoulders and wrists included, lands on its joint
+    (before the branch twist the shoulders and wrists were off by ~20 cm here)."""
+    rng = np.random.default_rng(13)
+    rig = mixamo_branch_rig(CMU, rng, a_pose=0.5)
+    upper, neck = rig.bone("Spine2"), rig.bone("Neck")
+    assert rig.bone_joint[upper] == -1 and CMU.joint_names[rig.bone_joint[neck]] == "Spine1"
+    assert rig.rest.parents[rig.bone("LeftShoulder")] == upper == rig.rest.parents[neck]
+    joints = chest_twist_poses(CMU, cmu_offsets(CMU), 60, rng, degrees=15.0)
+    res = retarget(rig.rest, rig.bone_joint, joints, CMU, rig.fingers)
+    heads = posed_heads(rig.rest, res)
+    mapped = np.flatnonzero(rig.bone_joint >= 0)
+    err = np.linalg.norm(heads[:, mapped] - joints[:, rig.bone_joint[mapped]], axis=-1)
+    assert err.max() < 1e-3, rig.rest.bone_names[mapped[np.argmax(err.max(axis=0))]]
+    # the twist is Spine2's own (a turn about its axis to the Neck head), not inherited
+    angle = 2 * np.degrees(np.arccos(np.clip(np.abs(res.rotations[:, upper, 0]), 0.0, 1.0)))
+    assert angle.mean() > 5.0
+    np.testing.assert_allclose(np.abs(res.rotations[:, upper, 2]), np.sin(np.radians(angle) / 2),
+                               atol=1e-9)  # local +Y = the bone's own axis (tail = Neck head)
+
+
+def test_chest_twist_on_a_differently_proportioned_rig_with_low_clavicles():
+    """The stylized rig with its clavicles (unmapped, as the bake leaves them) on the unmapped
+    SpineMid below the Chest: the posed shoulder line follows the target about the SpineMid
+    axis, and the spine, neck and head land exactly where they do with the clavicles on Chest."""
+    joints = random_poses(CMU, cmu_offsets(CMU), 120, np.random.default_rng(1), spread=0.5)
+    heads = {}
+    for on in ("Chest", "SpineMid"):
+        rig = stylized_rig(CMU, np.random.default_rng(2), clavicles_on=on)
+        bj = rig.bone_joint.copy()
+        bj[[rig.bone("LeftShoulder"), rig.bone("RightShoulder")]] = -1
+        heads[on] = posed_heads(rig.rest, retarget(rig.rest, bj, joints, CMU, rig.fingers))
+    spine = [rig.bone(n) for n in ("Hips", "Spine", "SpineMid", "Chest", "Neck", "Head")]
+    np.testing.assert_allclose(heads["SpineMid"][:, spine], heads["Chest"][:, spine], atol=1e-9)
+    h = heads["SpineMid"]
+    axis = h[:, rig.bone("Chest")] - h[:, rig.bone("SpineMid")]
+    want = _j(joints, "LeftArm") - _j(joints, "RightArm")
+    full = np.linalg.norm(np.cross(axis, want), axis=-1) > 0.2 * np.linalg.norm(
+        axis, axis=-1) * np.linalg.norm(want, axis=-1)  # where the twist is fully faded in
+    assert full.sum() > 100
+    got = h[:, rig.bone("LeftArm")] - h[:, rig.bone("RightArm")]
+    err = _angle_deg(_perp(got, axis), _perp(want, axis))
+    assert err[full].max() < 0.01
+
+
+def test_real_clavicles_carry_the_chest_twist_with_or_without_a_chest_bone():
+    """ReMoCap has real clavicle joints: the chest twist comes from their line, so a rig with
+    the model's proportions reproduces the clavicles exactly; with no bone on the chest joint
+    (Spine3 unmapped) the twist lands on the bone they hang from, which turns about its tail."""
+    rng = np.random.default_rng(14)
+    rig = remocap_rig(REMOCAP, rng)
+    joints = random_poses(REMOCAP, remocap_offsets(REMOCAP) * 1.1, 50, rng, spread=0.4)
+    heads = posed_heads(rig.rest, retarget(rig.rest, rig.bone_joint, joints, REMOCAP, rig.fingers))
+    mapped = np.flatnonzero(rig.bone_joint >= 0)
+    np.testing.assert_allclose(heads[:, mapped], joints[:, rig.bone_joint[mapped]], atol=1e-6)
+    # a chest twisted +-20 deg about its neck segment, nothing mapped to it
+    joints = chest_twist_poses(REMOCAP, remocap_offsets(REMOCAP) * 1.1, 50, rng, degrees=20.0,
+                               spread=0.3, chest="Spine3", axis="Neck", rigid=())
+    bj = rig.bone_joint.copy()
+    bj[rig.bone("Spine3")] = -1
+    heads = posed_heads(rig.rest, retarget(rig.rest, bj, joints, REMOCAP, rig.fingers))
+    for name in ("LeftShoulder", "RightShoulder", "LeftArm", "RightHand"):
+        err = np.linalg.norm(heads[:, rig.bone(name)] - _j(joints, name, REMOCAP), axis=-1)
+        assert err.max() < 0.005, (name, err.max())  # without the twist: ~7 cm
 
 # ---- bad input -------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
