@@ -357,6 +357,19 @@ def feature_encoders(train, train_arrays: dict, skeleton: Skeleton, data: DataCo
     return out
 
 
+def guidance_note(val: dict[str, np.ndarray], skeleton: Skeleton, threshold: float) -> str:
+    """How often spatial guidance would act on the GT validation frames (it needs an interacting wrist)."""
+    from .model import interaction_masks
+
+    a, r = interaction_masks(torch.from_numpy(val["actor_body"]), torch.from_numpy(val["reactor_body"]),
+                             skeleton, threshold)
+    active = float((r * a.amax(dim=-1, keepdim=True)).amax(dim=-1).mean())
+    return (f"Spatial guidance only acts on frames where a reactor wrist is within {threshold:.2f} m of "
+            f"the actor's body and an actor wrist within {threshold:.2f} m of the reactor's: on the GT "
+            f"validation windows that holds on {100 * active:.0f}% of frames, which bounds how much the "
+            "'w/o spatial guidance' row can differ.")
+
+
 def _check_same_windows(val, arrays: dict[str, np.ndarray]) -> None:
     """The re-normalized validation windows must be exactly what the dataset yields."""
     item = val[0]
@@ -480,6 +493,7 @@ def _main(argv: list[str] | None) -> int:
 
     started = time.perf_counter()
     report = evaluate(predictors, val_arrays, skeleton, cfg, encoders, _log)
+    report.notes.append(guidance_note(val_arrays, skeleton, base.contact_threshold))
     device = predictors[-1][1].sampler.device
     report.meta = {
         "checkpoint": args.checkpoint, "ablations": {n: p for n, p in ablations} or "none",

@@ -1,6 +1,7 @@
 """Feature encoder, baselines and the evaluation pipeline on small synthetic pairs."""
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -309,6 +310,7 @@ def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
     assert "fid_hands" not in rows["w/o diffusion"] and "mpjpe_hands" not in rows["w/o diffusion"]
     assert rows["ReMoS DDIM-2"]["fid_hands"] > 0 and rows["static mean pose"]["mpjpe_hands"] > 0
     assert rows["GT"]["foot_sliding"] is not None and rows["GT"]["bone_std"] < 1.0  # rigid BVH bones
+    assert any(re.search(r"holds on \d+% of frames", n) for n in result["notes"])
     text = out.read_text()
     assert "| nearest neighbour |" in text and "Notes:" in text
     assert len(list((tmp_path / "feat").glob("features_cmu_*.pt"))) == 2
