@@ -47,6 +47,7 @@ class GenerationJob:
                 progress = next(self._iter)
             except StopIteration:
                 self.result = np.asarray(self._run.result)
+                self.plan.release()
                 break
             self._record(progress, time.perf_counter() - s0)
             if time.perf_counter() - t0 >= self.budget_s:
@@ -89,6 +90,7 @@ class GenerationJob:
         self.cancelled = True
         if self._run is not None:
             self._run.close()
+        self.plan.release()
 
     def run_to_end(self) -> np.ndarray:
         """Tick until done (scripts and tests)."""

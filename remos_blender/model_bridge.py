@@ -131,6 +131,7 @@ class Request:
     frame_end: int = 60
     pins: tuple[str, ...] = ()
     inbetween: bool = False
+    cpu_threads: int = 0                 # 0: all cores but one
 
     @classmethod
     def from_scene(cls, scene, inbetween: bool = False) -> "Request":
@@ -145,7 +146,13 @@ class Request:
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
             device=s.device, frame_start=f0, frame_end=f1,
-            pins=tuple(p.bone for p in s.pins), inbetween=inbetween)
+            pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
+            cpu_threads=_cpu_threads_setting())
+
+
+def _cpu_threads_setting() -> int:
+    from . import preferences
+    return preferences.cpu_threads()
 
 
 @dataclass
@@ -163,12 +170,20 @@ class Plan:
     reactor_rest: np.ndarray            # (J, 3) the reactor's rest joints, model space
     scene_fps: float
     num_frames: int                      # F scene frames in the range
+    threads_before: int | None = None    # torch CPU threads to restore when the run ends
     started: float = field(default_factory=time.perf_counter)
 
     @property
     def skeleton(self):
         """The model's skeleton."""
         return self.model.skeleton
+
+    def release(self) -> None:
+        """Give torch its previous CPU thread count back (after finishing or cancelling)."""
+        if self.threads_before is not None:
+            import torch
+            torch.set_num_threads(self.threads_before)
+            self.threads_before = None
 
     def start(self):
         """A fresh SamplingRun (iterate it to advance; close it to cancel)."""
@@ -328,7 +343,10 @@ def prepare(context, request: Request) -> Plan:
     except ValueError as exc:  # ConfigError: an out-of-range setting
         raise GenerationError(f"sampler settings: {exc}") from None
     sampler = sampler_mod.ReactionSampler(model, config, device=device)
-    return Plan(request=request, model=model, sampler=sampler, actor_mapping=actor_mapping,
+    threads = None
+    if device == "cpu":  # fewer threads than cores keeps each step (and each UI tick) short
+        threads = torch_env.set_cpu_threads(request.cpu_threads)
+    return Plan(threads_before=threads, request=request, model=model, sampler=sampler, actor_mapping=actor_mapping,
                 reactor_mapping=reactor_mapping, actor_model=actor_model, constraints=constraints,
                 scene_constraints=scene_constraints, reactor_rest=reactor_rest,
                 scene_fps=scene_fps, num_frames=f1 - f0 + 1)
@@ -391,7 +409,10 @@ def _restore_assignment(obj, action, slot) -> None:
 def generate(context, request: Request) -> tuple[list, float]:
     """Synchronous generation (scripts, --background): returns (actions, seconds)."""
     plan = prepare(context, request)
-    result = plan.start().run_to_end()
+    try:
+        result = plan.start().run_to_end()
+    finally:
+        plan.release()
     actions = finish(context, plan, result)
     return actions, time.perf_counter() - plan.started
 

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import bpy
-from bpy.props import StringProperty
+from bpy.props import IntProperty, StringProperty
 from bpy.types import AddonPreferences, Operator
 
 from . import torch_env
@@ -36,6 +36,12 @@ def addon_prefs(context=None):
     context = context or bpy.context
     addon = context.preferences.addons.get(ADDON_ID)
     return addon.preferences if addon is not None else None
+
+
+def cpu_threads(context=None) -> int:
+    """The CPU thread setting (0 = automatic)."""
+    prefs = addon_prefs(context)
+    return prefs.cpu_threads if prefs is not None else 0
 
 
 def apply_paths(context=None) -> None:
@@ -179,6 +185,9 @@ class REMOS_AddonPreferences(AddonPreferences):
         name="Existing site-packages", subtype="DIR_PATH", update=_site_packages_changed,
         description="A folder that already contains torch (e.g. a Python 3.11 venv's site-packages)")
     install_result: StringProperty(name="Result", options={"SKIP_SAVE"})
+    cpu_threads: IntProperty(
+        name="CPU threads", default=0, min=0, max=256,
+        description="Torch threads for generation on the CPU; 0 = all cores but one (the UI keeps one)")
 
     def draw(self, context):
         layout = self.layout
@@ -198,6 +207,7 @@ class REMOS_AddonPreferences(AddonPreferences):
             layout.label(text=OFFLINE_HINT, icon="INFO")
         layout.label(text=f"Installs into {install_target()}")
         layout.prop(self, "site_packages")
+        layout.prop(self, "cpu_threads")
         if self.install_result:
             layout.label(text=self.install_result)
 

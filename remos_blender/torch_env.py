@@ -62,6 +62,21 @@ def resolve_device(choice: str) -> str:
     return wanted
 
 
+def default_cpu_threads() -> int:
+    """Torch CPU threads when the user sets none: all cores but one (kept for Blender's UI)."""
+    return max(1, min(8, (os.cpu_count() or 2) - 1))
+
+
+def set_cpu_threads(requested: int = 0) -> int:
+    """Apply a torch intra-op thread count (0: the default above); returns the previous count."""
+    import torch
+    previous = torch.get_num_threads()
+    n = requested if requested > 0 else default_cpu_threads()
+    if previous != n:
+        torch.set_num_threads(n)
+    return previous
+
+
 def add_site_packages(path: str) -> bool:
     """Put an existing site-packages folder on sys.path (once); True when it is there now."""
     if not path:

@@ -429,3 +429,24 @@ def test_error_unavailable_device(settings, scene):
         pytest.skip("CUDA is available here")
     settings.device = "CUDA"
     _expect_error(settings, "CUDA is not available.*Auto or CPU")
+
+
+def test_cpu_threads_apply_during_a_run_and_are_restored(settings, scene):
+    import torch
+
+    from remos_blender import preferences
+    _pair(scene)
+    prefs = preferences.addon_prefs()
+    before = torch.get_num_threads()
+    wanted = 2 if before != 2 else 1
+    prefs.cpu_threads = wanted
+    try:
+        job = _job(scene)
+        assert torch.get_num_threads() == wanted
+        job.tick()
+        job.cancel()
+        assert torch.get_num_threads() == before
+        assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
+        assert torch.get_num_threads() == before
+    finally:
+        prefs.cpu_threads = 0
