@@ -74,8 +74,9 @@ class StaticMeanPose:
 
     def __init__(self, train_dataset=None, arrays: dict[str, np.ndarray] | None = None):
         data = arrays if arrays is not None else dataset_arrays(train_dataset)
-        self.mean_body = data["reactor_body"].reshape(-1, *data["reactor_body"].shape[2:]).mean(0)
-        self.mean_hands = data["reactor_hands"].reshape(-1, *data["reactor_hands"].shape[2:]).mean(0)
+        # Mean over windows and frames; hands may have zero joints (body-only skeletons).
+        self.mean_body = data["reactor_body"].mean(axis=(0, 1))
+        self.mean_hands = data["reactor_hands"].mean(axis=(0, 1))
 
     def predict(self, actor_body, actor_hands, samples=1, seed=0):
         """The mean pose repeated over the query's frames, K times."""

@@ -278,8 +278,9 @@ def _notes(report: Report, cfg: EvalConfig, W: int, N: int, contact_frames: int,
                  "method (deterministic methods repeat one result, so their Multimodality is 0). "
                  "MPJPE/MPJVE/bone-length values average over all K samples; body values are over the "
                  "body joints in the actor-root frame of each window, MPJPE hands over the hand joints "
-                 "relative to their wrist. '–' in hand columns: that checkpoint's hand stage was not "
-                 "trained (body-only), so its hands are not scored.")
+                 "relative to their wrist."
+                 + (" '–' in hand columns: that checkpoint's hand stage was not trained (body-only), "
+                    "so its hands are not scored." if encoders.get("hands") else ""))
     fid_notes = {r.get("fid_body_note") for _, r in report.rows if r.get("fid_body_note")}
     if fid_notes:
         notes.append("FID/Diversity/Multimodality use a feature encoder trained on the training split "

@@ -28,14 +28,14 @@ def _rot_y(a):
                      np.stack([-s, 0 * a, c], -1)], -2)
 
 
-def _person(rng, offsets, frames, start, velocity, facing):
+def _person(rng, offsets, frames, start, velocity, facing, skel=SKEL):
     """World joints (frames, J, 3): a rigid-bone tree whose joints swing about Y over time."""
     n = np.arange(frames)
-    pos = np.zeros((frames, SKEL.num_joints, 3))
+    pos = np.zeros((frames, skel.num_joints, 3))
     pos[:, 0] = start + n[:, None] * velocity
     phase = rng.uniform(0, 2 * np.pi)
-    for j in range(1, SKEL.num_joints):
-        p = SKEL.parents[j]
+    for j in range(1, skel.num_joints):
+        p = skel.parents[j]
         angle = facing + 0.4 * np.sin(0.25 * n + phase + j)
         pos[:, j] = pos[:, p] + np.einsum("nij,j->ni", _rot_y(angle), offsets[j])
     return pos
@@ -54,18 +54,20 @@ class ListDataset:
         return self.items[i]
 
 
-def synthetic(windows, seed=0):
+def synthetic(windows, seed=0, skel=SKEL):
     """Normalized windows of two people with one fixed skeleton and motion drawn from `seed`."""
-    offsets = np.random.default_rng(123).normal(scale=0.12, size=(SKEL.num_joints, 3))
+    offsets = np.random.default_rng(123).normal(scale=0.12, size=(skel.num_joints, 3))
     offsets[:, 1] -= 0.05
     rng = np.random.default_rng(seed)
     items = []
     for _ in range(windows):
-        actor = _person(rng, offsets, FRAMES, np.array([0.0, 1.0, 0.0]), rng.normal(scale=0.01, size=3) * [1, 0, 1], 0.0)
-        reactor = _person(rng, offsets, FRAMES, np.array([0.3, 1.0, 1.0]), rng.normal(scale=0.01, size=3) * [1, 0, 1], np.pi)
-        frame = window_frame(actor, SKEL)
-        ab, ah = to_model(actor, frame, SKEL)
-        rb, rh = to_model(reactor, frame, SKEL)
+        actor = _person(rng, offsets, FRAMES, np.array([0.0, 1.0, 0.0]),
+                        rng.normal(scale=0.01, size=3) * [1, 0, 1], 0.0, skel)
+        reactor = _person(rng, offsets, FRAMES, np.array([0.3, 1.0, 1.0]),
+                          rng.normal(scale=0.01, size=3) * [1, 0, 1], np.pi, skel)
+        frame = window_frame(actor, skel)
+        ab, ah = to_model(actor, frame, skel)
+        rb, rh = to_model(reactor, frame, skel)
         items.append({k: torch.from_numpy(v) for k, v in
                       (("actor_body", ab), ("actor_hands", ah), ("reactor_body", rb), ("reactor_hands", rh))}
                      | {"origin": torch.from_numpy(frame.origin.astype(np.float32)),
@@ -248,6 +250,21 @@ def test_nearest_neighbour_scores_zero_on_its_own_training_windows(train_set, bo
     assert row["diversity"] == pytest.approx(report.row("GT")["diversity"])
     assert "multimodality" not in row  # K = 1: undefined, shown as a dash
     assert "–" in report.table()
+
+
+def test_body_only_skeleton_has_no_hand_columns_but_wrist_contact():
+    somof = preset("somof")
+    train, val = dataset_arrays(synthetic(8, 0, somof)), dataset_arrays(synthetic(4, 1, somof))
+    assert train["reactor_hands"].shape == (8, FRAMES, 0, 3)
+    enc = train_feature_encoder(None, "body", steps=5, seed=0, arrays=train)
+    with pytest.raises(ValueError, match="no hands joints"):
+        train_feature_encoder(None, "hands", steps=5, seed=0, arrays=train)
+    predictors = [("nearest neighbour", NearestNeighbour(arrays=train)), ("static mean pose", StaticMeanPose(arrays=train))]
+    report = evaluate(predictors, val, somof, EvalConfig(samples=1, contact_threshold=5.0, feature_steps=1),
+                      {"body": enc})
+    for _, row in report.rows[1:]:
+        assert "fid_hands" not in row and "mpjpe_hands" not in row and np.isfinite(row["hand_contact"])
+    assert any("no hand joints" in n for n in report.notes)
 
 
 def test_split_mismatch_names_the_fields_that_move_the_holdout():
