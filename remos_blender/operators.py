@@ -83,7 +83,12 @@ class _Generate:
             plan = model_bridge.prepare(context, request)
         except model_bridge.GenerationError as exc:
             return self._fail(context, str(exc))
-        self._job = _active_job = GenerationJob(plan).start()
+        try:
+            self._job = _active_job = GenerationJob(plan).start()
+        except Exception as exc:  # the sampler refused the inputs
+            _active_job = None
+            plan.release()
+            return self._fail(context, f"sampling cannot start: {exc}")
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.01, window=context.window)
         wm.modal_handler_add(self)
@@ -100,7 +105,7 @@ class _Generate:
             context.scene.remos.status = "Cancelled; the scene is unchanged"
             self.report({"WARNING"}, "ReMoS generation cancelled")
             return {"CANCELLED"}
-        if event.type != "TIMER" or event.timer != self._timer:
+        if event.type != "TIMER":  # (any window timer may tick the job; they are all short)
             return {"PASS_THROUGH"} if event.type in _NAVIGATION else {"RUNNING_MODAL"}
         try:
             done = job.tick()
@@ -361,7 +366,7 @@ class REMOS_OT_detect_mapping(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class REMOS_OT_use_checkpoint(bpy.types.Operator):
+class REMOS_OT_load_checkpoint(bpy.types.Operator):
     """Load the chosen checkpoint now (shows its skeleton, fps and window)"""
 
     bl_idname = "remos.load_checkpoint"
@@ -385,20 +390,30 @@ class REMOS_OT_use_checkpoint(bpy.types.Operator):
 
 CLASSES = (REMOS_OT_generate_reaction, REMOS_OT_inbetween_keyed, REMOS_OT_pin_selected,
            REMOS_OT_unpin_selected, REMOS_OT_clear_pins, REMOS_OT_create_reactor,
-           REMOS_OT_detect_mapping, REMOS_OT_use_checkpoint)
+           REMOS_OT_detect_mapping, REMOS_OT_load_checkpoint)
+
+
+@bpy.app.handlers.persistent
+def _cancel_on_load(*_args) -> None:
+    """Loading a file drops modal handlers: forget a running job so Generate works again."""
+    global _active_job
+    if _active_job is not None:
+        _active_job.cancel()
+        _active_job = None
 
 
 def register() -> None:
     """Register the operators."""
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    bpy.app.handlers.load_pre.append(_cancel_on_load)
 
 
 def unregister() -> None:
     """Unregister the operators (a running job is cancelled)."""
-    global _active_job
-    if _active_job is not None:
-        _active_job.cancel()
-        _active_job = None
+    _cancel_on_load()
+    for handler in list(bpy.app.handlers.load_pre):  # also a copy left by Reload Scripts
+        if getattr(handler, "__name__", "") == "_cancel_on_load" and handler.__module__ == __name__:
+            bpy.app.handlers.load_pre.remove(handler)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

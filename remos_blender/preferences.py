@@ -198,7 +198,7 @@ class REMOS_AddonPreferences(AddonPreferences):
             box.label(text="Devices: " + ", ".join(devices))
         else:
             box.label(text="PyTorch is not importable", icon="ERROR")
-            for part in _wrap(reason, 90):
+            for part in wrap(reason, 90):
                 box.label(text=part)
         row = layout.row()
         row.operator(REMOS_OT_install_torch.bl_idname, icon="IMPORT")
@@ -212,7 +212,8 @@ class REMOS_AddonPreferences(AddonPreferences):
             layout.label(text=self.install_result)
 
 
-def _wrap(text: str, width: int) -> list[str]:
+def wrap(text: str, width: int) -> list[str]:
+    """Split text into lines of at most `width` characters (panel labels do not wrap)."""
     words, lines, line = text.split(), [], ""
     for word in words:
         if len(line) + len(word) + 1 > width and line:

@@ -5,6 +5,7 @@ import bpy
 from bpy.types import Panel, UIList
 
 from . import model_bridge, torch_env
+from .preferences import wrap
 
 
 class _Tab:
@@ -16,7 +17,8 @@ class _Tab:
 class REMOS_UL_mapping(UIList):
     """Model joint -> rig bone, editable (an edit is stored as an override on the rig)."""
 
-    def draw_item(self, context, layout, _data, item, _icon, _active_data, _active_prop, _index=0):
+    def draw_item(self, context, layout, _data, item, _icon, _active_data, _active_prop, _index=0,
+                  _flt_flag=0):
         s = context.scene.remos
         obj = s.reactor if s.mapping_target == "REACTOR" else s.actor
         row = layout.row(align=True)
@@ -40,7 +42,7 @@ class REMOS_UL_mapping(UIList):
 class REMOS_UL_pins(UIList):
     """Pinned reactor bones."""
 
-    def draw_item(self, _context, layout, _data, item, _icon, _a, _b, _index=0):
+    def draw_item(self, _context, layout, _data, item, _icon, _a, _b, _index=0, _flt_flag=0):
         layout.label(text=item.bone, icon="PINNED")
 
 
@@ -68,7 +70,9 @@ class REMOS_PT_main(_Tab, Panel):
         sub.operator("remos.inbetween_keyed", icon="KEYFRAME")
         if not ok:
             box = layout.box()
-            box.label(text="PyTorch is not importable", icon="ERROR")
+            box.label(text="Generate needs PyTorch:", icon="ERROR")
+            for line in wrap(reason.split(";")[0], 42):
+                box.label(text=line)
             box.label(text="Preferences > Add-ons > ReMoS > Install PyTorch")
         if s.running:
             layout.progress(factor=s.progress, text=s.status or "Generating")

@@ -450,3 +450,34 @@ def test_cpu_threads_apply_during_a_run_and_are_restored(settings, scene):
         assert torch.get_num_threads() == before
     finally:
         prefs.cpu_threads = 0
+
+
+def test_invoke_without_a_window_runs_to_the_end(settings, scene):
+    _a, reactor = _pair(scene)
+    assert bpy.app.background
+    assert bpy.ops.remos.generate_reaction("INVOKE_DEFAULT") == {"FINISHED"}
+    assert reactor.animation_data.action.name == "ReMoS_seed42"
+
+
+def test_empty_checkpoint_setting_uses_the_installed_default(settings, scene):
+    _pair(scene)
+    settings.checkpoint = ""
+    default = model_bridge.default_checkpoint()
+    if default is None:
+        _expect_error(settings, "no checkpoint is installed")
+    else:
+        assert model_bridge.checkpoint_path("") == default
+        assert default in model_bridge.installed_checkpoints()
+        assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
+
+
+def test_a_running_job_blocks_a_second_generation_until_it_ends(settings, scene):
+    from remos_blender import operators
+    _pair(scene)
+    operators._active_job = job = _job(scene)
+    try:
+        assert not bpy.ops.remos.generate_reaction.poll()
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)  # load drops the job
+        assert operators._active_job is None and job.cancelled
+    finally:
+        operators._active_job = None
