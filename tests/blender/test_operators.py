@@ -173,7 +173,10 @@ def test_custom_frame_range(settings, scene):
 # ---- pins and in-betweening ---------------------------------------------------------------------
 def _select_only(obj, names) -> None:
     for pb in obj.pose.bones:
-        pb.select = pb.name in names
+        if hasattr(pb, "select"):   # 5.0: selection lives on the pose bone
+            pb.select = pb.name in names
+        else:                       # 4.x: on the bone
+            pb.bone.select = pb.name in names
 
 
 def test_pin_unpin_clear(settings, scene):
