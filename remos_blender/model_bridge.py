@@ -89,6 +89,28 @@ def load_model(path: Path, device: str = "cpu"):
     return model
 
 
+_summary_cache: dict[tuple, str] = {}
+
+
+def checkpoint_summary(path: Path) -> str:
+    """'cmu, 30 fps, window 32' for a checkpoint file (read once per mtime); '' when unknown."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return ""
+    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+    if key not in _summary_cache:
+        if not torch_env.torch_status()[0]:
+            return ""
+        checkpoint = core_module("checkpoint")
+        try:
+            info = checkpoint.describe_checkpoint(path)
+            _summary_cache[key] = f"{info['skeleton']}, {info['fps']:g} fps, window {info['window']}"
+        except Exception as exc:  # shown instead of the summary: the file is unusable
+            _summary_cache[key] = f"unusable: {str(exc)[:80]}"
+    return _summary_cache[key]
+
+
 def cached_model_info(path: Path) -> str:
     """'cmu, 31 joints, 30 fps, window 32' for a checkpoint already loaded, else ''."""
     try:

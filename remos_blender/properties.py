@@ -60,7 +60,8 @@ DEVICES = [
 
 def _checkpoint_items(_self, _context):
     from . import model_bridge
-    items = [(str(p), model_bridge.checkpoint_label(p), str(p)) for p in
+    items = [(str(p), model_bridge.checkpoint_label(p),
+              f"{model_bridge.checkpoint_summary(p)} ({p})") for p in
              model_bridge.installed_checkpoints()]
     _checkpoint_items.cache = items or [("NONE", "No installed checkpoints", "")]
     return _checkpoint_items.cache  # Blender needs the strings kept alive

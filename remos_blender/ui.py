@@ -122,7 +122,9 @@ class REMOS_PT_model(_Tab, Panel):
         layout.prop(s, "installed_checkpoint")
         layout.prop(s, "checkpoint")
         try:
-            info = model_bridge.cached_model_info(model_bridge.checkpoint_path(s.checkpoint))
+            path = model_bridge.checkpoint_path(s.checkpoint)
+            info = (model_bridge.cached_model_info(path) or model_bridge.checkpoint_summary(path)
+                    or ("file not found" if not path.exists() else ""))
         except model_bridge.GenerationError as exc:
             info = str(exc)
         row = layout.row()

@@ -484,3 +484,19 @@ def test_a_running_job_blocks_a_second_generation_until_it_ends(settings, scene)
         assert operators._active_job is None and job.cancelled
     finally:
         operators._active_job = None
+
+
+def test_checkpoint_summary_and_load(settings, scene, random_checkpoint, tmp_path):
+    assert model_bridge.checkpoint_summary(random_checkpoint) == "cmu, 30 fps, window 32"
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not torch")
+    assert model_bridge.checkpoint_summary(bad).startswith("unusable")
+    assert bpy.ops.remos.load_checkpoint() == {"FINISHED"}
+    assert model_bridge.cached_model_info(random_checkpoint) == "cmu, 31 joints, 30 fps, window 32"
+    # loading is cached: the same object comes back until the file changes
+    first = model_bridge.load_model(random_checkpoint, "cpu")
+    assert model_bridge.load_model(random_checkpoint, "cpu") is first
+    import os
+    st = random_checkpoint.stat()
+    os.utime(random_checkpoint, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    assert model_bridge.load_model(random_checkpoint, "cpu") is not first  # a new file: reloaded
