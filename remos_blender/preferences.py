@@ -63,12 +63,16 @@ def _site_packages_changed(self, context) -> None:
     self.install_result = f"Using {path}" + (f" (torch {version})" if ok else " (no torch there)")
 
 
+def pip_command(target: Path, packages: tuple[str, ...] = ("torch",)) -> list[str]:
+    """Blender's own Python installing `packages` into `target`."""
+    return [sys.executable, "-m", "pip", "install", "--upgrade", "--target", str(target), *packages]
+
+
 class PipInstall:
     """`python -m pip install --target DIR torch` in a subprocess; output gathered by a thread."""
 
     def __init__(self, target: Path, packages: tuple[str, ...] = ("torch",)):
-        self.command = [sys.executable, "-m", "pip", "install", "--upgrade", "--target",
-                        str(target), *packages]
+        self.command = pip_command(target, packages)
         self.lines: list[str] = []
         self.returncode: int | None = None
         self.started = time.monotonic()

@@ -163,3 +163,18 @@ def test_missing_site_packages_folder_is_reported(scene, tmp_path):
         assert sys.path == before
     finally:
         prefs.site_packages = ""
+
+
+def test_pip_runner_reports_a_failed_install_without_network(tmp_path):
+    # No packages named: pip fails at once, offline, through the same subprocess + reader
+    # thread the Install PyTorch button uses (which is never run for real in tests).
+    target = preferences.install_target()
+    assert preferences.pip_command(target) == [sys.executable, "-m", "pip", "install", "--upgrade",
+                                               "--target", str(target), "torch"]
+    job = preferences.PipInstall(tmp_path / "target", packages=())
+    import time
+    deadline = time.monotonic() + 60
+    while not job.done and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert job.done and job.returncode != 0
+    assert any("requirement" in line.lower() for line in job.lines), job.lines
