@@ -73,7 +73,9 @@ class SamplerConfig:
     steps: int = 50
     eta: float = 0.0
     guidance: float = 1e-3
-    contact_threshold: float = 0.35  # metres, wrist to nearest body joint of the other person
+    # metres, wrist to the nearest body joint of the other person (the paper gives no value; at
+    # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
+    contact_threshold: float = 0.45
     window_overlap: int = 8          # frames shared by consecutive windows on long clips
 
     def __post_init__(self) -> None:

@@ -101,7 +101,15 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     last = out / "last.pt"
     state = {"stage_index": 0, "step": 0}
     if resume and last.exists():
-        model = load_checkpoint(last, device)
+        # weights and position from the checkpoint, options from the config given now: the
+        # model, diffusion and data sections must match, training/sampler/loss may change
+        stored = load_checkpoint(last, device)
+        for section in ("model", "diffusion", "data"):
+            if getattr(stored.config, section) != getattr(config, section):
+                raise ValueError(f"cannot resume {last}: its [{section}] differs from the config "
+                                 "given now; resume with the original config or start a new out_dir")
+        model = ReMoS.from_config(config, skeleton).to(device)
+        model.load_state_dict(stored.state_dict())
         state = read_payload(last)["extra"].get("resume", state)
         _log(f"resumed from {last}: stage {stages[state['stage_index']] if state['stage_index'] < len(stages) else 'done'}, step {state['step']}")
     else:

@@ -1,0 +1,47 @@
+"""Training on the real CMU pair: loss falls, checkpoints resume, configs are honoured."""
+import dataclasses
+
+import pytest
+import torch
+
+from model_core.checkpoint import load_checkpoint, read_payload
+from model_core.config import load_config
+from model_core.motion.dataset import build_datasets
+from model_core.skeleton import preset
+from model_core.train import train, validation_loss
+
+
+def small_config(cmu_pair_dir, tmp_path, steps):
+    cfg = load_config("cmu_starter")
+    data = dataclasses.replace(cfg.data, root=str(cmu_pair_dir.parent))
+    tr = dataclasses.replace(cfg.train, steps=steps, batch_size=8, log_every=10, validate_every=10 ** 6,
+                             checkpoint_every=10, out_dir=str(tmp_path / "run"), stages=("body",))
+    return dataclasses.replace(cfg, data=data, train=tr)
+
+
+@pytest.mark.slow
+def test_a_few_steps_lower_the_loss_on_real_data_and_resume_takes_the_new_options(cmu_pair_dir, tmp_path):
+    torch.set_num_threads(1)
+    cfg = small_config(cmu_pair_dir, tmp_path, steps=40)
+    train_set, _ = build_datasets(cfg.data, preset("cmu"))
+    train_set.augment = False
+    untrained = small_config(cmu_pair_dir, tmp_path / "zero", steps=1)
+    first = load_checkpoint(train(untrained))
+    final = load_checkpoint(train(cfg))
+    before = validation_loss(first, "body", train_set, "cpu")
+    after = validation_loss(final, "body", train_set, "cpu")
+    assert after < 0.7 * before, (before, after)
+    info = final.checkpoint_extra["train"]
+    assert info["train_windows"] == len(train_set) and info["stages"]["body"]["steps"] == 40
+
+    # resume: stop at 20 (last.pt written every 10 steps), continue to 30 with a changed lr
+    cfg20 = small_config(cmu_pair_dir, tmp_path / "r", steps=20)
+    train(cfg20)
+    state = read_payload(tmp_path / "r" / "run" / "last.pt")["extra"]["resume"]
+    assert state["stage_index"] == 1            # the body stage finished
+    cfg30 = dataclasses.replace(cfg20, train=dataclasses.replace(cfg20.train, steps=30, lr=5e-4))
+    out = train(cfg30, resume=True)
+    assert load_checkpoint(out).config.train.lr == 5e-4
+    changed = dataclasses.replace(cfg30, model=dataclasses.replace(cfg30.model, d_model=32, heads=2))
+    with pytest.raises(ValueError, match=r"\[model\] differs"):
+        train(changed, resume=True)
