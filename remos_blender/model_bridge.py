@@ -229,8 +229,8 @@ def _armature(name: str, role: str, ui_name: str):
 
 def _mapping(obj, skeleton, role: str):
     from . import rig_mapping
-    mapping = rig_mapping.resolve_mapping(obj, skeleton)
     try:
+        mapping = rig_mapping.resolve_mapping(obj, skeleton)
         rig_mapping.require_complete(mapping, obj)
     except rig_mapping.MappingError as exc:
         raise GenerationError(f"{role} {obj.name!r}: {exc}") from None
@@ -354,24 +354,24 @@ def prepare(context, request: Request) -> Plan:
     scene_fps = scene_io.scene_fps(scene)
     constraints = _model_constraints(scene_constraints, scene_fps, model.fps)
     resample = core_module("motion.resample")
-    actor_model = resample.resample(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene),
-                                    scene_fps, model.fps).astype(np.float32)
+    actor_world = scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
+    actor_model = resample.resample(actor_world, scene_fps, model.fps).astype(np.float32)
 
     sampler_mod = core_module("sampler")
     try:
         config = dataclasses.replace(model.config.sampler, method=request.method,
                                      steps=request.steps, guidance=request.guidance,
                                      contact_threshold=request.contact_threshold)
-    except ValueError as exc:  # ConfigError: an out-of-range setting
+        sampler = sampler_mod.ReactionSampler(model, config, device=device)
+    except ValueError as exc:  # ConfigError (an out-of-range setting) or a bad overlap/device
         raise GenerationError(f"sampler settings: {exc}") from None
-    sampler = sampler_mod.ReactionSampler(model, config, device=device)
     threads = None
     if device == "cpu":  # fewer threads than cores keeps each step (and each UI tick) short
         threads = torch_env.set_cpu_threads(request.cpu_threads)
-    return Plan(threads_before=threads, request=request, model=model, sampler=sampler, actor_mapping=actor_mapping,
+    return Plan(request=request, model=model, sampler=sampler, actor_mapping=actor_mapping,
                 reactor_mapping=reactor_mapping, actor_model=actor_model, constraints=constraints,
                 scene_constraints=scene_constraints, reactor_rest=reactor_rest,
-                scene_fps=scene_fps, num_frames=f1 - f0 + 1)
+                scene_fps=scene_fps, num_frames=f1 - f0 + 1, threads_before=threads)
 
 
 def action_name(seed: int, variation: int, variations: int) -> str:
@@ -404,10 +404,12 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
             created.append(action)
         _restore_assignment(reactor, previous, previous_slot)
         bake.assign_result(reactor, created[0], keep_previous=True)
-    except Exception:
+    except Exception as exc:
         _restore_assignment(reactor, previous, previous_slot)
         for action in created:
             bpy.data.actions.remove(action)
+        if isinstance(exc, (ValueError, KeyError)):  # MappingError is a ValueError
+            raise GenerationError(f"baking onto {reactor.name!r} failed: {exc}") from exc
         raise
     return created
 
@@ -433,6 +435,8 @@ def generate(context, request: Request) -> tuple[list, float]:
     plan = prepare(context, request)
     try:
         result = plan.start().run_to_end()
+    except ValueError as exc:  # the sampler's input checks (NaN joints, wrong shapes)
+        raise GenerationError(f"sampling cannot run: {exc}") from None
     finally:
         plan.release()
     actions = finish(context, plan, result)

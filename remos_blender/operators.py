@@ -99,6 +99,9 @@ class _Generate:
 
     def modal(self, context, event):
         job = self._job
+        if job.cancelled:  # cancelled from outside (a file was loaded)
+            self._end(context)
+            return {"CANCELLED"}
         if event.type == "ESC":
             job.cancel()
             self._end(context)
