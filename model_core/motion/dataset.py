@@ -361,8 +361,11 @@ class PairDataset(torch.utils.data.Dataset):
         frame = WindowFrame(frame.origin, frame.yaw + jitter)
         ab, ah = to_model(actor, frame, self.skeleton)
         rb, rh = to_model(reactor, frame, self.skeleton)
+        # the actor root's path in the window frame: world velocities for the foot loss
+        root = ((frame.origin - frame.origin[:1]) @ frame.rotation.T).astype(np.float32)
         return {"actor_body": torch.from_numpy(ab), "actor_hands": torch.from_numpy(ah),
-                "reactor_body": torch.from_numpy(rb), "reactor_hands": torch.from_numpy(rh)}
+                "reactor_body": torch.from_numpy(rb), "reactor_hands": torch.from_numpy(rh),
+                "actor_root": torch.from_numpy(root)}
 
     def fit_stats(self) -> tuple[Stats, Stats | None]:
         """Per-joint body (and hand) statistics over this training split, mirrored copies included."""

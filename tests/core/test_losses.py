@@ -55,3 +55,22 @@ def test_total_uses_paper_weights():
     x = torch.randn(2, 4, 3, 3)
     total, terms = losses.stage_losses(x, x, x, x, x * 0, cfg, bones=torch.tensor([[1, 0]]))
     assert float(total) == 0.0 and all(v == 0.0 for v in terms.values())
+
+
+def test_foot_terms_use_world_velocity_when_the_actor_root_moves():
+    # reactor foot planted in the world while the actor walks +Z: in the actor-root frame the
+    # foot moves backwards; adding the root path back makes it a contact with zero sliding
+    root = torch.zeros(1, 4, 3)
+    root[0, :, 2] = torch.arange(4) * 0.05
+    target = torch.zeros(1, 4, 1, 3) - root[:, :, None, :]
+    cfg = LossConfig()
+    bones = torch.zeros(0, 2, dtype=torch.long)
+    _, with_root = losses.stage_losses(target, target, target, target, target, cfg, bones=bones,
+                                       feet=torch.tensor([0]), root_motion=root, use_foot=True)
+    slid = target.clone()
+    slid[0, 2:, 0, 0] += 0.1
+    _, sliding = losses.stage_losses(slid, target, slid, target, target, cfg, bones=bones,
+                                     feet=torch.tensor([0]), root_motion=root, use_foot=True)
+    _, no_root = losses.stage_losses(slid, target, slid, target, target, cfg, bones=bones,
+                                     feet=torch.tensor([0]), root_motion=None, use_foot=True)
+    assert with_root["foot"] == 0.0 and sliding["foot"] > 0.0 and no_root["foot"] == 0.0
