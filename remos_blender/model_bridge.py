@@ -382,7 +382,7 @@ def action_name(seed: int, variation: int, variations: int) -> str:
 def finish(context, plan: Plan, result: np.ndarray) -> list:
     """Bake each variation as a new action on the reactor, assign the first; returns the actions."""
     import bpy
-    from . import bake, scene_io
+    from . import bake
     reactor = _armature(plan.request.reactor, "reactor", "Reactor")
     result = np.asarray(result)
     if result.ndim == 3:
@@ -396,10 +396,10 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
         for k in range(result.shape[0]):
             joints = fit_to_rig(sample_at(result[k], model_frames), plan.reactor_rest,
                                 plan.skeleton, plan.scene_constraints)
-            joints = scene_io.from_model_space(joints, context.scene)
             name = action_name(plan.request.seed, k, result.shape[0])
-            action = bake.bake_reaction(reactor, joints, plan.reactor_mapping, plan.skeleton,
-                                        plan.request.frame_start, name)
+            action = _bake(context, reactor, plan, joints, name)
+            if plan.scene_constraints is not None:
+                action = _refine_constraints(context, reactor, plan, action, name)
             action.use_fake_user = True   # unassigned variations must survive save/reload
             created.append(action)
         _restore_assignment(reactor, previous, previous_slot)
@@ -412,6 +412,70 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
             raise GenerationError(f"baking onto {reactor.name!r} failed: {exc}") from exc
         raise
     return created
+
+
+def _bake(context, reactor, plan: Plan, joints_model: np.ndarray, name: str):
+    from . import bake, scene_io
+    joints = scene_io.from_model_space(joints_model, context.scene)
+    return bake.bake_reaction(reactor, joints, plan.reactor_mapping, plan.skeleton,
+                              plan.request.frame_start, name)
+
+
+def _baked_joints(context, reactor, plan: Plan, action) -> np.ndarray:
+    """(F, J, 3) model-space joints of the reactor as `action` animates it."""
+    from . import anim_compat, scene_io
+    anim_compat.assign_action(reactor, action)
+    f0, f1 = plan.request.frame_start, plan.request.frame_end
+    world = scene_io.read_joint_tracks(context, reactor, plan.reactor_mapping, plan.skeleton, f0, f1)
+    return scene_io.to_model_space(world, context.scene)
+
+
+PIN_TOLERANCE_M = 5e-4
+
+
+def _refine_constraints(context, reactor, plan: Plan, action, name: str, rounds: int = 3):
+    """Re-bake until pinned/keyed joints land on target as the rig really evaluates them.
+
+    The fit treats every segment as free to point anywhere, but on many rigs a branch (hips
+    or clavicles sitting on a spine bone) moves rigidly with its parent bone. After a bake
+    the rig's own pose is known, so keep it and change only what every rig reproduces: the
+    joint above each constrained joint (the elbow for a wrist) and the constrained joints'
+    descendants are solved again, and when a target is out of that limb's reach the whole
+    body is moved toward it (a root translation). Then bake again.
+    """
+    import bpy
+    mask, targets = plan.scene_constraints
+    parents = np.asarray(plan.skeleton.parents)
+    pinned = mask.any(axis=0)
+    free = np.zeros_like(pinned)
+    for j in range(1, len(parents)):
+        free[j] = pinned[parents[j]] or free[parents[j]]
+    limbs = []  # (constrained joint, its solved parent, the anchor above)
+    for c in np.flatnonzero(pinned):
+        p = parents[c]
+        if p > 0 and not pinned[p] and parents[p] >= 0:
+            free[p] = True
+            limbs.append((c, p, parents[p]))
+    rest = plan.reactor_rest
+    for _ in range(rounds):
+        baked = _baked_joints(context, reactor, plan, action)
+        if np.linalg.norm(baked[mask] - targets[mask], axis=-1).max() < PIN_TOLERANCE_M:
+            break
+        shift, count = np.zeros((baked.shape[0], 3)), np.zeros((baked.shape[0], 1))
+        for c, p, a in limbs:
+            reach = np.linalg.norm(rest[c] - rest[p]) + np.linalg.norm(rest[p] - rest[a])
+            gap = targets[:, c] - baked[:, a]
+            dist = np.linalg.norm(gap, axis=-1, keepdims=True)
+            deficit = np.maximum(dist - 0.98 * reach, 0.0) * mask[:, c:c + 1]
+            shift += deficit * gap / np.maximum(dist, 1e-12)
+            count += mask[:, c:c + 1]
+        moved = baked + (shift / np.maximum(count, 1.0))[:, None, :]
+        fixed = mask | ~free[None, :]
+        goal = np.where(mask[..., None], targets, moved)
+        joints = fit_to_rig(moved, rest, plan.skeleton, (fixed, goal))
+        bpy.data.actions.remove(action)  # frees the name for its replacement
+        action = _bake(context, reactor, plan, joints, name)
+    return action
 
 
 def _restore_assignment(obj, action, slot) -> None:

@@ -196,20 +196,27 @@ def test_pin_unpin_clear(settings, scene):
         bpy.ops.remos.pin_selected()
 
 
-def test_pinned_wrist_stays_on_its_target(settings, scene):
-    _a, reactor = _pair(scene)
+RIGS = pytest.mark.parametrize("build", [rigs.build_cmu_rig, rigs.build_mixamo_rig,
+                                          rigs.build_rigify_rig], ids=["cmu", "mixamo", "rigify"])
+
+
+@RIGS
+def test_pinned_wrist_stays_on_its_target(settings, scene, build):
+    _a, reactor = _pair(scene, build)
     rigs.key_actor_motion(reactor, range(F0, F1 + 1))  # the reactor's current animation
     frames = range(F0, F1 + 1)
-    target = _bone_heads(reactor, "RightHand", frames)
-    _select_only(reactor, {"RightHand"})
+    wrist = rig_mapping.resolve_mapping(reactor, preset("cmu")).joint_to_bone["RightHand"]
+    foot = rig_mapping.resolve_mapping(reactor, preset("cmu")).joint_to_bone["LeftFoot"]
+    target = _bone_heads(reactor, wrist, frames)
+    _select_only(reactor, {wrist})
     assert bpy.ops.remos.pin_selected() == {"FINISHED"}
     assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
     assert reactor.animation_data.action.name == "ReMoS_seed42"
-    got = _bone_heads(reactor, "RightHand", frames)
+    got = _bone_heads(reactor, wrist, frames)
     err = np.linalg.norm(got - target, axis=1)
     assert err.max() < 0.01, f"pinned wrist off by up to {err.max() * 100:.2f} cm"
     # an unpinned joint is free (the model moved it away from the old animation)
-    free = np.linalg.norm(_bone_heads(reactor, "LeftFoot", frames) - _old_heads(reactor, "LeftFoot"), axis=1)
+    free = np.linalg.norm(_bone_heads(reactor, foot, frames) - _old_heads(reactor, foot), axis=1)
     assert free.max() > 0.01
 
 
@@ -223,20 +230,26 @@ def _old_heads(reactor, bone):
         anim_compat.assign_action(reactor, current)
 
 
-def test_inbetween_hits_the_keyed_poses(settings, scene):
-    _a, reactor = _pair(scene)
+@RIGS
+def test_inbetween_hits_the_keyed_poses(settings, scene, build):
+    _a, reactor = _pair(scene, build)
     keyed = [F0, 10, F1]
     rigs.key_actor_motion(reactor, keyed)
     poses = _joints(reactor, keyed)
     assert bpy.ops.remos.inbetween_keyed() == {"FINISHED"}
     assert reactor.animation_data.action.name == "ReMoS_seed42"
     got = _joints(reactor, keyed)
-    exact = rig_mapping.resolve_mapping(reactor, preset("cmu")).joint_to_bone
-    cols = [j for j, n in enumerate(preset("cmu").joint_names) if n in exact]
-    err = np.linalg.norm(got[:, cols] - poses[:, cols], axis=-1)
-    assert err.max() < 0.01, f"keyed poses missed by up to {err.max() * 100:.2f} cm"
+    skel = preset("cmu")
+    exact = rig_mapping.resolve_mapping(reactor, skel).joint_to_bone
+    err = np.linalg.norm(got - poses, axis=-1)
+    body = [j for j, n in enumerate(skel.joint_names) if n in exact and n in skel.body_names]
+    assert err[:, body].max() < 0.01, f"keyed body poses missed by up to {err[:, body].max() * 100:.2f} cm"
+    # finger chains are baked from the model's coarse hand joints (index and thumb directions)
+    hand = [j for j, n in enumerate(skel.joint_names) if n in exact and n in skel.hand_names]
+    assert err[:, hand].max() < 0.05, f"keyed hand joints missed by up to {err[:, hand].max() * 100:.2f} cm"
     # frames between the keys are new: all frames are keyed on the new action
-    co = _curves(reactor, reactor.animation_data.action)[('pose.bones["Hips"].rotation_quaternion', 0)]
+    hips = rig_mapping.resolve_mapping(reactor, preset("cmu")).joint_to_bone["Hips"]
+    co = _curves(reactor, reactor.animation_data.action)[(f'pose.bones["{hips}"].rotation_quaternion', 0)]
     assert len(co) // 2 == F1 - F0 + 1
 
 
