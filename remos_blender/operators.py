@@ -317,7 +317,11 @@ def fill_mapping_rows(context) -> None:
             settings.mapping_message = "Pick an armature first"
             return
         skel = model_bridge.model_skeleton(settings.checkpoint)
-        mapping = rig_mapping.resolve_mapping(obj, skel)
+        try:
+            mapping = rig_mapping.resolve_mapping(obj, skel)
+        except rig_mapping.MappingError as exc:
+            settings.mapping_message = str(exc)
+            return
         body = set(skel.body_names)
         for joint in skel.joint_names:
             row = settings.mapping_rows.add()

@@ -10,6 +10,23 @@ def _is_armature(_self, obj) -> bool:
     return obj.type == "ARMATURE"
 
 
+def _rig_changed(role: str):
+    def update(self, context) -> None:
+        obj = getattr(self, role)
+        if obj is None or obj.type != "ARMATURE":
+            setattr(self, f"{role}_preset", "")
+            return
+        from . import operators, rig_mapping
+        try:
+            name, score = rig_mapping.detect_preset(obj)
+        except rig_mapping.MappingError:
+            return
+        setattr(self, f"{role}_preset", f"{name} ({score} landmarks)")
+        if self.mapping_target == role.upper():
+            operators.fill_mapping_rows(context)
+    return update
+
+
 class REMOS_PG_pin(PropertyGroup):
     """One pinned reactor bone."""
 
@@ -46,6 +63,11 @@ class REMOS_PG_mapping_row(PropertyGroup):
     tail: BoolProperty(name="Tail", description="The joint is the bone's tail (an end site)")
 
 
+def _list_rig(context) -> None:
+    from . import operators
+    operators.fill_mapping_rows(context)
+
+
 SAMPLERS = [
     ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
     ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
@@ -76,8 +98,10 @@ class REMOS_PG_settings(PropertyGroup):
     """Everything the ReMoS panel edits."""
 
     actor: PointerProperty(name="Actor", type=bpy.types.Object, poll=_is_armature,
+                           update=_rig_changed("actor"),
                            description="Armature whose motion drives the reaction")
     reactor: PointerProperty(name="Reactor", type=bpy.types.Object, poll=_is_armature,
+                             update=_rig_changed("reactor"),
                              description="Armature that receives the generated reaction")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
                                description="ReMoS checkpoint (.pt); empty uses the bundled starter model")
@@ -106,7 +130,8 @@ class REMOS_PG_settings(PropertyGroup):
     mapping_rows: CollectionProperty(type=REMOS_PG_mapping_row)
     mapping_index: IntProperty()
     mapping_target: EnumProperty(name="Rig", items=[("ACTOR", "Actor", ""), ("REACTOR", "Reactor", "")],
-                                 default="ACTOR", description="Whose bone mapping the list shows")
+                                 default="ACTOR", description="Whose bone mapping the list shows",
+                                 update=lambda self, context: _list_rig(context))
     actor_preset: StringProperty(name="Actor preset")
     reactor_preset: StringProperty(name="Reactor preset")
     mapping_message: StringProperty(name="Mapping")

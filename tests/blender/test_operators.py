@@ -564,3 +564,15 @@ def test_fit_to_rig_scales_root_height_to_the_rig_legs():
     out = model_bridge.fit_to_rig(generated, rest, skel)
     assert np.allclose(out[:, 0, 1], generated[:, 0, 1] / 2.0)   # root height halved
     assert np.allclose(out[:, 0, [0, 2]], generated[:, 0, [0, 2]])  # ground path kept
+
+
+def test_picking_rigs_detects_their_presets_and_lists_the_mapping(settings, scene):
+    actor = rigs.build_rigify_rig("Rigify")
+    settings.actor = actor
+    assert settings.actor_preset.startswith("rigify")
+    assert settings.mapping_rows[0].joint == "Hips" and settings.mapping_rows[0].bone
+    assert bpy.ops.remos.create_reactor() == {"FINISHED"}
+    assert settings.reactor_preset.startswith("rigify")
+    settings.mapping_target = "REACTOR"
+    hips = next(r for r in settings.mapping_rows if r.joint == "Hips")
+    assert hips.bone in settings.reactor.data.bones
