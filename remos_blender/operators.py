@@ -322,12 +322,12 @@ def fill_mapping_rows(context) -> None:
         except rig_mapping.MappingError as exc:
             settings.mapping_message = str(exc)
             return
-        body = set(skel.body_names)
+        specs = rig_mapping.joint_specs(skel)
         for joint in skel.joint_names:
             row = settings.mapping_rows.add()
             row.joint = joint
             row.bone = mapping.joint_to_bone.get(joint, "")
-            row.required = joint in body
+            row.required = specs[joint].required
             row.missing = not row.bone
             row.tail = joint in mapping.tail_joints
         if mapping.missing_required:
