@@ -374,9 +374,9 @@ def prepare(context, request: Request) -> Plan:
                 scene_fps=scene_fps, num_frames=f1 - f0 + 1, threads_before=threads)
 
 
-def action_name(seed: int, variation: int, variations: int) -> str:
-    """ReMoS_seed42, or ReMoS_seed42_v2 for the second of several variations."""
-    return f"ReMoS_seed{seed}" if variations == 1 else f"ReMoS_seed{seed}_v{variation + 1}"
+def action_name(seed: int, variation: int) -> str:
+    """ReMoS_seed42: variation k of a run with seed s is the sample of seed s + k."""
+    return f"ReMoS_seed{seed + variation}"
 
 
 def finish(context, plan: Plan, result: np.ndarray) -> list:
@@ -396,7 +396,7 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
         for k in range(result.shape[0]):
             joints = fit_to_rig(sample_at(result[k], model_frames), plan.reactor_rest,
                                 plan.skeleton, plan.scene_constraints)
-            name = action_name(plan.request.seed, k, result.shape[0])
+            name = action_name(plan.request.seed, k)
             action = _bake(context, reactor, plan, joints, name)
             if plan.scene_constraints is not None:
                 action = _refine_constraints(context, reactor, plan, action, name)

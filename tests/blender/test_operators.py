@@ -135,13 +135,20 @@ def test_variations_make_one_action_each_first_assigned(settings, scene):
     settings.variations, settings.seed = 2, 7
     _actor_obj, reactor = _pair(scene)
     assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
-    first, second = bpy.data.actions["ReMoS_seed7_v1"], bpy.data.actions["ReMoS_seed7_v2"]
+    first, second = bpy.data.actions["ReMoS_seed7"], bpy.data.actions["ReMoS_seed8"]
     assert reactor.animation_data.action == first
     assert first.use_fake_user and second.use_fake_user
     a, b = _curves(reactor, first), _curves(reactor, second)
     key = next(k for k in a if k[0].endswith("rotation_quaternion"))
     assert not np.allclose(a[key], b[key])  # different samples
-    assert "ReMoS_seed7_v1" in settings.last_actions
+    assert settings.last_actions == "ReMoS_seed7, ReMoS_seed8"
+    # the second variation's name is its seed: generating that seed alone repeats it
+    settings.variations, settings.seed = 1, 8
+    assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
+    again = _curves(reactor, reactor.animation_data.action)
+    # (float32 batch noise, ~1e-7 m in the model's output, shows up as ~1e-4 in quaternions)
+    bad = {k: float(np.abs(b[k] - again[k]).max()) for k in b if not np.allclose(b[k], again[k], atol=1e-3)}
+    assert not bad, bad
 
 
 def test_same_seed_repeats_the_result(settings, scene):
