@@ -145,7 +145,7 @@ class Request:
     method: str = "ddim"
     steps: int = 50
     guidance: float = 1e-3
-    contact_threshold: float = 0.35
+    contact_threshold: float = 0.45
     seed: int = 0
     variations: int = 1
     device: str = "AUTO"

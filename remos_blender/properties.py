@@ -113,7 +113,7 @@ class REMOS_PG_settings(PropertyGroup):
                        description="DDIM denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")
-    contact_threshold: FloatProperty(name="Contact threshold", default=0.35, min=0.01, soft_max=1.0,
+    contact_threshold: FloatProperty(name="Contact threshold", default=0.45, min=0.01, soft_max=1.0,
                                      unit="LENGTH",
                                      description="Wrist-to-partner distance below which guidance acts")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (reuse it to repeat a result)")
