@@ -16,6 +16,8 @@ import numpy as np
 from . import torch_env
 from ._core import core, core_module  # the one model_core import shim
 
+fit_to_rig = core_module("fit").fit_to_rig  # generated joints -> the reactor's proportions
+
 
 class GenerationError(Exception):
     """Generation cannot run; the message says what to fix."""
@@ -512,118 +514,3 @@ def checkpoint_label(path: Path) -> str:
     user = user_checkpoint_dir()
     kind = "user" if user is not None and path.parent == user else "bundled"
     return f"{path.stem} ({kind})" if os.path.exists(path) else path.stem
-
-
-# ---- fitting generated joints to the reactor's proportions (pure numpy) -----------------------
-# Baking turns joint positions into bone rotations, so the rig's own segment lengths decide
-# where its joints land. Giving the baker joints that already have the rig's lengths (and hit
-# the pins and keys) makes what is baked what was asked for: pinned joints and keyed poses
-# come out exactly instead of being off by the model-vs-rig proportion difference.
-def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return np.where(n > 1e-9, v / np.maximum(n, 1e-12), fallback)
-
-
-def _legs(skeleton) -> list[list[int]]:
-    """Joint paths hip -> nearest foot joint, for each side that has one."""
-    parents = skeleton.parents
-    legs = []
-    for hip in (skeleton.index(skeleton.left_hip), skeleton.index(skeleton.right_hip)):
-        best = None
-        for foot in skeleton.feet:
-            path = [skeleton.index(foot)]
-            while path[-1] > hip:
-                path.append(parents[path[-1]])
-            if path[-1] == hip and (best is None or len(path) < len(best)):
-                best = path[::-1]
-        if best is not None:
-            legs.append(best)
-    return legs
-
-
-def _leg_length(points: np.ndarray, legs) -> float:
-    """Median over frames of the summed leg segment lengths (points (..., J, 3))."""
-    points = points.reshape((-1,) + points.shape[-2:])
-    total = sum(np.linalg.norm(np.diff(points[:, path], axis=1), axis=-1).sum(axis=1) for path in legs)
-    return float(np.median(total)) if legs else 0.0
-
-
-def _fk(out: np.ndarray, dirs: np.ndarray, lengths: np.ndarray, parents, which) -> None:
-    """Place the joints `which` (J,) bool at parent + length * direction, parents first (in place)."""
-    for j in range(1, len(parents)):
-        if which[j]:
-            out[:, j] = out[:, parents[j]] + lengths[j] * dirs[:, j]
-
-
-def fit_to_rig(joints: np.ndarray, rest: np.ndarray, skeleton, constraints=None) -> np.ndarray:
-    """(F, J, 3) generated joints -> the rig's segment lengths, meeting (mask, targets).
-
-    Directions come from the generated joints; the root keeps its horizontal path and its
-    height is scaled by rig leg / generated leg (feet stay on the floor). Constrained joints
-    sit on their targets; the joints between them and their nearest constrained ancestor (or
-    the root) are solved by multi-end FABRIK; when a target is out of reach of the chain
-    from the root, the root moves toward it. Other joints follow their parents rigidly.
-    """
-    parents = np.asarray(skeleton.parents)
-    joints = np.asarray(joints, dtype=np.float64)
-    rest = np.asarray(rest, dtype=np.float64)
-    J = joints.shape[1]
-    lengths = np.concatenate([[0.0], np.linalg.norm(rest[1:] - rest[parents[1:]], axis=-1)])
-    rest_dirs = _unit(rest - rest[np.maximum(parents, 0)], np.array([0.0, 1.0, 0.0]))
-    dirs = _unit(joints - joints[:, np.maximum(parents, 0)], rest_dirs[None])
-    out = joints.copy()
-    legs = _legs(skeleton)
-    generated_leg = _leg_length(joints, legs)
-    if generated_leg > 1e-6:
-        out[:, 0, 1] *= _leg_length(rest, legs) / generated_leg
-    _fk(out, dirs, lengths, parents, np.ones(J, dtype=bool))
-    if constraints is None:
-        return out
-    mask, targets = (np.asarray(a) for a in constraints)
-    mask = mask.astype(bool)
-    rows, inverse = np.unique(mask, axis=0, return_inverse=True)
-    for g, row in enumerate(rows):
-        if row.any():
-            frames = inverse.reshape(-1) == g
-            out[frames] = _solve_constrained(out[frames], dirs[frames], targets[frames], row,
-                                             lengths, parents)
-    return out
-
-
-def _solve_constrained(pos, dirs, targets, fixed, lengths, parents, iters: int = 200,
-                       tol: float = 1e-5) -> np.ndarray:
-    """Multi-end FABRIK for frames sharing one constraint pattern `fixed` (J,) bool."""
-    J = len(parents)
-    chain = np.zeros(J, dtype=bool)  # joints between a constrained joint and its anchor
-    for c in np.flatnonzero(fixed):
-        p = parents[c]
-        while p >= 0 and not fixed[p]:
-            chain[p] = True
-            p = parents[p]
-    pos = pos.copy()
-    pos[:, fixed] = targets[:, fixed]
-    kids = [[c for c in range(J) if parents[c] == p and (chain[c] or fixed[c])] for p in range(J)]
-    ends = [c for c in np.flatnonzero(fixed) if c > 0 and chain[parents[c]]]
-    base = pos[:, 0].copy()
-    for it in range(iters):
-        for p in range(J - 1, -1, -1):  # backward: pull each chain joint toward its children
-            if chain[p]:
-                pos[:, p] = np.mean([pos[:, c] + lengths[c] * _unit(pos[:, p] - pos[:, c], 0.0)
-                                     for c in kids[p]], axis=0)
-        if chain[0]:
-            pos[:, 0] = base
-        for j in range(1, J):           # forward: restore lengths from the anchors out
-            if chain[j]:
-                pos[:, j] = pos[:, parents[j]] + lengths[j] * _unit(pos[:, j] - pos[:, parents[j]], 0.0)
-        if not ends:
-            break
-        gaps = np.stack([targets[:, c] - pos[:, parents[c]] for c in ends], axis=1)
-        dist = np.linalg.norm(gaps, axis=-1)
-        excess = dist - lengths[ends][None]
-        if np.abs(excess).max() < tol:
-            break
-        if chain[0] and it >= 10:       # still out of reach: walk the root toward the targets
-            pull = np.maximum(excess, 0.0)[..., None] * gaps / np.maximum(dist, 1e-12)[..., None]
-            base = base + pull.mean(axis=1)
-    _fk(pos, dirs, lengths, parents, ~fixed & ~chain)
-    return pos

@@ -522,57 +522,6 @@ def test_checkpoint_summary_and_load(settings, scene, random_checkpoint, tmp_pat
     assert model_bridge.load_model(random_checkpoint, "cpu") is not first  # a new file: reloaded
 
 
-# ---- fitting generated joints to the rig (pure numpy, used before every bake) ------------------
-def _random_pose(rng, lengths, parents, frames):
-    out = np.zeros((frames, len(parents), 3))
-    out[:, 0] = rng.normal(size=(frames, 3))
-    for j in range(1, len(parents)):
-        d = rng.normal(size=(frames, 3))
-        out[:, j] = out[:, parents[j]] + lengths[j] * d / np.linalg.norm(d, axis=-1, keepdims=True)
-    return out
-
-
-@pytest.mark.parametrize("pinned", [["RightHand"], ["RightHand", "LeftHand"],
-                                    ["RightHand", "LeftHand", "LeftFoot", "Head"], ["Hips", "RightHand"]])
-def test_fit_to_rig_keeps_rig_lengths_and_meets_pins(pinned):
-    skel = preset("cmu")
-    parents = np.array(skel.parents)
-    rng = np.random.default_rng(3)
-    rest = np.zeros((skel.num_joints, 3))
-    for j in range(1, skel.num_joints):
-        rest[j] = rest[parents[j]] + rng.normal(size=3) * 0.15
-    lengths = np.concatenate([[0.0], np.linalg.norm(rest[1:] - rest[parents[1:]], axis=-1)])
-    generated = rest[None] + rng.normal(size=(40, skel.num_joints, 3)) * 0.3  # wrong proportions
-    targets = _random_pose(rng, lengths, parents, 40)   # poses the rig can take, far apart
-    mask = np.zeros((40, skel.num_joints), dtype=bool)
-    mask[:, [skel.index(n) for n in pinned]] = True
-    out = model_bridge.fit_to_rig(generated, rest, skel, (mask, targets))
-    got = np.linalg.norm(out[:, 1:] - out[:, parents[1:]], axis=-1)
-    assert np.abs(got - lengths[1:]).max() < 1e-3        # the rig's own segment lengths
-    assert np.abs(out[mask] - targets[mask]).max() < 1e-9  # pins exactly on target
-    # unconstrained frames/joints keep the generated directions
-    plain = model_bridge.fit_to_rig(generated, rest, skel)
-    d_gen = generated[:, 1:] - generated[:, parents[1:]]
-    d_fit = plain[:, 1:] - plain[:, parents[1:]]
-    cos = (d_gen * d_fit).sum(-1) / np.linalg.norm(d_gen, axis=-1) / np.maximum(
-        np.linalg.norm(d_fit, axis=-1), 1e-12)
-    assert np.all((cos > 1 - 1e-9) | (lengths[1:] < 1e-9))
-
-
-def test_fit_to_rig_scales_root_height_to_the_rig_legs():
-    skel = preset("cmu")
-    parents = np.array(skel.parents)
-    rng = np.random.default_rng(4)
-    rest = np.zeros((skel.num_joints, 3))
-    for j in range(1, skel.num_joints):
-        rest[j] = rest[parents[j]] + rng.normal(size=3) * 0.1
-    generated = np.repeat(2.0 * rest[None], 5, axis=0)    # a twice-as-large character
-    generated[:, :, 1] += 1.0
-    out = model_bridge.fit_to_rig(generated, rest, skel)
-    assert np.allclose(out[:, 0, 1], generated[:, 0, 1] / 2.0)   # root height halved
-    assert np.allclose(out[:, 0, [0, 2]], generated[:, 0, [0, 2]])  # ground path kept
-
-
 def test_picking_rigs_detects_their_presets_and_lists_the_mapping(settings, scene):
     actor = rigs.build_rigify_rig("Rigify")
     settings.actor = actor
