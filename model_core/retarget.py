@@ -228,6 +228,97 @@ def make_compatible(q: np.ndarray) -> np.ndarray:
     return out
 
 
+# ---- quaternions -> Blender's other rotation modes ---------------------------------------------
+# Blender's rotation orders: (i, j, k) axes and parity (odd orders negate), as in BLI_math_rotation.
+EULER_ORDERS = {"XYZ": ((0, 1, 2), False), "XZY": ((0, 2, 1), True), "YXZ": ((1, 0, 2), True),
+                "YZX": ((1, 2, 0), False), "ZXY": ((2, 0, 1), False), "ZYX": ((2, 1, 0), True)}
+_GIMBAL_EPS = 16.0 * float(np.finfo(np.float32).eps)  # Blender's threshold on cos(middle angle)
+
+
+def _unit_quaternions(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim < 1 or q.shape[-1] != 4:
+        raise ValueError(f"quaternions must have shape (frames, ..., 4) as w, x, y, z; got {q.shape}")
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.isfinite(q).all() or (n < 1e-12).any():
+        raise ValueError("quaternions contain NaN, inf or zero-length values")
+    return q / n
+
+
+def _euler_pair(q: np.ndarray, order: str) -> tuple[np.ndarray, np.ndarray]:
+    """Blender's two Euler triples (..., 3) for unit quaternions, in `order`."""
+    (i, j, k), parity = EULER_ORDERS[order]
+    r = _qmatrix(q)
+
+    def m(a: int, b: int) -> np.ndarray:  # Blender's column-major mat[a][b] = row b, column a
+        return r[..., b, a]
+
+    cy = np.hypot(m(i, i), m(i, j))
+    e1, e2 = np.empty(q.shape[:-1] + (3,)), np.empty(q.shape[:-1] + (3,))
+    e1[..., i] = np.arctan2(m(j, k), m(k, k))
+    e1[..., j] = np.arctan2(-m(i, k), cy)
+    e1[..., k] = np.arctan2(m(i, j), m(i, i))
+    e2[..., i] = np.arctan2(-m(j, k), -m(k, k))
+    e2[..., j] = np.arctan2(-m(i, k), -cy)
+    e2[..., k] = np.arctan2(-m(i, j), -m(i, i))
+    gimbal = cy <= _GIMBAL_EPS
+    if gimbal.any():  # the first and last axes coincide: all of that turn goes on the first
+        e1[gimbal, i] = np.arctan2(-m(k, j), m(j, j))[gimbal]
+        e1[gimbal, k] = 0.0
+        e2[gimbal] = e1[gimbal]
+    return (-e1, -e2) if parity else (e1, e2)
+
+
+def quaternion_to_euler(q: np.ndarray, order: str, compatible: bool = True) -> np.ndarray:
+    """Quaternions (N, ..., 4) w,x,y,z -> Euler angles (N, ..., 3) in radians, Blender's `order`.
+
+    Each frame is what mathutils `Quaternion.to_euler(order)` gives; with `compatible`
+    (the default) frames after the first are `to_euler(order, previous)` as Blender's
+    make_compatible does: of the two equivalent triples, each channel shifted by whole turns
+    to within pi of the previous frame, the one nearest the previous frame (axis 0 is time).
+    """
+    if order not in EULER_ORDERS:
+        raise ValueError(f"Euler order must be one of {sorted(EULER_ORDERS)}; got {order!r}")
+    e1, e2 = _euler_pair(_unit_quaternions(q), order)
+    out = np.where((np.abs(e1).sum(-1) > np.abs(e2).sum(-1))[..., None], e2, e1)
+    if not compatible or out.ndim < 2:
+        return out
+    two_pi = 2.0 * np.pi
+    for t in range(1, out.shape[0]):
+        prev = out[t - 1]
+        c1 = e1[t] - two_pi * np.floor((e1[t] - prev) / two_pi + 0.5)
+        c2 = e2[t] - two_pi * np.floor((e2[t] - prev) / two_pi + 0.5)
+        d1, d2 = np.abs(c1 - prev).sum(-1), np.abs(c2 - prev).sum(-1)
+        out[t] = np.where((d1 > d2)[..., None], c2, c1)
+    return out
+
+
+def quaternion_to_axis_angle(q: np.ndarray) -> np.ndarray:
+    """Quaternions (N, ..., 4) -> Blender rotation_axis_angle (N, ..., 4) angle, x, y, z; continuous.
+
+    Along axis 0 (time) the axis keeps its side (a flip becomes a negated angle) and the
+    angle its branch; where the rotation is the identity the axis stays the previous one
+    (Blender's +Y on the first frame).
+    """
+    q = _unit_quaternions(q)
+    shape = q.shape
+    q = q.reshape((shape[0] if q.ndim > 1 else 1, -1, 4))
+    s = np.linalg.norm(q[..., 1:], axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 0])
+    axis = q[..., 1:] / np.maximum(s, 1e-300)[..., None]
+    still = s < 1e-12
+    prev = np.broadcast_to([0.0, 1.0, 0.0], axis[0].shape)
+    for t in range(q.shape[0]):
+        axis[t][still[t]] = prev[still[t]]
+        if t:
+            flip = np.einsum("ni,ni->n", axis[t], prev) < 0.0
+            axis[t][flip] *= -1.0
+            angle[t][flip] *= -1.0
+        prev = axis[t]
+    angle = np.unwrap(angle, axis=0)
+    return np.concatenate([angle[..., None], axis], axis=-1).reshape(shape)
+
+
 # ---- the static plan: what each bone aims at -------------------------------------------------
 @dataclass
 class _Aim:

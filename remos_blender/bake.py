@@ -1,29 +1,27 @@
 """Baking model joint positions into a NEW action on a rig (retarget + bulk F-curve writes).
 
-`bake_reaction` never edits an existing action and never assigns the new one; the caller
-decides (see `assign_result`). It keys, over the whole range, every mapped bone, every finger
-chain bone and every bone between them and the root (quaternion rotation; location and scale
-held at rest on two keys so the action does not inherit stale channels), plus the root
-bone's location. The keyed bones' rotation_mode becomes QUATERNION; the previous modes are
-recorded on the action as JSON in `action["remos_prev_rotation_modes"]`.
+`bake_reaction` never edits an existing action, never assigns the new one (the caller
+decides, see `assign_result`) and never changes a bone's rotation_mode, so the rig's other
+actions play as before. It keys, over the whole range, every mapped bone, every finger
+chain bone and every bone between them and the root, in each bone's own rotation mode
+(rotation_quaternion, rotation_euler in the bone's order, or rotation_axis_angle; location
+and scale held at rest on two keys so the action does not inherit stale channels), plus the
+root bone's location.
 """
 from __future__ import annotations
-
-import json
 
 import bpy
 import numpy as np
 
 from ._core import core_module
 
-RigRest, retarget = core_module("retarget").RigRest, core_module("retarget").retarget
+_retarget = core_module("retarget")
+RigRest, retarget = _retarget.RigRest, _retarget.retarget
 Skeleton = core_module("skeleton").Skeleton
 
 from .anim_compat import assign_action, current_action, new_action_for, new_fcurve
 from .rig_mapping import (MappingError, RigMapping, bone_names_parent_first, finger_chains,
                           joint_specs)
-
-PREV_MODES_KEY = "remos_prev_rotation_modes"
 
 
 def rig_rest(obj) -> RigRest:
@@ -121,15 +119,13 @@ def bake_reaction(obj, joints_world: np.ndarray, mapping: RigMapping, skeleton: 
     frames = float(frame_start) + np.arange(n, dtype=np.float64)
     ends = np.array([frames[0], frames[-1]]) if n > 1 else frames[:1]
     action = new_action_for(obj, action_name)
-    prev_modes = {}
     try:
-        for b in keyed_bones(rest, bone_joint, chains):
+        bones = keyed_bones(rest, bone_joint, chains)
+        for b, (path, values) in zip(bones, _rotation_channels(obj, rest, bones, result.rotations)):
             name = rest.bone_names[b]
-            pb = obj.pose.bones[name]
             prefix = f'pose.bones["{_escape(name)}"]'
-            for i in range(4):
-                _write_curve(action, obj, prefix + ".rotation_quaternion", i, name, frames,
-                             result.rotations[:, b, i])
+            for i in range(values.shape[1]):
+                _write_curve(action, obj, prefix + path, i, name, frames, values[:, i])
             if b == result.root_index:
                 for i in range(3):
                     _write_curve(action, obj, prefix + ".location", i, name, frames,
@@ -140,16 +136,31 @@ def bake_reaction(obj, joints_world: np.ndarray, mapping: RigMapping, skeleton: 
                                  np.zeros(len(ends)))
             for i in range(3):
                 _write_curve(action, obj, prefix + ".scale", i, name, ends, np.ones(len(ends)))
-            if pb.rotation_mode != "QUATERNION":
-                prev_modes[name] = pb.rotation_mode
     except Exception:
         bpy.data.actions.remove(action)
         raise
-    for name in prev_modes:
-        obj.pose.bones[name].rotation_mode = "QUATERNION"
-    action[PREV_MODES_KEY] = json.dumps(prev_modes, sort_keys=True)
     action["remos_height_scale"] = float(result.height_scale)
     return action
+
+
+def _rotation_channels(obj, rest: RigRest, bones: list[int], rotations: np.ndarray) -> list:
+    """(data path suffix, (N, C) values) per bone in `bones`, in the pose bone's rotation mode.
+
+    Bones sharing a mode are converted together (quaternions (N, B, 4) along time)."""
+    modes = [obj.pose.bones[rest.bone_names[b]].rotation_mode for b in bones]
+    out: list = [None] * len(bones)
+    for mode in set(modes):
+        at = [k for k, m in enumerate(modes) if m == mode]
+        q = rotations[:, [bones[k] for k in at]]
+        if mode == "QUATERNION":
+            path, values = ".rotation_quaternion", q
+        elif mode == "AXIS_ANGLE":
+            path, values = ".rotation_axis_angle", _retarget.quaternion_to_axis_angle(q)
+        else:  # one of Blender's six Euler orders
+            path, values = ".rotation_euler", _retarget.quaternion_to_euler(q, mode)
+        for col, k in enumerate(at):
+            out[k] = (path, values[:, col])
+    return out
 
 
 def _escape(name: str) -> str:

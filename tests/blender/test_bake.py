@@ -2,13 +2,13 @@
 code (CMU/BVH names, Mixamo as an FBX import, Rigify DEF-), plus the real CMU BVH take."""
 from __future__ import annotations
 
-import json
-
 import bpy
 import numpy as np
 import pytest
+from mathutils import Euler, Quaternion
 
 import rigs
+from model_core.retarget import EULER_ORDERS, quaternion_to_axis_angle, quaternion_to_euler
 from model_core.skeleton import preset
 from remos_blender import anim_compat, bake, scene_io
 from remos_blender.rig_mapping import MappingError, RigMapping, resolve_mapping
@@ -183,13 +183,13 @@ def test_bake_keys_every_mapped_bone_and_leaves_existing_actions_alone(actor, sc
     assert all(np.array_equal(old_keys[k], old_after[k]) for k in old_keys)
     keys = _keys(action, reactor)
     frames = np.arange(100, 100 + F1 - F0 + 1, dtype=np.float32)
-    for bone in set(mapping.joint_to_bone.values()):
-        for i in range(4):
-            co = keys[f'pose.bones["{bone}"].rotation_quaternion[{i}]']
+    for bone in set(mapping.joint_to_bone.values()):  # the CMU rig's bones are ZXY Euler
+        for i in range(3):
+            co = keys[f'pose.bones["{bone}"].rotation_euler[{i}]']
             np.testing.assert_array_equal(co[0::2], frames)
-        assert reactor.pose.bones[bone].rotation_mode == "QUATERNION"
+        assert f'pose.bones["{bone}"].rotation_quaternion[0]' not in keys
+        assert reactor.pose.bones[bone].rotation_mode == "ZXY"  # never changed
     np.testing.assert_array_equal(keys['pose.bones["Hips"].location[0]'][0::2], frames)
-    assert json.loads(action[bake.PREV_MODES_KEY])["LeftHand"] == "ZXY"
     assert anim_compat.action_keyed_frames(action, reactor) == frames.astype(int).tolist()
     previous = bake.assign_result(reactor, action)
     assert previous == old and old.use_fake_user
@@ -228,8 +228,8 @@ def test_clavicles_stay_rigid_when_the_model_has_no_clavicle_bone(actor, scene):
         bone_joint = bake.bone_joint_array(rest, mapping, CMU)
         assert (bone_joint[rest.bone_names.index(clavicle)] >= 0) == solved
         action = bake.bake_reaction(reactor, joints, mapping, CMU, F0, "b")
-        w = _keys(action, reactor)[f'pose.bones["{clavicle}"].rotation_quaternion[0]'][1::2]
-        if not solved:
+        if not solved:  # (the Mixamo rig is in quaternion mode)
+            w = _keys(action, reactor)[f'pose.bones["{clavicle}"].rotation_quaternion[0]'][1::2]
             np.testing.assert_allclose(w, 1.0, atol=1e-6)
 
 
@@ -308,3 +308,163 @@ def _descends_from(rest, child: int, ancestor: int) -> bool:
     while p >= 0 and p != ancestor:
         p = int(rest.parents[p])
     return p == ancestor
+
+
+# ---- rotation modes: bake in each bone's own mode, never change it -----------------------------
+MODES = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "AXIS_ANGLE", "QUATERNION")
+
+
+def _test_quaternions(rng) -> np.ndarray:
+    """Random unit quaternions plus gimbal-lock ones (+-90 deg about each axis), either sign."""
+    q = rng.normal(size=(300, 4))
+    c = np.cos(np.pi / 4)
+    for a in range(3):
+        for s in (1.0, -1.0):
+            g = np.zeros(4)
+            g[0], g[1 + a] = c, s * c
+            q = np.concatenate([q, g[None], -g[None]])
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("order", sorted(EULER_ORDERS))
+def test_quaternion_to_euler_matches_mathutils(order):
+    rng = np.random.default_rng(11)
+    q = _test_quaternions(rng)
+    ours = quaternion_to_euler(q, order, compatible=False)
+    theirs = np.array([Quaternion(x).to_euler(order) for x in q])
+    np.testing.assert_allclose(ours, theirs, atol=2e-5)
+    # and the angles really are that rotation in Blender's convention for the order
+    for e, x in zip(ours[::10], q[::10]):
+        np.testing.assert_allclose(np.array(Euler(e, order).to_matrix()),
+                                   np.array(Quaternion(x).to_matrix()), atol=1e-5)
+    # over time: like to_euler(order, previous) (make_compatible), on a path that turns 3.5 times
+    t = np.linspace(0.0, 1.0, 400)[:, None]
+    axis = np.array([0.3, 0.9, -0.2]) / np.linalg.norm([0.3, 0.9, -0.2])
+    path = np.concatenate([np.cos(7 * np.pi * t), np.sin(7 * np.pi * t) * axis], axis=1)
+    path *= np.where(rng.random((400, 1)) < 0.5, -1.0, 1.0)   # random signs: same rotations
+    ours = quaternion_to_euler(path, order)
+    prev, theirs = None, []
+    for x in path:
+        prev = Quaternion(x).to_euler(order) if prev is None else Quaternion(x).to_euler(order, prev)
+        theirs.append(prev)
+    np.testing.assert_allclose(ours, np.array(theirs), atol=1e-4)
+    assert np.abs(np.diff(ours, axis=0)).max() < np.pi
+    assert np.ptp(ours, axis=0).max() > 2 * np.pi   # it unwrapped instead of jumping back
+    # time along axis 0 with more axes after it: each column on its own
+    both = quaternion_to_euler(np.stack([path, path[::-1]], axis=1), order)
+    np.testing.assert_allclose(both[:, 0], ours)
+    with pytest.raises(ValueError, match="Euler order must be one of"):
+        quaternion_to_euler(q, "XXY")
+    with pytest.raises(ValueError, match="zero-length"):
+        quaternion_to_euler(np.zeros((2, 4)), order)
+
+
+def test_quaternion_to_axis_angle_is_the_same_rotation_and_continuous():
+    rng = np.random.default_rng(12)
+    q = _test_quaternions(rng)
+    q[5] = (1.0, 0.0, 0.0, 0.0)                       # identity: keeps the previous axis
+    aa = quaternion_to_axis_angle(q)
+    for (angle, *axis), x in zip(aa, q):
+        np.testing.assert_allclose(np.array(Quaternion(axis, angle).to_matrix()),
+                                   np.array(Quaternion(x).to_matrix()), atol=1e-6)
+    np.testing.assert_allclose(aa[5, 1:], aa[4, 1:])
+    t = np.linspace(-1.0, 1.0, 200)[:, None]           # a swing through the identity, both ways
+    axis = np.array([0.0, 0.6, 0.8])
+    swing = np.concatenate([np.cos(1.5 * t), np.sin(1.5 * t) * axis], axis=1)
+    aa = quaternion_to_axis_angle(swing)
+    assert np.abs(np.diff(aa, axis=0)).max() < 0.05   # no axis flip at the identity
+    np.testing.assert_allclose(np.abs(aa[:, 1:] @ axis), 1.0, atol=1e-9)
+
+
+def _pose_matrices(obj, frames) -> np.ndarray:
+    """(frames, bones, 4, 4) evaluated world matrices of every pose bone."""
+    scene, out = bpy.context.scene, []
+    for f in frames:
+        scene.frame_set(f)
+        ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        mw = np.array(ev.matrix_world)
+        out.append([mw @ np.array(pb.matrix) for pb in ev.pose.bones])
+    return np.array(out)
+
+
+def test_an_euler_rigs_previous_action_plays_as_before_after_a_bake(actor, scene):
+    """A ZXY Euler rig with its own keyed Euler action: bake a reaction, assign it, put the old
+    action back: the rig evaluates exactly as before and no rotation mode changed."""
+    reactor = rigs.build_cmu_rig("Reactor", location=(2.0, 0.0, 0.0))
+    modes = {pb.name: pb.rotation_mode for pb in reactor.pose.bones}
+    assert set(modes.values()) == {"ZXY"}
+    rigs.key_actor_motion(reactor, range(F0, F1 + 1))     # keys rotation_euler (ZXY)
+    old = anim_compat.current_action(reactor)
+    assert any(k.endswith("rotation_euler[0]") for k in _keys(old, reactor))
+    frames = [F0, 9, 17, 26, F1]
+    before = _pose_matrices(reactor, frames)
+    # the reaction: the actor's walk turned 120 degrees and moved, so it differs from the old one
+    joints = scene_io.read_joint_tracks(bpy.context, actor, resolve_mapping(actor, CMU), CMU, F0, F1)
+    c, s = np.cos(np.radians(120.0)), np.sin(np.radians(120.0))
+    joints = joints @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T + (0.5, 0.2, 0.0)
+    mapping = resolve_mapping(reactor, CMU)
+    action = bake.bake_reaction(reactor, joints, mapping, CMU, F0, "ReMoS_seed0")
+    assert {pb.name: pb.rotation_mode for pb in reactor.pose.bones} == modes
+    keys = _keys(action, reactor)
+    assert not any("rotation_quaternion" in k for k in keys)
+    bake.assign_result(reactor, action)
+    np.testing.assert_allclose(scene_io.read_joint_tracks(bpy.context, reactor, mapping, CMU, F0, F1),
+                               joints, atol=1e-3)                   # the bake is the reaction
+    assert np.abs(_pose_matrices(reactor, frames) - before).max() > 0.1
+    anim_compat.assign_action(reactor, old)
+    np.testing.assert_allclose(_pose_matrices(reactor, frames), before, atol=1e-5)
+    assert {pb.name: pb.rotation_mode for pb in reactor.pose.bones} == modes
+
+
+def test_bake_fidelity_with_every_rotation_mode(actor, scene):
+    """Bones in all six Euler orders, axis-angle and quaternion: each keyed in its own mode,
+    modes unchanged, and the evaluated joints are the given ones; a spinning take stays
+    continuous (Euler channels unwrap instead of jumping by a turn)."""
+    joints = scene_io.read_joint_tracks(bpy.context, actor, resolve_mapping(actor, CMU), CMU, F0, F1)
+    root = joints[:, :1].copy()
+    spin = np.linspace(0.0, 4 * np.pi, F1 - F0 + 1)           # two full turns about the vertical
+    c, s = np.cos(spin), np.sin(spin)
+    rot = np.zeros((len(spin), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+    joints = np.einsum("fij,fkj->fki", rot, joints - root) + root
+    reactor = rigs.build_cmu_rig("Reactor", location=(1.0, 1.5, 0.0))
+    for k, pb in enumerate(reactor.pose.bones):
+        pb.rotation_mode = MODES[k % len(MODES)]
+    reactor.pose.bones["Hips"].rotation_mode = "ZXY"
+    modes = {pb.name: pb.rotation_mode for pb in reactor.pose.bones}
+    mapping = resolve_mapping(reactor, CMU)
+    action = bake.bake_reaction(reactor, joints, mapping, CMU, F0, "modes")
+    assert {pb.name: pb.rotation_mode for pb in reactor.pose.bones} == modes
+    keys = _keys(action, reactor)
+    prop = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
+    for bone in set(mapping.joint_to_bone.values()):
+        path, n = prop.get(modes[bone], ("rotation_euler", 3))
+        assert all(f'pose.bones["{bone}"].{path}[{i}]' in keys for i in range(n)), bone
+        others = {"rotation_quaternion", "rotation_axis_angle", "rotation_euler"} - {path}
+        assert not any(k.startswith(f'pose.bones["{bone}"].{o}') for o in others for k in keys), bone
+    assert set(modes[b] for b in mapping.joint_to_bone.values()) == set(MODES)
+    hips = np.stack([keys[f'pose.bones["Hips"].rotation_euler[{i}]'][1::2] for i in range(3)], 1)
+    assert np.abs(np.diff(hips, axis=0)).max() < np.pi and np.ptp(hips, axis=0).max() > 2 * np.pi
+    bake.assign_result(reactor, action)
+    back = scene_io.read_joint_tracks(bpy.context, reactor, mapping, CMU, F0, F1)
+    assert np.abs(back - joints).max() < 1e-3          # same proportions: every joint where it was
+    # between the keys the spin stays smooth: a hand at each half frame is near its neighbours' mean
+    hand = CMU.index("LeftHand")
+    for f in range(F0, F1, 3):
+        scene.frame_set(f, subframe=0.5)
+        ev = reactor.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        got = np.array(ev.matrix_world @ ev.pose.bones["LeftHand"].head)
+        mid = (back[f - F0, hand] + back[f - F0 + 1, hand]) / 2
+        assert np.linalg.norm(got - mid) < 0.03, f
+
+
+def test_a_quaternion_rig_still_gets_quaternion_curves(actor, scene):
+    joints = scene_io.read_joint_tracks(bpy.context, actor, resolve_mapping(actor, CMU), CMU, F0, F1)
+    reactor = rigs.build_mixamo_rig("Reactor")
+    assert {pb.rotation_mode for pb in reactor.pose.bones} == {"QUATERNION"}
+    mapping = resolve_mapping(reactor, CMU)
+    keys = _keys(bake.bake_reaction(reactor, joints, mapping, CMU, F0, "q"), reactor)
+    for bone in set(mapping.joint_to_bone.values()):
+        assert all(f'pose.bones["{bone}"].rotation_quaternion[{i}]' in keys for i in range(4)), bone
+    assert not any("rotation_euler" in k or "rotation_axis_angle" in k for k in keys)
+    assert {pb.rotation_mode for pb in reactor.pose.bones} == {"QUATERNION"}

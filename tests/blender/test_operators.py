@@ -38,6 +38,14 @@ def _curves(obj, action) -> dict:
     return out
 
 
+def _rotation_path(obj, bone: str) -> tuple[str, int]:
+    """(data path, channel count) of the rotation curves a bake writes for the bone's mode."""
+    mode = obj.pose.bones[bone].rotation_mode
+    prop, n = {"QUATERNION": ("rotation_quaternion", 4),
+               "AXIS_ANGLE": ("rotation_axis_angle", 4)}.get(mode, ("rotation_euler", 3))
+    return f'pose.bones["{bone}"].{prop}', n
+
+
 def _snapshot() -> dict:
     """Every action's curves (for every object using it), assignments, frame."""
     snap = {"frame": bpy.context.scene.frame_current, "actions": sorted(a.name for a in bpy.data.actions)}
@@ -99,8 +107,9 @@ def test_generate_from_script_keys_every_mapped_bone(settings, scene, build):
     curves = _curves(reactor, action)
     mapping = rig_mapping.resolve_mapping(reactor, preset("cmu"))
     for bone in mapping.bone_joints():
-        for i in range(4):
-            co = curves[(f'pose.bones["{bone}"].rotation_quaternion', i)]
+        path, channels = _rotation_path(reactor, bone)
+        for i in range(channels):
+            co = curves[(path, i)]
             assert np.array_equal(co[0::2], np.arange(F0, F1 + 1, dtype=np.float32)), bone
             assert np.isfinite(co[1::2]).all()
     # the keys move the reactor (not a rest pose written everywhere)
@@ -139,7 +148,7 @@ def test_variations_make_one_action_each_first_assigned(settings, scene):
     assert reactor.animation_data.action == first
     assert first.use_fake_user and second.use_fake_user
     a, b = _curves(reactor, first), _curves(reactor, second)
-    key = next(k for k in a if k[0].endswith("rotation_quaternion"))
+    key = next(k for k in a if k[0].endswith(("rotation_quaternion", "rotation_euler")))
     assert not np.allclose(a[key], b[key])  # different samples
     assert settings.last_actions == "ReMoS_seed7, ReMoS_seed8"
     # the second variation's name is its seed: generating that seed alone repeats it
@@ -165,7 +174,7 @@ def test_scene_fps_other_than_model_fps(settings, scene):
     _a, reactor = _pair(scene)
     assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
     curves = _curves(reactor, reactor.animation_data.action)
-    co = curves[('pose.bones["Hips"].rotation_quaternion', 0)]
+    co = curves[(_rotation_path(reactor, "Hips")[0], 0)]
     assert np.array_equal(co[0::2], np.arange(F0, F1 + 1, dtype=np.float32))
 
 
@@ -173,7 +182,7 @@ def test_custom_frame_range(settings, scene):
     settings.use_scene_range, settings.frame_start, settings.frame_end = False, 5, 14
     _a, reactor = _pair(scene)
     assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
-    co = _curves(reactor, reactor.animation_data.action)[('pose.bones["Hips"].rotation_quaternion', 0)]
+    co = _curves(reactor, reactor.animation_data.action)[(_rotation_path(reactor, "Hips")[0], 0)]
     assert np.array_equal(co[0::2], np.arange(5, 15, dtype=np.float32))
 
 
@@ -256,7 +265,7 @@ def test_inbetween_hits_the_keyed_poses(settings, scene, build):
     assert err[:, hand].max() < 0.05, f"keyed hand joints missed by up to {err[:, hand].max() * 100:.2f} cm"
     # frames between the keys are new: all frames are keyed on the new action
     hips = rig_mapping.resolve_mapping(reactor, preset("cmu")).joint_to_bone["Hips"]
-    co = _curves(reactor, reactor.animation_data.action)[(f'pose.bones["{hips}"].rotation_quaternion', 0)]
+    co = _curves(reactor, reactor.animation_data.action)[(_rotation_path(reactor, hips)[0], 0)]
     assert len(co) // 2 == F1 - F0 + 1
 
 
