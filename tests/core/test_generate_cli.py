@@ -213,7 +213,7 @@ def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     msg = _fails(capsys, ["--actor", actor, "--checkpoint", str(junk)] + out)
-    assert f"checkpoint {junk}" in msg and "refused" in msg
+    assert f"checkpoint {junk}" in msg and "not a readable ReMoS checkpoint" in msg
 
     assert "must end in .bvh or .npz" in _fails(capsys, ["--actor", actor] + ck + ["--out", str(tmp_path / "r.fbx")])
     assert not list(tmp_path.glob("r.*")), "a failed run must not write output"
