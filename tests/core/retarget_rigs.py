@@ -10,29 +10,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from model_core.retarget import FingerChain, RigRest
-from model_core.skeleton import Skeleton
+from model_core.skeleton import CMU_REST_OFFSETS_M, Skeleton
 
 CMU_UNIT = 0.0564  # metres per CMU BVH unit
 
-# Rest offsets of the 31 cmu preset joints from the CMU take 18_01 (BVH OFFSET lines, CMU
-# units, Y-up); LeftHandIndex1End / LThumbEnd are the BVH end sites (LThumb sits on the wrist).
-CMU_OFFSETS = {
-    "Hips": (0, 0, 0), "LHipJoint": (0, 0, 0), "LeftUpLeg": (1.37959, -1.78713, 0.86582),
-    "LeftLeg": (2.54611, -6.99539, 0), "LeftFoot": (2.59951, -7.14211, 0),
-    "LeftToeBase": (0.18493, -0.50810, 1.96120), "RHipJoint": (0, 0, 0),
-    "RightUpLeg": (-1.33564, -1.78713, 0.86582), "RightLeg": (-2.52705, -6.94302, 0),
-    "RightFoot": (-2.55964, -7.03257, 0), "RightToeBase": (-0.25804, -0.70896, 2.12109),
-    "LowerBack": (0, 0, 0), "Spine": (-0.02031, 2.24248, -0.18900),
-    "Spine1": (0.08342, 2.24689, -0.03799), "Neck": (0, 0, 0), "Neck1": (-0.11607, 1.55844, 0.24628),
-    "Head": (0.06877, 1.60174, -0.17013), "LeftShoulder": (0, 0, 0),
-    "LeftArm": (3.47537, 0.55866, -0.72348), "LeftForeArm": (5.38154, 0, 0),
-    "LeftHand": (3.33312, 0, 0), "LeftHandIndex1": (0.71079, 0, 0),
-    "LeftHandIndex1End": (0.57306, 0, 0), "LThumbEnd": (0.58181, 0, 0.58181),
-    "RightShoulder": (0, 0, 0), "RightArm": (-3.27844, 0.90739, -0.35708),
-    "RightForeArm": (-5.16954, 0, 0), "RightHand": (-3.38287, 0, 0),
-    "RightHandIndex1": (-0.81797, 0, 0), "RightHandIndex1End": (-0.65947, 0, 0),
-    "RThumbEnd": (-0.66953, 0, 0.66953),
-}
+# Rest offsets of the 31 cmu preset joints (CMU units, Y-up): the preset's own table.
+CMU_OFFSETS = {name: tuple(off / CMU_UNIT) for name, off in CMU_REST_OFFSETS_M.items()}
 # End-site offsets of the leaf bones (for tails), CMU units, Y-up.
 CMU_END_SITES = {"Head": (0.03358, 1.61266, -0.08543), "LeftToeBase": (0, 0, 1.02054),
                  "RightToeBase": (0, 0, 1.11821)}
