@@ -1,0 +1,52 @@
+"""The shipped starter checkpoint loads and samples plausible reactions."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from model_core.checkpoint import load_checkpoint
+from model_core.choreography import handshake_actor
+from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
+from model_core.motion.resample import resample
+from model_core.sampler import ReactionSampler
+
+STARTER = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
+
+
+@pytest.fixture(scope="module")
+def starter():
+    return load_checkpoint(STARTER)
+
+
+def plausible(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
+    assert np.isfinite(reactor).all()
+    bones = [(j, p) for j, p in enumerate(skeleton.parents) if p >= 0]
+    lengths = np.array([[np.linalg.norm(f[j] - f[p]) for j, p in bones] for f in reactor])
+    assert lengths.std(axis=0).max() < 0.05                   # bones keep their length (m)
+    height = reactor[:, :, 1].max(axis=1) - reactor[:, :, 1].min(axis=1)
+    assert 1.0 < np.median(height) < 2.0                        # a standing person
+    gap = np.linalg.norm(reactor[:, 0, [0, 2]] - actor[:, 0, [0, 2]], axis=-1)
+    assert 0.2 < np.median(gap) < 3.0                           # near the actor, not on it
+
+
+def test_starter_metadata(starter):
+    assert starter.skeleton.name == "cmu" and starter.fps == 30.0 and starter.window == 24
+    assert starter.checkpoint_extra["train"]["stages"].keys() == {"body", "hand"}
+
+
+@pytest.mark.slow
+def test_starter_reacts_to_a_five_second_actor_it_never_saw(starter):
+    actor, skel = handshake_actor(fps=30.0, seconds=5.0)
+    out = ReactionSampler(starter, device="cpu").run(actor, seed=3).run_to_end()
+    assert out.shape == (1, 150, skel.num_joints, 3)
+    plausible(out[0], actor, skel)
+
+
+@pytest.mark.slow
+def test_starter_reacts_to_the_held_out_cmu_clip(starter, cmu_pair_dir):
+    skel = starter.skeleton
+    actor = resample(joint_positions_for(skel, read_bvh(cmu_pair_dir / "a.bvh"), CMU_UNIT_M)[1:], 120, 30)
+    held_out = actor[int(0.65 * len(actor)):]                  # cmu_starter's holdout range
+    out = ReactionSampler(starter, device="cpu").run(held_out, seed=0).run_to_end()
+    assert out.shape[1] == len(held_out)
+    plausible(out[0], held_out, skel)
