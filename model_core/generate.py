@@ -38,7 +38,7 @@ import numpy as np
 
 from .motion.bvh import (CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, motion_from_positions,
                          read_bvh, write_bvh)
-from .motion.resample import sample_at
+from .motion.resample import frame_times, resample_constraints, sample_at
 from .skeleton import Skeleton, preset
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
@@ -226,13 +226,13 @@ class Targets:
 
 
 def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip, model_fps: float,
-                      model_frames: int, scale: float | None) -> Targets:
+                      scale: float | None) -> Targets:
     """Pins and keyframes from the command line (empty Targets when none are asked for)."""
     from .sampler import Constraints
 
     J = skeleton.num_joints
-    model, mask, positions = None, np.zeros((actor.frames, J), dtype=bool), np.zeros((actor.frames, J, 3))
-    model_times, clip_times = np.arange(model_frames) / model_fps, np.arange(actor.frames) / actor.fps
+    mask, positions = np.zeros((actor.frames, J), dtype=bool), np.zeros((actor.frames, J, 3))
+    clip_times = np.arange(actor.frames) / actor.fps
     if bool(args.pin_joints) != bool(args.pin_from):
         raise GenerateError("--pin-joints and --pin-from go together: name the joints and the file to pin them to")
     if args.pin_joints:
@@ -240,27 +240,20 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
         joints = skeleton.indices(names)
         source = read_clip(args.pin_from, scale, "--pin-from")
         picked = source.pick(skeleton, names, " (pins)")
-        need = clip_times[-1]
-        pinned = np.zeros((model_frames, J, 3))
-        pinned[:, joints] = _at_times(source, model_times, picked, "--pin-from", need)
-        model = Constraints.pins(list(joints), pinned)
         mask[:, joints] = True
-        positions[:, joints] = _at_times(source, clip_times, picked, "--pin-from", need)
+        positions[:, joints] = _at_times(source, clip_times, picked, "--pin-from", clip_times[-1])
     if bool(args.keyframes) != bool(args.keyframes_from):
         raise GenerateError("--keyframes and --keyframes-from go together: list the frames and the file with the poses")
     if args.keyframes:
         frames = _frames(args.keyframes, actor.frames)
         source = read_clip(args.keyframes_from, scale, "--keyframes-from")
         seconds = clip_times[frames]
-        poses = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"), "--keyframes-from",
-                          float(seconds.max()))
-        slots = np.minimum(np.rint(seconds * model_fps).astype(int), model_frames - 1)  # nearest model frame
-        keyed = np.zeros((model_frames, J, 3))
-        keyed[slots] = poses
-        keys = Constraints.keyframes(sorted(set(slots.tolist())), keyed)
-        model = keys if model is None else model.merged(keys)
         mask[frames] = True
-        positions[frames] = poses
+        positions[frames] = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"),
+                                      "--keyframes-from", float(seconds.max()))
+    model = None
+    if mask.any():  # the same targets at the model's frames (keys snap to the nearest one)
+        model = Constraints(*resample_constraints(mask, positions, actor.fps, model_fps, cover=True))
     return Targets(model, mask, positions)
 
 
@@ -410,10 +403,10 @@ def run(args: argparse.Namespace) -> list[Path]:
         _check_bvh_output(actor, skeleton)
     actor_world = actor.pick(skeleton)
     # model frames cover the whole clip (the last one may sit just past its end: clamped)
-    model_frames = int(np.ceil((actor.frames - 1) * model.fps / actor.fps - 1e-6)) + 1
-    actor_model = sample_at(actor_world, np.arange(model_frames) * (actor.fps / model.fps))
+    actor_model = sample_at(actor_world, frame_times(actor.frames, actor.fps, model.fps, cover=True))
+    model_frames = actor_model.shape[0]
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
-    targets = build_constraints(args, skeleton, actor, model.fps, model_frames, bvh_scale)
+    targets = build_constraints(args, skeleton, actor, model.fps, bvh_scale)
     overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance))
                  if v is not None}
     try:

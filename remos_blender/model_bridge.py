@@ -239,12 +239,6 @@ def _mapping(obj, skeleton, role: str):
     return mapping
 
 
-def _to_model_frames(n_scene: int, scene_fps: float, model_fps: float) -> np.ndarray:
-    """Fractional scene-frame index of each model frame over the same time span."""
-    m = int(np.floor((n_scene - 1) * model_fps / scene_fps + 1e-6)) + 1
-    return np.arange(m) * (scene_fps / model_fps)
-
-
 def _scene_constraints(req: Request, reactor, mapping, skeleton, scene):
     """(mask (F, J), positions (F, J, 3) model space) at scene frames from pins and keys, or None."""
     from . import scene_io
@@ -283,7 +277,8 @@ def _model_constraints(scene_constraints, scene_fps: float, model_fps: float):
         return None
     mask, positions = scene_constraints
     if abs(scene_fps - model_fps) > 1e-6:
-        mask, positions = _resample_constraints(mask, positions, scene_fps, model_fps)
+        mask, positions = core_module("motion.resample").resample_constraints(
+            mask, positions, scene_fps, model_fps)
     sampler = core_module("sampler")
     return sampler.Constraints(mask=mask, positions=positions.astype(np.float32))
 
@@ -299,25 +294,6 @@ def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
     finally:
         arm.pose_position = old
     return scene_io.to_model_space(rest, context.scene)
-
-
-def _resample_constraints(mask: np.ndarray, positions: np.ndarray, scene_fps: float,
-                          model_fps: float) -> tuple[np.ndarray, np.ndarray]:
-    """Constraints at scene frames -> model frames (interpolated where both neighbours are set)."""
-    n = mask.shape[0]
-    src = _to_model_frames(n, scene_fps, model_fps)
-    lo = np.floor(src).astype(np.int64)
-    hi = np.minimum(lo + 1, n - 1)
-    w = (src - lo)[:, None, None]
-    new_mask = mask[lo] & mask[hi]
-    new_pos = (1.0 - w) * positions[lo] + w * positions[hi]
-    # an isolated key (in-betweening) that no model frame brackets snaps to the nearest model frame
-    for i in np.nonzero(mask.any(axis=1))[0]:
-        m = min(int(round(i * model_fps / scene_fps)), len(src) - 1)
-        add = mask[i] & ~new_mask[m]
-        new_mask[m] |= add
-        new_pos[m][add] = positions[i][add]
-    return new_mask, new_pos
 
 
 def prepare(context, request: Request) -> Plan:

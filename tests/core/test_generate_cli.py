@@ -127,7 +127,7 @@ def test_model_rate_constraints(cmu_pair_dir, tiny_checkpoint):
     args = generate.parser().parse_args(["--actor", "x.bvh", "--out", "y.npz", "--pin-joints", "RightHand",
                                          "--pin-from", str(partner), "--keyframes", "41",
                                          "--keyframes-from", str(partner)])
-    targets = generate.build_constraints(args, SKEL, actor, 30.0, 77, CMU_UNIT_M)
+    targets = generate.build_constraints(args, SKEL, actor, 30.0, CMU_UNIT_M)
     truth = joint_positions_for(SKEL, read_bvh(partner), CMU_UNIT_M)
     c, rh = targets.model, SKEL.index("RightHand")
     assert c.mask.shape == (77, SKEL.num_joints) and c.mask[:, rh].all()
