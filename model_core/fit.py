@@ -155,3 +155,42 @@ def _solve_constrained(pos, dirs, targets, fixed, lengths, parents, iters: int =
             base = base + pull.mean(axis=1)
     _fk(pos, dirs, lengths, parents, ~fixed & ~chain)
     return pos
+
+
+def refit_constrained(baked: np.ndarray, rest: np.ndarray, skeleton: Skeleton,
+                      constraints: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Joints for a second bake, from the (F, J, 3) joints a rig really showed after one.
+
+    The fit treats every segment as free to point anywhere, but on many rigs a branch (hips
+    or clavicles sitting on a spine bone) moves rigidly with its parent bone. After a bake
+    the rig's own pose is known, so keep it and change only what every rig reproduces: the
+    joint above each constrained joint (the elbow for a wrist) and the constrained joints'
+    descendants are solved again, and when a target is out of that limb's reach the whole
+    body moves toward it (a root translation).
+    """
+    mask, targets = (np.asarray(a) for a in constraints)
+    mask = mask.astype(bool)
+    baked, rest = np.asarray(baked, dtype=np.float64), np.asarray(rest, dtype=np.float64)
+    parents = np.asarray(skeleton.parents)
+    pinned = mask.any(axis=0)
+    free = np.zeros_like(pinned)
+    for j in range(1, len(parents)):
+        free[j] = pinned[parents[j]] or free[parents[j]]
+    limbs = []  # (constrained joint, its solved parent, the anchor above)
+    for c in np.flatnonzero(pinned):
+        p = parents[c]
+        if p > 0 and not pinned[p] and parents[p] >= 0:
+            free[p] = True
+            limbs.append((c, p, parents[p]))
+    shift, count = np.zeros((baked.shape[0], 3)), np.zeros((baked.shape[0], 1))
+    for c, p, a in limbs:
+        reach = np.linalg.norm(rest[c] - rest[p]) + np.linalg.norm(rest[p] - rest[a])
+        gap = targets[:, c] - baked[:, a]
+        dist = np.linalg.norm(gap, axis=-1, keepdims=True)
+        deficit = np.maximum(dist - 0.98 * reach, 0.0) * mask[:, c:c + 1]
+        shift += deficit * gap / np.maximum(dist, 1e-12)
+        count += mask[:, c:c + 1]
+    moved = baked + (shift / np.maximum(count, 1.0))[:, None, :]
+    fixed = mask | ~free[None, :]
+    goal = np.where(mask[..., None], targets, moved)
+    return fit_to_rig(moved, rest, skeleton, (fixed, goal))

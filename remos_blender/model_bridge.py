@@ -412,45 +412,16 @@ PIN_TOLERANCE_M = 5e-4
 
 
 def _refine_constraints(context, reactor, plan: Plan, action, name: str, rounds: int = 3):
-    """Re-bake until pinned/keyed joints land on target as the rig really evaluates them.
-
-    The fit treats every segment as free to point anywhere, but on many rigs a branch (hips
-    or clavicles sitting on a spine bone) moves rigidly with its parent bone. After a bake
-    the rig's own pose is known, so keep it and change only what every rig reproduces: the
-    joint above each constrained joint (the elbow for a wrist) and the constrained joints'
-    descendants are solved again, and when a target is out of that limb's reach the whole
-    body is moved toward it (a root translation). Then bake again.
-    """
+    """Re-bake until pinned/keyed joints land on target as the rig really evaluates them
+    (`model_core.fit.refit_constrained` decides what to change)."""
     import bpy
+    refit = core_module("fit").refit_constrained
     mask, targets = plan.scene_constraints
-    parents = np.asarray(plan.skeleton.parents)
-    pinned = mask.any(axis=0)
-    free = np.zeros_like(pinned)
-    for j in range(1, len(parents)):
-        free[j] = pinned[parents[j]] or free[parents[j]]
-    limbs = []  # (constrained joint, its solved parent, the anchor above)
-    for c in np.flatnonzero(pinned):
-        p = parents[c]
-        if p > 0 and not pinned[p] and parents[p] >= 0:
-            free[p] = True
-            limbs.append((c, p, parents[p]))
-    rest = plan.reactor_rest
     for _ in range(rounds):
         baked = _baked_joints(context, reactor, plan, action)
         if np.linalg.norm(baked[mask] - targets[mask], axis=-1).max() < PIN_TOLERANCE_M:
             break
-        shift, count = np.zeros((baked.shape[0], 3)), np.zeros((baked.shape[0], 1))
-        for c, p, a in limbs:
-            reach = np.linalg.norm(rest[c] - rest[p]) + np.linalg.norm(rest[p] - rest[a])
-            gap = targets[:, c] - baked[:, a]
-            dist = np.linalg.norm(gap, axis=-1, keepdims=True)
-            deficit = np.maximum(dist - 0.98 * reach, 0.0) * mask[:, c:c + 1]
-            shift += deficit * gap / np.maximum(dist, 1e-12)
-            count += mask[:, c:c + 1]
-        moved = baked + (shift / np.maximum(count, 1.0))[:, None, :]
-        fixed = mask | ~free[None, :]
-        goal = np.where(mask[..., None], targets, moved)
-        joints = fit_to_rig(moved, rest, plan.skeleton, (fixed, goal))
+        joints = refit(baked, plan.reactor_rest, plan.skeleton, (mask, targets))
         bpy.data.actions.remove(action)  # frees the name for its replacement
         action = _bake(context, reactor, plan, joints, name)
     return action

@@ -148,3 +148,26 @@ def test_bad_input_says_what_is_wrong():
         fit_to_rig(good, rest, CMU, (mask, targets))
     mask[:, 5] = False   # NaN where nothing is constrained is fine
     np.testing.assert_allclose(fit_to_rig(good, rest, CMU, (mask, targets)), fit_to_rig(good, rest, CMU))
+
+
+def test_refit_moves_only_the_limb_above_a_missed_pin_and_hits_it():
+    from model_core.fit import refit_constrained
+    rng = np.random.default_rng(5)
+    rest = _rest(rng)
+    lengths = np.concatenate([[0.0], _lengths(rest)])
+    baked = _random_pose(rng, lengths, 4)
+    wrist, elbow = CMU.index("RightHand"), CMU.index("RightForeArm")
+    shoulder = CMU.index("RightArm")
+    mask = np.zeros((4, CMU.num_joints), dtype=bool)
+    mask[:, wrist] = True
+    targets = baked.copy()
+    # a target the rig missed by 3 cm, toward the shoulder: within the arm's reach
+    toward = baked[:, shoulder] - baked[:, wrist]
+    targets[:, wrist] = baked[:, wrist] + 0.03 * toward / np.linalg.norm(toward, axis=-1, keepdims=True)
+    out = refit_constrained(baked, rest, CMU, (mask, targets))
+    np.testing.assert_allclose(out[:, wrist], targets[:, wrist], atol=1e-6)
+    np.testing.assert_allclose(_lengths(out), _lengths(baked), atol=1e-3)
+    untouched = [j for j in range(CMU.num_joints) if j not in (wrist, elbow)
+                 and not np.isin(j, CMU.indices(("RightHandIndex1", "RightHandIndex1End", "RThumbEnd")))]
+    np.testing.assert_allclose(out[:, untouched], baked[:, untouched], atol=1e-6)
+    assert np.linalg.norm(out[:, shoulder] - baked[:, shoulder]) < 1e-6
