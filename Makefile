@@ -39,6 +39,7 @@ test-lts: $(LTS_STAMP)
 bench: $(STAMP)
 	$(PY) -m model_core bench
 	$(PY) tools/bench_bake.py
+	$(PY) tools/bench_generate.py
 
 extension: $(STAMP)
 	$(PY) tools/build_extension.py

@@ -174,7 +174,7 @@ class SamplingRun:
         return torch.stack([torch.randn(shape, generator=g, device=dev) for g in gens])
 
     def _generate(self) -> Iterator[Progress]:
-        model, cfg = self.sampler.model, self.sampler.config
+        model = self.sampler.model
         skel, W, K = model.skeleton, model.window, self.variations
         N = self.actor.shape[0]
         out = np.zeros((K, N, skel.num_joints, 3), dtype=np.float64)
@@ -262,7 +262,7 @@ class SamplingRun:
         x0 = None
         for t in sched.timesteps:
             x0 = predict(x_t, t)
-            x_t, _ = self._step(sched, x0, t, x_t, gens)
+            x_t = self._step(sched, x0, t, x_t, gens)
             t_prev = sched.previous(t)
             if has_mask and t_prev >= 0:
                 noised = sched.add_noise(targets_std, self._randn(gens, shape), t_prev)
@@ -274,7 +274,7 @@ class SamplingRun:
     def _step(self, sched, x0, t, x_t, gens):
         # per-variation generators keep variation k equal to a single run with seed + k
         prevs = [sched.step(x0[k:k + 1], t, x_t[k:k + 1], generator=g)[0] for k, g in enumerate(gens)]
-        return torch.cat(prevs), x0
+        return torch.cat(prevs)
 
 
 def spatial_guidance(x0: torch.Tensor, actor: torch.Tensor, skeleton, strength: float,

@@ -138,7 +138,7 @@ class Skeleton:
         """Indices within the body array of the foot joints used for contact."""
         return np.array([self.body_names.index(n) for n in self.feet], dtype=np.int64)
 
-    def _bones_within(self, names: tuple[str, ...], extra_parent_ok: str | None) -> np.ndarray:
+    def _bones_within(self, names: tuple[str, ...]) -> np.ndarray:
         """(child, parent) pairs inside a joint subset, nearest ancestor within the subset."""
         local = {n: i for i, n in enumerate(names)}
         pairs = []
@@ -153,12 +153,12 @@ class Skeleton:
     @cached_property
     def body_bones(self) -> np.ndarray:
         """(B, 2) child/parent index pairs within the body array (for bone-length terms)."""
-        return self._bones_within(self.body_names, None)
+        return self._bones_within(self.body_names)
 
     @cached_property
     def hand_bones(self) -> np.ndarray:
         """(B, 2) child/parent pairs within the hand array (hand joints only)."""
-        return self._bones_within(self.hand_names, None)
+        return self._bones_within(self.hand_names)
 
     @cached_property
     def mirror_permutation(self) -> np.ndarray:

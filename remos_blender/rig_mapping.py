@@ -14,7 +14,6 @@ import json
 import re
 from dataclasses import dataclass, field
 
-import bpy
 
 from ._core import core_module
 

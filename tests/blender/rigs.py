@@ -18,12 +18,9 @@ from mathutils import Matrix, Quaternion, Vector
 
 from model_core.skeleton import preset
 
-from remos_blender.rig_builder import CMU_BVH_END_SITES as _CMU_END_SITES  # noqa: F401
-from remos_blender.rig_builder import CMU_BVH_OFFSETS as _CMU_OFFSETS  # noqa: F401
 from remos_blender.rig_builder import CMU_UNIT_M, build_cmu_rig  # noqa: F401  (re-exported)
 from remos_blender.rig_builder import build_bones as _build
 from remos_blender.rig_builder import new_armature as _new_armature
-from remos_blender.rig_builder import yup_to_zup_vector as _yup_to_zup
 
 
 def _mixamo_layout() -> list[tuple[str, str | None, tuple, tuple]]:

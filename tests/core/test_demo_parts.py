@@ -5,7 +5,7 @@ import numpy as np
 from model_core.choreography import handshake_actor
 from model_core.normalization import facing_direction
 from model_core.preview import ACTOR_RGB, REACTOR_RGB, render_strip
-from model_core.skeleton import CMU_REST_OFFSETS_M, preset, rest_positions
+from model_core.skeleton import CMU_REST_OFFSETS_M, rest_positions
 
 
 def test_handshake_actor_walks_reaches_and_keeps_its_bones():

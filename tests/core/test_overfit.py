@@ -1,5 +1,4 @@
 """The cpu config overfits one real window of the CMU pair (the learning machinery works)."""
-import numpy as np
 import pytest
 import torch
 

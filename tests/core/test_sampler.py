@@ -143,5 +143,8 @@ def test_bad_inputs_say_what_is_wrong(model, actor):
         s.run(actor, c)
     with pytest.raises(ValueError, match="variations"):
         s.run(actor, variations=0)
-    with pytest.raises(ValueError, match="cuda"):
-        ReactionSampler(model, device="cuda") if not torch.cuda.is_available() else (_ for _ in ()).throw(ValueError("cuda"))
+    with pytest.raises(ValueError, match="unknown device"):
+        ReactionSampler(model, device="tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA GPU"):
+            ReactionSampler(model, device="cuda")
