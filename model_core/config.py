@@ -32,6 +32,9 @@ class ModelConfig:
     # "cost": CoST-XA, one (N*J) x (N*J) cross-attention (the paper).
     # "spatial_temporal": spatial then temporal cross-attention (the "w/o CoST-XA" ablation).
     cross_attention: str = "cost"
+    # a learned "no actor" memory per stage: single-person training windows and classifier-
+    # free guidance on the actor (sampler.reaction_strength)
+    null_actor: bool = False
 
     def __post_init__(self) -> None:
         if self.d_model % self.heads:
@@ -77,6 +80,9 @@ class SamplerConfig:
     # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
     contact_threshold: float = 0.45
     window_overlap: int = 8          # frames shared by consecutive windows on long clips
+    # classifier-free guidance on the actor (models with model.null_actor): 1 = plain
+    # conditional sampling, > 1 follows the actor more, 0 ignores it
+    reaction_strength: float = 1.0
 
     def __post_init__(self) -> None:
         if self.method not in ("ddpm", "ddim"):
@@ -91,6 +97,8 @@ class SamplerConfig:
             raise ConfigError("sampler.contact_threshold must be > 0 (metres)")
         if self.window_overlap < 0:
             raise ConfigError("sampler.window_overlap must be >= 0")
+        if not 0.0 <= self.reaction_strength <= 10.0:
+            raise ConfigError("sampler.reaction_strength must be in [0, 10] (1 = plain conditional)")
 
 
 @dataclass(frozen=True)
@@ -129,6 +137,13 @@ class DataConfig:
     yaw_degrees: float = 15.0           # +- random turn of the canonical facing (train only)
     bvh_scale: float = 0.0564           # metres per BVH unit (CMU 0.0564; centimetres 0.01)
     seed: int = 0
+    # "per_frame": translate by the actor's root on every frame (the paper);
+    # "first_frame_ground": by the actor's frame-0 root on the floor (see normalization.py)
+    origin: str = "per_frame"
+    # single-person trials (BVH and/or ASF/AMC, see motion/single.py) as reactor-only windows
+    solo_root: str = ""
+    solo_holdout: tuple[str, ...] = ()  # held-out trials (file stems, e.g. "002_02"), whole
+    solo_offset: float = 1.0            # metres: random ground-plane placement of solo windows
 
 
 @dataclass(frozen=True)
@@ -151,8 +166,14 @@ class TrainConfig:
     out_dir: str = "runs/train"
     device: str = "auto"
     seed: int = 0
+    pretrain_steps: int = 0      # per stage, on single-person windows only, before `steps`
+    solo_rate: float = 0.0       # share of single-person windows in the batches of `steps`
+    actor_dropout: float = 0.0   # share of pair windows whose actor is replaced by "no actor"
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.solo_rate < 1.0 and 0.0 <= self.actor_dropout < 1.0 and self.pretrain_steps >= 0):
+            raise ConfigError("train.solo_rate and train.actor_dropout must be in [0, 1), "
+                              "train.pretrain_steps >= 0")
         if self.objective not in ("diffusion", "regression"):
             raise ConfigError(f"train.objective must be 'diffusion' or 'regression', not {self.objective!r}")
         unknown = sorted(set(self.stages) - {"body", "hand"})

@@ -14,15 +14,20 @@ def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tenso
     return ((pred - target) ** 2).mean()
 
 
-def reaction_loss(pred: torch.Tensor, target: torch.Tensor, actor: torch.Tensor) -> torch.Tensor:
+def reaction_loss(pred: torch.Tensor, target: torch.Tensor, actor: torch.Tensor,
+                  present: torch.Tensor | None = None) -> torch.Tensor:
     """L_r (eq. 9): exp(-d) weighted |d(x, y) - d(x0, y)| over frames and joints.
 
     d is the distance between the same joint of reactor and actor in one frame; all three
-    tensors must be in one shared space (metres).
+    tensors must be in one shared space (metres). present (B,): windows with an actor (the
+    mean runs over those only; 0 when there is none).
     """
     d_true = torch.linalg.norm(target - actor, dim=-1)
     d_pred = torch.linalg.norm(pred - actor, dim=-1)
-    return (torch.exp(-d_true) * (d_true - d_pred).abs()).mean()
+    per = (torch.exp(-d_true) * (d_true - d_pred).abs()).flatten(1).mean(1)
+    if present is None:
+        return per.mean()
+    return (per * present).sum() / present.sum().clamp(min=1.0)
 
 
 def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -71,18 +76,19 @@ def foot_loss(pred_world: torch.Tensor, contact: torch.Tensor, feet: torch.Tenso
 
 def stage_losses(pred_std, target_std, pred, target, actor, cfg: LossConfig, *, bones,
                  wrist_rooted=None, feet=None, root_motion=None, contact_speed=0.01,
-                 use_foot=False, bone_space=None) -> tuple[torch.Tensor, dict[str, float]]:
+                 use_foot=False, bone_space=None, present=None) -> tuple[torch.Tensor, dict[str, float]]:
     """Total weighted loss of one stage and its terms.
 
     pred_std/target_std: standardized x0 (reconstruction); pred/target/actor: metres in one
     shared space (reaction and kinematic terms). root_motion (B, N, 3): the actor root's
     displacement in the window frame, added back so foot velocities are world velocities.
     bone_space: (pred, target) to measure bone lengths on instead (wrist-relative hands).
+    present: (B,) 1 where the window has an actor (the reaction term skips the others).
     """
     bp, bt = bone_space if bone_space is not None else (pred, target)
     terms = {
         "recon": reconstruction_loss(pred_std, target_std),
-        "reaction": reaction_loss(pred, target, actor),
+        "reaction": reaction_loss(pred, target, actor, present),
         "vel": velocity_loss(pred, target),
         "acc": acceleration_loss(pred, target),
         "bone": bone_loss(bp, bt, bones, wrist_rooted),

@@ -67,6 +67,12 @@ class ReMoS(nn.Module):
         self.register_buffer("bones_hand", torch.as_tensor(skeleton.hand_bones))
         self.register_buffer("hand_wrist_rooted", torch.as_tensor(self._wrist_rooted(skeleton)))
         self.register_buffer("feet", torch.as_tensor(skeleton.feet_in_body))
+        # learned "no actor" memory tokens per stage (one per actor joint, frame-encoded)
+        self.null_actor = nn.ParameterDict()
+        if config.model.null_actor:
+            self.null_actor["body"] = nn.Parameter(torch.randn(jb, config.model.d_model) * 0.02)
+            if jh:
+                self.null_actor["hand"] = nn.Parameter(torch.randn(jh, config.model.d_model) * 0.02)
 
     @staticmethod
     def _wrist_rooted(skeleton: Skeleton):
@@ -107,6 +113,47 @@ class ReMoS(nn.Module):
             return self.hand
         raise ValueError(f"no {stage!r} stage in this model (skeleton {self.skeleton.name!r})")
 
+    def stage_parameters(self, stage: str) -> list[nn.Parameter]:
+        """Everything one stage trains: its denoiser plus its "no actor" memory."""
+        extra = [self.null_actor[stage]] if stage in self.null_actor else []
+        return list(self.stage_network(stage).parameters()) + extra
+
+    def null_memory(self, stage: str, batch: int, frames: int) -> torch.Tensor:
+        """(B, N*J_a, d) the learned "no actor" memory (error if the model has none)."""
+        if stage not in self.null_actor:
+            raise ValueError("this model has no 'no actor' memory (model.null_actor is off)")
+        from .networks import sinusoidal
+        null = self.null_actor[stage]
+        pos = sinusoidal(torch.arange(frames, device=null.device), null.shape[-1])
+        tokens = null[None, None] + pos[None, :, None]
+        return tokens.expand(batch, -1, -1, -1).reshape(batch, frames * null.shape[0], null.shape[-1])
+
+    def actor_memory(self, stage: str, actor_std: torch.Tensor,
+                     present: torch.Tensor | None = None) -> torch.Tensor:
+        """Encoded actor memory; where present (B,) is 0 the "no actor" memory instead."""
+        memory = self.stage_network(stage).encode_actor(actor_std)
+        if present is None or stage not in self.null_actor:
+            return memory
+        null = self.null_memory(stage, actor_std.shape[0], actor_std.shape[1])
+        return torch.where(present[:, None, None] > 0.5, memory, null)
+
+    def guided_denoise(self, stage: str, x_t: torch.Tensor, t: torch.Tensor, memory: torch.Tensor,
+                       context=None, q_mask=None, k_mask=None, strength: float = 1.0) -> torch.Tensor:
+        """Standardized x0 with classifier-free guidance on the actor: u + w (c - u).
+
+        strength 1 (or a model without "no actor") is plain conditional denoising; the
+        unconditional pass sees the "no actor" memory and no hand-interaction masks.
+        """
+        net = self.stage_network(stage)
+        cond = net.denoise(x_t, t, memory, context, q_mask, k_mask)
+        if strength == 1.0 or stage not in self.null_actor:
+            return cond
+        null = self.null_memory(stage, x_t.shape[0], x_t.shape[1])
+        zero_q = None if q_mask is None else torch.zeros_like(q_mask)
+        zero_k = None if k_mask is None else torch.zeros_like(k_mask)
+        uncond = net.denoise(x_t, t, null, context, zero_q, zero_k)
+        return uncond + strength * (cond - uncond)
+
     def hand_context(self, reactor_body_std: torch.Tensor) -> torch.Tensor:
         """(B, N, J_B, 3) standardized reactor body -> (B, N, J_B*3) hand-stage condition."""
         return reactor_body_std.flatten(2)
@@ -129,6 +176,7 @@ class ReMoS(nn.Module):
         actor_body, reactor_body = batch["actor_body"], batch["reactor_body"]
         b = actor_body.shape[0]
         device = actor_body.device
+        present = batch.get("actor_present")
         if stage == "body":
             target, actor = reactor_body, actor_body
             context = q_mask = k_mask = None
@@ -136,6 +184,8 @@ class ReMoS(nn.Module):
             target, actor = batch["reactor_hands"], batch["actor_hands"]
             context = self.hand_context(self.standardize("body", reactor_body))
             q_mask, k_mask = self.hand_masks(actor_body, reactor_body)
+            if present is not None:  # an absent actor has no hands to interact with
+                q_mask, k_mask = q_mask * present[:, None, None], k_mask * present[:, None, None]
         x0 = self.standardize(stage, target)
         if self.objective == "regression":
             t = torch.full((b,), self.schedule.num_steps - 1, device=device, dtype=torch.long)
@@ -144,22 +194,28 @@ class ReMoS(nn.Module):
             t = torch.randint(0, self.schedule.num_steps, (b,), device=device, generator=generator)
             noise = torch.randn(x0.shape, device=device, generator=generator)
             x_t = self.schedule.add_noise(x0, noise, t)
-        pred_std = net(x_t, t, self.standardize(stage, actor), context, q_mask, k_mask)
+        if present is not None and stage in self.null_actor:
+            memory = self.actor_memory(stage, self.standardize(stage, actor), present)
+            pred_std = self.stage_network(stage).denoise(x_t, t, memory, context, q_mask, k_mask)
+        else:
+            pred_std = net(x_t, t, self.standardize(stage, actor), context, q_mask, k_mask)
         pred = self.unstandardize(stage, pred_std)
         cfg = self.config.loss
         if stage == "body":
             return stage_losses(pred_std, x0, pred, target, actor, cfg, bones=self.bones_body,
                                 feet=self.feet, root_motion=batch.get("actor_root"),
                                 contact_speed=cfg.foot_contact_speed,
-                                use_foot=epoch >= cfg.foot_start_epoch)
+                                use_foot=epoch >= cfg.foot_start_epoch, present=present)
         # hands: reaction distances need both hands in the shared body frame
         wr = torch.as_tensor(self.skeleton.hand_wrist_in_body, device=device)
         shift_r, shift_a = reactor_body[:, :, wr], actor_body[:, :, wr]
         return stage_losses(pred_std, x0, pred + shift_r, target + shift_r, actor + shift_a, cfg,
                             bones=self.bones_hand, wrist_rooted=self.hand_wrist_rooted,
-                            bone_space=(pred, target))
+                            bone_space=(pred, target), present=present)
 
     def parameter_counts(self) -> dict[str, int]:
         """Trainable parameters per stage."""
         count = lambda m: sum(p.numel() for p in m.parameters() if p.requires_grad) if m else 0
-        return {"body": count(self.body), "hand": count(self.hand)}
+        nulls = {k: v.numel() for k, v in self.null_actor.items()}
+        return {"body": count(self.body) + nulls.get("body", 0),
+                "hand": count(self.hand) + nulls.get("hand", 0)}

@@ -1,8 +1,11 @@
 """Window normalization (paper Sec. 5.1 plus yaw canonicalization) and its exact inverse.
 
 World positions (Y-up, metres) of both people become:
-- body joints relative to the actor's root on every frame, rotated about Y so the actor
-  faces +Z on the window's first frame;
+- body joints relative to an origin, rotated about Y so the actor faces +Z on the window's
+  first frame. The origin (`data.origin`) is either the actor's root on every frame
+  (`"per_frame"`, the paper) or the actor's first-frame root projected on the floor
+  (`"first_frame_ground"`): heights stay floor-relative and the actor's root motion over the
+  window stays visible to the network;
 - hand joints relative to their own person's wrist, with the same rotation.
 Per-joint mean/std statistics then standardize what the networks see.
 """
@@ -43,12 +46,25 @@ def facing_direction(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     return forward / np.maximum(norm, 1e-8)
 
 
-def window_frame(actor_world: np.ndarray, skeleton: Skeleton) -> WindowFrame:
-    """The canonical frame of a window from the actor's world joints (N, J, 3)."""
+ORIGINS = ("per_frame", "first_frame_ground")
+
+
+def window_frame(actor_world: np.ndarray, skeleton: Skeleton, origin: str = "per_frame") -> WindowFrame:
+    """The canonical frame of a window from the actor's world joints (N, J, 3).
+
+    origin: "per_frame" (the actor root on every frame) or "first_frame_ground" (the actor
+    root of frame 0 on the floor plane y = 0, the same for all frames).
+    """
     check_positions(actor_world, skeleton, "actor")
     fwd = facing_direction(actor_world[0], skeleton)
     yaw = -float(np.arctan2(fwd[0], fwd[2]))
-    return WindowFrame(origin=actor_world[:, skeleton.index(skeleton.root)].copy(), yaw=yaw)
+    root = actor_world[:, skeleton.index(skeleton.root)]
+    if origin == "per_frame":
+        return WindowFrame(origin=root.copy(), yaw=yaw)
+    if origin == "first_frame_ground":
+        ground = np.array([root[0, 0], 0.0, root[0, 2]])
+        return WindowFrame(origin=np.repeat(ground[None], len(root), axis=0), yaw=yaw)
+    raise ValueError(f"window origin must be one of {list(ORIGINS)}, not {origin!r}")
 
 
 def check_positions(positions: np.ndarray, skeleton: Skeleton, who: str) -> None:

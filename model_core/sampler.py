@@ -195,7 +195,7 @@ class SamplingRun:
                 targets[:, :shared] = out[:, start:start + shared]
             if length < W:  # short clip: hold the last actor pose; the padding is cropped
                 actor_w = np.concatenate([actor_w, np.repeat(actor_w[-1:], W - length, axis=0)])
-            frame = window_frame(actor_w, skel)
+            frame = window_frame(actor_w, skel, model.config.data.origin)
             body, hands = yield from self._sample_window(actor_w, frame, mask, targets, gens, wi, counter)
             world = to_world(body, hands, frame, skel)
             out[:, start:start + length] = world[:, :length]
@@ -242,7 +242,8 @@ class SamplingRun:
 
         def predict(x_t, t):
             tt = torch.full((K,), t, device=x_t.device, dtype=torch.long)
-            x0 = model.unstandardize(stage, net.denoise(x_t, tt, memory, context, q_mask, k_mask))
+            x0 = model.unstandardize(stage, model.guided_denoise(
+                stage, x_t, tt, memory, context, q_mask, k_mask, cfg.reaction_strength))
             if guide:
                 x0 = spatial_guidance(x0, actor, model.skeleton, cfg.guidance, cfg.contact_threshold)
             if has_mask:

@@ -2,6 +2,11 @@
 
     python -m model_core train --config cmu_starter [--stage body] [--steps N] [--resume]
 
+Per stage: `train.pretrain_steps` on single-person windows only (`data.solo_root`, the actor
+"absent"), then `train.steps` on the pairs with `train.solo_rate` of each batch taken from the
+single-person windows and `train.actor_dropout` of the pair windows' actors dropped (so that
+sampling can use classifier-free guidance on the actor).
+
 Writes `<out_dir>/last.pt` (resumable: model + optimizer + position) every
 `checkpoint_every` steps and `<out_dir>/final.pt` at the end. Progress lines go to stderr.
 """
@@ -60,6 +65,26 @@ def _to(batch: dict, device) -> dict:
     return {k: v.to(device) for k, v in batch.items()}
 
 
+def _mixed(pairs, solo, batch_size: int, rate: float, seed: int):
+    """Endless batches with a Binomial(batch, rate) share of solo windows (rate 1: solo only)."""
+    from torch.utils.data import default_collate
+    gen = torch.Generator().manual_seed(seed)
+    while True:
+        n_solo = int(torch.distributions.Binomial(batch_size, torch.tensor(rate)).sample()) if 0 < rate < 1 \
+            else (batch_size if rate >= 1 else 0)
+        items = [pairs[int(i)] for i in torch.randint(len(pairs), (batch_size - n_solo,), generator=gen)] if pairs else []
+        items += [solo[int(i)] for i in torch.randint(len(solo), (n_solo,), generator=gen)]
+        yield 0, default_collate(items)
+
+
+def _drop_actors(batch: dict, share: float) -> dict:
+    """Mark a random `share` of the windows as having no actor (classifier-free dropout)."""
+    if share <= 0 or "actor_present" not in batch:
+        return batch
+    keep = (torch.rand(batch["actor_present"].shape) >= share).to(batch["actor_present"].dtype)
+    return {**batch, "actor_present": batch["actor_present"] * keep}
+
+
 @torch.no_grad()
 def validation_loss(model: ReMoS, stage: str, dataset, device, batch_size: int = 64, seed: int = 1234) -> float:
     """Mean loss of one stage over a dataset with fixed noise (comparable across calls)."""
@@ -80,7 +105,7 @@ def validation_loss(model: ReMoS, stage: str, dataset, device, batch_size: int =
 def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bool = False,
           steps: int | None = None, out_dir: str | None = None) -> Path:
     """Train the configured stages; returns the path of the final checkpoint."""
-    from .motion.dataset import build_datasets
+    from .motion.dataset import build_datasets, solo_datasets, stats_from_samples
 
     tcfg = config.train
     stages = tuple(stages or tcfg.stages)
@@ -95,6 +120,16 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     train_set, val_set = build_datasets(config.data, skeleton)
     if len(train_set) == 0:
         raise ValueError(f"no training windows from {config.data.root}; check data.root/window/holdout")
+    solo_train = solo_val = None
+    if config.data.solo_root:
+        if not config.model.null_actor:
+            raise ValueError("single-person training data (data.solo_root) needs model.null_actor = true")
+        solo_train, solo_val = solo_datasets(config.data, skeleton)
+        _log(f"{solo_train.summary()}; {solo_val.summary()}")
+    elif tcfg.pretrain_steps or tcfg.solo_rate:
+        raise ValueError("train.pretrain_steps / train.solo_rate need data.solo_root")
+    if tcfg.actor_dropout and not config.model.null_actor:
+        raise ValueError("train.actor_dropout needs model.null_actor = true")
     if skeleton.num_hand == 0:
         stages = tuple(s for s in stages if s == "body")
     last = out / "last.pt"
@@ -113,18 +148,23 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
         _log(f"resumed from {last}: stage {stages[state['stage_index']] if state['stage_index'] < len(stages) else 'done'}, step {state['step']}")
     else:
         model = ReMoS.from_config(config, skeleton).to(device)
-        body_stats, hand_stats = train_set.fit_stats()
-        model.set_stats(body_stats, hand_stats)
+        parts = [train_set.stat_samples()] + ([solo_train.stat_samples()] if solo_train else [])
+        model.set_stats(*stats_from_samples(parts, skeleton))
     model.train()
     loader = _loader(train_set, tcfg.batch_size, tcfg.seed, world, rank)
     steps_per_epoch = max(len(loader), 1)
+    total = tcfg.pretrain_steps + steps
+    seen_windows = len(train_set) + (len(solo_train) if solo_train else 0)
     info = {"data": dataclasses.asdict(config.data), "train_windows": len(train_set),
-            "val_windows": len(val_set) if val_set is not None else 0, "stages": {}}
+            "val_windows": len(val_set) if val_set is not None else 0, "stages": {},
+            "solo_train_windows": len(solo_train) if solo_train else 0,
+            "solo_val_windows": len(solo_val) if solo_val else 0,
+            "pretrain_steps": tcfg.pretrain_steps}
     started = time.time()
     for si in range(state["stage_index"], len(stages)):
         stage = stages[si]
         net = model.stage_network(stage)
-        params = [p for p in net.parameters() if p.requires_grad]
+        params = [p for p in model.stage_parameters(stage) if p.requires_grad]
         opt = torch.optim.Adam(params, lr=tcfg.lr)
         sched = torch.optim.lr_scheduler.StepLR(opt, step_size=tcfg.lr_step_epochs * steps_per_epoch,
                                                 gamma=tcfg.lr_gamma)
@@ -134,11 +174,16 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             sched.load_state_dict(state["lr_scheduler"])
         ddp = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else None
         stage_start, window_loss, window_terms, seen = time.time(), 0.0, {}, 0
-        batches = _forever(loader)
+        if solo_train is not None:
+            pretrain = _mixed(None, solo_train, tcfg.batch_size, 1.0, tcfg.seed + rank)
+            batches = _mixed(train_set, solo_train, tcfg.batch_size, tcfg.solo_rate, tcfg.seed + 1 + rank)
+        else:
+            pretrain, batches = None, _forever(loader)
         val = float("nan")
-        for step in range(first, steps):
-            epoch_in_loop, batch = next(batches)
-            epoch = (step * tcfg.batch_size * world) // max(len(train_set), 1)
+        for step in range(first, total):
+            _, batch = next(pretrain if step < tcfg.pretrain_steps else batches)
+            batch = _drop_actors(batch, tcfg.actor_dropout if step >= tcfg.pretrain_steps else 0.0)
+            epoch = (step * tcfg.batch_size * world) // max(seen_windows, 1)
             loss, terms = model.stage_loss(stage, _to(batch, device), epoch=epoch, net=ddp)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -151,23 +196,24 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             for k, v in terms.items():
                 window_terms[k] = window_terms.get(k, 0.0) + v
             done = step + 1
-            if rank == 0 and (done % tcfg.log_every == 0 or done == steps):
+            if rank == 0 and (done % tcfg.log_every == 0 or done == total):
                 rate = (done - first) / max(time.time() - stage_start, 1e-9)
-                eta = (steps - done) / max(rate, 1e-9)
+                eta = (total - done) / max(rate, 1e-9)
                 parts = " ".join(f"{k}={v / seen:.4f}" for k, v in window_terms.items())
-                _log(f"[{stage}] step {done}/{steps} loss={window_loss / seen:.4f} {parts} "
+                _log(f"[{stage}] step {done}/{total} loss={window_loss / seen:.4f} {parts} "
                      f"lr={sched.get_last_lr()[0]:.2e} {rate:.1f} it/s eta {eta / 60:.1f} min")
                 window_loss, window_terms, seen = 0.0, {}, 0
-            if rank == 0 and val_set is not None and (done % tcfg.validate_every == 0 or done == steps):
+            if rank == 0 and val_set is not None and (done % tcfg.validate_every == 0 or done == total):
                 val = validation_loss(model, stage, val_set, device)
-                _log(f"[{stage}] step {done} validation loss={val:.4f}")
-            if rank == 0 and (done % tcfg.checkpoint_every == 0 or done == steps):
+                solo = f" solo={validation_loss(model, stage, solo_val, device):.4f}" if solo_val else ""
+                _log(f"[{stage}] step {done} validation loss={val:.4f}{solo}")
+            if rank == 0 and (done % tcfg.checkpoint_every == 0 or done == total):
                 resume_state = {"stage_index": si, "step": done, "optimizer": opt.state_dict(),
                                 "lr_scheduler": sched.state_dict()}
-                if done == steps:
+                if done == total:
                     resume_state = {"stage_index": si + 1, "step": 0}
                 save_checkpoint(last, model, {"resume": resume_state, "train": info})
-        info["stages"][stage] = {"steps": steps, "seconds": round(time.time() - stage_start, 1),
+        info["stages"][stage] = {"steps": total, "seconds": round(time.time() - stage_start, 1),
                                  "final_validation_loss": val}
         state = {"stage_index": si + 1, "step": 0}
     info["seconds"] = round(time.time() - started, 1)

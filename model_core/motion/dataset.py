@@ -20,6 +20,12 @@ Validation windows use phase 0 only and no augmentation. Training windows also u
 phases of an integer decimation (120 -> 30 fps: start frames 0..3), which are different
 samples of the same motion.
 
+Single-person trials (`data.solo_root`, see `motion/single.py`) become reactor-only windows
+(`solo_datasets`): the actor is absent (`actor_present` 0, zero actor arrays), the window
+frame is the person's own, turned by a uniform random yaw and moved by a random ground
+offset (training only), so the prior covers every place and facing a reactor may have.
+`data.solo_holdout` names whole trials kept for validation.
+
 Augmentation (training only, per draw): mirror (left/right joint swap + X reflection, in
 world space), time warp (speed in 1 +- time_warp, via `sample_at`), and a yaw jitter. World
 yaw rotation would be undone by the per-window canonical facing, so the jitter is added to
@@ -37,10 +43,11 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, DataConfig
-from ..normalization import Stats, WindowFrame, to_model, window_frame
+from ..normalization import ORIGINS, Stats, WindowFrame, to_model, window_frame
 from ..skeleton import Skeleton
 from .bvh import joint_positions_for, read_bvh
 from .resample import sample_at
+from .single import SingleDataError, load_solo_takes, trial_key
 from .somof import SOMOF_FPS, somof_windows
 
 FORMATS = ("cmu_pairs", "remocap", "npz", "somof")
@@ -308,11 +315,12 @@ def rotate_yaw(positions: np.ndarray, radians: float) -> np.ndarray:
 class PairDataset(torch.utils.data.Dataset):
     """Windows of (actor, reactor) in model space; augmentation draws from torch's RNG."""
 
-    def __init__(self, segments: list[Segment], cfg: DataConfig, skeleton: Skeleton, split: str):
-        self.cfg, self.skeleton, self.split = cfg, skeleton, split
+    def __init__(self, segments: list[Segment], cfg: DataConfig, skeleton: Skeleton, split: str,
+                 solo: bool = False):
+        self.cfg, self.skeleton, self.split, self.solo = cfg, skeleton, split, solo
         self.segments = segments
         self.augment = split == "train"
-        roles = (False, True) if cfg.swap_roles else (False,)
+        roles = (False, True) if cfg.swap_roles and not solo else (False,)
         self.items = [(i, start, swapped) for i, s in enumerate(segments)
                       for start in _window_starts(s, cfg, phases=split == "train")
                       for swapped in roles]
@@ -353,26 +361,42 @@ class PairDataset(torch.utils.data.Dataset):
         actor, reactor = self.world_window(index, speed)
         if cfg.mirror and rng.random() < 0.5:
             actor, reactor = mirror_positions(actor, self.skeleton), mirror_positions(reactor, self.skeleton)
+        if self.solo:  # no partner to face: any facing, anywhere near the origin
+            radius, angle = cfg.solo_offset * np.sqrt(rng.random()), rng.uniform(-np.pi, np.pi)
+            shift = np.array([radius * np.cos(angle), 0.0, radius * np.sin(angle)])
+            return self._normalize(actor, reactor, rng.uniform(-np.pi, np.pi), shift)
         jitter = np.radians(rng.uniform(-cfg.yaw_degrees, cfg.yaw_degrees)) if cfg.yaw else 0.0
         return self._normalize(actor, reactor, jitter)
 
-    def _normalize(self, actor: np.ndarray, reactor: np.ndarray, jitter: float) -> dict[str, torch.Tensor]:
-        frame = window_frame(actor, self.skeleton)
-        frame = WindowFrame(frame.origin, frame.yaw + jitter)
-        ab, ah = to_model(actor, frame, self.skeleton)
+    def _normalize(self, actor: np.ndarray, reactor: np.ndarray, jitter: float,
+                   shift: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        # solo windows: the person's own frame (the actor arrays are zeros, actor_present 0)
+        frame = window_frame(reactor if self.solo else actor, self.skeleton, self.cfg.origin)
+        origin = frame.origin if shift is None else frame.origin + shift
+        frame = WindowFrame(origin, frame.yaw + jitter)
         rb, rh = to_model(reactor, frame, self.skeleton)
+        if self.solo:
+            ab, ah = np.zeros_like(rb), np.zeros_like(rh)
+        else:
+            ab, ah = to_model(actor, frame, self.skeleton)
         # the actor root's path in the window frame: world velocities for the foot loss
         root = ((frame.origin - frame.origin[:1]) @ frame.rotation.T).astype(np.float32)
         return {"actor_body": torch.from_numpy(ab), "actor_hands": torch.from_numpy(ah),
                 "reactor_body": torch.from_numpy(rb), "reactor_hands": torch.from_numpy(rh),
-                "actor_root": torch.from_numpy(root)}
+                "actor_root": torch.from_numpy(root),
+                "actor_present": torch.tensor(0.0 if self.solo else 1.0)}
 
     def fit_stats(self) -> tuple[Stats, Stats | None]:
         """Per-joint body (and hand) statistics over this training split, mirrored copies included."""
+        return stats_from_samples([self.stat_samples()], self.skeleton)
+
+    def stat_samples(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """(bodies, hands) model-space windows of the people present, for `stats_from_samples`."""
         if self.split != "train":
             raise DataError("fit_stats must run on the training split (held-out data must not "
                             "shape the model)")
         bodies, hands = [], []
+        place = np.random.default_rng(self.cfg.seed + 1)
         picks = range(len(self))
         if len(self) > _STATS_ITEMS:  # a seeded subset is plenty for means and stds
             picks = np.random.default_rng(self.cfg.seed).choice(len(self), _STATS_ITEMS, replace=False)
@@ -383,23 +407,61 @@ class PairDataset(torch.utils.data.Dataset):
                 pairs.append((mirror_positions(actor, self.skeleton),
                               mirror_positions(reactor, self.skeleton)))
             for a, r in pairs:
-                sample = self._normalize(a, r, 0.0)
-                bodies += [sample["actor_body"].numpy(), sample["reactor_body"].numpy()]
-                hands += [sample["actor_hands"].numpy(), sample["reactor_hands"].numpy()]
-        body = Stats.fit(np.stack(bodies))
-        hand = Stats.fit(np.stack(hands)) if self.skeleton.num_hand else None
-        return body, hand
+                if self.solo:  # the placements training draws (seeded here)
+                    radius, angle = self.cfg.solo_offset * np.sqrt(place.random()), place.uniform(-np.pi, np.pi)
+                    shift = np.array([radius * np.cos(angle), 0.0, radius * np.sin(angle)])
+                    sample = self._normalize(a, r, place.uniform(-np.pi, np.pi), shift)
+                else:
+                    sample = self._normalize(a, r, 0.0)
+                people = ("reactor",) if self.solo else ("actor", "reactor")
+                bodies += [sample[f"{w}_body"].numpy() for w in people]
+                hands += [sample[f"{w}_hands"].numpy() for w in people]
+        return bodies, hands
 
     def summary(self) -> str:
         """One line: split, windows, takes."""
         takes = sorted({s.take for s in self.segments})
-        return (f"{self.split}: {len(self)} windows of {self.cfg.window} frames at "
+        return (f"{'solo ' if self.solo else ''}{self.split}: {len(self)} windows of {self.cfg.window} frames at "
                 f"{self.cfg.fps:g} fps from {len(self.segments)} segment(s) of {len(takes)} take(s)")
+
+
+def stats_from_samples(parts: list[tuple[list[np.ndarray], list[np.ndarray]]],
+                       skeleton: Skeleton) -> tuple[Stats, Stats | None]:
+    """Body (and hand) statistics over the `stat_samples` of one or more training datasets."""
+    body = Stats.fit(np.stack([b for bodies, _ in parts for b in bodies]))
+    hand = Stats.fit(np.stack([h for _, hands in parts for h in hands])) if skeleton.num_hand else None
+    return body, hand
+
+
+def solo_datasets(cfg: DataConfig, skeleton: Skeleton) -> tuple[PairDataset, PairDataset]:
+    """(train, val) reactor-only datasets from `data.solo_root`; val = the `solo_holdout` trials."""
+    if not cfg.solo_root:
+        raise ConfigError("data.solo_root is empty: name the single-person data folder")
+    try:
+        takes = load_solo_takes(cfg.solo_root, skeleton)
+    except SingleDataError as exc:
+        raise DataError(str(exc)) from None
+    held = {trial_key(n) for n in cfg.solo_holdout}
+    unknown = sorted(held - {trial_key(t.name) for t in takes})
+    if unknown or not held:
+        raise ConfigError(f"data.solo_holdout must name trials under {cfg.solo_root} to hold out "
+                          f"(file stems); unknown: {unknown}")
+    segs = {False: [], True: []}
+    for t in takes:
+        segs[trial_key(t.name) in held].append(Segment(t.name, 0, t.positions, t.positions, t.fps))
+    train = PairDataset(segs[False], cfg, skeleton, "train", solo=True)
+    val = PairDataset(segs[True], cfg, skeleton, "val", solo=True)
+    if len(train) == 0 or len(val) == 0:
+        raise DataError(f"single-person data gives {len(train)} training and {len(val)} held-out "
+                        f"windows of {cfg.window} frames; both must be non-empty")
+    return train, val
 
 
 def _check_config(cfg: DataConfig) -> None:
     if cfg.format not in FORMATS:
         raise ConfigError(f"data.format {cfg.format!r} is unknown; choose one of {list(FORMATS)}")
+    if cfg.origin not in ORIGINS:
+        raise ConfigError(f"data.origin {cfg.origin!r} is unknown; choose one of {list(ORIGINS)}")
     if cfg.holdout not in ("time", "windows"):
         raise ConfigError(f"data.holdout must be 'time' or 'windows', not {cfg.holdout!r}")
     if cfg.window < 2 or cfg.stride < 1 or cfg.fps <= 0:
