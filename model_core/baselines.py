@@ -135,12 +135,18 @@ class SamplerPredictor:
             return "one forward pass"
         return f"{self.config.method.upper()}-{self.sampler.steps_per_stage()}"
 
-    def predict(self, actor_body, actor_hands, samples=1, seed=0):
-        """K sampler variations for the window (seeded), in normalized model space."""
+    takes_frame = True  # predict() accepts the window's world frame
+
+    def predict(self, actor_body, actor_hands, samples=1, seed=0, frame: WindowFrame | None = None):
+        """K sampler variations for the window (seeded), in normalized model space.
+
+        frame: the window's world frame; with it the sampler sees the actor's real world path
+        and height (models whose `data.origin` is not per-frame need them).
+        """
         skel = self.skeleton
         a_body = _check_actor(actor_body, skel.num_body)
         a_hands = np.asarray(actor_hands, np.float32).reshape(a_body.shape[0], skel.num_hand, 3)
-        frame = identity_frame(a_body.shape[0])
+        frame = frame or identity_frame(a_body.shape[0])
         actor_world = to_world(a_body, a_hands, frame, skel)
         run = self.sampler.run(actor_world, variations=samples if self.stochastic else 1, seed=seed)
         for step in run:

@@ -240,8 +240,10 @@ def evaluate(predictors: list[tuple[str, Predictor]], val: dict[str, np.ndarray]
         start, durations = time.perf_counter(), []
         for w in range(W):
             t0 = time.perf_counter()
+            world = ({"frame": WindowFrame(val["origin"][w], float(val["yaw"][w]))}
+                     if has_world and getattr(predictor, "takes_frame", False) else {})
             pb[w], ph[w] = predictor.predict(val["actor_body"][w], val["actor_hands"][w], samples=K,
-                                             seed=cfg.seed + 1000 * w)
+                                             seed=cfg.seed + 1000 * w, **world)
             durations.append(time.perf_counter() - t0)
             if W <= 10 or (w + 1) % max(1, W // 10) == 0 or w + 1 == W:
                 log(f"[{name}] window {w + 1}/{W} ({time.perf_counter() - start:.1f} s)")

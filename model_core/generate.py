@@ -337,6 +337,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
     p.add_argument("--guidance", type=float, default=None, help="spatial guidance strength (paper: 1e-3)")
+    p.add_argument("--reaction-strength", type=float, default=None,
+                   help="classifier-free guidance on the actor (models with a 'no actor' input): "
+                        "1 = plain conditional (default: the checkpoint's), >1 follows the actor more")
     p.add_argument("--variations", type=int, default=1, help="K samples (seeds seed..seed+K-1)")
     p.add_argument("--pin-joints", default="", help="comma-separated joints to pin, e.g. LeftHand,RightHand")
     p.add_argument("--pin-from", type=Path, default=None, help=".bvh/.npz whose joints the pins follow")
@@ -407,8 +410,8 @@ def run(args: argparse.Namespace) -> list[Path]:
     model_frames = actor_model.shape[0]
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
     targets = build_constraints(args, skeleton, actor, model.fps, bvh_scale)
-    overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance))
-                 if v is not None}
+    overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance),
+                                   ("reaction_strength", args.reaction_strength)) if v is not None}
     try:
         config = dataclasses.replace(model.config.sampler, **overrides)
         sampler = ReactionSampler(model, config, device=args.device)
