@@ -1,4 +1,5 @@
-"""A procedural actor performance for the demo: walk up, reach out, shake hands, step back.
+"""Procedural actor performances: the demo's (walk up, reach out, shake hands, step back) and a
+steady walk (for measuring how a reactor walks beside a walking actor).
 
 This is an animator's blocking made by code (not mocap): joint positions of the `cmu`
 skeleton in model space (Y-up, metres, facing +Z) from its rest offsets and a handful of
@@ -46,20 +47,33 @@ def _smooth(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
 
 def handshake_actor(fps: float = 30.0, seconds: float = 6.0) -> tuple[np.ndarray, Skeleton]:
     """(F, J, 3) cmu-skeleton positions: walk 0.6 m forward, right-hand shake, step back."""
-    skel = preset("cmu")
     t = np.arange(int(round(seconds * fps))) / fps
     # where the body is: forward walk (0-2 s), stand, step back (4.6-6 s)
     walking = np.clip(_smooth(t, 0.0, 0.3) - _smooth(t, 1.7, 2.0), 0, 1)
     back = np.clip(_smooth(t, 4.6, 4.9) - _smooth(t, 5.7, 6.0), 0, 1)
-    speed = 0.34 * walking - 0.28 * back
-    z = np.concatenate([[0.0], np.cumsum(speed[1:] / fps)])
-    gait = np.cumsum(np.abs(speed) / fps) / 0.55 * 2 * np.pi       # one cycle per 0.55 m
-    amount = np.clip(walking + back, 0, 1)
-    swing = 22.0 * np.sin(gait) * amount
-    knee_l = 35.0 * np.clip(np.sin(gait + np.pi / 2), 0, None) * amount
-    knee_r = 35.0 * np.clip(np.sin(gait - np.pi / 2), 0, None) * amount
     reach = _smooth(t, 1.9, 2.6) - _smooth(t, 4.0, 4.6)              # right arm up and down
     shake = 9.0 * np.sin((t - 2.7) * 2 * np.pi * 2.2) * _smooth(t, 2.6, 2.8) * (1 - _smooth(t, 3.8, 4.0))
+    return _perform(t, fps, 0.34 * walking - 0.28 * back, np.clip(walking + back, 0, 1), reach, shake)
+
+
+def walking_actor(fps: float = 30.0, seconds: float = 8.0, speed: float = 1.1) -> tuple[np.ndarray, Skeleton]:
+    """(F, J, 3) cmu-skeleton positions: a steady forward walk at `speed` m/s (0.5 s ramps)."""
+    t = np.arange(int(round(seconds * fps))) / fps
+    walking = np.clip(_smooth(t, 0.0, 0.5) - _smooth(t, seconds - 0.5, seconds), 0, 1)
+    zero = np.zeros_like(t)
+    return _perform(t, fps, speed * walking, walking, zero, zero, knee_degrees=55.0)
+
+
+def _perform(t: np.ndarray, fps: float, speed: np.ndarray, amount: np.ndarray, reach: np.ndarray,
+             shake: np.ndarray, knee_degrees: float = 35.0) -> tuple[np.ndarray, Skeleton]:
+    """Positions from a forward speed curve (m/s), gait amount, right-arm reach and shake."""
+    skel = preset("cmu")
+    z = np.concatenate([[0.0], np.cumsum(speed[1:] / fps)])
+    stride = 0.55 + 0.35 * np.clip(np.abs(speed) - 0.34, 0, None)   # longer strides when faster
+    gait = np.cumsum(np.abs(speed) / fps / stride) * 2 * np.pi       # one cycle per stride
+    swing = 22.0 * np.sin(gait) * amount
+    knee_l = knee_degrees * np.clip(np.sin(gait + np.pi / 2), 0, None) * amount
+    knee_r = knee_degrees * np.clip(np.sin(gait - np.pi / 2), 0, None) * amount
     hips = np.stack([np.zeros_like(t), 0.93 + 0.015 * np.cos(2 * gait) * amount, z], axis=-1)
 
     eye = np.broadcast_to(np.eye(3), t.shape + (3, 3))

@@ -147,6 +147,7 @@ class Request:
     method: str = "ddim"
     steps: int = 50
     guidance: float = 1e-3
+    reaction_strength: float = 1.0
     contact_threshold: float = 0.45
     seed: int = 0
     variations: int = 1
@@ -168,6 +169,7 @@ class Request:
         return cls(
             actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
+            reaction_strength=s.reaction_strength,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
             device=s.device, frame_start=f0, frame_end=f1,
             pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
@@ -339,6 +341,7 @@ def prepare(context, request: Request) -> Plan:
     try:
         config = dataclasses.replace(model.config.sampler, method=request.method,
                                      steps=request.steps, guidance=request.guidance,
+                                     reaction_strength=request.reaction_strength,
                                      contact_threshold=request.contact_threshold)
         sampler = sampler_mod.ReactionSampler(model, config, device=device)
     except ValueError as exc:  # ConfigError (an out-of-range setting) or a bad overlap/device

@@ -113,6 +113,10 @@ class REMOS_PG_settings(PropertyGroup):
                        description="DDIM denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")
+    reaction_strength: FloatProperty(name="Reaction strength", default=1.0, min=0.0, soft_max=3.0, max=10.0,
+                                     description="How strongly the reaction follows the actor (classifier-free "
+                                                 "guidance; 1 = plain, more = follows the actor more; models "
+                                                 "without a 'no actor' input ignore it)")
     contact_threshold: FloatProperty(name="Contact threshold", default=0.45, min=0.01, soft_max=1.0,
                                      unit="LENGTH",
                                      description="Wrist-to-partner distance below which guidance acts")

@@ -25,3 +25,14 @@ def somof_json() -> Path:
     if not SOMOF.exists():
         pytest.skip(f"3DPW SoMoF file not found at {SOMOF} (../shared/data is absent)")
     return SOMOF
+
+
+CMU_SINGLE = SHARED_DATA / "cmu_single"
+
+
+@pytest.fixture(scope="session")
+def cmu_single_dir() -> Path:
+    """The CMU single-person trials (CC BVH plus subject 02's ASF/AMC)."""
+    if not (CMU_SINGLE / "asfamc" / "02" / "02.asf").exists() or not any((CMU_SINGLE / "bvh").glob("*.bvh")):
+        pytest.skip(f"CMU single-person trials not found at {CMU_SINGLE} (../shared/data is absent)")
+    return CMU_SINGLE

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -135,8 +136,22 @@ def _ground(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
 
 
 def load_solo_takes(root: str | Path, skeleton: Skeleton) -> list[SoloTake]:
-    """All single-person trials under root (BVH and ASF/AMC, any depth), grounded on y = 0."""
-    base = Path(root).expanduser()
+    """All single-person trials under root (BVH and ASF/AMC, any depth), grounded on the floor.
+
+    Read once per folder and skeleton in a process (the arrays are read-only).
+    """
+    base = Path(root).expanduser().resolve()
+    return list(_load_cached(str(base), skeleton.name, tuple(skeleton.joint_names)))
+
+
+@lru_cache(maxsize=4)
+def _load_cached(root: str, skeleton_name: str, joint_names: tuple[str, ...]) -> tuple[SoloTake, ...]:
+    from ..skeleton import preset
+
+    skeleton = preset(skeleton_name)
+    if skeleton.joint_names != joint_names:
+        raise SingleDataError(f"skeleton {skeleton_name!r} is not the preset of that name")
+    base = Path(root)
     if not base.exists():
         raise SingleDataError(f"single-person data folder {root!r} does not exist (resolved to "
                               f"{base.resolve()}); point data.solo_root at it")
@@ -162,5 +177,9 @@ def load_solo_takes(root: str | Path, skeleton: Skeleton) -> list[SoloTake]:
         takes[trial_key(path.stem)] = SoloTake(path.stem, positions, 120.0)
     if not takes:
         raise SingleDataError(f"no single-person trials (.bvh or .asf/.amc) under {base}")
-    return [SoloTake(t.name, _ground(t.positions, skeleton), t.fps)
-            for _, t in sorted(takes.items())]
+    out = []
+    for _, t in sorted(takes.items()):
+        positions = _ground(t.positions, skeleton)
+        positions.setflags(write=False)
+        out.append(SoloTake(t.name, positions, t.fps))
+    return tuple(out)

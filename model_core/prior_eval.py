@@ -1,0 +1,195 @@
+"""`python -m model_core.prior_eval`: does the reactor move like a person? Measured per actor clip.
+
+For each actor clip (held-out single-person CMU trials, the procedural walking actor) and each
+checkpoint, the reactor is generated with K seeds over the whole clip, and compared with the
+real motion:
+- foot sliding (mm/frame) on contact frames (`metrics.foot_sliding`, the evaluate thresholds);
+- mean joint acceleration (mm/frame^2): |p[n+1] - 2 p[n] + p[n-1]| over joints and frames;
+- knee flexion range (degrees): 5th..95th percentile of the hip-knee-ankle angle on the frames
+  where the person's root moves faster than 0.3 m/s ("during the steps"; all frames when
+  fewer than 10 do), mean of both knees;
+- variation spread (mm): with each frame's root subtracted, the mean joint distance between
+  the K seeds' reactors, over all seed pairs.
+"Real" is the recorded motion of the held-out trials (the actor of that clip); the procedural
+actor is compared with the mean of the held-out walking trials.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics as M
+from .skeleton import Skeleton
+
+MOVING_SPEED = 0.3   # m/s of the root: the person is stepping
+FOOT_HEIGHT, FOOT_SPEED = 0.05, 0.01   # as `evaluate`
+
+
+@dataclass(frozen=True)
+class MotionStats:
+    """What one motion (F, J, 3) at fps measures."""
+
+    foot_sliding: float      # mm/frame
+    acceleration: float      # mm/frame^2
+    knee_range: float        # degrees
+    moving_fraction: float   # frames above MOVING_SPEED
+
+
+def knee_angles(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """(F, 2) hip-knee-ankle angles in degrees (180 = straight) for the left and right leg."""
+    out = []
+    for side in ("Left", "Right"):
+        hip, knee, ankle = (positions[:, skeleton.index(f"{side}{n}")] for n in ("UpLeg", "Leg", "Foot"))
+        a, b = hip - knee, ankle - knee
+        cos = (a * b).sum(-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-9)
+        out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return np.stack(out, axis=-1)
+
+
+def moving_frames(positions: np.ndarray, skeleton: Skeleton, fps: float) -> np.ndarray:
+    """(F,) True where the root's horizontal speed exceeds MOVING_SPEED."""
+    root = positions[:, skeleton.index(skeleton.root)][:, [0, 2]]
+    speed = np.linalg.norm(np.gradient(root, axis=0), axis=-1) * fps
+    return speed > MOVING_SPEED
+
+
+def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> MotionStats:
+    """Foot sliding, jitter and knee range of one world-space motion (F, J, 3), Y up, metres."""
+    p = np.asarray(positions, np.float64)
+    feet = p[:, skeleton.indices(skeleton.feet)]
+    fs = M.foot_sliding(feet, height_threshold=FOOT_HEIGHT, speed_threshold=FOOT_SPEED)
+    acc = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1).mean() * 1000.0
+    moving = moving_frames(p, skeleton, fps)
+    knees = knee_angles(p, skeleton)[moving if moving.sum() >= 10 else slice(None)]
+    spread = np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)
+    return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()))
+
+
+def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:
+    """Mean joint distance (mm) between K samples (K, F, J, 3) with each frame's root removed."""
+    rel = samples - samples[:, :, skeleton.index(skeleton.root)][:, :, None]
+    k = len(rel)
+    if k < 2:
+        return float("nan")
+    d = [np.linalg.norm(rel[i] - rel[j], axis=-1).mean() for i in range(k) for j in range(i + 1, k)]
+    return float(np.mean(d) * 1000.0)
+
+
+def actor_clips(skeleton: Skeleton, fps: float, solo_root: str, holdout: tuple[str, ...],
+                seconds: float) -> list[tuple[str, np.ndarray, bool]]:
+    """(name, positions at fps, is real) for the held-out trials (cut to `seconds`) + the walk."""
+    from .choreography import walking_actor
+    from .motion.resample import resample
+    from .motion.single import load_solo_takes, trial_key
+
+    held = {trial_key(h) for h in holdout}
+    clips = []
+    for take in load_solo_takes(solo_root, skeleton):
+        if trial_key(take.name) in held:
+            pos = resample(take.positions, take.fps, fps)
+            clips.append((take.name, pos[:int(round(seconds * fps))], True))
+    walk, _ = walking_actor(fps)
+    clips.append(("procedural walk", walk, False))
+    return clips
+
+
+def _generate(model, actor: np.ndarray, samples: int, seed: int, strength: float | None) -> np.ndarray:
+    from .sampler import ReactionSampler
+
+    config = model.config.sampler
+    if strength is not None:
+        config = dataclasses.replace(config, reaction_strength=strength)
+    return ReactionSampler(model, config, device="cpu").run(actor, variations=samples, seed=seed).run_to_end()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: print a markdown table per checkpoint (and the real motion's rows)."""
+    from .checkpoint import load_checkpoint
+    from .config import load_config
+    from .motion.single import trial_key
+
+    p = argparse.ArgumentParser(prog="python -m model_core.prior_eval", description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", action="append", required=True, metavar="NAME=PATH")
+    p.add_argument("--data", default="cmu_starter_v2", help="config whose data.solo_root/solo_holdout name the trials")
+    p.add_argument("--samples", type=int, default=5)
+    p.add_argument("--seconds", type=float, default=8.0, help="longest part of each trial used")
+    p.add_argument("--reaction-strength", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--strips", type=Path, default=None, help="folder for picture strips (PNG)")
+    args = p.parse_args(argv)
+    data = load_config(args.data).data
+    models = []
+    for spec in args.checkpoint:
+        name, _, path = spec.rpartition("=")
+        models.append((name or Path(path).stem, load_checkpoint(path)))
+    skeleton, fps = models[0][1].skeleton, models[0][1].fps
+    clips = actor_clips(skeleton, fps, data.solo_root, data.solo_holdout, args.seconds)
+    real = {name: motion_stats(pos, skeleton, fps) for name, pos, _ in clips}
+    walking = _walking_trials(data.solo_root)
+    walks = [real[n] for n, _, is_real in clips if is_real and trial_key(n) in walking] or \
+        [real[n] for n, _, is_real in clips if is_real]
+    ref_walk = MotionStats(*(float(np.nanmean([getattr(w, f.name) for w in walks]))
+                             for f in dataclasses.fields(MotionStats)))
+    print("| clip | motion | foot sliding (mm/frame) | mean accel (mm/frame²) | knee range (°) | "
+          "moving | seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    totals: dict[str, list] = {}
+    for name, pos, is_real in clips:
+        ref = real[name] if is_real else ref_walk
+        label = "real (the actor)" if is_real else "actor (procedural)"
+        r = real[name]
+        print(f"| {name} | {label} | {r.foot_sliding:.2f} | {r.acceleration:.2f} | {r.knee_range:.1f} | "
+              f"{r.moving_fraction:.2f} | | | | |")
+        if not is_real:
+            print(f"| {name} | real held-out walks (mean) | {ref.foot_sliding:.2f} | {ref.acceleration:.2f} | "
+                  f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | | | | |")
+        for mname, model in models:
+            out = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
+            stats = [motion_stats(o, skeleton, fps) for o in out]
+            mean = MotionStats(*(float(np.nanmean([getattr(s, f.name) for s in stats]))
+                                 for f in dataclasses.fields(MotionStats)))
+            spread = seed_spread(out, skeleton)
+            ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
+                      mean.knee_range / ref.knee_range)
+            totals.setdefault(mname, []).append(ratios + (spread,))
+            print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
+                  f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {spread:.1f} | {ratios[0]:.2f} | "
+                  f"{ratios[1]:.2f} | {ratios[2]:.2f} |")
+            if args.strips is not None:
+                from .preview import render_strip
+                args.strips.mkdir(parents=True, exist_ok=True)
+                frames = list(np.linspace(0, len(pos) - 1, 8).astype(int))
+                safe = name.replace(" ", "_")
+                render_strip([(pos, (60, 60, 200)), (out[0], (200, 50, 50))], skeleton, frames,
+                             args.strips / f"{safe}_{mname}.png", panel=200)
+    print()
+    for mname, rows in totals.items():
+        arr = np.array(rows)
+        print(f"{mname}: mean over clips: slide/real {np.nanmean(arr[:, 0]):.2f}, accel/real "
+              f"{np.nanmean(arr[:, 1]):.2f}, knee/real {np.nanmean(arr[:, 2]):.2f}, seed spread "
+              f"{np.nanmean(arr[:, 3]):.1f} mm")
+    return 0
+
+
+def _walking_trials(solo_root: str) -> set[str]:
+    """Trial keys whose description (any trials.csv under solo_root) mentions walking."""
+    import csv
+
+    from .motion.single import trial_key
+
+    out = set()
+    for table in Path(solo_root).expanduser().rglob("trials.csv"):
+        with open(table, newline="") as f:
+            for row in csv.DictReader(f):
+                if "walk" in row.get("description", "").lower():
+                    out.add(trial_key(Path(row.get("file", "")).stem))
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())
