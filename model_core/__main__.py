@@ -6,14 +6,53 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Dispatch on the first word; each subcommand module owns its own arguments and --help."""
+    """Dispatch on the first word; each subcommand module owns its own arguments and --help.
+
+    Bad input (a config, input file, checkpoint or limit) exits 2 with one line; anything
+    unexpected exits 1 with one line, and `--debug` anywhere shows the traceback instead.
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     if not argv or argv[0] not in COMMANDS:
-        parser = argparse.ArgumentParser(prog="python -m model_core", description=__doc__)
+        parser = argparse.ArgumentParser(prog="python -m model_core", description=__doc__,
+                                         epilog="--debug (anywhere): show the traceback of an unexpected error")
         parser.add_argument("command", choices=sorted(COMMANDS), help="what to run")
         parser.parse_args(argv[:1] or ["--help"])
         return 2
-    return COMMANDS[argv[0]](argv[1:])
+    try:
+        return COMMANDS[argv[0]](argv[1:])
+    except KeyboardInterrupt:
+        print(f"{argv[0]}: interrupted; outputs are written only when complete, so none was changed",
+              file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if debug:
+            raise
+        code, line = _one_line(exc)
+        print(f"{argv[0]}: {line}", file=sys.stderr)
+        return code
+
+
+def _one_line(exc: Exception) -> tuple[int, str]:
+    """(exit code, message) for an exception: 2 for bad input, 1 for anything unexpected."""
+    from .config import ConfigError
+    from .limits import InputError
+    from .motion.bvh import BvhError
+
+    bad_input = (ConfigError, InputError, BvhError)
+    try:
+        from .checkpoint import CheckpointError  # imports torch
+        bad_input += (CheckpointError,)
+    except ImportError:
+        pass
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, bad_input):
+        return 2, f"error: {text}"
+    if isinstance(exc, MemoryError):
+        return 1, ("error: out of memory; use fewer --variations or a shorter clip "
+                   "(rerun with --debug for the traceback)")
+    return 1, f"unexpected error: {type(exc).__name__}: {text[:300]} (rerun with --debug for the traceback)"
 
 
 def _bench(argv: list[str]) -> int:

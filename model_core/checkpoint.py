@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 
 from .config import ConfigError, config_from_dict
+from .limits import checkpoint_payload_problem
 from .model import ReMoS
 from .skeleton import Skeleton
 
@@ -71,6 +72,9 @@ def read_payload(path: str | Path) -> dict:
     if payload.get("version") != VERSION:
         raise CheckpointError(f"{path} has checkpoint format version {payload.get('version')}, this "
                               f"code reads version {VERSION}; update the add-on or re-export the model")
+    problem = checkpoint_payload_problem(payload)
+    if problem:
+        raise CheckpointError(f"checkpoint {path} cannot be used: {problem}")
     return payload
 
 

@@ -7,6 +7,7 @@ misspelled option never goes silently unused.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,12 +84,13 @@ class SamplerConfig:
             raise ConfigError(f"sampler.method must be 'ddpm' or 'ddim', not {self.method!r}")
         if self.steps < 1:
             raise ConfigError("sampler.steps must be at least 1")
-        if self.eta < 0:
-            raise ConfigError("sampler.eta must be >= 0")
-        if self.guidance < 0:
-            raise ConfigError("sampler.guidance must be >= 0")
-        if self.contact_threshold <= 0:
-            raise ConfigError("sampler.contact_threshold must be > 0 (metres)")
+        # written so that NaN fails too (NaN compares false)
+        if not 0 <= self.eta < math.inf:
+            raise ConfigError(f"sampler.eta must be a finite number >= 0, not {self.eta}")
+        if not 0 <= self.guidance < math.inf:
+            raise ConfigError(f"sampler.guidance must be a finite number >= 0, not {self.guidance}")
+        if not 0 < self.contact_threshold < math.inf:
+            raise ConfigError(f"sampler.contact_threshold must be a finite number > 0 (metres), not {self.contact_threshold}")
         if self.window_overlap < 0:
             raise ConfigError("sampler.window_overlap must be >= 0")
 

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..limits import DEFAULT_LIMITS
+from ..safe_io import write_text_atomic
 from ..skeleton import Skeleton
 
 CMU_UNIT_M = 0.0564  # metres per CMU BVH unit (ASF "length 0.45": 1/0.45 in)
@@ -155,6 +157,8 @@ def parse_bvh(text: str, source: str = "<string>") -> BvhMotion:
                 offsets[stack[-1]] = [float(v) for v in need(4)[1:]]
             except ValueError:
                 raise BvhError(f"{source}: bad OFFSET for {names[stack[-1]]!r}: {need(4)[1:]}") from None
+            if not np.isfinite(offsets[stack[-1]]).all():
+                raise BvhError(f"{source}: OFFSET of {names[stack[-1]]!r} is not finite: {need(4)[1:]}")
             i += 4
         elif upper == "CHANNELS":
             if not stack:
@@ -163,6 +167,9 @@ def parse_bvh(text: str, source: str = "<string>") -> BvhMotion:
                 n = int(need(2)[1])
             except ValueError:
                 raise BvhError(f"{source}: bad channel count for {names[stack[-1]]!r}") from None
+            if not 0 <= n <= 6:
+                raise BvhError(f"{source}: joint {names[stack[-1]]!r} declares {n} channels; a BVH joint has "
+                               "0 to 6 (X/Y/Z position and rotation)")
             raw = need(2 + n)[2:]
             bad = [c for c in raw if c.lower() not in _CHANNELS]
             if bad:
@@ -204,8 +211,12 @@ def _parse_motion(tail: str, num_channels: int, source: str) -> tuple[int, float
         frame_time = float(value)
     except (IndexError, ValueError, AssertionError):
         raise BvhError(f"{source}: MOTION must begin with 'Frames: N' and 'Frame Time: T'") from None
-    if frame_time <= 0:
-        raise BvhError(f"{source}: Frame Time must be positive, got {frame_time}")
+    low, high = 1.0 / DEFAULT_LIMITS.max_fps, 1.0 / DEFAULT_LIMITS.min_fps
+    if not (np.isfinite(frame_time) and low <= frame_time <= high):
+        raise BvhError(f"{source}: Frame Time {frame_time:g} is not a plausible seconds-per-frame value "
+                       f"({low:g} to {high:g}, e.g. 0.0333333 for 30 fps); fix the MOTION header")
+    if frames < 1:
+        raise BvhError(f"{source}: the file has no frames (Frames: {frames})")
     try:
         values = np.array(" ".join(lines[2:]).split(), dtype=np.float64)
     except ValueError:
@@ -213,9 +224,12 @@ def _parse_motion(tail: str, num_channels: int, source: str) -> tuple[int, float
     if values.size != frames * num_channels:
         raise BvhError(f"{source}: expected {frames} frames x {num_channels} channels = "
                        f"{frames * num_channels} values, found {values.size}")
-    if frames < 1:
-        raise BvhError(f"{source}: the file has no frames")
-    return frames, frame_time, values.reshape(frames, num_channels)
+    values = values.reshape(frames, num_channels)
+    finite = np.isfinite(values).all(axis=1)
+    if not finite.all():
+        bad = int(np.argmin(finite))
+        raise BvhError(f"{source}: MOTION frame {bad} (counting from 0) holds NaN or inf; fix or remove it")
+    return frames, frame_time, values
 
 
 # ---- writing -------------------------------------------------------------------------------
@@ -250,10 +264,8 @@ def format_bvh(motion: BvhMotion) -> str:
 
 
 def write_bvh(path: str | Path, motion: BvhMotion) -> None:
-    """Write a BVH file (creating parent folders)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(format_bvh(motion), encoding="utf-8")
+    """Write a BVH file atomically (creating parent folders); a failed write leaves the old file."""
+    write_text_atomic(path, format_bvh(motion))
 
 
 # ---- rotations -----------------------------------------------------------------------------
