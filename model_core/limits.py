@@ -30,8 +30,6 @@ class Limits:
     max_fps: float = 1000.0
     max_window: int = 1024         # a checkpoint's window (frames per denoising pass)
     max_seed: int = 2 ** 63 - 1    # torch generators take 64-bit seeds; seed + k must fit
-    min_height_m: float = 0.5      # an actor's standing height once converted to metres
-    max_height_m: float = 3.0
 
     def __post_init__(self) -> None:
         if not (self.max_minutes > 0 and math.isfinite(self.max_minutes)):
@@ -155,15 +153,6 @@ def check_finite_positions(positions: np.ndarray, joint_names, what: str, first_
                          f"(joint {name!r}); fix or remove those frames")
 
 
-def check_height(positions_m: np.ndarray, what: str, hint: str, limits: Limits = DEFAULT_LIMITS) -> None:
-    """Refuse an actor whose height in metres (first frame) is implausible, e.g. a wrong unit."""
-    frame = positions_m[0]
-    height = float(np.nanmax(frame[:, 1]) - np.nanmin(frame[:, 1]))
-    if not limits.min_height_m <= height <= limits.max_height_m:
-        raise InputError(f"{what} is {height:.3g} m tall after conversion to metres, not a person's "
-                         f"{limits.min_height_m:g}-{limits.max_height_m:g} m; {hint}")
-
-
 def check_finite_result(results: np.ndarray, skeleton, first_frame: int = 0, label: str = "file frame") -> None:
     """Raise InputError when the sampled reactor (K, F, J, 3) holds NaN/inf, naming the stage."""
     for stage, joints in (("body", skeleton.body_indices), ("hand", skeleton.hand_indices)):
@@ -173,9 +162,9 @@ def check_finite_result(results: np.ndarray, skeleton, first_frame: int = 0, lab
         if bad.any():
             k, frame, j = (int(v) for v in np.argwhere(bad)[0])
             name = skeleton.joint_names[list(joints)[j]]
-            fix = ("the checkpoint may hold damaged weights, or the guidance is too strong: try the default "
-                   "--guidance, another --seed, or another checkpoint" if stage == "body" else
-                   "the checkpoint's hand stage may be damaged or untrained: try another --seed or checkpoint")
+            fix = ("the checkpoint may hold damaged weights or the guidance is too strong: try the default "
+                   "guidance strength, another seed or another checkpoint" if stage == "body" else
+                   "the checkpoint's hand stage may be damaged or untrained: try another seed or checkpoint")
             raise InputError(f"the {stage} stage produced NaN or inf (variation {k + 1}, {label} "
                              f"{first_frame + frame}, joint {name!r}); nothing was written; {fix}")
 

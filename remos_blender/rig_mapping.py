@@ -331,8 +331,10 @@ def get_overrides(obj) -> dict[str, str]:
         except json.JSONDecodeError as exc:
             raise MappingError(f"armature {obj.name!r}: custom property {OVERRIDE_KEY!r} is not "
                                f"valid JSON ({exc}); clear the overrides in the ReMoS panel") from None
-    else:
-        data = raw.to_dict() if hasattr(raw, "to_dict") else dict(raw)
+    elif hasattr(raw, "to_dict"):  # an ID property group
+        data = raw.to_dict()
+    else:  # a number, a list, ...: not something this add-on wrote
+        data = None
     if not isinstance(data, dict):
         raise MappingError(f"armature {obj.name!r}: {OVERRIDE_KEY!r} must map joint names to "
                            "bone names; clear the overrides in the ReMoS panel")

@@ -1,0 +1,354 @@
+"""Bad inputs to `python -m model_core generate` / `train`: each exits with the promised code and one
+line naming the problem, prints no traceback, and leaves every input and earlier output byte-identical.
+
+Most cases run in-process through the real entry point (`model_core.__main__.main`); the ones
+about memory, the disk and the process boundary run a child process, with its own peak memory
+(ru_maxrss from wait4) bounded and an address-space limit so a runaway allocation fails fast.
+The disk-full case is real: the child runs under RLIMIT_FSIZE, so the kernel refuses the write.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model_core import __main__ as cli
+from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
+from model_core.safe_io import atomic_outputs
+from model_core.skeleton import preset
+
+REPO = Path(__file__).resolve().parents[2]
+STARTER = REPO / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
+SKEL = preset("cmu")
+CHILD_ADDRESS_SPACE = 3 * 1024 ** 3     # a generate run with the starter needs < 1 GiB
+CHILD_PEAK_RSS_MB = 1024
+
+
+# ---- inputs ------------------------------------------------------------------------------------
+def _cut_bvh(text: str, frames: int, frame_time: str | None = None) -> str:
+    head, _, tail = text.partition("MOTION")
+    lines = tail.strip().splitlines()
+    return (head + "MOTION\n" + f"Frames: {frames}\n" + f"Frame Time: {frame_time or lines[1].split(':')[1].strip()}\n"
+            + "\n".join(lines[2:2 + frames]) + "\n")
+
+
+@pytest.fixture(scope="module")
+def inputs(cmu_pair_dir, tmp_path_factory) -> dict:
+    """Tiny real inputs: 40 and 8 frames of the CMU actor (BVH), an .npz clip, the starter checkpoint."""
+    folder = tmp_path_factory.mktemp("fault_inputs")
+    text = (cmu_pair_dir / "a.bvh").read_text()
+    small = folder / "actor.bvh"
+    small.write_text(_cut_bvh(text, 40))
+    positions = joint_positions_for(SKEL, read_bvh(small), CMU_UNIT_M)
+    npz = folder / "actor.npz"
+    np.savez(npz, positions=positions, fps=120.0, skeleton=json.dumps(SKEL.describe()))
+    assert STARTER.is_file(), f"the shipped starter checkpoint {STARTER} is missing"
+    return {"text": text, "bvh": small, "npz": npz, "positions": positions, "folder": folder}
+
+
+def _tree_hashes(*roots: Path) -> dict[str, str]:
+    out = {}
+    for root in roots:
+        files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
+        for path in files:
+            out[str(path)] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
+
+
+def _checkpoint(tmp_path: Path, name: str, edit) -> Path:
+    payload = torch.load(STARTER, map_location="cpu", weights_only=True)
+    edit(payload)
+    path = tmp_path / name
+    torch.save(payload, path)
+    return path
+
+
+# ---- running -----------------------------------------------------------------------------------
+class Ran:
+    def __init__(self, code: int, err: str, out: str, peak_mb: float | None = None):
+        self.code, self.err, self.out, self.peak_mb = code, err, out, peak_mb
+
+    @property
+    def error_line(self) -> str:
+        lines = [line for line in self.err.strip().splitlines() if line.strip()]
+        return lines[-1] if lines else ""
+
+
+def _in_process(argv: list[str], capsys) -> Ran:
+    code = cli.main(argv)
+    captured = capsys.readouterr()
+    return Ran(code, captured.err, captured.out)
+
+
+def _child(argv: list[str], tmp_path: Path, file_size: int | None = None, timeout: float = 120) -> Ran:
+    """Run `python -m model_core ARGV` in a child; returns its exit code, output and peak RSS."""
+    def limits():
+        resource.setrlimit(resource.RLIMIT_AS, (CHILD_ADDRESS_SPACE, CHILD_ADDRESS_SPACE))
+        if file_size is not None:
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # a write past the limit fails with EFBIG
+            resource.setrlimit(resource.RLIMIT_FSIZE, (file_size, file_size))
+
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    out_path, err_path = tmp_path / "child.out", tmp_path / "child.err"
+    with open(out_path, "wb") as out, open(err_path, "wb") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "model_core"] + argv, stdout=out, stderr=err,
+                                env=env, cwd=tmp_path, preexec_fn=limits)
+        try:
+            _pid, status, usage = os.wait4(proc.pid, 0)
+        finally:
+            proc.returncode = 0  # reaped above
+    text_err, text_out = err_path.read_text(), out_path.read_text()
+    out_path.unlink()
+    err_path.unlink()
+    return Ran(os.waitstatus_to_exitcode(status), text_err, text_out, usage.ru_maxrss / 1024)
+
+
+def _assert_one_line_failure(ran: Ran, code: int, *needles: str) -> None:
+    assert ran.code == code, (ran.code, ran.err)
+    assert "Traceback" not in ran.err and "Traceback" not in ran.out, ran.err
+    errors = [line for line in ran.err.splitlines() if "error" in line.lower()]
+    assert len(errors) == 1, ran.err
+    assert ran.error_line == errors[0], ran.err
+    for needle in needles:
+        assert needle in ran.error_line, (needle, ran.error_line)
+    assert "window 1/" not in ran.err, "sampling started before the bad input was noticed"
+
+
+def _generate(inputs, tmp_path, *extra: str, actor: Path | None = None, out: Path | None = None) -> list[str]:
+    """generate argv; later repeats of an option (e.g. --steps) win, as in argparse."""
+    return ["generate", "--actor", str(actor or inputs["bvh"]), "--out", str(out or tmp_path / "reactor.bvh"),
+            "--steps", "1", "--device", "cpu", *extra]
+
+
+# ---- every case: the exit code, one line, nothing changed --------------------------------------
+def _bvh_scaled(text: str, factor: float) -> str:
+    head, sep, tail = text.partition("MOTION")
+    lines = []
+    for line in head.splitlines():
+        parts = line.split()
+        if parts and parts[0] == "OFFSET":
+            line = line[:line.index("OFFSET")] + "OFFSET " + " ".join(str(float(v) * factor) for v in parts[1:])
+        lines.append(line)
+    return "\n".join(lines) + "\n" + sep + tail
+
+
+def _bvh_with_nan(text: str, frame: int) -> str:
+    lines = text.splitlines()
+    row_at = lines.index("MOTION") + 3 + frame
+    row = lines[row_at].split()
+    row[10] = "nan"
+    lines[row_at] = " ".join(row)
+    return "\n".join(lines) + "\n"
+
+
+def _cases(inputs, tmp_path) -> dict:
+    """name -> (make argv (creates its files in tmp_path), exit code, words the message must contain)."""
+    text, bvh = inputs["text"], inputs["bvh"]
+    cases = {}
+
+    def bvh_file(name: str, content: str) -> Path:
+        (tmp_path / name).write_text(content)
+        return tmp_path / name
+
+    def npz_file(name: str, **fields) -> Path:
+        data = dict(positions=inputs["positions"], fps=120.0, skeleton=json.dumps(SKEL.describe()))
+        data.update(fields)
+        np.savez(tmp_path / name, **data)
+        return tmp_path / name
+
+    def linked(kind: str) -> Path:
+        link = tmp_path / f"{kind}.bvh"
+        (os.symlink if kind == "symlink" else os.link)(bvh, link)
+        return link
+
+    def add(name, make, needles, code=2):
+        cases[name] = (make, code, tuple(needles))
+
+    g = lambda *extra, **kw: lambda: _generate(inputs, tmp_path, *extra, **kw)  # noqa: E731
+    # the output
+    add("out is the actor", g(out=bvh), ["is the actor file", "another output"])
+    add("out is a symlink to the actor", lambda: _generate(inputs, tmp_path, out=linked("symlink")), ["is the actor file"])
+    add("out is a hardlink to the actor", lambda: _generate(inputs, tmp_path, actor=linked("hardlink"), out=bvh),
+        ["is the actor file"])
+    add("out is the pin file", g("--pin-joints", "LeftHand", "--pin-from", str(inputs["npz"]), out=inputs["npz"]),
+        ["is the --pin-from file"])
+    add("out is a directory", lambda: (tmp_path / "folder.bvh").mkdir() or _generate(
+        inputs, tmp_path, out=tmp_path / "folder.bvh"), ["is a directory"])
+    add("out under a file", g(out=bvh / "reactor.bvh"), ["is a file, not a folder"])
+    # arguments
+    add("steps 501", g("--steps", "501"), ["--steps must be from 1 to 500"])
+    add("steps 0", g("--steps", "0"), ["--steps must be from 1 to 500"])
+    add("ddpm with steps", g("--sampler", "ddpm", "--steps", "7"), ["ddpm always runs all 500 steps", "--steps 7"])
+    add("seed 2^63", g("--seed", str(2 ** 63)), ["--seed must be a whole number from 0"])
+    add("seed -1", g("--seed", "-1"), ["--seed must be a whole number from 0"])
+    for value in ("nan", "inf", "-1"):
+        add(f"guidance {value}", g("--guidance", value), ["--guidance must be a finite number >= 0"])
+    add("variations 1000", g("--variations", "1000"), ["--variations 1000", "--max-variations"])
+    add("variations 0", g("--variations", "0"), ["--variations must be a whole number of at least 1"])
+    add("memory limit", g("--max-memory-gb", "0.0001"), ["GiB of memory", "--max-memory-gb"])
+    add("max minutes", g("--max-minutes", "0.001"), ["over the 0.001 min limit", "--max-minutes"])
+    # BVH fields
+    for value in ("nan", "inf", "-0.01", "0", "1000000", "1000"):
+        add(f"Frame Time {value}", (lambda v: lambda: _generate(inputs, tmp_path, actor=bvh_file(
+            f"ft_{v}.bvh", _cut_bvh(text, 8, v))))(value), ["Frame Time", "seconds-per-frame"])
+    add("NaN at file frame 100", lambda: _generate(inputs, tmp_path, actor=bvh_file(
+        "nan100.bvh", _bvh_with_nan(_cut_bvh(text, 120), 100))), ["frame 100 (counting from 0)"])
+    add("frames 0", lambda: _generate(inputs, tmp_path, actor=bvh_file("f0.bvh", _cut_bvh(text, 0))), ["no frames"])
+    add("channel count", lambda: _generate(inputs, tmp_path, actor=bvh_file(
+        "chan.bvh", _cut_bvh(text, 8).replace("CHANNELS 6", "CHANNELS 60", 1))), ["declares 60 channels"])
+    add("BVH scaled x1000", lambda: _generate(inputs, tmp_path, actor=bvh_file(
+        "km.bvh", _bvh_scaled(_cut_bvh(text, 8), 1000.0))), ["m tall", "--bvh-scale"])
+    # .npz fields
+    for name, value in (("nan", np.nan), ("inf", np.inf), ("0", 0.0)):
+        add(f"npz fps {name}", (lambda n, v: lambda: _generate(inputs, tmp_path, actor=npz_file(
+            f"fps_{n}.npz", fps=v)))(name, value), ["fps"])
+    add("npz 0 frames", lambda: _generate(inputs, tmp_path, actor=npz_file(
+        "empty.npz", positions=np.zeros((0, SKEL.num_joints, 3)))), ["no frames"])
+    add("npz that is text", lambda: bvh_file("text.npz", "positions,fps\n1,2\n") and _generate(
+        inputs, tmp_path, actor=tmp_path / "text.npz"), ["is a text file, not an .npz archive"])
+
+    # checkpoint fields
+    def setter(key, value):
+        return lambda p: p.__setitem__(key, value)
+
+    def nan_weight(p):
+        next(v for v in p["state_dict"].values() if v.is_floating_point()).fill_(float("nan"))
+
+    for name, edit, needles in (
+            ("fps thirty", setter("fps", "thirty"), ["fps must be a number, not 'thirty'"]),
+            ("fps 0", setter("fps", 0.0), ["fps is 0, outside"]),
+            ("fps nan", setter("fps", float("nan")), ["fps must be a finite number"]),
+            ("window 100000", setter("window", 100_000), ["window is 100000"]),
+            ("d_model huge", lambda p: p["config"]["model"].__setitem__("d_model", 10 ** 7), ["model.d_model"]),
+            ("NaN weights", nan_weight, ["weights hold NaN"])):
+        add(f"checkpoint {name}", (lambda n, e: lambda: _generate(inputs, tmp_path, "--checkpoint", str(
+            _checkpoint(tmp_path, f"ck_{n.replace(' ', '_')}.pt", e))))(name, edit), needles)
+    return cases
+
+
+CASE_NAMES = ["out is the actor", "out is a symlink to the actor", "out is a hardlink to the actor", "out is the pin file",
+              "out is a directory", "out under a file", "steps 501", "steps 0", "ddpm with steps", "seed 2^63", "seed -1",
+              "guidance nan", "guidance inf", "guidance -1", "variations 1000", "variations 0", "memory limit",
+              "max minutes", *[f"Frame Time {v}" for v in ("nan", "inf", "-0.01", "0", "1000000", "1000")],
+              "NaN at file frame 100", "frames 0", "channel count", "BVH scaled x1000", "npz fps nan", "npz fps inf",
+              "npz fps 0", "npz 0 frames", "npz that is text", "checkpoint fps thirty", "checkpoint fps 0",
+              "checkpoint fps nan", "checkpoint window 100000", "checkpoint d_model huge", "checkpoint NaN weights"]
+
+
+def test_case_table_is_complete(inputs, tmp_path):
+    assert list(_cases(inputs, tmp_path)) == CASE_NAMES
+
+
+@pytest.mark.parametrize("name", CASE_NAMES)
+def test_bad_input_exits_2_with_one_line_and_changes_nothing(name, inputs, tmp_path, capsys):
+    (tmp_path / "reactor.bvh").write_text("an earlier output the user keeps\n")
+    make, code, needles = _cases(inputs, tmp_path)[name]
+    argv = make()
+    before = _tree_hashes(tmp_path, inputs["folder"], STARTER)
+    ran = _in_process(argv, capsys)
+    _assert_one_line_failure(ran, code, *needles)
+    assert ran.error_line.startswith("generate: error: "), ran.error_line
+    assert _tree_hashes(tmp_path, inputs["folder"], STARTER) == before, "a failed run changed or left files"
+
+
+def test_non_finite_results_name_the_stage(inputs, tmp_path, capsys):
+    """Finite but huge weights overflow inside the body network: refused after sampling, nothing written."""
+    def blow_up(payload):
+        for name, value in payload["state_dict"].items():
+            if name.startswith("body.") and value.is_floating_point() and value.ndim == 2:
+                value.mul_(1e30)
+    ck = _checkpoint(tmp_path, "overflow.pt", blow_up)
+    (tmp_path / "reactor.bvh").write_text("earlier\n")
+    before = _tree_hashes(tmp_path, inputs["folder"])
+    ran = _in_process(_generate(inputs, tmp_path, "--checkpoint", str(ck)), capsys)
+    assert ran.code == 2 and "Traceback" not in ran.err, ran.err
+    assert "the body stage produced NaN or inf" in ran.error_line and "file frame" in ran.error_line, ran.error_line
+    assert _tree_hashes(tmp_path, inputs["folder"]) == before
+
+
+# ---- memory, disk and the process boundary: child processes -------------------------------------
+def test_huge_frame_time_fails_fast_in_bounded_memory(inputs, tmp_path):
+    actor = tmp_path / "huge_ft.bvh"
+    actor.write_text(_cut_bvh(inputs["text"], 8, "1000000"))
+    assert actor.stat().st_size < 12_000   # the issue's 11 KB file
+    ran = _child(_generate(inputs, tmp_path, actor=actor), tmp_path)
+    _assert_one_line_failure(ran, 2, "Frame Time 1e+06")
+    assert ran.peak_mb < CHILD_PEAK_RSS_MB, f"peak {ran.peak_mb:.0f} MB"
+
+
+@pytest.mark.parametrize("what", ["window 100000", "variations 1000"])
+def test_huge_requests_are_refused_in_bounded_memory(what, inputs, tmp_path):
+    if what == "window 100000":
+        ck = _checkpoint(tmp_path, "wide.pt", lambda p: p.__setitem__("window", 100_000))
+        argv, needle = _generate(inputs, tmp_path, "--checkpoint", str(ck)), "window is 100000"
+    else:
+        argv, needle = _generate(inputs, tmp_path, "--variations", "1000", out=tmp_path / "r.bvh"), "--max-variations"
+    ran = _child(argv, tmp_path)
+    _assert_one_line_failure(ran, 2, needle)
+    assert ran.peak_mb < CHILD_PEAK_RSS_MB, f"peak {ran.peak_mb:.0f} MB"
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["wide.pt"] if what == "window 100000" else [])
+
+
+def test_disk_full_keeps_the_earlier_output(inputs, tmp_path):
+    """A real write failure (RLIMIT_FSIZE) on the second run: the first run's output survives."""
+    out = tmp_path / "reactor.bvh"
+    first = _child(_generate(inputs, tmp_path, out=out), tmp_path)
+    assert first.code == 0, first.err
+    earlier = out.read_bytes()
+    assert read_bvh(out).num_frames == 40
+    ran = _child(_generate(inputs, tmp_path, "--seed", "7", out=out), tmp_path, file_size=len(earlier) // 2)
+    _assert_one_line_failure(ran, 2, "could not write", "reactor.bvh", "untouched")
+    assert "window 1/" in ran.err   # it did sample; only the write failed
+    assert out.read_bytes() == earlier
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["reactor.bvh"], "a temporary file was left behind"
+
+
+def test_train_config_errors_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("base = 'cpu'\n[sampler]\nguidance = nan\n[train]\nlr = 'fast'\n")
+    ran = _child(["train", "--config", str(bad), "--out", str(tmp_path / "run")], tmp_path)
+    _assert_one_line_failure(ran, 2, "train: error:", "train.lr")
+    ran = _child(["train", "--config", "no_such_config"], tmp_path)
+    _assert_one_line_failure(ran, 2, "no config named 'no_such_config'")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_unexpected_errors_exit_1_with_a_debug_hint(monkeypatch, capsys):
+    def broken(_argv):
+        raise RuntimeError("something deep\nbroke")
+
+    monkeypatch.setitem(cli.COMMANDS, "generate", broken)
+    ran = _in_process(["generate"], capsys)
+    assert ran.code == 1 and ran.err.count("\n") == 1, ran.err
+    assert ran.error_line == ("generate: unexpected error: RuntimeError: something deep broke "
+                              "(rerun with --debug for the traceback)")
+    with pytest.raises(RuntimeError, match="something deep"):
+        cli.main(["generate", "--debug"])
+
+
+# ---- the mechanisms directly -------------------------------------------------------------------
+def test_atomic_outputs_leave_targets_untouched_on_failure(tmp_path):
+    a, b = tmp_path / "a.bvh", tmp_path / "b.bvh"
+    a.write_text("old a")
+    with pytest.raises(ZeroDivisionError):
+        with atomic_outputs([a, b]) as (fa, fb):
+            fa.write(b"new a")
+            fb.write(b"new")
+            1 / 0
+    assert a.read_text() == "old a" and not b.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bvh"]
+    with atomic_outputs([a, b]) as (fa, fb):
+        fa.write(b"new a")
+        fb.write(b"new b")
+        assert a.read_text() == "old a"      # nothing is in place until every file is complete
+    assert a.read_text() == "new a" and b.read_text() == "new b"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bvh", "b.bvh"]
