@@ -34,20 +34,28 @@ def main(argv: list[str] | None = None) -> int:
         return code
 
 
+# bad input (exit 2): the errors whose messages say what to fix, by module
+_BAD_INPUT = (("config", "ConfigError"), ("limits", "InputError"), ("motion.bvh", "BvhError"),
+              ("motion.dataset", "DataError"), ("motion.somof", "SomofError"), ("checkpoint", "CheckpointError"),
+              ("pipeline", "PipelineError"), ("generate", "GenerateError"))
+
+
+def _bad_input_types() -> tuple[type, ...]:
+    import importlib
+
+    found = []
+    for module, name in _BAD_INPUT:
+        try:
+            found.append(getattr(importlib.import_module(f"{__package__}.{module}"), name))
+        except (ImportError, AttributeError):  # a module that is not there (yet) raises nothing
+            pass
+    return tuple(found)
+
+
 def _one_line(exc: Exception) -> tuple[int, str]:
     """(exit code, message) for an exception: 2 for bad input, 1 for anything unexpected."""
-    from .config import ConfigError
-    from .limits import InputError
-    from .motion.bvh import BvhError
-
-    bad_input = (ConfigError, InputError, BvhError)
-    try:
-        from .checkpoint import CheckpointError  # imports torch
-        bad_input += (CheckpointError,)
-    except ImportError:
-        pass
     text = " ".join(str(exc).split()) or type(exc).__name__
-    if isinstance(exc, bad_input):
+    if isinstance(exc, _bad_input_types()):
         return 2, f"error: {text}"
     if isinstance(exc, MemoryError):
         return 1, ("error: out of memory; use fewer --variations or a shorter clip "

@@ -112,7 +112,7 @@ def _child(argv: list[str], tmp_path: Path, file_size: int | None = None, timeou
     return Ran(os.waitstatus_to_exitcode(status), text_err, text_out, usage.ru_maxrss / 1024)
 
 
-def _assert_one_line_failure(ran: Ran, code: int, *needles: str) -> None:
+def _assert_one_line_failure(ran: Ran, code: int, *needles: str, sampled: bool = False) -> None:
     assert ran.code == code, (ran.code, ran.err)
     assert "Traceback" not in ran.err and "Traceback" not in ran.out, ran.err
     errors = [line for line in ran.err.splitlines() if "error" in line.lower()]
@@ -120,7 +120,8 @@ def _assert_one_line_failure(ran: Ran, code: int, *needles: str) -> None:
     assert ran.error_line == errors[0], ran.err
     for needle in needles:
         assert needle in ran.error_line, (needle, ran.error_line)
-    assert "window 1/" not in ran.err, "sampling started before the bad input was noticed"
+    if not sampled:
+        assert "window 1/" not in ran.err, "sampling started before the bad input was noticed"
 
 
 def _generate(inputs, tmp_path, *extra: str, actor: Path | None = None, out: Path | None = None) -> list[str]:
@@ -306,20 +307,24 @@ def test_disk_full_keeps_the_earlier_output(inputs, tmp_path):
     earlier = out.read_bytes()
     assert read_bvh(out).num_frames == 40
     ran = _child(_generate(inputs, tmp_path, "--seed", "7", out=out), tmp_path, file_size=len(earlier) // 2)
-    _assert_one_line_failure(ran, 2, "could not write", "reactor.bvh", "untouched")
+    _assert_one_line_failure(ran, 2, "could not write", "reactor.bvh", "untouched", sampled=True)
     assert "window 1/" in ran.err   # it did sample; only the write failed
     assert out.read_bytes() == earlier
     assert sorted(p.name for p in tmp_path.iterdir()) == ["reactor.bvh"], "a temporary file was left behind"
 
 
 def test_train_config_errors_exit_2(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text("base = 'cpu'\n[sampler]\nguidance = nan\n[train]\nlr = 'fast'\n")
-    ran = _child(["train", "--config", str(bad), "--out", str(tmp_path / "run")], tmp_path)
-    _assert_one_line_failure(ran, 2, "train: error:", "train.lr")
+    configs = {"nan.toml": ("base = 'cpu'\n[sampler]\nguidance = nan\n", "sampler.guidance must be a finite number"),
+               "type.toml": ("base = 'cpu'\n[train]\nlr = 'fast'\n", "[train].lr must be a number"),
+               "data.toml": ("base = 'cpu'\n[data]\nroot = '/nonexistent/pairs'\n", "data.root '/nonexistent/pairs'")}
+    for name, (text, needle) in configs.items():
+        (tmp_path / name).write_text(text)
+        ran = _child(["train", "--config", str(tmp_path / name), "--out", str(tmp_path / "run"), "--steps", "1"],
+                     tmp_path)
+        _assert_one_line_failure(ran, 2, "train: error:", needle)
     ran = _child(["train", "--config", "no_such_config"], tmp_path)
     _assert_one_line_failure(ran, 2, "no config named 'no_such_config'")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(configs), "a failed run wrote files"
 
 
 def test_unexpected_errors_exit_1_with_a_debug_hint(monkeypatch, capsys):
