@@ -245,7 +245,7 @@ def _cmu() -> Skeleton:
     )
 
 
-_FINGERS = ("Thumb", "Index", "Middle", "Ring", "Pinky")
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")  # the one list of finger names
 
 
 def _remocap() -> Skeleton:
@@ -272,7 +272,7 @@ def _remocap() -> Skeleton:
         wrist = f"{side}Hand"
         names = [f"{side}HandWrist"]
         spec.append((f"{side}HandWrist", wrist))
-        for finger in _FINGERS:
+        for finger in (f.capitalize() for f in FINGERS):
             first, end = f"{side}Hand{finger}1", f"{side}Hand{finger}End"
             spec += [(first, f"{side}HandWrist"), (end, first)]
             names += [first, end]

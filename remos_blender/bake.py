@@ -15,8 +15,9 @@ import numpy as np
 
 from ._core import core_module
 
-_retarget = core_module("retarget")
-RigRest, retarget = _retarget.RigRest, _retarget.retarget
+RigRest = core_module("rig.rest").RigRest
+retarget = core_module("rig.retarget").retarget
+_rotations = core_module("rig.rotations")
 Skeleton = core_module("skeleton").Skeleton
 
 from .anim_compat import assign_action, current_action, new_action_for, new_fcurve
@@ -155,9 +156,9 @@ def _rotation_channels(obj, rest: RigRest, bones: list[int], rotations: np.ndarr
         if mode == "QUATERNION":
             path, values = ".rotation_quaternion", q
         elif mode == "AXIS_ANGLE":
-            path, values = ".rotation_axis_angle", _retarget.quaternion_to_axis_angle(q)
+            path, values = ".rotation_axis_angle", _rotations.quaternion_to_axis_angle(q)
         else:  # one of Blender's six Euler orders
-            path, values = ".rotation_euler", _retarget.quaternion_to_euler(q, mode)
+            path, values = ".rotation_euler", _rotations.quaternion_to_euler(q, mode)
         for col, k in enumerate(at):
             out[k] = (path, values[:, col])
     return out

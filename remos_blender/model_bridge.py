@@ -16,7 +16,7 @@ import numpy as np
 from . import torch_env
 from ._core import core, core_module  # the one model_core import shim
 
-fit_to_rig = core_module("fit").fit_to_rig  # generated joints -> the reactor's proportions
+fit_to_rig = core_module("rig.fit").fit_to_rig  # generated joints -> the reactor's proportions
 
 
 class GenerationError(Exception):
@@ -413,9 +413,9 @@ PIN_TOLERANCE_M = 5e-4
 
 def _refine_constraints(context, reactor, plan: Plan, action, name: str, rounds: int = 3):
     """Re-bake until pinned/keyed joints land on target as the rig really evaluates them
-    (`model_core.fit.refit_constrained` decides what to change)."""
+    (`model_core.rig.fit.refit_constrained` decides what to change)."""
     import bpy
-    refit = core_module("fit").refit_constrained
+    refit = core_module("rig.fit").refit_constrained
     mask, targets = plan.scene_constraints
     for _ in range(rounds):
         baked = _baked_joints(context, reactor, plan, action)

@@ -450,8 +450,8 @@ def bones_parent(obj, bone_name: str) -> str | None:
 
 
 def finger_chains(obj, mapping: RigMapping | None = None) -> list:
-    """The rig's finger chains as `model_core.retarget.FingerChain` (indices in parent-first order)."""
-    FingerChain = core_module("retarget").FingerChain
+    """The rig's finger chains as `model_core.rig.rest.FingerChain` (indices in parent-first order)."""
+    FingerChain = core_module("rig.rest").FingerChain
 
     order = {n: i for i, n in enumerate(bone_names_parent_first(obj))}
     return [FingerChain(side=side, finger=finger, bones=tuple(order[b] for b in chain))

@@ -19,7 +19,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rigs  # noqa: E402
-from model_core.retarget import retarget  # noqa: E402
+from model_core.rig.retarget import retarget  # noqa: E402
 from model_core.skeleton import preset  # noqa: E402
 from remos_blender import bake, scene_io  # noqa: E402
 from remos_blender.rig_mapping import finger_chains, resolve_mapping  # noqa: E402

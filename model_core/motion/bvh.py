@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..rig.rotations import best_rotation, euler_to_matrix, matrix_between, matrix_to_euler
 from ..skeleton import Skeleton
 
 CMU_UNIT_M = 0.0564  # metres per CMU BVH unit (ASF "length 0.45": 1/0.45 in)
@@ -256,49 +257,6 @@ def write_bvh(path: str | Path, motion: BvhMotion) -> None:
     path.write_text(format_bvh(motion), encoding="utf-8")
 
 
-# ---- rotations -----------------------------------------------------------------------------
-def axis_rotation(axis: str, degrees: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) right-handed rotations about X, Y or Z by angles in degrees."""
-    a = np.radians(np.asarray(degrees, dtype=np.float64))
-    c, s = np.cos(a), np.sin(a)
-    one, zero = np.ones_like(a), np.zeros_like(a)
-    if axis == "X":
-        rows = [[one, zero, zero], [zero, c, -s], [zero, s, c]]
-    elif axis == "Y":
-        rows = [[c, zero, s], [zero, one, zero], [-s, zero, c]]
-    elif axis == "Z":
-        rows = [[c, -s, zero], [s, c, zero], [zero, zero, one]]
-    else:
-        raise ValueError(f"axis must be X, Y or Z, not {axis!r}")
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-
-def euler_to_matrix(degrees: np.ndarray, order: str) -> np.ndarray:
-    """(..., k) angles for the axes in `order` (e.g. 'ZYX') -> R = R_c1 @ R_c2 @ ... (..., 3, 3)."""
-    degrees = np.asarray(degrees, dtype=np.float64)
-    out = np.broadcast_to(np.eye(3), degrees.shape[:-1] + (3, 3)).copy()
-    for k, axis in enumerate(order):
-        out = out @ axis_rotation(axis, degrees[..., k])
-    return out
-
-
-def matrix_to_euler(rot: np.ndarray, order: str) -> np.ndarray:
-    """Inverse of `euler_to_matrix` for three distinct axes; (..., 3, 3) -> (..., 3) degrees."""
-    if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
-        raise ValueError(f"Euler order must use X, Y and Z once each, not {order!r}")
-    a, b, c = (_AXIS[x] for x in order)
-    s = 1.0 if (b - a) % 3 == 1 else -1.0  # +1 for cyclic orders (XYZ, YZX, ZXY)
-    sin_b = np.clip(s * rot[..., a, c], -1.0, 1.0)
-    beta = np.arcsin(sin_b)
-    alpha = np.arctan2(-s * rot[..., b, c], rot[..., c, c])
-    gamma = np.arctan2(-s * rot[..., a, b], rot[..., a, a])
-    locked = np.abs(sin_b) > 1.0 - 1e-9  # gimbal lock: only alpha +- gamma is defined
-    if np.any(locked):
-        alpha = np.where(locked, np.arctan2(s * rot[..., c, b], rot[..., b, b]), alpha)
-        gamma = np.where(locked, 0.0, gamma)
-    return np.degrees(np.stack([alpha, beta, gamma], axis=-1))
-
-
 def _local_transforms(motion: BvhMotion) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per joint: local rotations (F, 3, 3) and translations (F, 3) in file units."""
     sk = motion.skeleton
@@ -365,35 +323,6 @@ def joint_positions_for(skeleton: Skeleton, motion: BvhMotion, scale: float = 1.
 
 
 # ---- positions -> channels -----------------------------------------------------------------
-def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) smallest rotations taking unit vectors a to unit vectors b (both (F, 3))."""
-    v = np.cross(a, b)
-    c = np.einsum("fi,fi->f", a, b)
-    k = np.zeros(a.shape[:-1] + (3, 3))
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    opposite = c < -1.0 + 1e-9
-    denom = np.where(opposite, 1.0, 1.0 + c)[:, None, None]
-    out = np.eye(3) + k + k @ k / denom
-    if np.any(opposite):  # 180 degrees about any axis perpendicular to a
-        helper = np.where(np.abs(a[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        axis = np.cross(a, helper)
-        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-        flip = 2.0 * axis[:, :, None] * axis[:, None, :] - np.eye(3)
-        out = np.where(opposite[:, None, None], flip, out)
-    return out
-
-
-def _fit_rotation(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) rotations best taking unit vectors a (F, K, 3) to b (F, K, 3), weights (F, K)."""
-    h = np.einsum("fk,fki,fkj->fij", w, a, b)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
-    fix = np.ones(u.shape[:-2] + (3,))
-    fix[:, 2] = np.where(d == 0, 1.0, d)
-    return np.swapaxes(vt, -1, -2) @ (fix[:, :, None] * np.swapaxes(u, -1, -2))
-
-
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.maximum(n, 1e-12), n[..., 0]
@@ -453,15 +382,15 @@ def motion_from_positions(template: BvhSkeleton, positions: np.ndarray, scale: f
             known = np.isfinite(want_u).all(-1) & (length > 1e-9)
             want_u = np.where(known[..., None], want_u, rest_u)
             if len(kids) == 1:
-                swing = _swing(rest_u[:, 0], want_u[:, 0])
+                swing = matrix_between(rest_u[:, 0], want_u[:, 0])
             else:
                 weights = known.astype(np.float64)
-                swing = _fit_rotation(rest_u, want_u, weights)
+                swing = best_rotation(rest_u, want_u, weights)
                 few = weights.sum(1) < 2  # one or no known child: a plain swing is exact
                 if np.any(few):
                     first = np.argmax(known, axis=1)
                     rows = np.arange(frames)
-                    single = _swing(rest_u[rows, first], want_u[rows, first])
+                    single = matrix_between(rest_u[rows, first], want_u[rows, first])
                     swing = np.where(few[:, None, None], single, swing)
             world = swing @ parent_rot
         glob[:, j] = world

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .skeleton import Skeleton
+from ..skeleton import Skeleton
 
 
 def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:

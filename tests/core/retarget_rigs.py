@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from model_core.retarget import FingerChain, RigRest
+from model_core.rig.rest import FingerChain, RigRest
 from model_core.skeleton import CMU_REST_OFFSETS_M, Skeleton
 
 CMU_UNIT = 0.0564  # metres per CMU BVH unit

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model_core.fit import fit_to_rig
+from model_core.rig.fit import fit_to_rig
 from model_core.skeleton import preset
 
 CMU = preset("cmu")
@@ -151,7 +151,7 @@ def test_bad_input_says_what_is_wrong():
 
 
 def test_refit_moves_only_the_limb_above_a_missed_pin_and_hits_it():
-    from model_core.fit import refit_constrained
+    from model_core.rig.fit import refit_constrained
     rng = np.random.default_rng(5)
     rest = _rest(rng)
     lengths = np.concatenate([[0.0], _lengths(rest)])
