@@ -7,20 +7,22 @@ Inputs (actor, --pin-from, --keyframes-from) are BVH files or .npz files:
   CMU units) and printed; pass it when the guess is refused.
 - .npz: `positions` (F, J, 3) metres Y-up, `fps`, `skeleton` (JSON of Skeleton.describe()).
 Joints are picked by name for the checkpoint's skeleton (`--mapping` names the preset the files
-follow and must be the checkpoint's; by default the checkpoint's own skeleton is used). The clip is resampled to the model's
-fps, sampled, and resampled back to the actor's fps and frame count.
+follow and must be the checkpoint's; by default the checkpoint's own skeleton is used). The
+generation itself is `model_core.pipeline.ReactionPipeline`, the same path the Blender add-on
+runs: the clip is resampled to the model's fps (covering the whole clip), sampled, resampled
+back to the actor's fps and frame count, and fitted.
 
 Outputs:
-- .bvh: the actor file's hierarchy (its joint names and bone lengths) driven so that every
-  bone points where the sampled reactor's does and the root sits where the model put it, so
-  Blender, Maya or MotionBuilder import it. With --variations K > 1: `<name>_1.bvh`..`<name>_K.bvh`.
-  Bone lengths are the actor's, so joint positions (and pins) hold exactly only in the .npz.
-- .npz: `positions` (K, F, J, 3) float32 metres Y-up in the skeleton's joint order, `fps`,
-  `skeleton` (JSON), `seed` (variation k used seed + k).
+- .bvh: the actor file's hierarchy (its joint names and bone lengths): the reactor is fitted to
+  those lengths (the root height scaled so the feet meet the floor; pins and keys met) and every
+  bone points where the fitted reactor's does, so Blender, Maya or MotionBuilder import it.
+  With --variations K > 1: `<name>_1.bvh`..`<name>_K.bvh`.
+- .npz: `positions` (K, F, J, 3) float32 metres Y-up in the skeleton's joint order (the model's
+  own proportions), `fps`, `skeleton` (JSON), `seed` (variation k used seed + k).
 Pins: --pin-joints joints follow their positions in --pin-from on every frame. Keyframes:
 --keyframes frames (0-based, the actor file's numbering) take all joints from --keyframes-from.
 The sampler meets both at the model's frames (a key at the nearest one); the written positions
-are then set to the targets on every actor frame, so they hold exactly in the .npz output.
+are then set to the targets on every actor frame.
 Progress goes to stderr, written paths to stdout.
 Bad input exits with code 2 and a one-line message saying what to fix.
 """
@@ -38,7 +40,7 @@ import numpy as np
 
 from .motion.bvh import (CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, motion_from_positions,
                          read_bvh, write_bvh)
-from .motion.resample import frame_times, resample_constraints, sample_at
+from .motion.resample import sample_at
 from .skeleton import Skeleton, preset
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
@@ -211,23 +213,8 @@ def _at_times(clip: Clip, seconds: np.ndarray, picked: np.ndarray, flag: str, ne
     return sample_at(picked, seconds * clip.fps)
 
 
-@dataclass
-class Targets:
-    """Pins and keys: sampler Constraints at model fps, and the same targets at the actor's frames."""
-
-    model: object | None          # sampler.Constraints or None
-    mask: np.ndarray              # (F, J) bool at the actor's frames
-    positions: np.ndarray         # (F, J, 3)
-
-    def apply(self, results: np.ndarray) -> np.ndarray:
-        """Put the targets on the actor-rate results (K, F, J, 3): resampling from the model's
-        fps leaves them off by the motion between two model frames."""
-        return np.where(self.mask[None, ..., None], self.positions[None], results)
-
-
-def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip, model_fps: float,
-                      scale: float | None) -> Targets:
-    """Pins and keyframes from the command line (empty Targets when none are asked for)."""
+def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip, scale: float | None):
+    """Pins and keyframes from the command line at the actor's frames (sampler Constraints), or None."""
     from .sampler import Constraints
 
     J = skeleton.num_joints
@@ -251,10 +238,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
         mask[frames] = True
         positions[frames] = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"),
                                       "--keyframes-from", float(seconds.max()))
-    model = None
-    if mask.any():  # the same targets at the model's frames (keys snap to the nearest one)
-        model = Constraints(*resample_constraints(mask, positions, actor.fps, model_fps, cover=True))
-    return Targets(model, mask, positions)
+    return Constraints(mask, positions) if mask.any() else None
 
 
 # ---- writing -------------------------------------------------------------------------------------
@@ -386,9 +370,9 @@ def _check_bvh_output(actor: Clip, skeleton: Skeleton) -> None:
                             "reactor's root cannot be placed in a BVH; write .npz instead")
 
 
-def run(args: argparse.Namespace) -> list[Path]:
-    """Everything after argument parsing; raises GenerateError for bad input."""
-    from .sampler import ReactionSampler
+def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
+    """Read the inputs and run the pipeline: ((K, F, J, 3) reactor joints, the actor, the skeleton)."""
+    from .pipeline import HeightError, PipelineConfig, PipelineError, ReactionPipeline, ReactionRequest
 
     if args.out.suffix.lower() not in (".bvh", ".npz"):
         raise GenerateError(f"--out {args.out} must end in .bvh or .npz")
@@ -399,35 +383,44 @@ def run(args: argparse.Namespace) -> list[Path]:
     actor = read_clip(args.actor, args.bvh_scale, "actor")
     model = _load_model(args.checkpoint)
     skeleton = _skeleton(args.mapping, model)
-    if args.out.suffix.lower() == ".bvh":
+    to_bvh = args.out.suffix.lower() == ".bvh"
+    if to_bvh:
         _check_bvh_output(actor, skeleton)
     actor_world = actor.pick(skeleton)
-    # model frames cover the whole clip (the last one may sit just past its end: clamped)
-    actor_model = sample_at(actor_world, frame_times(actor.frames, actor.fps, model.fps, cover=True))
-    model_frames = actor_model.shape[0]
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
-    targets = build_constraints(args, skeleton, actor, model.fps, bvh_scale)
+    targets = build_constraints(args, skeleton, actor, bvh_scale)
     overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance))
                  if v is not None}
     try:
-        config = dataclasses.replace(model.config.sampler, **overrides)
-        sampler = ReactionSampler(model, config, device=args.device)
-        job = sampler.run(actor_model, constraints=targets.model, variations=args.variations, seed=args.seed)
-    except ValueError as exc:  # ConfigError, unavailable device, constraints outside the clip
+        sampler = dataclasses.replace(model.config.sampler, **overrides)
+        pipe = ReactionPipeline(model, sampler, PipelineConfig(variations=args.variations, seed=args.seed,
+                                                               device=args.device))
+        # a BVH keeps the actor file's bones: fit to its lengths (a rigid clip's first frame has them)
+        request = ReactionRequest(actor_world, actor.fps, targets, actor_world[0] if to_bvh else None)
+        job = pipe.run(request)
+    except HeightError as exc:
+        raise GenerateError(f"{args.actor}: {exc}; pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, "
+                            "0.0254 for inches, 0.001 for millimetres)") from None
+    except (PipelineError, ValueError) as exc:  # ConfigError, unavailable device, bad constraints
         raise GenerateError(str(exc)) from None
-    info(f"actor {actor.path.name}: {actor.frames} frames at {actor.fps:g} fps -> {model_frames} frames at "
-         f"{model.fps:g} fps; {config.method} {sampler.steps_per_stage()} steps, {args.variations} "
-         f"variation(s), seed {args.seed}, device {sampler.device}")
-    started, bar = time.perf_counter(), ProgressLine()
+    info(f"actor {actor.path.name}: {actor.frames} frames at {actor.fps:g} fps -> {job.model_frames} frames at "
+         f"{model.fps:g} fps; {sampler.method} {pipe.sampler.steps_per_stage()} steps, {args.variations} "
+         f"variation(s), seed {args.seed}, device {pipe.sampler.device}")
+    bar = ProgressLine()
     try:
         for progress in job:
             bar.update(progress)
     finally:
         bar.close()
-    back = np.arange(actor.frames) * (model.fps / actor.fps)
-    results = targets.apply(np.stack([sample_at(r.astype(np.float64), back) for r in job.result]))
+    return job.result, actor, skeleton
+
+
+def run(args: argparse.Namespace) -> list[Path]:
+    """Everything after argument parsing; raises GenerateError for bad input."""
+    started = time.perf_counter()
+    results, actor, skeleton = reaction(args)
     paths = write_result(args.out, results, actor, skeleton, args.seed)
-    info(f"sampled in {time.perf_counter() - started:.1f} s")
+    info(f"generated in {time.perf_counter() - started:.1f} s")
     return paths
 
 

@@ -1,4 +1,4 @@
-"""Scene <-> model arrays: read the actor, build constraints, run the sampler, bake the reactor.
+"""Scene <-> model arrays: read the actor and the pins/keys, run `model_core.pipeline`, bake the reactor.
 
 Checkpoints are found, loaded once and cached here. Torch is imported lazily (first
 generation), never at register time, so the add-on registers in a Blender without PyTorch.
@@ -10,13 +10,18 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import torch_env
 from ._core import core, core_module  # the one model_core import shim
 
-fit_to_rig = core_module("rig.fit").fit_to_rig  # generated joints -> the reactor's proportions
+if TYPE_CHECKING:  # model_core's torch-importing modules load on the first generation only
+    from model_core.pipeline import PipelineRun, ReactionPipeline, ReactionRequest
+    from model_core.sampler import Constraints
+
+    from .rig_mapping import RigMapping
 
 
 class GenerationError(Exception):
@@ -184,23 +189,22 @@ class Plan:
     """Everything read from the scene and loaded, ready to sample; nothing written yet."""
 
     request: Request
-    model: object
-    sampler: object
-    actor_mapping: object
-    reactor_mapping: object
-    actor_model: np.ndarray              # (M, J, 3) model space at model fps
-    constraints: object | None          # sampler Constraints at model fps
-    scene_constraints: tuple | None     # (mask, positions) model space at scene frames
-    reactor_rest: np.ndarray            # (J, 3) the reactor's rest joints, model space
-    scene_fps: float
-    num_frames: int                      # F scene frames in the range
+    pipeline: ReactionPipeline
+    inputs: ReactionRequest             # model space at scene frames: actor, pins/keys, reactor rest
+    actor_mapping: RigMapping
+    reactor_mapping: RigMapping
     threads_before: int | None = None    # torch CPU threads to restore when the run ends
     started: float = field(default_factory=time.perf_counter)
 
     @property
     def skeleton(self):
         """The model's skeleton."""
-        return self.model.skeleton
+        return self.pipeline.skeleton
+
+    @property
+    def targets(self) -> Constraints | None:
+        """Pins and keys (model space) at the scene frames of the range, or None."""
+        return self.inputs.targets
 
     def release(self) -> None:
         """Give torch its previous CPU thread count back (after finishing or cancelling)."""
@@ -209,10 +213,9 @@ class Plan:
             torch.set_num_threads(self.threads_before)
             self.threads_before = None
 
-    def start(self):
-        """A fresh SamplingRun (iterate it to advance; close it to cancel)."""
-        return self.sampler.run(self.actor_model, constraints=self.constraints,
-                                variations=self.request.variations, seed=self.request.seed)
+    def start(self) -> PipelineRun:
+        """A fresh pipeline run (iterate it to advance; close it to cancel; `.result` is fitted)."""
+        return self.pipeline.run(self.inputs)
 
 
 def _armature(name: str, role: str, ui_name: str):
@@ -229,7 +232,7 @@ def _armature(name: str, role: str, ui_name: str):
     return obj
 
 
-def _mapping(obj, skeleton, role: str):
+def _mapping(obj, skeleton, role: str) -> RigMapping:
     from . import rig_mapping
     try:
         mapping = rig_mapping.resolve_mapping(obj, skeleton)
@@ -239,8 +242,8 @@ def _mapping(obj, skeleton, role: str):
     return mapping
 
 
-def _scene_constraints(req: Request, reactor, mapping, skeleton, scene):
-    """(mask (F, J), positions (F, J, 3) model space) at scene frames from pins and keys, or None."""
+def _scene_constraints(req: Request, reactor, mapping, skeleton, scene) -> Constraints | None:
+    """Pins and keys at the range's scene frames (model space), or None."""
     from . import scene_io
     f0, f1 = req.frame_start, req.frame_end
     n = f1 - f0 + 1
@@ -268,19 +271,7 @@ def _scene_constraints(req: Request, reactor, mapping, skeleton, scene):
         mask |= key_mask
     if not mask.any():
         return None
-    return mask, scene_io.to_model_space(positions, scene)
-
-
-def _model_constraints(scene_constraints, scene_fps: float, model_fps: float):
-    """Scene-frame constraints -> sampler Constraints at the model's fps (or None)."""
-    if scene_constraints is None:
-        return None
-    mask, positions = scene_constraints
-    if abs(scene_fps - model_fps) > 1e-6:
-        mask, positions = core_module("motion.resample").resample_constraints(
-            mask, positions, scene_fps, model_fps)
-    sampler = core_module("sampler")
-    return sampler.Constraints(mask=mask, positions=positions.astype(np.float32))
+    return core_module("sampler").Constraints(mask, scene_io.to_model_space(positions, scene))
 
 
 def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
@@ -329,27 +320,26 @@ def prepare(context, request: Request) -> Plan:
         raise GenerationError(str(exc)) from None
     finally:
         scene.frame_set(frame, subframe=subframe)
-    scene_fps = scene_io.scene_fps(scene)
-    constraints = _model_constraints(scene_constraints, scene_fps, model.fps)
-    resample = core_module("motion.resample")
+    pipeline_mod = core_module("pipeline")
     actor_world = scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
-    actor_model = resample.resample(actor_world, scene_fps, model.fps).astype(np.float32)
-
-    sampler_mod = core_module("sampler")
+    inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest)
     try:
-        config = dataclasses.replace(model.config.sampler, method=request.method,
-                                     steps=request.steps, guidance=request.guidance,
-                                     contact_threshold=request.contact_threshold)
-        sampler = sampler_mod.ReactionSampler(model, config, device=device)
-    except ValueError as exc:  # ConfigError (an out-of-range setting) or a bad overlap/device
+        sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,
+                                      guidance=request.guidance, contact_threshold=request.contact_threshold)
+        config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
+        pipeline = pipeline_mod.ReactionPipeline(model, sampler, config)
+        pipeline.check(inputs)
+    except pipeline_mod.HeightError as exc:
+        rig = actor if exc.role == "actor" else reactor
+        raise GenerationError(f"{exc.role} {rig.name!r}: {exc}. Re-import it at the right scale (BVH in "
+                              "centimetres: Scale 0.01) or scale the armature object") from None
+    except ValueError as exc:  # ConfigError (an out-of-range setting), a bad overlap/device, bad inputs
         raise GenerationError(f"sampler settings: {exc}") from None
     threads = None
     if device == "cpu":  # fewer threads than cores keeps each step (and each UI tick) short
         threads = torch_env.set_cpu_threads(request.cpu_threads)
-    return Plan(request=request, model=model, sampler=sampler, actor_mapping=actor_mapping,
-                reactor_mapping=reactor_mapping, actor_model=actor_model, constraints=constraints,
-                scene_constraints=scene_constraints, reactor_rest=reactor_rest,
-                scene_fps=scene_fps, num_frames=f1 - f0 + 1, threads_before=threads)
+    return Plan(request=request, pipeline=pipeline, inputs=inputs, actor_mapping=actor_mapping,
+                reactor_mapping=reactor_mapping, threads_before=threads)
 
 
 def action_name(seed: int, variation: int) -> str:
@@ -358,25 +348,22 @@ def action_name(seed: int, variation: int) -> str:
 
 
 def finish(context, plan: Plan, result: np.ndarray) -> list:
-    """Bake each variation as a new action on the reactor, assign the first; returns the actions."""
+    """Bake each variation (the pipeline's fitted (K, F, J, 3) joints) as a new action on the reactor,
+    assign the first; returns the actions."""
     import bpy
     from . import bake
     reactor = _armature(plan.request.reactor, "reactor", "Reactor")
     result = np.asarray(result)
     if result.ndim == 3:
         result = result[None]
-    sample_at = core_module("motion.resample").sample_at
-    model_frames = np.arange(plan.num_frames) * (plan.model.fps / plan.scene_fps)
     previous = reactor.animation_data.action if reactor.animation_data else None
     previous_slot = getattr(reactor.animation_data, "action_slot", None) if previous else None
     created = []
     try:
         for k in range(result.shape[0]):
-            joints = fit_to_rig(sample_at(result[k], model_frames), plan.reactor_rest,
-                                plan.skeleton, plan.scene_constraints)
             name = action_name(plan.request.seed, k)
-            action = _bake(context, reactor, plan, joints, name)
-            if plan.scene_constraints is not None:
+            action = _bake(context, reactor, plan, result[k], name)
+            if plan.targets is not None:
                 action = _refine_constraints(context, reactor, plan, action, name)
             action.use_fake_user = True   # unassigned variations must survive save/reload
             created.append(action)
@@ -416,12 +403,12 @@ def _refine_constraints(context, reactor, plan: Plan, action, name: str, rounds:
     (`model_core.rig.fit.refit_constrained` decides what to change)."""
     import bpy
     refit = core_module("rig.fit").refit_constrained
-    mask, targets = plan.scene_constraints
+    mask, targets = plan.targets.mask, plan.targets.positions
     for _ in range(rounds):
         baked = _baked_joints(context, reactor, plan, action)
         if np.linalg.norm(baked[mask] - targets[mask], axis=-1).max() < PIN_TOLERANCE_M:
             break
-        joints = refit(baked, plan.reactor_rest, plan.skeleton, (mask, targets))
+        joints = refit(baked, plan.inputs.rest, plan.skeleton, (mask, targets))
         bpy.data.actions.remove(action)  # frees the name for its replacement
         action = _bake(context, reactor, plan, joints, name)
     return action
@@ -448,7 +435,7 @@ def generate(context, request: Request) -> tuple[list, float]:
     plan = prepare(context, request)
     try:
         result = plan.start().run_to_end()
-    except ValueError as exc:  # the sampler's input checks (NaN joints, wrong shapes)
+    except ValueError as exc:  # the pipeline's input checks (prepare ran them already)
         raise GenerationError(f"sampling cannot run: {exc}") from None
     finally:
         plan.release()

@@ -86,12 +86,12 @@ def main(argv=None) -> None:
     print(f"machine: {platform.processor() or platform.machine()}, bpy {bpy.app.version_string}, "
           f"checkpoint {ckpt.name} ({model_bridge.cached_model_info(ckpt)})")
     print(f"clip: {frames} frames at 30 fps, DDIM-{args.steps}, {job.steps_done} denoising steps "
-          f"({job._run.total} planned over {len(job._run.starts)} windows)")
+          f"({job._run.total} planned over {len(job._run.sampling.starts)} windows)")
     print("| stage | seconds |\n|---|---|")
     print(f"| load checkpoint (once, cached) | {t_load:.2f} |")
     print(f"| read actor + constraints | {t_read:.2f} |")
     print(f"| sampling ({len(ticks)} ticks) | {t_sample:.2f} |")
-    print(f"| fit + bake ({len(actions)} action) | {t_bake:.2f} |")
+    print(f"| bake ({len(actions)} action) | {t_bake:.2f} |")
     print(f"| generate-to-baked (read + sample + bake) | {t_read + t_sample + t_bake:.2f} |")
     print(f"tick seconds: median {np.median(ticks):.3f}, p95 {np.percentile(ticks, 95):.3f}, "
           f"max {ticks.max():.3f}; steps per tick: median {int(np.median(per_tick))}, "

@@ -41,6 +41,25 @@ def _leg_length(points: np.ndarray, legs: list[list[int]]) -> float:
     return float(np.median(total)) if legs else 0.0
 
 
+def body_height(points: np.ndarray, skeleton: Skeleton) -> float:
+    """Standing height (points' units) of one pose (J, 3): the longer leg chain plus the longest
+    chain from the root up that is neither a leg nor an arm. It does not depend on the pose;
+    it leaves out the head's top above the highest joint."""
+    points = np.asarray(points, dtype=np.float64)
+    parents = skeleton.parents
+    limbs = {skeleton.index(n) for n in (skeleton.left_hip, skeleton.right_hip,
+                                         skeleton.left_shoulder, skeleton.right_shoulder)}
+    along = np.zeros(len(parents))
+    in_limb = np.zeros(len(parents), dtype=bool)
+    for j in range(1, len(parents)):
+        p = parents[j]
+        along[j] = along[p] + np.linalg.norm(points[j] - points[p])
+        in_limb[j] = in_limb[p] or j in limbs
+    trunk = float(along[~in_limb].max())
+    legs = [float(np.linalg.norm(np.diff(points[path], axis=0), axis=-1).sum()) for path in _legs(skeleton)]
+    return trunk + max(legs, default=0.0)
+
+
 def _fk(out: np.ndarray, dirs: np.ndarray, lengths: np.ndarray, parents, which) -> None:
     """Place the joints `which` (J,) bool at parent + length * direction, parents first (in place)."""
     for j in range(1, len(parents)):

@@ -14,6 +14,7 @@ from model_core import generate
 from model_core.checkpoint import save_checkpoint
 from model_core.config import ModelConfig, load_config
 from model_core.model import ReMoS
+from model_core.pipeline import model_constraints
 from model_core.motion.bvh import CMU_UNIT_M, forward_kinematics, joint_positions_for, read_bvh
 from model_core.skeleton import Skeleton, preset
 
@@ -74,7 +75,12 @@ def test_bvh_output_is_the_actor_skeleton_with_the_sampled_directions(runs, cmu_
     fk = joint_positions_for(SKEL, out, CMU_UNIT_M)
     worst, compared = _bone_directions_match(fk, sampled)
     assert compared == 24 and worst < 1.0, f"{compared} bones, worst {worst:.3f} deg"
-    np.testing.assert_allclose(fk[:, 0], sampled[:, 0], atol=1e-4)   # the root where the model put it
+    # the root where the model put it, its height scaled so the feet meet the floor with the file's legs
+    np.testing.assert_allclose(fk[:, 0, [0, 2]], sampled[:, 0, [0, 2]], atol=1e-4)
+    legs = [SKEL.indices(["LeftUpLeg", "LeftLeg", "LeftFoot"]), SKEL.indices(["RightUpLeg", "RightLeg", "RightFoot"])]
+    leg = lambda x: sum(np.linalg.norm(np.diff(x[:, path], axis=1), axis=-1).sum(axis=1) for path in legs)
+    ratio = np.median(leg(fk)) / np.median(leg(sampled))
+    np.testing.assert_allclose(fk[:, 0, 1], sampled[:, 0, 1] * ratio, atol=1e-4)
     # the reactor is not a copy of the actor
     assert np.abs(fk - joint_positions_for(SKEL, actor, CMU_UNIT_M)).max() > 0.05
 
@@ -127,9 +133,9 @@ def test_model_rate_constraints(cmu_pair_dir, tiny_checkpoint):
     args = generate.parser().parse_args(["--actor", "x.bvh", "--out", "y.npz", "--pin-joints", "RightHand",
                                          "--pin-from", str(partner), "--keyframes", "41",
                                          "--keyframes-from", str(partner)])
-    targets = generate.build_constraints(args, SKEL, actor, 30.0, CMU_UNIT_M)
+    targets = generate.build_constraints(args, SKEL, actor, CMU_UNIT_M)
     truth = joint_positions_for(SKEL, read_bvh(partner), CMU_UNIT_M)
-    c, rh = targets.model, SKEL.index("RightHand")
+    c, rh = model_constraints(targets, actor.fps, 30.0), SKEL.index("RightHand")
     assert c.mask.shape == (77, SKEL.num_joints) and c.mask[:, rh].all()
     assert c.mask.sum() == 77 + SKEL.num_joints - 1 and c.mask[10].all()    # frame 41 -> model frame 10
     at = np.arange(77) * (actor.fps / 30.0)                                 # model frame times, in file frames

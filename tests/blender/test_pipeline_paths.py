@@ -1,0 +1,56 @@
+"""The CLI and the add-on run the same model_core pipeline: the same actor gives the same reactor
+joints both ways, and at a 24 fps scene every frame of the result moves."""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+import rigs
+
+from model_core import generate
+from model_core.motion.bvh import CMU_UNIT_M, BvhMotion, read_bvh, write_bvh
+from model_core.skeleton import preset
+from remos_blender import model_bridge, rig_mapping, scene_io
+
+
+def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, random_checkpoint, tmp_path):
+    """The real CMU actor (0.5 s after the calibration pose) as a BVH file through the CLI, and
+    imported by Blender's own BVH importer through the add-on onto a copy of its rig."""
+    full = read_bvh(cmu_pair_dir / "a.bvh")
+    clip = tmp_path / "actor.bvh"
+    write_bvh(clip, BvhMotion(full.skeleton, full.frame_time, full.motion[1:61]))
+    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint",
+                                         str(random_checkpoint), "--steps", "1", "--seed", "5", "--device", "cpu"])
+    cli, _actor, _skel = generate.reaction(args)
+
+    bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=CMU_UNIT_M, frame_start=1, update_scene_fps=True,
+                            update_scene_duration=True)
+    settings.actor = bpy.context.active_object
+    assert bpy.ops.remos.create_reactor() == {"FINISHED"}
+    sampler = model_bridge.load_model(random_checkpoint).config.sampler
+    settings.sampler, settings.steps, settings.seed = "DDIM", 1, 5
+    settings.guidance, settings.contact_threshold = sampler.guidance, sampler.contact_threshold
+    settings.use_scene_range, settings.frame_start, settings.frame_end = False, 1, 60
+    plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
+    try:
+        addon = plan.start().run_to_end()
+    finally:
+        plan.release()
+    assert abs(plan.inputs.fps - full.fps) < 1e-3
+    assert cli.shape == addon.shape == (1, 60, preset("cmu").num_joints, 3)
+    gap = np.abs(cli - addon).max()
+    print(f"\nCLI vs add-on: {gap:.2e} m at most")
+    assert gap <= 1e-5, f"the CLI and the add-on differ by {gap:.2e} m"
+
+
+def test_every_scene_frame_moves_at_24_fps(settings, scene):
+    scene.render.fps, scene.frame_start, scene.frame_end = 24, 1, 100
+    actor = rigs.build_cmu_rig("Actor")
+    rigs.key_actor_motion(actor, [*range(1, 100, 3), 100])
+    settings.actor = actor
+    assert bpy.ops.remos.create_reactor() == {"FINISHED"}
+    assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
+    reactor = settings.reactor
+    skel = preset("cmu")
+    joints = scene_io.read_joint_tracks(bpy.context, reactor, rig_mapping.resolve_mapping(reactor, skel), skel, 1, 100)
+    step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=-1)
+    assert step.min() > 1e-4, f"scene frame {int(step.argmin()) + 2} holds the pose of the frame before"
