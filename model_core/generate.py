@@ -38,9 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .motion.bvh import (CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, motion_from_positions,
-                         read_bvh, write_bvh)
+from .limits import (DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_fps, check_guidance,
+                     check_steps)
+from .motion.bvh import (CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, format_bvh, forward_kinematics,
+                         motion_from_positions, read_bvh)
 from .motion.resample import sample_at
+from .safe_io import atomic_outputs, check_output_location, open_npz, refuse_overwriting_inputs
 from .skeleton import Skeleton, preset
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
@@ -51,7 +54,7 @@ _HEIGHT_UNITS = ((0.8, 2.5, 1.0, "metres"), (10.0, 40.0, CMU_UNIT_M, "CMU units"
 _CMU_NAMES = {"LHipJoint", "RHipJoint", "LowerBack", "Neck1"}
 
 
-class GenerateError(ValueError):
+class GenerateError(InputError):
     """The command cannot run as asked; the message says what to fix."""
 
 
@@ -108,7 +111,7 @@ def guess_bvh_scale(motion: BvhMotion) -> tuple[float, str]:
                         "pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, 0.0564 for CMU)")
 
 
-def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
+def read_clip(path: Path, bvh_scale: float | None, what: str, limits: Limits = DEFAULT_LIMITS) -> Clip:
     """Read an actor/pin/key file (.bvh or .npz); scale None means guess it for a BVH."""
     path = Path(path)
     if not path.is_file():
@@ -119,6 +122,7 @@ def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
             motion = read_bvh(path)
         except BvhError as exc:
             raise GenerateError(f"{what} file is not a readable BVH: {exc}") from None
+        limits.check_duration(motion.num_frames, motion.fps, f"{what} file {path}")  # before FK allocates
         scale = bvh_scale
         if scale is None:
             scale, why = guess_bvh_scale(motion)
@@ -126,21 +130,23 @@ def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
         return Clip(path, motion.skeleton.names, forward_kinematics(motion, scale), motion.fps,
                     motion.skeleton, scale, motion.frame_time)
     if suffix == ".npz":
-        return _read_npz(path, what)
+        clip = _read_npz(path, what)
+        limits.check_duration(clip.frames, clip.fps, f"{what} file {path}")
+        return clip
     raise GenerateError(f"{what} file {path} must be a .bvh or .npz file")
 
 
 def _read_npz(path: Path, what: str) -> Clip:
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open_npz(path, what) as data:
             missing = [k for k in ("positions", "fps", "skeleton") if k not in data]
             if missing:
                 raise GenerateError(f"{what} file {path} lacks {missing}; it needs positions (F, J, 3) "
                                     "metres Y-up, fps and skeleton (JSON of Skeleton.describe())")
             positions = np.asarray(data["positions"], dtype=np.float64)
-            fps = float(data["fps"])
+            fps = data["fps"].item() if data["fps"].size == 1 else data["fps"]
             desc = json.loads(str(data["skeleton"]))
-    except GenerateError:
+    except InputError:
         raise
     except Exception as exc:  # not a zip, bad JSON, object arrays
         raise GenerateError(f"{what} file {path} is not a readable .npz clip: {type(exc).__name__}: {exc}") from None
@@ -150,8 +156,10 @@ def _read_npz(path: Path, what: str) -> Clip:
     if positions.ndim != 3 or positions.shape[1:] != (len(names), 3):
         raise GenerateError(f"{what} file {path}: positions must be (frames, {len(names)}, 3) for its "
                             f"skeleton's {len(names)} joints; got {positions.shape}")
-    if fps <= 0 or not np.isfinite(positions).all():
-        raise GenerateError(f"{what} file {path}: fps must be positive and positions finite")
+    fps = check_fps(fps, f"{what} file {path}:")
+    if positions.shape[0] == 0:
+        raise GenerateError(f"{what} file {path} has no frames (positions is {positions.shape})")
+    check_finite_positions(positions, names, f"{what} file {path}", 0, "file frame")
     parents = tuple(desc.get("parents", ()))
     return Clip(path, names, positions, fps, _template_from(names, parents, positions[0]))
 
@@ -225,7 +233,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
     if args.pin_joints:
         names = _names(args.pin_joints, skeleton, "--pin-joints")
         joints = skeleton.indices(names)
-        source = read_clip(args.pin_from, scale, "--pin-from")
+        source = read_clip(args.pin_from, scale, "--pin-from", _limits(args))
         picked = source.pick(skeleton, names, " (pins)")
         mask[:, joints] = True
         positions[:, joints] = _at_times(source, clip_times, picked, "--pin-from", clip_times[-1])
@@ -233,7 +241,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
         raise GenerateError("--keyframes and --keyframes-from go together: list the frames and the file with the poses")
     if args.keyframes:
         frames = _frames(args.keyframes, actor.frames)
-        source = read_clip(args.keyframes_from, scale, "--keyframes-from")
+        source = read_clip(args.keyframes_from, scale, "--keyframes-from", _limits(args))
         seconds = clip_times[frames]
         mask[frames] = True
         positions[frames] = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"),
@@ -242,27 +250,37 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
 
 
 # ---- writing -------------------------------------------------------------------------------------
-def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton, seed: int) -> list[Path]:
-    """Write (K, F, J, 3) reactor positions as .npz or BVH (one per variation); returns the paths."""
+def output_paths(out: Path, variations: int) -> list[Path]:
+    """The files a run writes: `out`, or `<name>_1..K` for K > 1 BVH variations."""
     out = Path(out)
-    if out.suffix.lower() == ".npz":
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, positions=results.astype(np.float32), fps=np.float64(actor.fps),
-                 skeleton=json.dumps(skeleton.describe()), seed=np.int64(seed))
+    if out.suffix.lower() == ".npz" or variations == 1:
         return [out]
+    return [out.with_name(f"{out.stem}_{k + 1}{out.suffix}") for k in range(variations)]
+
+
+def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton, seed: int) -> list[Path]:
+    """Write (K, F, J, 3) reactor positions as .npz or BVH (one per variation); returns the paths.
+
+    Every file goes to a temporary file beside its target; all are renamed into place only when
+    all are complete, so a failure leaves earlier files as they were."""
+    out = Path(out)
+    paths = output_paths(out, len(results))
+    if out.suffix.lower() == ".npz":
+        with atomic_outputs(paths) as (handle,):
+            np.savez(handle, positions=results.astype(np.float32), fps=np.float64(actor.fps),
+                     skeleton=json.dumps(skeleton.describe()), seed=np.int64(seed))
+        return paths
     _check_bvh_output(actor, skeleton)
     lookup = {n: i for i, n in enumerate(actor.template.names)}
     slots = [(lookup[n], j) for j, n in enumerate(skeleton.joint_names) if n in lookup]
     frame_time = actor.frame_time or 1.0 / actor.fps
-    paths = []
-    for k, positions in enumerate(results):
-        full = np.full((positions.shape[0], actor.template.num_joints, 3), np.nan)
-        for t, j in slots:
-            full[:, t] = positions[:, j]
-        motion = motion_from_positions(actor.template, full, actor.scale, frame_time)
-        path = out if len(results) == 1 else out.with_name(f"{out.stem}_{k + 1}{out.suffix}")
-        write_bvh(path, motion)
-        paths.append(path)
+    with atomic_outputs(paths) as handles:
+        for positions, handle in zip(results, handles):
+            full = np.full((positions.shape[0], actor.template.num_joints, 3), np.nan)
+            for t, j in slots:
+                full[:, t] = positions[:, j]
+            motion = motion_from_positions(actor.template, full, actor.scale, frame_time)
+            handle.write(format_bvh(motion).encode("utf-8"))
     return paths
 
 
@@ -327,7 +345,37 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframes", default="", help="comma-separated 0-based actor frames to key, e.g. 10,40")
     p.add_argument("--keyframes-from", type=Path, default=None, help=".bvh/.npz holding the key poses")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps")
+    d = DEFAULT_LIMITS
+    p.add_argument("--max-minutes", type=float, default=d.max_minutes,
+                   help=f"longest actor clip, in minutes (default {d.max_minutes:g})")
+    p.add_argument("--max-variations", type=int, default=d.max_variations,
+                   help=f"most --variations per run (default {d.max_variations})")
+    p.add_argument("--max-memory-gb", type=float, default=d.max_memory_gb,
+                   help="estimated peak memory allowed, GiB (default: 80%% of the memory available)")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     return p
+
+
+def _limits(args: argparse.Namespace) -> Limits:
+    return Limits(max_minutes=args.max_minutes, max_variations=args.max_variations, max_memory_gb=args.max_memory_gb)
+
+
+def check_arguments(args: argparse.Namespace, limits: Limits) -> None:
+    """Every argument that needs no file, and the output location, before anything is read."""
+    if args.out.suffix.lower() not in (".bvh", ".npz"):
+        raise GenerateError(f"--out {args.out} must end in .bvh or .npz")
+    limits.check_variations(args.variations)
+    limits.check_seed(args.seed, args.variations)
+    if args.guidance is not None:
+        check_guidance(args.guidance)
+    if args.bvh_scale is not None and not 0 < args.bvh_scale < float("inf"):
+        raise GenerateError(f"--bvh-scale must be a positive number of metres per unit, got {args.bvh_scale}")
+    outputs = output_paths(args.out, args.variations)
+    for path in outputs:
+        check_output_location(path)
+    inputs = {"actor": args.actor, "--pin-from": args.pin_from, "--keyframes-from": args.keyframes_from,
+              "--checkpoint": args.checkpoint or STARTER}
+    refuse_overwriting_inputs(inputs, outputs)
 
 
 def _load_model(path: Path | None):
@@ -374,14 +422,12 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     """Read the inputs and run the pipeline: ((K, F, J, 3) reactor joints, the actor, the skeleton)."""
     from .pipeline import HeightError, PipelineConfig, PipelineError, ReactionPipeline, ReactionRequest
 
-    if args.out.suffix.lower() not in (".bvh", ".npz"):
-        raise GenerateError(f"--out {args.out} must end in .bvh or .npz")
-    if args.variations < 1:
-        raise GenerateError(f"--variations must be at least 1, got {args.variations}")
-    if args.bvh_scale is not None and not args.bvh_scale > 0:
-        raise GenerateError(f"--bvh-scale must be a positive number of metres per unit, got {args.bvh_scale}")
-    actor = read_clip(args.actor, args.bvh_scale, "actor")
+    limits = _limits(args)
+    check_arguments(args, limits)
+    actor = read_clip(args.actor, args.bvh_scale, "actor", limits)
     model = _load_model(args.checkpoint)
+    if model.objective != "regression":
+        check_steps(args.sampler or model.config.sampler.method, args.steps, model.schedule.num_steps)
     skeleton = _skeleton(args.mapping, model)
     to_bvh = args.out.suffix.lower() == ".bvh"
     if to_bvh:
@@ -394,9 +440,10 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     try:
         sampler = dataclasses.replace(model.config.sampler, **overrides)
         pipe = ReactionPipeline(model, sampler, PipelineConfig(variations=args.variations, seed=args.seed,
-                                                               device=args.device))
+                                                               device=args.device), limits)
         # a BVH keeps the actor file's bones: fit to its lengths (a rigid clip's first frame has them)
-        request = ReactionRequest(actor_world, actor.fps, targets, actor_world[0] if to_bvh else None)
+        request = ReactionRequest(actor_world, actor.fps, targets, actor_world[0] if to_bvh else None,
+                                  first_frame=0, frame_label="file frame")
         job = pipe.run(request)
     except HeightError as exc:
         raise GenerateError(f"{args.actor}: {exc}; pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, "
@@ -432,8 +479,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         paths = run(args)
-    except (GenerateError, BvhError) as exc:
-        print(f"generate: error: {exc}", file=sys.stderr)
+    except (InputError, BvhError) as exc:  # GenerateError is an InputError
+        print(f"generate: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     for path in paths:
         print(path)

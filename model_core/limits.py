@@ -23,7 +23,7 @@ class InputError(ValueError):
 class Limits:
     """Resource limits of one generation; raise them only when a run really needs more."""
 
-    max_minutes: float = 30.0      # clip length, counted at the model's frame rate
+    max_minutes: float = 30.0      # clip length (54,000 model frames at 30 fps)
     max_variations: int = 64       # samples per run
     max_memory_gb: float = 0.0     # estimated peak; 0 means 80 % of the memory available at the start
     min_fps: float = 1.0           # frame rates of files and checkpoints
@@ -39,17 +39,13 @@ class Limits:
         if not (self.max_memory_gb >= 0 and math.isfinite(self.max_memory_gb)):
             raise InputError(f"--max-memory-gb must be a positive number (0: automatic), got {self.max_memory_gb}")
 
-    def max_model_frames(self, model_fps: float) -> int:
-        """The longest clip, in model frames."""
-        return int(self.max_minutes * 60.0 * model_fps)
-
-    def check_clip(self, model_frames: int, model_fps: float, what: str = "the actor clip") -> None:
-        """Refuse a clip longer than max_minutes at the model's rate (before resampling it)."""
-        cap = self.max_model_frames(model_fps)
-        if model_frames > cap:
-            raise InputError(f"{what} lasts {model_frames / model_fps / 60.0:.1f} min ({model_frames} frames at "
-                             f"the model's {model_fps:g} fps), over the {self.max_minutes:g} min limit; check its "
-                             "frame time, cut it, or raise the limit with --max-minutes")
+    def check_duration(self, frames: int, fps: float, what: str = "the actor clip") -> None:
+        """Refuse a clip longer than max_minutes (checked before it is resampled or even FK'd)."""
+        minutes = (frames - 1) / fps / 60.0
+        if minutes > self.max_minutes:
+            raise InputError(f"{what} lasts {minutes:.3g} min ({frames} frames at {fps:g} fps), over the "
+                             f"{self.max_minutes:g} min limit; check its frame time, cut it, or raise the "
+                             "limit with --max-minutes")
 
     def check_variations(self, variations: int) -> None:
         """Refuse fewer than one or more than max_variations samples."""
@@ -77,8 +73,8 @@ class Limits:
         """Refuse a run whose estimated peak memory is over the budget."""
         budget = self.memory_budget()
         if estimate > budget:
-            raise InputError(f"{what} would need about {estimate / GIB:.1f} GiB of memory, over the "
-                             f"{budget / GIB:.1f} GiB available to it; use fewer variations or a shorter clip, "
+            raise InputError(f"{what} would need about {estimate / GIB:.3g} GiB of memory, over the "
+                             f"{budget / GIB:.3g} GiB allowed; use fewer variations or a shorter clip, "
                              "or set --max-memory-gb")
 
 
@@ -98,6 +94,12 @@ def available_memory() -> int | None:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return None
+
+
+def model_frame_count(frames: int, fps: float, model_fps: float) -> int:
+    """How many model frames cover a clip of `frames` at `fps` (resample.frame_times, cover=True),
+    computed without allocating them."""
+    return int(math.ceil((frames - 1) * model_fps / fps - 1e-6)) + 1
 
 
 # ---- fields ------------------------------------------------------------------------------------

@@ -25,6 +25,8 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .config import ConfigError, SamplerConfig
+from .limits import (DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_finite_result, check_steps,
+                     estimate_sampling_bytes, model_frame_count)
 from .motion.resample import frame_times, resample_constraints, sample_at
 from .rig.fit import body_height, fit_to_rig
 from .sampler import Constraints, Progress, ReactionSampler, SamplingRun
@@ -70,6 +72,8 @@ class ReactionRequest:
     fps: float
     targets: Constraints | None = None    # pins/keys at the actor's frames (F rows)
     rest: np.ndarray | None = None        # (J, 3) the target rig's rest joints: fit to its lengths
+    first_frame: int = 0                  # the user's number of the first frame, for messages
+    frame_label: str = "frame"            # "file frame" (CLI), "scene frame" (add-on)
 
     @property
     def frames(self) -> int:
@@ -92,12 +96,17 @@ def model_constraints(targets: Constraints | None, fps: float, model_fps: float)
 class ReactionPipeline:
     """A checkpoint's sampler plus the stages around it; reusable across requests."""
 
-    def __init__(self, model, sampler: SamplerConfig | None = None, config: PipelineConfig | None = None):
+    def __init__(self, model, sampler: SamplerConfig | None = None, config: PipelineConfig | None = None,
+                 limits: Limits | None = None):
         self.model = model
         self.config = config or PipelineConfig()
+        self.limits = limits or DEFAULT_LIMITS
+        sampler = sampler or model.config.sampler
         try:
-            self.sampler = ReactionSampler(model, sampler or model.config.sampler, device=self.config.device)
-        except ValueError as exc:  # unavailable device, overlap >= window
+            if sampler.method == "ddim" and model.objective != "regression":
+                check_steps("ddim", sampler.steps, model.schedule.num_steps)
+            self.sampler = ReactionSampler(model, sampler, device=self.config.device)
+        except ValueError as exc:  # steps past the schedule, unavailable device, overlap >= window
             raise PipelineError(str(exc)) from None
         self.cleanup_stages: list[CleanupStage] = []
 
@@ -129,6 +138,10 @@ class ReactionPipeline:
         back = np.arange(frames) * (self.fps / fps)
         return np.stack([sample_at(np.asarray(r, dtype=np.float64), back) for r in results])
 
+    def check_result(self, joints: np.ndarray, request: ReactionRequest) -> None:
+        """InputError naming the stage (body or hand) when the sampled joints hold NaN or inf."""
+        check_finite_result(joints, self.skeleton, request.first_frame, request.frame_label)
+
     def cleanup(self, joints: np.ndarray, request: ReactionRequest) -> np.ndarray:
         """Run `cleanup_stages` in order on (K, F, J, 3) joints at the actor's frames."""
         for stage in self.cleanup_stages:
@@ -148,6 +161,7 @@ class ReactionPipeline:
     def finish(self, results: np.ndarray, request: ReactionRequest) -> np.ndarray:
         """Stages 4-6 on the sampler's (K, M, J, 3) output."""
         joints = self.resample_out(results, request.frames, request.fps)
+        self.check_result(joints, request)
         return self.fit(self.cleanup(joints, request), request)
 
     # ---- running ---------------------------------------------------------------------------
@@ -157,10 +171,13 @@ class ReactionPipeline:
         if actor.ndim != 3 or actor.shape[1:] != (skel.num_joints, 3) or actor.shape[0] < 1:
             raise PipelineError(f"actor joints must have shape (frames, {skel.num_joints}, 3) for the "
                                 f"{skel.name!r} skeleton; got {actor.shape}")
-        if not np.isfinite(actor).all():
-            raise PipelineError("actor joints contain NaN or inf")
         if not (np.isfinite(request.fps) and request.fps > 0):
             raise PipelineError(f"the actor's fps must be a positive number, got {request.fps}")
+        try:
+            check_finite_positions(actor, skel.joint_names, "the actor", request.first_frame, request.frame_label)
+            self.check_limits(request)
+        except InputError as exc:
+            raise PipelineError(str(exc)) from None
         if request.targets is not None:
             try:
                 request.targets.validate(actor.shape[0], skel.num_joints)
@@ -173,6 +190,16 @@ class ReactionPipeline:
             for role, pose in (("actor", actor[0]), ("target rig", request.rest)):
                 if pose is not None:
                     self.check_height(pose, role)
+
+    def check_limits(self, request: ReactionRequest) -> None:
+        """InputError when the run is over a resource limit (clip length, variations, seed, memory)."""
+        cfg, limits = self.config, self.limits
+        limits.check_variations(cfg.variations)
+        limits.check_seed(cfg.seed, cfg.variations)
+        limits.check_duration(request.frames, request.fps)
+        model_frames = model_frame_count(request.frames, request.fps, self.fps)
+        limits.check_memory(estimate_sampling_bytes(self.model, model_frames, request.frames, cfg.variations),
+                            f"{cfg.variations} variation(s) of {request.frames} frames")
 
     def check_height(self, pose: np.ndarray, role: str) -> float:
         """The body height of one pose (J, 3) in metres; HeightError when implausible."""

@@ -170,15 +170,3 @@ def open_npz(path: str | Path, what: str):
         return np.load(path, allow_pickle=False)
     except Exception as exc:  # a zip whose members are not .npy arrays
         raise InputError(f"{what} file {path} is not a readable .npz clip: {type(exc).__name__}: {exc}") from None
-
-
-def npz_member_shape(data, key: str) -> tuple[tuple[int, ...], np.dtype] | None:
-    """(shape, dtype) of an .npz member from its header, without loading it (None if unknown)."""
-    try:
-        with data.zip.open(f"{key}.npy") as member:
-            major, _minor = np.lib.format.read_magic(member)
-            read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
-            shape, _order, dtype = read(member)
-        return tuple(int(s) for s in shape), np.dtype(dtype)
-    except Exception:
-        return None

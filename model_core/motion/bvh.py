@@ -215,7 +215,7 @@ def _parse_motion(tail: str, num_channels: int, source: str) -> tuple[int, float
     low, high = 1.0 / DEFAULT_LIMITS.max_fps, 1.0 / DEFAULT_LIMITS.min_fps
     if not (np.isfinite(frame_time) and low <= frame_time <= high):
         raise BvhError(f"{source}: Frame Time {frame_time:g} is not a plausible seconds-per-frame value "
-                       f"({low:g} to {high:g}, e.g. 0.0333333 for 30 fps); fix the MOTION header")
+                       f"({low:g} to {high:g} s, e.g. 0.0333333 for 30 fps); fix the MOTION header")
     if frames < 1:
         raise BvhError(f"{source}: the file has no frames (Frames: {frames})")
     try:

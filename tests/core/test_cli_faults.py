@@ -214,6 +214,10 @@ def _cases(inputs, tmp_path) -> dict:
             f"fps_{n}.npz", fps=v)))(name, value), ["fps"])
     add("npz 0 frames", lambda: _generate(inputs, tmp_path, actor=npz_file(
         "empty.npz", positions=np.zeros((0, SKEL.num_joints, 3)))), ["no frames"])
+    nan_positions = inputs["positions"].copy()
+    nan_positions[30, 5] = np.nan
+    add("npz NaN at file frame 30", lambda: _generate(inputs, tmp_path, actor=npz_file("nan30.npz", positions=nan_positions)),
+        ["file frame 30", f"joint {SKEL.joint_names[5]!r}"])
     add("npz that is text", lambda: bvh_file("text.npz", "positions,fps\n1,2\n") and _generate(
         inputs, tmp_path, actor=tmp_path / "text.npz"), ["is a text file, not an .npz archive"])
 
@@ -241,7 +245,7 @@ CASE_NAMES = ["out is the actor", "out is a symlink to the actor", "out is a har
               "guidance nan", "guidance inf", "guidance -1", "variations 1000", "variations 0", "memory limit",
               "max minutes", *[f"Frame Time {v}" for v in ("nan", "inf", "-0.01", "0", "1000000", "1000")],
               "NaN at file frame 100", "frames 0", "channel count", "BVH scaled x1000", "npz fps nan", "npz fps inf",
-              "npz fps 0", "npz 0 frames", "npz that is text", "checkpoint fps thirty", "checkpoint fps 0",
+              "npz fps 0", "npz 0 frames", "npz NaN at file frame 30", "npz that is text", "checkpoint fps thirty", "checkpoint fps 0",
               "checkpoint fps nan", "checkpoint window 100000", "checkpoint d_model huge", "checkpoint NaN weights"]
 
 
