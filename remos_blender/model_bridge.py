@@ -195,6 +195,7 @@ class Plan:
     reactor_mapping: RigMapping
     threads_before: int | None = None    # torch CPU threads to restore when the run ends
     started: float = field(default_factory=time.perf_counter)
+    reactor_uid: int = 0                 # the reactor's session_uid: names can change mid-run
 
     @property
     def skeleton(self):
@@ -230,6 +231,16 @@ def _armature(name: str, role: str, ui_name: str):
         raise GenerationError(f"the {role} {name!r} is a {obj.type.lower()}, not an armature: "
                               f"pick an armature object")
     return obj
+
+
+def _object_by_uid(uid: int, name: str, role: str):
+    """The object with this session_uid (it survives renames); GenerationError when it is gone."""
+    import bpy
+    for obj in bpy.data.objects:
+        if obj.session_uid == uid:
+            return obj
+    raise GenerationError(f"the {role} {name!r} was deleted while generating: nothing was baked; "
+                          "pick a reactor and generate again")
 
 
 def _mapping(obj, skeleton, role: str) -> RigMapping:
@@ -322,7 +333,8 @@ def prepare(context, request: Request) -> Plan:
         scene.frame_set(frame, subframe=subframe)
     pipeline_mod = core_module("pipeline")
     actor_world = scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
-    inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest)
+    inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest,
+                                          first_frame=f0, frame_label="scene frame")
     try:
         sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,
                                       guidance=request.guidance, contact_threshold=request.contact_threshold)
@@ -333,13 +345,15 @@ def prepare(context, request: Request) -> Plan:
         rig = actor if exc.role == "actor" else reactor
         raise GenerationError(f"{exc.role} {rig.name!r}: {exc}. Re-import it at the right scale (BVH in "
                               "centimetres: Scale 0.01) or scale the armature object") from None
-    except ValueError as exc:  # ConfigError (an out-of-range setting), a bad overlap/device, bad inputs
+    except pipeline_mod.PipelineError as exc:  # bad inputs, a limit, steps past the schedule
+        raise GenerationError(str(exc)) from None
+    except ValueError as exc:  # ConfigError (an out-of-range setting), a bad overlap/device
         raise GenerationError(f"sampler settings: {exc}") from None
     threads = None
     if device == "cpu":  # fewer threads than cores keeps each step (and each UI tick) short
         threads = torch_env.set_cpu_threads(request.cpu_threads)
     return Plan(request=request, pipeline=pipeline, inputs=inputs, actor_mapping=actor_mapping,
-                reactor_mapping=reactor_mapping, threads_before=threads)
+                reactor_mapping=reactor_mapping, threads_before=threads, reactor_uid=reactor.session_uid)
 
 
 def action_name(seed: int, variation: int) -> str:
@@ -352,7 +366,7 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
     assign the first; returns the actions."""
     import bpy
     from . import bake
-    reactor = _armature(plan.request.reactor, "reactor", "Reactor")
+    reactor = _object_by_uid(plan.reactor_uid, plan.request.reactor, "reactor")
     result = np.asarray(result)
     if result.ndim == 3:
         result = result[None]

@@ -21,6 +21,12 @@ def interactive(context) -> bool:
     return context.window is not None and not bpy.app.background
 
 
+def _unexpected(exc: Exception) -> str:
+    """One line for an error nobody planned for (the console keeps nothing else)."""
+    text = " ".join(str(exc).split())
+    return f"unexpected {type(exc).__name__}: {text[:300]}; nothing was baked (please report it)"
+
+
 def _redraw(context) -> None:
     screen = context.screen
     if screen is None:
@@ -71,6 +77,8 @@ class _Generate:
             actions, seconds = model_bridge.generate(context, request)
         except model_bridge.GenerationError as exc:
             return self._fail(context, str(exc))
+        except Exception as exc:  # never a bare traceback: the status line says what broke
+            return self._fail(context, _unexpected(exc))
         self._done(context, actions, seconds, request)
         return {"FINISHED"}
 
@@ -83,6 +91,8 @@ class _Generate:
             plan = model_bridge.prepare(context, request)
         except model_bridge.GenerationError as exc:
             return self._fail(context, str(exc))
+        except Exception as exc:
+            return self._fail(context, _unexpected(exc))
         try:
             self._job = _active_job = GenerationJob(plan).start()
         except Exception as exc:  # the sampler refused the inputs
@@ -115,7 +125,8 @@ class _Generate:
         except Exception as exc:  # a sampler failure must not leave the modal handler dangling
             job.cancel()
             self._end(context)
-            return self._fail(context, f"sampling failed: {type(exc).__name__}: {exc}")
+            reason = " ".join(str(exc).split()) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+            return self._fail(context, f"sampling failed: {reason}")
         s = context.scene.remos
         s.progress = job.fraction
         s.status = job.message()
@@ -130,6 +141,8 @@ class _Generate:
             actions = job.finish(context)
         except model_bridge.GenerationError as exc:
             return self._fail(context, str(exc))
+        except Exception as exc:
+            return self._fail(context, _unexpected(exc))
         # the operator's UNDO flag makes Blender push exactly one undo step for this FINISHED
         self._done(context, actions, time.perf_counter() - job.plan.started, job.plan.request)
         return {"FINISHED"}

@@ -81,6 +81,7 @@ def _pair(scene, settings):
     assert bpy.ops.remos.create_reactor() == {"FINISHED"}
     reactor = settings.reactor
     rigs.key_actor_motion(reactor, [F0, F1])    # an earlier action the user keeps
+    assert any(True for _ in _fcurves(reactor.animation_data.action)), "the hash would not see the keys"
     return actor, reactor
 
 
@@ -157,7 +158,9 @@ def test_renamed_reactor_gets_the_result_not_the_rig_with_its_old_name(settings,
     other.name = old_name                      # another rig takes the reactor's old name mid-run
     other_action = other.animation_data.action.name
     job.run_to_end()
+    before = animation_hash()
     actions = job.finish(bpy.context)
+    assert animation_hash() != before           # the hash sees a bake
     assert reactor.animation_data.action == actions[0] and actions[0].name == "ReMoS_seed42"
     assert other.animation_data.action.name == other_action
 
