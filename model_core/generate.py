@@ -24,7 +24,10 @@ Pins: --pin-joints joints follow their positions in --pin-from on every frame. K
 The sampler meets both at the model's frames (a key at the nearest one); the written positions
 are then set to the targets on every actor frame.
 Progress goes to stderr, written paths to stdout.
-Bad input exits with code 2 and a one-line message saying what to fix.
+Bad input exits with code 2 and a one-line message saying what to fix, before sampling starts;
+an output that is an input (same path or same file through a link) is refused, and outputs are
+written beside their targets and renamed into place only when all are complete. Limits
+(`model_core/limits.py`): --max-minutes, --max-variations, --max-memory-gb.
 """
 from __future__ import annotations
 

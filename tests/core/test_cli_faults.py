@@ -303,10 +303,10 @@ def test_huge_requests_are_refused_in_bounded_memory(what, inputs, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == (["wide.pt"] if what == "window 100000" else [])
 
 
-def test_disk_full_keeps_the_earlier_output(inputs, tmp_path):
+def test_disk_full_keeps_the_earlier_output(inputs, tmp_path, capsys):
     """A real write failure (RLIMIT_FSIZE) on the second run: the first run's output survives."""
     out = tmp_path / "reactor.bvh"
-    first = _child(_generate(inputs, tmp_path, out=out), tmp_path)
+    first = _in_process(_generate(inputs, tmp_path, out=out), capsys)
     assert first.code == 0, first.err
     earlier = out.read_bytes()
     assert read_bvh(out).num_frames == 40
@@ -317,16 +317,16 @@ def test_disk_full_keeps_the_earlier_output(inputs, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["reactor.bvh"], "a temporary file was left behind"
 
 
-def test_train_config_errors_exit_2(tmp_path):
+def test_train_config_errors_exit_2(tmp_path, capsys):
     configs = {"nan.toml": ("base = 'cpu'\n[sampler]\nguidance = nan\n", "sampler.guidance must be a finite number"),
                "type.toml": ("base = 'cpu'\n[train]\nlr = 'fast'\n", "[train].lr must be a number"),
                "data.toml": ("base = 'cpu'\n[data]\nroot = '/nonexistent/pairs'\n", "data.root '/nonexistent/pairs'")}
     for name, (text, needle) in configs.items():
         (tmp_path / name).write_text(text)
-        ran = _child(["train", "--config", str(tmp_path / name), "--out", str(tmp_path / "run"), "--steps", "1"],
-                     tmp_path)
+        ran = _in_process(["train", "--config", str(tmp_path / name), "--out", str(tmp_path / "run"), "--steps", "1"],
+                          capsys)
         _assert_one_line_failure(ran, 2, "train: error:", needle)
-    ran = _child(["train", "--config", "no_such_config"], tmp_path)
+    ran = _in_process(["train", "--config", "no_such_config"], capsys)
     _assert_one_line_failure(ran, 2, "no config named 'no_such_config'")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(configs), "a failed run wrote files"
 
