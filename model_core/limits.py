@@ -204,18 +204,17 @@ def checkpoint_payload_problem(payload: dict, limits: Limits = DEFAULT_LIMITS) -
     return None
 
 
-def estimate_sampling_bytes(model, model_frames: int, actor_frames: int, variations: int,
-                            output_joints: int = 0) -> int:
+def estimate_sampling_bytes(model, model_frames: int, actor_frames: int, variations: int) -> int:
     """Rough peak bytes of sampling and writing K variations (one window's activations, the results).
 
     Measured with the starter on the 304-frame CMU clip (ru_maxrss over the ~250 MB of torch):
     about 7 MB per variation against 10 MB estimated; the check errs on the side of refusing.
     """
     cfg, skel = model.config.model, model.skeleton
-    window = min(int(model.window), max(int(model_frames), 1))
+    window = int(model.window)  # a shorter clip is padded to the full window
     tokens = window * max(skel.num_body, skel.num_hand, 1)
     activations = variations * tokens * (cfg.ffn + 12 * cfg.d_model) * 4 * 2
     attention = variations * cfg.heads * tokens * tokens * 4   # when SDPA takes its math path
     results = variations * (model_frames + 4 * actor_frames) * skel.num_joints * 3 * 8
-    writing = actor_frames * max(output_joints, skel.num_joints) * 30 * 8 * 3
+    writing = actor_frames * skel.num_joints * 30 * 8 * 3   # one BVH's FK and text at a time
     return int(activations + attention + results + writing)
