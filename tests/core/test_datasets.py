@@ -61,7 +61,9 @@ def test_cmu_starter_windows_have_the_contract_shapes(cmu_pair_dir):
     train, val = build_datasets(_cmu_cfg(cmu_pair_dir), CMU)
     assert (len(train), len(val)) == (106, 4)
     item = train[0]
-    assert set(item) == {"actor_body", "actor_hands", "reactor_body", "reactor_hands", "actor_root"}
+    assert set(item) == {"actor_body", "actor_hands", "reactor_body", "reactor_hands", "actor_root",
+                         "actor_present"}
+    assert float(item["actor_present"]) == 1.0
     assert item["actor_root"].shape == (24, 3) and float(item["actor_root"][0].abs().max()) == 0.0
     assert item["actor_body"].shape == (24, 25, 3) and item["reactor_hands"].shape == (24, 6, 3)
     assert all(v.dtype == torch.float32 for v in item.values())
