@@ -1,4 +1,5 @@
 """The shipped starter checkpoint loads and samples plausible reactions."""
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,9 @@ from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
 from model_core.motion.resample import resample
 from model_core.sampler import ReactionSampler
 
-STARTER = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints"
+STARTER = CHECKPOINTS / "remos_cmu_starter.pt"
+STARTER_V1 = CHECKPOINTS / "remos_cmu_starter_v1.pt"
 
 
 @pytest.fixture(scope="module")
@@ -29,9 +32,28 @@ def plausible(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
     assert 0.2 < np.median(gap) < 3.0                           # near the actor, not on it
 
 
+def on_the_floor(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
+    """The reactor's lowest foot joint stands where the actor's does (floor-relative windows)."""
+    feet = skeleton.indices(skeleton.feet)
+    low = lambda p: np.median(p[:, feet, 1].min(axis=1))
+    assert abs(low(reactor) - low(actor)) < 0.1, (low(reactor), low(actor))
+
+
 def test_starter_metadata(starter):
     assert starter.skeleton.name == "cmu" and starter.fps == 30.0 and starter.window == 24
     assert starter.checkpoint_extra["train"]["stages"].keys() == {"body", "hand"}
+    # v2: a single-person motion prior, a "no actor" input, floor-relative windows
+    assert starter.config.data.origin == "first_frame_ground" and set(starter.null_actor) == {"body", "hand"}
+    assert starter.checkpoint_extra["train"]["solo_train_windows"] > 10000
+
+
+def test_the_first_starter_stays_loadable_by_path():
+    v1 = load_checkpoint(STARTER_V1)
+    assert v1.config.data.origin == "per_frame" and not len(v1.null_actor)
+    actor, skel = handshake_actor(fps=30.0, seconds=1.0)
+    cfg = dataclasses.replace(v1.config.sampler, steps=5)
+    out = ReactionSampler(v1, cfg, device="cpu").run(actor, seed=0).run_to_end()
+    assert out.shape == (1, 30, skel.num_joints, 3) and np.isfinite(out).all()
 
 
 @pytest.mark.slow
@@ -40,6 +62,7 @@ def test_starter_reacts_to_a_five_second_actor_it_never_saw(starter):
     out = ReactionSampler(starter, device="cpu").run(actor, seed=3).run_to_end()
     assert out.shape == (1, 150, skel.num_joints, 3)
     plausible(out[0], actor, skel)
+    on_the_floor(out[0], actor, skel)
 
 
 @pytest.mark.slow
@@ -50,3 +73,4 @@ def test_starter_reacts_to_the_held_out_cmu_clip(starter, cmu_pair_dir):
     out = ReactionSampler(starter, device="cpu").run(held_out, seed=0).run_to_end()
     assert out.shape[1] == len(held_out)
     plausible(out[0], held_out, skel)
+    on_the_floor(out[0], held_out, skel)
