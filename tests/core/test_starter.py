@@ -33,10 +33,15 @@ def plausible(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
 
 
 def on_the_floor(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
-    """The reactor's lowest foot joint stands where the actor's does (floor-relative windows)."""
+    """The reactor's feet are on the actor's floor (floor-relative windows).
+
+    A sampler that lost the model's window origin puts the reactor about a metre off; the
+    raw v2 output floats up to about 12 cm above a procedural actor's floor (MODEL_CARD.md),
+    which the pipeline's cleanup grounds.
+    """
     feet = skeleton.indices(skeleton.feet)
     low = lambda p: np.median(p[:, feet, 1].min(axis=1))
-    assert abs(low(reactor) - low(actor)) < 0.1, (low(reactor), low(actor))
+    assert abs(low(reactor) - low(actor)) < 0.2, (low(reactor), low(actor))
 
 
 def test_starter_metadata(starter):
