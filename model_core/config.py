@@ -77,6 +77,14 @@ class SamplerConfig:
     # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
     contact_threshold: float = 0.45
     window_overlap: int = 8          # frames shared by consecutive windows on long clips
+    # windows denoised together per network call (all windows of a clip are denoised at every
+    # step and their x0 estimates averaged in world space; this bounds memory on long clips)
+    window_batch: int = 64
+    # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only
+    constraint_falloff: int = 8
+    # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
+    # closed on each body step where the interaction masks mark contact (arm IK keeps bones); 0 = off
+    contact_guidance: float = 0.3
 
     def __post_init__(self) -> None:
         if self.method not in ("ddpm", "ddim"):
@@ -91,6 +99,46 @@ class SamplerConfig:
             raise ConfigError("sampler.contact_threshold must be > 0 (metres)")
         if self.window_overlap < 0:
             raise ConfigError("sampler.window_overlap must be >= 0")
+        if self.window_batch < 1:
+            raise ConfigError("sampler.window_batch must be at least 1")
+        if self.constraint_falloff < 0:
+            raise ConfigError("sampler.constraint_falloff must be >= 0 (frames)")
+        if not 0.0 <= self.contact_guidance <= 1.0:
+            raise ConfigError("sampler.contact_guidance must be in [0, 1] (share of the hand gap closed per step)")
+
+
+@dataclass(frozen=True)
+class CleanupConfig:
+    """The cleanup after sampling (rig/contacts.py): floor, planted feet, eased constraints.
+
+    Heights are metres above the floor level of each foot joint (the actor's, see
+    metrics.floor_height); speeds are metres per frame at the model's fps.
+    """
+
+    enabled: bool = True           # False: the raw sampler output (research use)
+    smooth_sigma: float = 1.5      # frames: Gaussian low-pass of every joint track (jitter); 0 = off
+    keep_bones: bool = True        # every bone back to its median length over the clip
+    ground: bool = True            # put the reactor on the actor's floor; no foot under it
+    lock_feet: bool = True         # planted feet stay put (two-bone leg IK, knee direction kept)
+    contact_height: float = 0.05   # a foot joint this close to its floor level may be planted
+    release_height: float = 0.09   # ... and is released above this (hysteresis)
+    contact_speed: float = 0.02    # horizontal speed below which a low foot is planted
+    release_speed: float = 0.04    # ... and above which it is released
+    min_contact_frames: int = 3    # shorter contacts are ignored
+    blend_frames: int = 4          # frames to ease the lock in and out
+    floor_percentile: float = 2.0  # of the actor's foot heights that counts as its floor
+
+    def __post_init__(self) -> None:
+        if not 0 < self.contact_height <= self.release_height:
+            raise ConfigError("cleanup: need 0 < contact_height <= release_height (metres)")
+        if not 0 < self.contact_speed <= self.release_speed:
+            raise ConfigError("cleanup: need 0 < contact_speed <= release_speed (metres per frame)")
+        if self.min_contact_frames < 1 or self.blend_frames < 0:
+            raise ConfigError("cleanup: min_contact_frames >= 1 and blend_frames >= 0 are required")
+        if self.smooth_sigma < 0:
+            raise ConfigError("cleanup.smooth_sigma must be >= 0 (frames)")
+        if not 0.0 <= self.floor_percentile < 50.0:
+            raise ConfigError("cleanup.floor_percentile must be in [0, 50)")
 
 
 @dataclass(frozen=True)
@@ -170,6 +218,7 @@ class RemosConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    cleanup: CleanupConfig = field(default_factory=CleanupConfig)
 
     def to_dict(self) -> dict:
         """Plain nested dict (stored in checkpoints)."""
@@ -178,7 +227,7 @@ class RemosConfig:
 
 _SECTION_TYPES = {
     "model": ModelConfig, "diffusion": DiffusionConfig, "sampler": SamplerConfig,
-    "loss": LossConfig, "data": DataConfig, "train": TrainConfig,
+    "loss": LossConfig, "data": DataConfig, "train": TrainConfig, "cleanup": CleanupConfig,
 }
 
 

@@ -7,6 +7,7 @@ are averaged over together with frames and joints; predictions broadcast against
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -284,3 +285,101 @@ def frechet_distance(a: np.ndarray, b: np.ndarray) -> Frechet:
     cross = psd_sqrt(root_a @ cov_b @ root_a)
     value = float(((mu_a - mu_b) ** 2).sum() + np.trace(cov_a) + np.trace(cov_b) - 2.0 * np.trace(cross))
     return Frechet(value=max(value, 0.0), n_a=a.shape[0], n_b=b.shape[0], dim=dim, shrinkage=(wa, wb))
+
+
+# ---- motion quality (seams, jitter, feet, floor, keys) ------------------------------------
+def frame_steps(positions: np.ndarray) -> np.ndarray:
+    """One-frame step lengths (..., N-1, J) in metres of joint tracks (..., N, J, 3)."""
+    positions = np.asarray(positions, np.float64)
+    if positions.ndim < 3 or positions.shape[-1] != 3 or positions.shape[-3] < 2:
+        raise ValueError(f"frame steps need (..., frames >= 2, joints, 3) positions; got {positions.shape}")
+    return np.linalg.norm(np.diff(positions, axis=-3), axis=-1)
+
+
+def mean_acceleration(positions: np.ndarray) -> float:
+    """Jitter: mean ||p[n+1] - 2 p[n] + p[n-1]|| over frames and joints, in mm/frame²."""
+    positions = np.asarray(positions, np.float64)
+    if positions.shape[-3] < 3:
+        raise ValueError("mean acceleration needs at least 3 frames")
+    acc = positions[..., 2:, :, :] - 2.0 * positions[..., 1:-1, :, :] + positions[..., :-2, :, :]
+    return float(np.linalg.norm(acc, axis=-1).mean() * MM)
+
+
+def floor_height(actor_feet: np.ndarray, up_axis: int = 1, percentile: float = 2.0) -> np.ndarray:
+    """Per foot joint (F,), the height (m) its joint sits at when the actor stands on the floor.
+
+    `actor_feet` (N, F, 3) world positions of the actor's foot joints. A low percentile of each
+    joint's heights, not the minimum, so one bad mocap frame does not sink the floor.
+    """
+    heights = np.asarray(actor_feet, np.float64)[..., up_axis]
+    return np.percentile(heights.reshape(-1, heights.shape[-1]), percentile, axis=0)
+
+
+@dataclass(frozen=True)
+class FloorPenetration:
+    """How far foot joints go under the floor: deepest (mm) and share of frames > 1 cm under."""
+
+    max_depth: float
+    fraction_over_1cm: float
+
+
+def floor_penetration(feet: np.ndarray, floor: np.ndarray, up_axis: int = 1) -> FloorPenetration:
+    """Depth of foot joints (..., N, F, 3) under per-joint floor heights `floor` (F,) (see floor_height)."""
+    heights = np.asarray(feet, np.float64)[..., up_axis]
+    depth = np.maximum(np.asarray(floor, np.float64) - heights, 0.0)
+    per_frame = depth.max(axis=-1)
+    return FloorPenetration(max_depth=float(depth.max() * MM),
+                            fraction_over_1cm=float((per_frame > 0.01).mean()))
+
+
+def key_step(positions: np.ndarray, keys: list[int] | np.ndarray, radius: int = 5) -> float:
+    """Max one-frame joint step (mm) over the steps within `radius` frames of any key frame."""
+    steps = frame_steps(positions).max(axis=-1)          # (..., N-1)
+    n = steps.shape[-1]
+    near = np.zeros(n, dtype=bool)
+    for k in np.asarray(keys, np.int64).ravel():
+        near[max(0, k - radius):min(n, k + radius)] = True  # step i joins frames i and i+1
+    if not near.any():
+        raise ValueError("no key frame lies inside the clip")
+    return float(steps[..., near].max() * MM)
+
+
+@dataclass(frozen=True)
+class MotionQuality:
+    """Seams, jitter, feet and bones of one motion (distances in mm, per frame at its fps)."""
+
+    root_step_max: float
+    root_step_p99: float
+    joint_step_max: float
+    joint_step_p99: float
+    acceleration: float
+    foot_sliding: float
+    foot_contact_fraction: float
+    floor_max_depth: float
+    floor_fraction_over_1cm: float
+    bone_std: float
+
+    def as_dict(self) -> dict:
+        """Plain dict (for report rows)."""
+        return dataclasses.asdict(self)
+
+
+def motion_quality(positions: np.ndarray, *, root: int, feet: np.ndarray, bones: np.ndarray,
+                   floor: np.ndarray, foot_height: float = 0.05, foot_speed: float = 0.01) -> MotionQuality:
+    """All seam/jitter/foot/floor/bone numbers of world joint tracks (..., N, J, 3) (metres, Y-up).
+
+    `root` and `feet` index the joints of `positions`; `bones` (B, 2) are (child, parent)
+    pairs; `floor` (len(feet),) per-foot-joint floor heights, usually the actor's (floor_height).
+    Steps pool every frame and joint (over any leading axes); p99 is the 99th percentile.
+    """
+    positions = np.asarray(positions, np.float64)
+    steps = frame_steps(positions)
+    root_steps = steps[..., root]
+    fs = foot_sliding(positions[..., feet, :], height_threshold=foot_height, speed_threshold=foot_speed)
+    fp = floor_penetration(positions[..., feet, :], floor)
+    return MotionQuality(
+        root_step_max=float(root_steps.max() * MM), root_step_p99=float(np.percentile(root_steps, 99) * MM),
+        joint_step_max=float(steps.max() * MM), joint_step_p99=float(np.percentile(steps, 99) * MM),
+        acceleration=mean_acceleration(positions), foot_sliding=fs.value,
+        foot_contact_fraction=fs.contact_fraction, floor_max_depth=fp.max_depth,
+        floor_fraction_over_1cm=fp.fraction_over_1cm, bone_std=bone_length_std(positions, bones))

@@ -1,12 +1,19 @@
-"""Cascaded sampling: body (with spatial guidance) -> interaction masks -> hands.
+"""Cascaded sampling: body (with guidance) -> interaction masks -> hands.
 
-`ReactionSampler.run` returns a `SamplingRun`: iterate it to advance one denoising step at a
-time (it yields `Progress`), stop iterating to cancel, read `.result` when it is exhausted.
-Constraints (pins: some joints on all frames; keyframes: all joints on some frames) are in
-world model space and are met exactly: at every step the known entries of the predicted x0
-are replaced by the targets and x_t gets the forward-noised targets (appendix A.4).
-Clips longer than the model's window are cut into overlapping windows; each window after
-the first is constrained on its overlap by the previous window's output, so there is no seam.
+`ReactionSampler.run` returns a `SamplingRun`: iterate it to advance the denoising (it
+yields `Progress`), stop iterating to cancel, read `.result` when it is exhausted.
+Clips longer than the model's window are cut into overlapping windows that are denoised
+together (MultiDiffusion-style): at every step each window's x0 estimate is taken to world
+space (every window has its own normalization frame), the estimates are cross-faded on the
+overlaps into one clip, and every window continues from that shared estimate, so the
+windows agree while they are denoised and no seam is left. The network runs on at most
+`window_batch` windows at a time, which bounds memory on long clips.
+On the shared world estimate each body step then applies contact guidance (the reactor's
+hand pulled toward the actor's nearest hand where the masks mark contact, arm IK keeping
+the bones) and both stages apply the constraints: pins and keys (world model space) replace
+their entries and their residual eases into the neighbouring frames, so the free frames are
+denoised in agreement with them (a cheap form of reconstruction guidance); x_t gets the
+forward-noised targets (appendix A.4). Pins and keys are met exactly.
 """
 from __future__ import annotations
 
@@ -19,7 +26,8 @@ import torch
 from .config import SamplerConfig
 from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
-from .normalization import WindowFrame, check_positions, to_model, to_world, window_frame
+from .normalization import check_positions, to_model, window_frame
+from .rig.contacts import ease_to_targets, two_bone_ik
 
 
 @dataclass(frozen=True)
@@ -134,6 +142,85 @@ class ReactionSampler:
         return SamplingRun(self, actor_world, constraints, int(variations), int(seed))
 
 
+HAND_CONTACT_GAP = 0.08  # m: wrist-to-wrist distance of two hands that touch; guidance stops there
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+class ClipWindows:
+    """The windows of one clip: actor in each window's frame, and the maps to/from world space.
+
+    Each window has its own normalization (actor root per frame, yaw of its first frame), so
+    estimates are compared and averaged in world space. Cross-fade weights rise and fall
+    smoothly over each overlap and are normalized, so every frame is a convex combination.
+    """
+
+    def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int):
+        self.frames, self.size = actor.shape[0], window
+        self.starts = window_starts(self.frames, window, overlap)
+        self.lengths = [min(window, self.frames - s) for s in self.starts]
+        bodies, hands, rots, origins = [], [], [], []
+        for s0, length in zip(self.starts, self.lengths):
+            a = actor[s0:s0 + length]
+            if length < window:  # short clip: hold the last actor pose; the padding is cropped
+                a = np.concatenate([a, np.repeat(a[-1:], window - length, axis=0)])
+            frame = window_frame(a, skeleton)
+            b, h = to_model(a, frame, skeleton)
+            bodies.append(b), hands.append(h), rots.append(frame.rotation), origins.append(frame.origin)
+        self.actor_body, self.actor_hands = np.stack(bodies), np.stack(hands)
+        self.rotation, self.origin = np.stack(rots), np.stack(origins)
+        self.weight = self._weights()
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def _weights(self) -> np.ndarray:
+        count, size = len(self.starts), self.size
+        local = np.arange(size) + 0.5
+        weight = np.ones((count, size))
+        for i, s0 in enumerate(self.starts):
+            if i > 0 and (lead := self.starts[i - 1] + size - s0) > 0:
+                weight[i] *= _smoothstep(local / lead)
+            if i + 1 < count and (trail := s0 + size - self.starts[i + 1]) > 0:
+                weight[i] *= _smoothstep((size - local) / trail)
+        return weight
+
+    def fuse(self, x: np.ndarray, relative: bool = False) -> np.ndarray:
+        """Per-window model-space estimates (K, Wn, W, J, 3) -> one world clip (K, N, J, 3).
+
+        relative: hand joints (wrist-relative), which are only rotated."""
+        out = np.zeros((x.shape[0], self.frames) + x.shape[3:])
+        total = np.zeros(self.frames)
+        for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
+            world = x[:, i, :length] @ self.rotation[i]
+            if not relative:
+                world = world + self.origin[i, :length, None]
+            w = self.weight[i, :length]
+            out[:, s0:s0 + length] += w[None, :, None, None] * world
+            total[s0:s0 + length] += w
+        return out / total[None, :, None, None]
+
+    def split(self, world: np.ndarray, own: np.ndarray, relative: bool = False) -> np.ndarray:
+        """A world clip (K, N, J, 3) -> each window's model space (K, Wn, W, J, 3); padding keeps `own`."""
+        out = np.array(own, dtype=np.float64, copy=True)
+        for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
+            seg = world[:, s0:s0 + length]
+            if not relative:
+                seg = seg - self.origin[i, :length, None]
+            out[:, i, :length] = seg @ self.rotation[i].T
+        return out
+
+    def split_mask(self, mask: np.ndarray) -> np.ndarray:
+        """(N, J) clip mask -> (Wn, W, J) window masks (padding unconstrained)."""
+        out = np.zeros((len(self.starts), self.size, mask.shape[1]), dtype=bool)
+        for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
+            out[i, :length] = mask[s0:s0 + length]
+        return out
+
+
 class SamplingRun:
     """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
 
@@ -142,10 +229,16 @@ class SamplingRun:
         self.sampler, self.actor, self.constraints = sampler, actor, constraints
         self.variations, self.seed = variations, seed
         model = sampler.model
-        self.starts = window_starts(actor.shape[0], model.window, sampler.config.window_overlap)
+        # A window's first and last frames come out worst (the clip's ends have no neighbour to
+        # fade with): the actor's end poses are held for `pad` frames beyond each end, then cropped.
+        self.pad = model.window // 4
+        held = np.concatenate([np.repeat(actor[:1], self.pad, 0), actor, np.repeat(actor[-1:], self.pad, 0)])
+        self.windows = ClipWindows(held, model.skeleton, model.window, sampler.config.window_overlap)
+        self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
         self.result: np.ndarray | None = None
+        self._counter = 0
         self._iter = self._generate()
 
     def __iter__(self) -> Iterator[Progress]:
@@ -173,108 +266,161 @@ class SamplingRun:
         dev = self.sampler.device
         return torch.stack([torch.randn(shape, generator=g, device=dev) for g in gens])
 
-    def _generate(self) -> Iterator[Progress]:
-        model = self.sampler.model
-        skel, W, K = model.skeleton, model.window, self.variations
-        N = self.actor.shape[0]
-        out = np.zeros((K, N, skel.num_joints, 3), dtype=np.float64)
-        gens = self._generators()
-        counter = [0]
-        for wi, start in enumerate(self.starts):
-            length = min(W, N - start)
-            actor_w = self.actor[start:start + length]
-            mask = np.zeros((W, skel.num_joints), dtype=bool)
-            targets = np.zeros((K, W, skel.num_joints, 3))
-            if self.constraints is not None:
-                mask[:length] = self.constraints.mask[start:start + length]
-                targets[:, :length] = self.constraints.positions[start:start + length]
-            if wi > 0:  # the overlap with the previous window's output
-                prev_end = self.starts[wi - 1] + W
-                shared = max(0, min(prev_end, N) - start)
-                mask[:shared] = True
-                targets[:, :shared] = out[:, start:start + shared]
-            if length < W:  # short clip: hold the last actor pose; the padding is cropped
-                actor_w = np.concatenate([actor_w, np.repeat(actor_w[-1:], W - length, axis=0)])
-            frame = window_frame(actor_w, skel)
-            body, hands = yield from self._sample_window(actor_w, frame, mask, targets, gens, wi, counter)
-            world = to_world(body, hands, frame, skel)
-            out[:, start:start + length] = world[:, :length]
-        self.result = out.astype(np.float32)
+    def _clip_noise(self, gens, joints: int) -> torch.Tensor:
+        """Initial noise drawn per clip frame, so overlapping windows start from the same noise."""
+        ws = self.windows
+        clip = self._randn(gens, (max(ws.frames, ws.size), joints, 3))
+        return torch.stack([clip[:, s0:s0 + ws.size] for s0 in ws.starts], dim=1)
 
-    def _sample_window(self, actor_w, frame: WindowFrame, mask, targets, gens, wi, counter):
-        model, cfg, skel = self.sampler.model, self.sampler.config, self.sampler.model.skeleton
-        dev, K = self.sampler.device, self.variations
-        actor_body, actor_hands = to_model(actor_w, frame, skel)
-        a_body = torch.as_tensor(actor_body, device=dev)[None].expand(K, -1, -1, -1)
-        body_mask = mask[:, skel.body_indices]
-        body_targets, _ = to_model(targets, frame, skel)
-        body = yield from self._denoise_stage(
-            "body", a_body, torch.as_tensor(body_mask, device=dev), torch.as_tensor(body_targets, device=dev),
-            gens, wi, counter, context=None, q_mask=None, k_mask=None, guide=cfg.guidance > 0)
-        hands = np.zeros((K, actor_w.shape[0], 0, 3), dtype=np.float32)
+    def _generate(self) -> Iterator[Progress]:
+        model, cfg = self.sampler.model, self.sampler.config
+        skel, K, ws = model.skeleton, self.variations, self.windows
+        N, dev, pad = ws.frames, self.sampler.device, self.pad
+        gens = self._generators()
+        mask = np.zeros((N, skel.num_joints), dtype=bool)
+        targets = np.zeros((N, skel.num_joints, 3))
+        if self.constraints is not None:
+            mask[pad:N - pad] = self.constraints.mask
+            targets[pad:N - pad] = self.constraints.positions
+        bi, hi = skel.body_indices, skel.hand_indices
+        actor_body_world = np.concatenate([np.repeat(self.actor[:1, bi], pad, 0), self.actor[:, bi],
+                                           np.repeat(self.actor[-1:, bi], pad, 0)])
+
+        def body_fix(world: np.ndarray) -> np.ndarray:
+            if cfg.contact_guidance > 0:
+                world = contact_guidance(world, actor_body_world, skel, cfg.contact_guidance, cfg.contact_threshold)
+            if mask[:, bi].any():
+                world = ease_to_targets(world, mask[:, bi], targets[:, bi], cfg.constraint_falloff)
+            return world
+
+        a_body = torch.as_tensor(ws.actor_body, device=dev)
+        body_world, body_win = yield from self._denoise_stage(
+            "body", a_body, None, None, None, body_fix, ws.split_mask(mask[:, bi]),
+            ws.split(np.broadcast_to(targets[:, bi], (K, N, len(bi), 3)), np.zeros((K, len(ws), ws.size, len(bi), 3))),
+            gens, relative=False, guide=cfg.guidance > 0)
+        out = np.zeros((K, N, skel.num_joints, 3))
+        out[:, :, bi] = body_world
         if model.hand is not None:
-            # hand targets are relative to the reactor's own (generated) wrists
-            body_np = body.cpu().numpy()
-            world_body = to_world(body_np, np.zeros((K, actor_w.shape[0], skel.num_hand, 3)), frame, skel)
-            wrists = world_body[:, :, skel.body_indices[skel.hand_wrist_in_body]]
-            rel = (targets[:, :, skel.hand_indices] - wrists) @ frame.rotation.T
-            a_hands = torch.as_tensor(actor_hands, device=dev)[None].expand(K, -1, -1, -1)
-            q_mask, k_mask = model.hand_masks(a_body, body)
-            context = model.hand_context(model.standardize("body", body))
-            hands_t = yield from self._denoise_stage(
-                "hand", a_hands, torch.as_tensor(mask[:, skel.hand_indices], device=dev),
-                torch.as_tensor(rel, dtype=torch.float32, device=dev), gens, wi, counter,
-                context=context, q_mask=q_mask, k_mask=k_mask, guide=False)
-            hands = hands_t.cpu().numpy()
-        return body.cpu().numpy(), hands
+            wrists = body_world[:, :, skel.hand_wrist_in_body]                     # (K, N, J_H, 3)
+            rel_targets = targets[None, :, hi] - wrists
+
+            def hand_fix(world: np.ndarray) -> np.ndarray:
+                if mask[:, hi].any():
+                    world = ease_to_targets(world, mask[:, hi], rel_targets, cfg.constraint_falloff)
+                return world
+
+            body_t = torch.as_tensor(body_win, dtype=torch.float32, device=dev).flatten(0, 1)
+            a_body_k = a_body[None].expand(K, -1, -1, -1, -1).flatten(0, 1)
+            q_mask, k_mask = model.hand_masks(a_body_k, body_t)
+            context = model.hand_context(model.standardize("body", body_t))
+            hands_world, _ = yield from self._denoise_stage(
+                "hand", torch.as_tensor(ws.actor_hands, device=dev), context, q_mask, k_mask, hand_fix,
+                ws.split_mask(mask[:, hi]),
+                ws.split(rel_targets, np.zeros((K, len(ws), ws.size, len(hi), 3)), relative=True),
+                gens, relative=True, guide=False)
+            out[:, :, hi] = hands_world + wrists
+        self.result = out[:, pad:N - pad].astype(np.float32)
 
     @torch.no_grad()
-    def _denoise_stage(self, stage, actor, mask, targets, gens, wi, counter, *, context, q_mask,
-                       k_mask, guide):
-        model, cfg = self.sampler.model, self.sampler.config
+    def _denoise_stage(self, stage, actor, context, q_mask, k_mask, fix, mask_win, targets_win, gens, *,
+                       relative: bool, guide: bool):
+        """Denoise all windows of one stage together; returns (world clip, final window estimates)."""
+        model, cfg, ws = self.sampler.model, self.sampler.config, self.windows
         net = model.stage_network(stage)
-        memory = net.encode_actor(model.standardize(stage, actor))
-        targets_std = model.standardize(stage, targets)
-        has_mask = bool(mask.any())
-        shape = targets.shape[1:]
-        K = actor.shape[0]
-        windows = len(self.starts)
+        dev, K, Wn = actor.device, self.variations, len(ws)
+        shape = (Wn, ws.size, net.joints, 3)                  # per variation
+        batch = cfg.window_batch
+        chunks = [list(range(i, min(i + batch, K * Wn))) for i in range(0, K * Wn, batch)]
+        actor_std = model.standardize(stage, actor)
+        cached = net.encode_actor(actor_std) if Wn <= batch else None
+        mask_t = torch.as_tensor(mask_win, device=dev)[None, ..., None]
+        has_mask = bool(mask_win.any())
+        targets_std = model.standardize(stage, torch.as_tensor(targets_win, dtype=torch.float32, device=dev))
+        actor_m = actor[None].expand(K, -1, -1, -1, -1)
+
+        def memory(items):
+            w = torch.as_tensor([i % Wn for i in items], device=dev)
+            return cached[w] if cached is not None else net.encode_actor(actor_std[w])
 
         def predict(x_t, t):
-            tt = torch.full((K,), t, device=x_t.device, dtype=torch.long)
-            x0 = model.unstandardize(stage, net.denoise(x_t, tt, memory, context, q_mask, k_mask))
+            flat = x_t.flatten(0, 1)
+            x0 = torch.empty_like(flat)
+            tt = torch.full((len(chunks[0]),), t, device=dev, dtype=torch.long)
+            for items in chunks:
+                sl = slice(items[0], items[-1] + 1)
+                x0[sl] = net.denoise(flat[sl], tt[:len(items)], memory(items),
+                                     None if context is None else context[sl],
+                                     None if q_mask is None else q_mask[sl],
+                                     None if k_mask is None else k_mask[sl])
+                self._counter += len(items)
+                yield Progress(stage, min(self._counter, self.total), self.total, items[-1] % Wn, Wn)
+            x0 = model.unstandardize(stage, x0)
             if guide:
-                x0 = spatial_guidance(x0, actor, model.skeleton, cfg.guidance, cfg.contact_threshold)
-            if has_mask:
-                x0 = torch.where(mask[None, ..., None], targets, x0)
-            return model.standardize(stage, x0)
+                x0 = spatial_guidance(x0, actor_m.flatten(0, 1), model.skeleton, cfg.guidance, cfg.contact_threshold)
+            x0 = x0.reshape(x_t.shape).cpu().numpy().astype(np.float64)
+            world = fix(ws.fuse(x0, relative))
+            fused = ws.split(world, x0, relative)
+            return world, fused
 
         if model.objective == "regression":
-            x0 = predict(torch.zeros((K,) + tuple(shape), device=actor.device), model.schedule.num_steps - 1)
-            counter[0] += 1
-            yield Progress(stage, counter[0], self.total, wi, windows)
-            return model.unstandardize(stage, x0)
+            t = model.schedule.num_steps - 1
+            world, fused = yield from predict(torch.zeros((K,) + shape, device=dev), t)
+            return world, fused
         sched = make_scheduler(cfg.method, model.schedule, cfg.steps, cfg.eta)
-        x_t = self._randn(gens, shape)
+        x_t = self._clip_noise(gens, net.joints)
         if has_mask:
-            x_t = torch.where(mask[None, ..., None], sched.add_noise(targets_std, self._randn(gens, shape),
-                                                                     sched.timesteps[0]), x_t)
-        x0 = None
+            noised = sched.add_noise(targets_std, self._randn(gens, shape), sched.timesteps[0])
+            x_t = torch.where(mask_t, noised, x_t)
+        world = fused = None
         for t in sched.timesteps:
-            x0 = predict(x_t, t)
-            x_t = self._step(sched, x0, t, x_t, gens)
+            world, fused = yield from predict(x_t, t)
+            x0_std = model.standardize(stage, torch.as_tensor(fused, dtype=torch.float32, device=dev))
+            x_t = self._step(sched, x0_std, t, x_t, gens)
             t_prev = sched.previous(t)
             if has_mask and t_prev >= 0:
                 noised = sched.add_noise(targets_std, self._randn(gens, shape), t_prev)
-                x_t = torch.where(mask[None, ..., None], noised, x_t)
-            counter[0] += 1
-            yield Progress(stage, counter[0], self.total, wi, windows)
-        return model.unstandardize(stage, x0)
+                x_t = torch.where(mask_t, noised, x_t)
+        return world, fused
 
     def _step(self, sched, x0, t, x_t, gens):
         # per-variation generators keep variation k equal to a single run with seed + k
-        prevs = [sched.step(x0[k:k + 1], t, x_t[k:k + 1], generator=g)[0] for k, g in enumerate(gens)]
-        return torch.cat(prevs)
+        prevs = [sched.step(x0[k], t, x_t[k], generator=g)[0] for k, g in enumerate(gens)]
+        return torch.stack(prevs)
+
+
+def contact_guidance(body: np.ndarray, actor_body: np.ndarray, skeleton, strength: float,
+                     threshold: float) -> np.ndarray:
+    """Pull each interacting reactor hand toward the actor's nearest interacting hand.
+
+    body (K, N, J_B, 3) world reactor body joints, actor_body (N, J_B, 3). On frames where the
+    interaction masks flag a reactor wrist and an actor wrist, the reactor wrist's gap to the
+    nearest flagged actor wrist (beyond HAND_CONTACT_GAP) shrinks by `strength`; the arm follows
+    by two-bone IK (shoulder fixed, elbow direction and both bone lengths kept).
+    """
+    actor_k = np.broadcast_to(actor_body, body.shape)
+    a_flag, r_flag = (f.numpy() > 0.5 for f in interaction_masks(
+        torch.from_numpy(np.ascontiguousarray(actor_k)), torch.from_numpy(body), skeleton, threshold))
+    wrists = skeleton.wrists_in_body
+    rw, aw = body[:, :, wrists], actor_k[:, :, wrists]                        # (K, N, 2, 3)
+    dist = np.linalg.norm(rw[:, :, :, None] - aw[:, :, None], axis=-1)       # (K, N, 2r, 2a)
+    dist = np.where(a_flag[:, :, None, :], dist, np.inf)
+    partner = dist.argmin(axis=-1)
+    near = np.take_along_axis(dist, partner[..., None], -1)[..., 0]           # (K, N, 2)
+    out = body.copy()
+    for side in range(2):
+        active = r_flag[:, :, side] & np.isfinite(near[:, :, side]) & (near[:, :, side] > HAND_CONTACT_GAP)
+        if not active.any():
+            continue
+        shoulder, elbow, wrist = skeleton.arms_in_body[side][-3:]
+        goal = np.take_along_axis(aw, partner[:, :, side, None, None].repeat(3, -1), 2)[:, :, 0]
+        gap = np.where(active, near[:, :, side], HAND_CONTACT_GAP)[..., None]
+        pull = strength * (gap - HAND_CONTACT_GAP) / np.maximum(gap, 1e-9)
+        target = body[:, :, wrist] + pull * (goal - body[:, :, wrist])
+        new_elbow, new_wrist = two_bone_ik(body[:, :, shoulder], body[:, :, elbow], body[:, :, wrist], target)
+        sel = active[..., None]
+        out[:, :, elbow] = np.where(sel, new_elbow, body[:, :, elbow])
+        out[:, :, wrist] = np.where(sel, new_wrist, body[:, :, wrist])
+    return out
 
 
 def spatial_guidance(x0: torch.Tensor, actor: torch.Tensor, skeleton, strength: float,

@@ -60,15 +60,19 @@ def test_pins_and_keyframes_are_met_in_world_space(model, actor):
     assert np.linalg.norm(out[:, free] - targets[free], axis=-1).mean() > 1e-2  # the rest is generated
 
 
-def test_long_clip_windows_cover_it_and_overlaps_are_shared(model, actor):
+def test_long_clip_windows_cover_it_without_seams(model, actor):
     assert window_starts(40, 16, 4) == [0, 12, 24]
     assert window_starts(10, 16, 4) == [0]
     run = sampler(model).run(actor, seed=0)
     out = run.run_to_end()
     assert out.shape == (1, 40, SKEL.num_joints, 3) and np.isfinite(out).all()
-    # the first window alone gives the same first frames: later windows only extend it
-    alone = sampler(model).run(actor[:16], seed=0).run_to_end()
-    np.testing.assert_allclose(out[0, :16], alone[0], atol=1e-5)
+    assert len(run.starts) > 2
+    # windows are cross-faded in world space: steps at the window boundaries are no larger
+    # than the steps inside the windows
+    steps = np.linalg.norm(np.diff(out[0], axis=0), axis=-1).max(-1)
+    ends = [s - run.pad for s in run.starts[1:]] + [s + model.window - run.pad for s in run.starts[:-1]]
+    seam = max(steps[e - 1] for e in ends if 0 < e < 40)
+    assert seam < 3 * np.median(steps), (seam, np.median(steps))
 
 
 def test_short_clips_work(model, actor):
@@ -87,14 +91,17 @@ def test_same_seed_same_output_and_variations_are_reusable_seeds(model, actor):
 
 
 def test_progress_counts_steps_and_can_stop_anywhere(model, actor):
-    run = sampler(model).run(actor[:16], seed=0)
-    assert run.total == 16                      # 8 body + 8 hand steps
+    run = sampler(model).run(actor[:8], seed=0)
+    assert len(run.starts) == 1 and run.total == 16   # one window: 8 body + 8 hand steps
     seen = [next(run) for _ in range(5)]
     assert [p.step for p in seen] == [1, 2, 3, 4, 5] and seen[0].stage == "body"
     run.close()
     assert run.result is None
-    full = list(sampler(model).run(actor[:16], seed=0))
+    full = list(sampler(model).run(actor[:8], seed=0))
     assert full[-1].step == full[-1].total == 16 and full[-1].stage == "hand"
+    windowed = sampler(model, window_batch=1).run(actor, seed=0)
+    steps = [p.step for p in windowed]           # one Progress per network call of one window
+    assert steps == list(range(1, windowed.total + 1)) and windowed.total == len(windowed.starts) * 16
 
 
 def test_ddpm_runs_every_step(model, actor):

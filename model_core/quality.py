@@ -1,0 +1,120 @@
+"""Motion-quality check: the sampler on three actors, scored against real motion.
+
+The three actors of issue 9: the CMU pair's actor (`a.bvh`), the procedural demo actor
+(`choreography.handshake_actor`) and a 10 s actor made by playing `a.bvh` forward and back.
+Each reactor is scored with `metrics.motion_quality` next to the actor's own numbers and the
+real reactor's (`b.bvh`), so a seam, jitter or sliding foot shows as a ratio to real motion.
+`python -m model_core quality` prints the table (also part of `make bench`).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import metrics as M
+from .skeleton import Skeleton
+
+CMU_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu_pairs" / "18_01-19_01"
+
+
+@dataclass(frozen=True)
+class ActorClip:
+    """One test actor at the model's fps (world, Y-up metres), with the real partner if known."""
+
+    name: str
+    actor: np.ndarray
+    reactor: np.ndarray | None = None
+
+
+def cmu_pair(skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) -> tuple[np.ndarray, np.ndarray]:
+    """(actor, reactor) of the CMU take at `fps`, calibration frame dropped."""
+    from .motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
+    from .motion.resample import resample
+
+    out = []
+    for name in ("a.bvh", "b.bvh"):
+        path = Path(take) / name
+        if not path.exists():
+            raise FileNotFoundError(f"CMU take file {path} not found (../shared/data is absent)")
+        motion = read_bvh(path)
+        pos = joint_positions_for(skeleton, motion, CMU_UNIT_M)[1:]
+        out.append(resample(pos, round(motion.fps), fps))
+    n = min(len(out[0]), len(out[1]))
+    return out[0][:n], out[1][:n]
+
+
+def ping_pong(clip: np.ndarray, frames: int) -> np.ndarray:
+    """The clip played forward, backward, forward... until it has `frames` frames."""
+    cycle = np.concatenate([clip, clip[-2:0:-1]])
+    reps = int(np.ceil(frames / len(cycle)))
+    return np.concatenate([cycle] * reps)[:frames]
+
+
+def test_actors(skeleton: Skeleton, fps: float, take: Path = CMU_TAKE, long_seconds: float = 10.0) -> list[ActorClip]:
+    """The CMU actor (with its real reactor), the demo actor and the ping-pong CMU actor."""
+    from .choreography import handshake_actor
+
+    actor, reactor = cmu_pair(skeleton, fps, take)
+    demo, _ = handshake_actor(fps=fps, seconds=6.0)
+    long = ping_pong(actor, int(round(long_seconds * fps)))
+    return [ActorClip("CMU a.bvh", actor, reactor), ActorClip("demo actor", demo),
+            ActorClip(f"{long_seconds:g} s ping-pong a.bvh", long)]
+
+
+def body_bones_full(skeleton: Skeleton) -> np.ndarray:
+    """Body bones (child, parent) as indices into the full joint array."""
+    return skeleton.body_indices[skeleton.body_bones]
+
+
+def score(positions: np.ndarray, actor: np.ndarray, skeleton: Skeleton) -> M.MotionQuality:
+    """motion_quality of world joint tracks (..., N, J, 3) on the actor's floor."""
+    feet = skeleton.indices(skeleton.feet)
+    return M.motion_quality(positions, root=skeleton.index(skeleton.root), feet=feet,
+                            bones=body_bones_full(skeleton), floor=M.floor_height(actor[:, feet]))
+
+
+Generator = Callable[[np.ndarray, int], np.ndarray]   # (actor world (N, J, 3), seed) -> (N, J, 3)
+
+COLUMNS = (("root_step_max", "root step max"), ("root_step_p99", "root step p99"),
+           ("joint_step_max", "joint step max"), ("joint_step_p99", "joint step p99"),
+           ("acceleration", "mean accel"), ("foot_sliding", "foot slide"),
+           ("floor_max_depth", "under floor max"), ("floor_fraction_over_1cm", "frames >1 cm under"),
+           ("bone_std", "bone std"))
+
+
+def quality_table(generate: Generator, skeleton: Skeleton, fps: float, seeds: tuple[int, ...] = (0,),
+                  take: Path = CMU_TAKE) -> list[tuple[str, str, dict]]:
+    """Rows (clip, who, metrics) for the actor, the real reactor (CMU) and the generated reactor."""
+    rows = []
+    real = None
+    for clip in test_actors(skeleton, fps, take):
+        rows.append((clip.name, "actor", score(clip.actor, clip.actor, skeleton).as_dict()))
+        if clip.reactor is not None:
+            real = clip.reactor
+            rows.append((clip.name, "real reactor b.bvh", score(real, clip.actor, skeleton).as_dict()))
+        started = time.perf_counter()
+        out = np.stack([generate(clip.actor, s) for s in seeds])
+        row = score(out, clip.actor, skeleton).as_dict()
+        row["seconds"] = (time.perf_counter() - started) / len(seeds)
+        rows.append((clip.name, "generated", row))
+    return rows
+
+
+def markdown(rows: list[tuple[str, str, dict]]) -> str:
+    """The rows as a markdown table (mm, mm/frame, mm/frame²)."""
+    head = "| clip | motion | " + " | ".join(h for _, h in COLUMNS) + " |"
+    lines = [head, "|---|---|" + "---:|" * len(COLUMNS)]
+    for clip, who, r in rows:
+        cells = []
+        for key, _ in COLUMNS:
+            v = r.get(key, float("nan"))
+            cells.append("–" if not np.isfinite(v) else (f"{100 * v:.0f}%" if "fraction" in key else f"{v:.1f}"))
+        lines.append(f"| {clip} | {who} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

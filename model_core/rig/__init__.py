@@ -1,0 +1,1 @@
+"""Rig math, numpy only: rotations, retargeting, fitting, mapping, contact cleanup."""

@@ -1,0 +1,229 @@
+"""Contact cleanup of a generated reactor (numpy): floor, planted feet, eased constraints.
+
+`clean_reaction` runs after sampling, on world joint tracks (Y-up metres at the model's fps):
+1. smooth: a light Gaussian low-pass of every joint track (sampler jitter), then every bone
+   back to its median length over the clip (parent first, directions kept);
+2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
+   actor's floor (per-foot-joint levels estimated from the actor's feet);
+3. detect foot contacts on the reactor (low and slow, with hysteresis), lock each planted
+   foot at one spot on the floor, eased in and out over a few frames;
+4. solve every frame's legs with analytic two-bone IK (hip fixed, knee bend direction kept,
+   the clip's median thigh/shin lengths), so feet reach their targets, no foot joint goes
+   under the floor and stretched shins (e.g. on frame 0) get their length back;
+5. put pins and keys back: their residual eased over `falloff` frames, exact on their frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import CleanupConfig
+from ..skeleton import Skeleton
+
+UP = 1
+
+
+def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.ndarray,
+                upper: np.ndarray | float | None = None, lower: np.ndarray | float | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """New (mid, end) (..., 3) so that end reaches `target` from a fixed root, bones kept.
+
+    The bend stays in the plane of root, target and the current mid joint (knee/elbow
+    direction kept). Bone lengths default to the current ones; an unreachable target is
+    approached along the straight limb.
+    """
+    upper = np.linalg.norm(mid - root, axis=-1) if upper is None else np.asarray(upper, np.float64)
+    lower = np.linalg.norm(end - mid, axis=-1) if lower is None else np.asarray(lower, np.float64)
+    d = target - root
+    dist = np.linalg.norm(d, axis=-1)
+    u = d / np.maximum(dist, 1e-9)[..., None]
+    reach = np.clip(dist, np.abs(upper - lower) + 1e-6, upper + lower - 1e-6)
+    bend = mid - root
+    pole = bend - (bend * u).sum(-1, keepdims=True) * u
+    norm = np.linalg.norm(pole, axis=-1, keepdims=True)
+    fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))  # only for a perfectly straight limb
+    pole = np.where(norm > 1e-6, pole / np.maximum(norm, 1e-9), fallback / np.maximum(
+        np.linalg.norm(fallback, axis=-1, keepdims=True), 1e-9))
+    cos_a = np.clip((upper ** 2 + reach ** 2 - lower ** 2) / (2 * upper * reach), -1.0, 1.0)
+    new_mid = root + upper[..., None] * (cos_a[..., None] * u + np.sqrt(1 - cos_a ** 2)[..., None] * pole)
+    new_end = root + reach[..., None] * u
+    return new_mid, new_end
+
+
+def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
+    """Pins/keys met exactly, their residual eased into the `falloff` frames around them.
+
+    x (..., N, J, 3) numpy or torch, mask (N, J) bool, targets (N, J, 3) broadcast over the
+    leading axes. The residual (target - x) of each constrained joint spreads to the same
+    joint on nearby unconstrained frames with a raised-cosine weight (1 at the key, 0 at
+    `falloff` frames away); overlapping spreads are averaged.
+    """
+    m = mask[..., None] * 1.0
+    if hasattr(x, "new_tensor"):
+        m, targets = x.new_tensor(m), x.new_tensor(targets)
+    resid = (targets - x) * m
+    out = x + resid
+    if falloff > 0:
+        n = mask.shape[0]
+        num, den = resid * 0.0, m * 0.0
+        for d in range(-falloff, falloff + 1):
+            if d == 0 or abs(d) >= n:
+                continue
+            w = 0.5 * (1.0 + np.cos(np.pi * d / (falloff + 1)))
+            src, dst = (slice(0, n - d), slice(d, n)) if d > 0 else (slice(-d, n), slice(0, n + d))
+            num[..., dst, :, :] += w * resid[..., src, :, :]
+            den[..., dst, :, :] += w * m[src]
+        spread = num / den.clip(min=1.0)
+        out = out + spread * (1.0 - m)
+    return out
+
+
+def smooth_tracks(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian low-pass along frames of (N, J, 3) tracks (ends padded by repeating them)."""
+    if sigma <= 0 or x.shape[0] < 3:
+        return x.copy()
+    radius = int(np.ceil(3 * sigma))
+    taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    taps /= taps.sum()
+    padded = np.concatenate([np.repeat(x[:1], radius, 0), x, np.repeat(x[-1:], radius, 0)])
+    out = np.zeros_like(x)
+    for i, w in enumerate(taps):
+        out += w * padded[i:i + x.shape[0]]
+    return out
+
+
+def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
+    """(N, J, 3) tracks with every bone at its median length, directions kept (parents first)."""
+    out = x.copy()
+    for j, p in enumerate(parents):
+        if p < 0:
+            continue
+        bone = x[:, j] - x[:, p]
+        length = np.linalg.norm(bone, axis=-1, keepdims=True)
+        out[:, j] = out[:, p] + bone / np.maximum(length, 1e-9) * np.median(length)
+    return out
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of the True runs of a 1-D bool array."""
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
+
+
+def detect_contacts(height: np.ndarray, speed: np.ndarray, cfg: CleanupConfig) -> np.ndarray:
+    """Planted flags (N,) from a foot's height above its floor (N,) and horizontal speed (N,)."""
+    planted = np.zeros(height.shape[0], dtype=bool)
+    on = False
+    for i in range(height.shape[0]):
+        if on:
+            on = height[i] < cfg.release_height and speed[i] < cfg.release_speed
+        else:
+            on = height[i] < cfg.contact_height and speed[i] < cfg.contact_speed
+        planted[i] = on
+    for start, stop in _runs(planted):
+        if stop - start < cfg.min_contact_frames:
+            planted[start:stop] = False
+    return planted
+
+
+def _lock_weights(planted: np.ndarray, blend: int) -> list[tuple[int, int, np.ndarray]]:
+    """Per contact run: (lo, hi, weight over lo..hi) easing 0 -> 1 -> 0 around the run."""
+    n, out = planted.shape[0], []
+    for start, stop in _runs(planted):
+        lo, hi = max(0, start - blend), min(n, stop + blend)
+        f = np.arange(lo, hi)
+        w = np.ones(hi - lo)
+        if blend:
+            before = np.clip((f - (start - blend - 1)) / (blend + 1), 0, 1)
+            after = np.clip(((stop + blend) - f) / (blend + 1), 0, 1)
+            ramp = np.minimum(before, after)
+            w = np.where((f >= start) & (f < stop), 1.0, ramp * ramp * (3 - 2 * ramp))
+        out.append((lo, hi, w))
+    return out
+
+
+def _legs(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
+    """Per leg: (hip, knee, ankle, joints below the ankle), from the skeleton's foot joints."""
+    feet = set(skeleton.feet)
+    legs = []
+    for name in skeleton.feet:
+        j = skeleton.index(name)
+        parent = skeleton.parents[j]
+        if parent >= 0 and skeleton.joint_names[parent] in feet:
+            continue  # a toe: handled with its ankle
+        knee = skeleton.parents[j]
+        hip = skeleton.parents[knee] if knee >= 0 else -1
+        if hip < 0:
+            raise ValueError(f"skeleton {skeleton.name!r}: foot {name!r} has no knee and hip above it")
+        below = [k for k in range(skeleton.num_joints) if _descends(skeleton, k, j)]
+        legs.append((hip, knee, j, below))
+    return legs
+
+
+def _descends(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
+    p = skeleton.parents[joint]
+    while p >= 0:
+        if p == ancestor:
+            return True
+        p = skeleton.parents[p]
+    return False
+
+
+def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
+                   mask: np.ndarray | None = None, targets: np.ndarray | None = None,
+                   falloff: int = 0) -> np.ndarray:
+    """The cleaned reactor (..., N, J, 3) (see the module docstring); the input is not changed.
+
+    actor (N, J, 3) gives the floor; mask/targets (N, J)/(N, J, 3) are the pins and keys,
+    met exactly after cleanup with their residual eased over `falloff` frames.
+    """
+    reactor = np.asarray(reactor, np.float64)
+    if not cfg.enabled:
+        return reactor.copy()
+    lead = reactor.shape[:-3]
+    flat = reactor.reshape((-1,) + reactor.shape[-3:]).copy()
+    feet = skeleton.indices(skeleton.feet)
+    floor = np.percentile(np.asarray(actor, np.float64)[:, feet, UP], cfg.floor_percentile, axis=0)
+    level = dict(zip(feet.tolist(), floor.tolist()))
+    for i in range(len(flat)):
+        flat[i] = smooth_tracks(flat[i], cfg.smooth_sigma)
+        if cfg.keep_bones:
+            flat[i] = keep_bone_lengths(flat[i], skeleton.parents)
+        x = flat[i]
+        if cfg.ground:
+            own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
+            x[..., UP] += float(np.median(floor - own))
+        for hip, knee, ankle, below in _legs(skeleton):
+            _solve_leg(x, hip, knee, ankle, below, level, cfg)
+    if mask is not None and mask.any():
+        flat = ease_to_targets(flat, mask, targets, falloff)
+    return flat.reshape(lead + flat.shape[-3:])
+
+
+def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int], level: dict,
+               cfg: CleanupConfig) -> None:
+    """Lock, ground and IK one leg of one motion x (N, J, 3) in place."""
+    offsets = x[:, below] - x[:, ankle:ankle + 1]            # the foot below the ankle moves rigidly
+    target = x[:, ankle].copy()
+    contact_joints = [ankle] + [b for b in below if b in level]
+    heights = np.stack([x[:, j, UP] - level.get(j, level[ankle]) for j in contact_joints], -1).min(-1)
+    step = np.diff(x[:, ankle], axis=0, prepend=x[:1, ankle])
+    step[:, UP] = 0.0
+    speed = np.linalg.norm(step, axis=-1)
+    if cfg.lock_feet:
+        planted = detect_contacts(heights, speed, cfg)
+        for lo, hi, w in _lock_weights(planted, cfg.blend_frames):
+            core = slice(lo + int(np.argmax(w >= 1.0)), hi - int(np.argmax(w[::-1] >= 1.0)))
+            spot = x[core, ankle].mean(axis=0)
+            # planted on the floor: the lowest foot joint at its floor level
+            spot[UP] -= heights[core].mean()
+            target[lo:hi] = (1 - w[:, None]) * target[lo:hi] + w[:, None] * spot
+            held = offsets[core].mean(axis=0)                  # the toes stay put too
+            offsets[lo:hi] = (1 - w[:, None, None]) * offsets[lo:hi] + w[:, None, None] * held
+    if cfg.ground:  # no foot joint under its floor level
+        low = np.stack([target[:, UP] + offsets[:, i, UP] - level[j] if j in level else np.full(len(x), np.inf)
+                        for i, j in enumerate(below)] + [target[:, UP] - level[ankle]], -1).min(-1)
+        target[:, UP] -= np.minimum(low, 0.0)
+    upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))
+    lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
+    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower)
+    x[:, below] = x[:, ankle:ankle + 1] + offsets
