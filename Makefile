@@ -40,6 +40,7 @@ bench: $(STAMP)
 	$(PY) -m model_core bench
 	$(PY) tools/bench_bake.py
 	$(PY) tools/bench_generate.py
+	$(PY) -m model_core quality
 
 extension: $(STAMP)
 	$(PY) tools/build_extension.py

@@ -76,7 +76,9 @@ class SamplerConfig:
     # metres, wrist to the nearest body joint of the other person (the paper gives no value; at
     # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
     contact_threshold: float = 0.45
-    window_overlap: int = 8          # frames shared by consecutive windows on long clips
+    # frames shared by consecutive windows on long clips; the sampler uses at least 2/3 of the
+    # model's window (shorter overlaps measured visibly worse: docs/results.md)
+    window_overlap: int = 16
     # windows denoised together per network call (all windows of a clip are denoised at every
     # step and their x0 estimates averaged in world space; this bounds memory on long clips)
     window_batch: int = 64
@@ -84,7 +86,7 @@ class SamplerConfig:
     constraint_falloff: int = 8
     # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
     # closed on each body step where the interaction masks mark contact (arm IK keeps bones); 0 = off
-    contact_guidance: float = 0.3
+    contact_guidance: float = 0.4
 
     def __post_init__(self) -> None:
         if self.method not in ("ddpm", "ddim"):

@@ -118,3 +118,72 @@ def markdown(rows: list[tuple[str, str, dict]]) -> str:
             cells.append("–" if not np.isfinite(v) else (f"{100 * v:.0f}%" if "fraction" in key else f"{v:.1f}"))
         lines.append(f"| {clip} | {who} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def raised_arm_keys(reactor: np.ndarray, skeleton: Skeleton, frames: list[int], degrees: float = 60.0) -> np.ndarray:
+    """Key poses unlike the model's: `reactor` (N, J, 3) with the right arm raised by `degrees`
+    about the shoulder (sideways axis) on the given frames; other frames are left as they are."""
+    keys = np.array(reactor, np.float64, copy=True)
+    shoulder = skeleton.index(skeleton.right_arm[0])
+    arm = [j for j in range(skeleton.num_joints) if j == shoulder or _below(skeleton, j, shoulder)]
+    a = np.radians(degrees)
+    for f in frames:
+        pose = keys[f]
+        across = pose[skeleton.index(skeleton.left_shoulder)] - pose[shoulder]
+        axis = np.cross(across, [0.0, 1.0, 0.0])   # forward
+        axis /= np.linalg.norm(axis)
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+        pose[arm] = (pose[arm] - pose[shoulder]) @ rot.T + pose[shoulder]
+    return keys
+
+
+def _below(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
+    p = skeleton.parents[joint]
+    while p >= 0:
+        if p == ancestor:
+            return True
+        p = skeleton.parents[p]
+    return False
+
+
+def sampler_generator(model, steps: int | None = None, cleanup: bool = True, device: str = "cpu",
+                      **sampler_overrides) -> Generator:
+    """Sample with the model's sampler config (DDIM `steps`), then the contact cleanup if asked."""
+    from .rig.contacts import clean_reaction
+    from .sampler import ReactionSampler
+
+    over = dict(sampler_overrides, **({"steps": steps} if steps else {}))
+    sampler = ReactionSampler(model, dataclasses.replace(model.config.sampler, **over), device=device)
+    clean = dataclasses.replace(model.config.cleanup, enabled=cleanup)
+
+    def generate(actor: np.ndarray, seed: int) -> np.ndarray:
+        raw = sampler.run(actor, seed=seed).run_to_end()[0]
+        return clean_reaction(raw, actor, model.skeleton, clean)
+
+    return generate
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m model_core quality`: the table for the starter (or --checkpoint), with and without cleanup."""
+    from .checkpoint import load_checkpoint
+    from .generate import STARTER
+
+    p = argparse.ArgumentParser(prog="python -m model_core quality", description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", default=str(STARTER))
+    p.add_argument("--steps", type=int, default=20, help="DDIM steps")
+    p.add_argument("--seeds", type=int, default=2, help="seeds 0..S-1, pooled")
+    args = p.parse_args(argv)
+    if not (CMU_TAKE / "a.bvh").exists():
+        print(f"quality: the CMU take is not at {CMU_TAKE}; nothing to measure", file=sys.stderr)
+        return 2
+    model = load_checkpoint(args.checkpoint)
+    print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}; mm, mm/frame, "
+          f"mm/frame² at {model.fps:g} fps")
+    for cleanup in (False, True):
+        rows = quality_table(sampler_generator(model, args.steps, cleanup), model.skeleton, model.fps,
+                             tuple(range(args.seeds)))
+        if cleanup:
+            rows = [r for r in rows if r[1] == "generated"]
+        print(f"\n{'with' if cleanup else 'without'} cleanup\n" + markdown(rows), flush=True)
+    return 0

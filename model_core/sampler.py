@@ -119,9 +119,10 @@ class ReactionSampler:
         self.config = config or model.config.sampler
         self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
-        if self.config.window_overlap >= model.window:
-            raise ValueError(f"sampler.window_overlap={self.config.window_overlap} must be smaller "
-                             f"than the model window ({model.window} frames)")
+        # At least two thirds of the window: where two windows' motions differ, the cross-fade is
+        # the transition, and a short overlap squeezes it into a visible jump (measured on the
+        # starter: overlap 8 of 24 frames left 0.13 m/frame root steps, 16 left 0.05).
+        self.overlap = min(max(self.config.window_overlap, 2 * model.window // 3), model.window - 1)
 
     def steps_per_stage(self) -> int:
         """Denoising steps each stage runs per window."""
@@ -233,7 +234,7 @@ class SamplingRun:
         # fade with): the actor's end poses are held for `pad` frames beyond each end, then cropped.
         self.pad = model.window // 4
         held = np.concatenate([np.repeat(actor[:1], self.pad, 0), actor, np.repeat(actor[-1:], self.pad, 0)])
-        self.windows = ClipWindows(held, model.skeleton, model.window, sampler.config.window_overlap)
+        self.windows = ClipWindows(held, model.skeleton, model.window, sampler.overlap)
         self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
@@ -399,7 +400,7 @@ def contact_guidance(body: np.ndarray, actor_body: np.ndarray, skeleton, strengt
     """
     actor_k = np.broadcast_to(actor_body, body.shape)
     a_flag, r_flag = (f.numpy() > 0.5 for f in interaction_masks(
-        torch.from_numpy(np.ascontiguousarray(actor_k)), torch.from_numpy(body), skeleton, threshold))
+        torch.from_numpy(np.array(actor_k)), torch.from_numpy(body), skeleton, threshold))
     wrists = skeleton.wrists_in_body
     rw, aw = body[:, :, wrists], actor_k[:, :, wrists]                        # (K, N, 2, 3)
     dist = np.linalg.norm(rw[:, :, :, None] - aw[:, :, None], axis=-1)       # (K, N, 2r, 2a)

@@ -1,7 +1,8 @@
 """Contact cleanup of a generated reactor (numpy): floor, planted feet, eased constraints.
 
 `clean_reaction` runs after sampling, on world joint tracks (Y-up metres at the model's fps):
-1. smooth: a light Gaussian low-pass of every joint track (sampler jitter), then every bone
+1. smooth: a light Gaussian low-pass of every joint track (sampler jitter; the hand joints
+   about their wrist twice as wide), then every bone
    back to its median length over the clip (parent first, directions kept);
 2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
    actor's floor (per-foot-joint levels estimated from the actor's feet);
@@ -186,6 +187,10 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     level = dict(zip(feet.tolist(), floor.tolist()))
     for i in range(len(flat)):
         flat[i] = smooth_tracks(flat[i], cfg.smooth_sigma)
+        if skeleton.num_hand:  # the hand stage's fingers flicker about the wrist: smooth them more
+            hands, wrists = skeleton.hand_indices, skeleton.body_indices[skeleton.hand_wrist_in_body]
+            rel = smooth_tracks(flat[i][:, hands] - flat[i][:, wrists], 2 * cfg.smooth_sigma)
+            flat[i][:, hands] = flat[i][:, wrists] + rel
         if cfg.keep_bones:
             flat[i] = keep_bone_lengths(flat[i], skeleton.parents)
         x = flat[i]

@@ -1,0 +1,164 @@
+"""Clean motion by construction (issue 9): metrics, contact cleanup, and the starter on real actors.
+
+The starter tests use few DDIM steps (fast, noisier than the default 50) and the targets of
+the issue, loosened only where noted; the replacement-only sampler this replaced failed every
+one of them (root steps 10x the actor's, feet 4-6 cm under the floor, keys snapping).
+"""
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model_core import metrics as M
+from model_core import quality as Q
+from model_core.config import CleanupConfig
+from model_core.model import interaction_masks
+from model_core.rig.contacts import clean_reaction, ease_to_targets, two_bone_ik
+from model_core.sampler import Constraints, ReactionSampler
+from model_core.skeleton import preset
+
+STARTER = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
+SKEL = preset("cmu")
+STEPS = 8
+
+
+# ---- metrics ----------------------------------------------------------------------------
+def test_step_acceleration_floor_and_key_metrics_by_hand():
+    x = np.zeros((6, 2, 3))
+    x[:, 0, 0] = [0, 0.01, 0.02, 0.03, 0.13, 0.14]           # one 0.1 m jump between frames 3 and 4
+    assert np.allclose(M.frame_steps(x)[:, 0], [0.01, 0.01, 0.01, 0.1, 0.01])
+    # accelerations of joint 0: 0, 0, 0.09, 0.09 (m); joint 1 still: mean over both = 45 mm / 2
+    assert M.mean_acceleration(x) == pytest.approx(1000 * 0.18 / 8)
+    assert M.key_step(x, [1], radius=1) == pytest.approx(10.0)
+    assert M.key_step(x, [4], radius=1) == pytest.approx(100.0)
+    feet = np.zeros((4, 1, 3))
+    feet[:, 0, 1] = [0.1, 0.08, 0.05, 0.1]
+    fp = M.floor_penetration(feet, np.array([0.1]))
+    assert fp.max_depth == pytest.approx(50.0) and fp.fraction_over_1cm == pytest.approx(0.5)
+    assert M.floor_height(feet[:, :, :], percentile=0)[0] == pytest.approx(0.05)
+
+
+def test_two_bone_ik_reaches_keeps_lengths_and_knee_direction():
+    hip, knee, ankle = np.array([0, 1.0, 0]), np.array([0, 0.55, 0.1]), np.array([0, 0.1, 0.0])
+    target = np.array([0.05, 0.25, 0.1])
+    new_knee, new_ankle = two_bone_ik(hip, knee, ankle, target)
+    assert np.allclose(new_ankle, target, atol=1e-6)
+    assert np.linalg.norm(new_knee - hip) == pytest.approx(np.linalg.norm(knee - hip))
+    assert np.linalg.norm(new_ankle - new_knee) == pytest.approx(np.linalg.norm(ankle - knee))
+    assert new_knee[2] > 0.1                                  # still bends forward
+    far_knee, far_ankle = two_bone_ik(hip, knee, ankle, np.array([0, -2.0, 0]))
+    reach = np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee)
+    assert np.linalg.norm(far_ankle - hip) == pytest.approx(reach, abs=1e-4)  # straight toward it
+
+
+def test_ease_to_targets_is_exact_on_keys_and_smooth_beside_them():
+    x = np.zeros((30, 1, 3))
+    mask = np.zeros((30, 1), bool)
+    mask[15] = True
+    targets = np.zeros((30, 1, 3))
+    targets[15, 0, 0] = 0.5
+    out = ease_to_targets(x, mask, targets, falloff=8)
+    assert out[15, 0, 0] == 0.5 and out[5, 0, 0] == 0 and out[25, 0, 0] == 0
+    assert np.abs(np.diff(out[:, 0, 0])).max() < 0.5 * np.pi / 2 / 9 + 1e-6   # raised cosine slope
+    snapped = ease_to_targets(x, mask, targets, falloff=0)
+    assert np.abs(np.diff(snapped[:, 0, 0])).max() == 0.5
+
+
+# ---- cleanup on real motion ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def pair(cmu_pair_dir):
+    return Q.cmu_pair(SKEL, 30.0, cmu_pair_dir)
+
+
+def test_cleanup_grounds_plants_feet_and_keeps_bones_on_a_damaged_real_walk(pair):
+    actor, reactor = pair
+    rng = np.random.default_rng(0)
+    damaged = reactor.copy()
+    damaged[..., 1] -= 0.05                                   # sunk 5 cm into the actor's floor
+    damaged += 0.004 * rng.normal(size=damaged.shape)         # jitter: feet slide, bones wobble
+    cleaned = clean_reaction(damaged, actor, SKEL, CleanupConfig())
+    before, after = Q.score(damaged, actor, SKEL), Q.score(cleaned, actor, SKEL)
+    real = Q.score(reactor, actor, SKEL)
+    assert before.floor_max_depth > 40 and after.floor_max_depth <= 10
+    assert after.foot_sliding <= real.foot_sliding < before.foot_sliding
+    assert after.bone_std < 1.0 < before.bone_std
+    assert after.acceleration <= 1.5 * real.acceleration < before.acceleration
+    off = clean_reaction(damaged, actor, SKEL, CleanupConfig(enabled=False))
+    np.testing.assert_array_equal(off, damaged)
+
+
+# ---- the starter on the issue's actors ----------------------------------------------------
+@pytest.fixture(scope="module")
+def starter():
+    if not STARTER.exists():
+        pytest.skip(f"starter checkpoint {STARTER} is not present")
+    from model_core.checkpoint import load_checkpoint
+    return load_checkpoint(STARTER)
+
+
+@pytest.fixture(scope="module")
+def actors(starter, cmu_pair_dir):
+    return {c.name.split()[0]: c for c in Q.test_actors(SKEL, starter.fps, cmu_pair_dir)}
+
+
+@pytest.mark.parametrize("clip", ["CMU", "10"])
+def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
+    c, real = actors[clip], actors["CMU"].reactor
+    out = Q.sampler_generator(starter, STEPS)(c.actor, 0)
+    got, own, ref = Q.score(out, c.actor, SKEL), Q.score(c.actor, c.actor, SKEL), Q.score(real, c.actor, SKEL)
+    # root: 2x here (1.5x in docs/results.md at the default 50 steps); 8 DDIM steps are noisier
+    assert got.root_step_max <= 2.0 * own.root_step_max, (got, own)
+    assert got.joint_step_p99 <= 1.5 * own.joint_step_p99, (got, own)
+    assert got.acceleration <= 1.5 * ref.acceleration, (got, ref)
+    assert got.foot_sliding <= ref.foot_sliding, (got, ref)
+    assert got.floor_max_depth <= 10.0
+
+
+def test_demo_actor_has_no_seams(starter, actors):
+    c = actors["demo"]
+    out = Q.sampler_generator(starter, STEPS)(c.actor, 0)
+    got, own = Q.score(out, c.actor, SKEL), Q.score(c.actor, c.actor, SKEL)
+    assert got.joint_step_p99 <= 1.5 * own.joint_step_p99, (got, own)
+    assert got.floor_max_depth <= 10.0 and got.foot_sliding < 1.0
+
+
+def test_inbetween_keys_from_another_motion_are_met_without_a_snap(starter, actors):
+    c = actors["CMU"]
+    cfg = dataclasses.replace(starter.config.sampler, steps=STEPS)
+    sampler = ReactionSampler(starter, cfg, device="cpu")
+    base = sampler.run(c.actor, seed=0).run_to_end()[0]
+    frames = [len(c.actor) // 3, 2 * len(c.actor) // 3]
+    keys = Q.raised_arm_keys(base, SKEL, frames)
+    assert np.linalg.norm(keys[frames] - base[frames], axis=-1).max() > 0.3   # far from the model's pose
+    con = Constraints.keyframes(frames, keys)
+    raw = sampler.run(c.actor, con, seed=0).run_to_end()[0]
+    out = clean_reaction(raw, c.actor, SKEL, starter.config.cleanup, con.mask, con.positions,
+                         cfg.constraint_falloff)
+    assert np.linalg.norm(out[frames] - keys[frames], axis=-1).max() < 0.01
+    assert M.key_step(out, frames) <= 1.5 * M.frame_steps(c.actor).max() * 1000
+
+
+def test_contact_guidance_brings_hands_together_and_keeps_bones(starter, actors):
+    c = actors["CMU"]
+    wrists = SKEL.indices([SKEL.left_wrist, SKEL.right_wrist])
+    runs = {}
+    for strength in (0.0, starter.config.sampler.contact_guidance):
+        cfg = dataclasses.replace(starter.config.sampler, steps=STEPS, contact_guidance=strength)
+        raw = ReactionSampler(starter, cfg, device="cpu").run(c.actor, variations=2, seed=0).run_to_end()
+        runs[strength] = clean_reaction(raw, c.actor, SKEL, starter.config.cleanup)
+    off = runs[0.0]
+    a_flag, r_flag = interaction_masks(torch.as_tensor(c.actor[None, :, SKEL.body_indices]).expand(2, -1, -1, -1),
+                                       torch.as_tensor(off[:, :, SKEL.body_indices]), SKEL,
+                                       starter.config.sampler.contact_threshold)
+    contact = ((r_flag.sum(-1) > 0) & (a_flag.sum(-1) > 0)).numpy()
+    assert contact.mean() > 0.1
+
+    def hand_distance(x):
+        d = np.linalg.norm(x[:, :, wrists][:, :, :, None] - c.actor[None, :, wrists][:, :, None], axis=-1)
+        return d.min(axis=(-1, -2))[contact].mean()
+
+    on = runs[starter.config.sampler.contact_guidance]
+    assert hand_distance(on) <= 0.8 * hand_distance(off)
+    assert M.bone_length_std(on, Q.body_bones_full(SKEL)) <= 5.0
