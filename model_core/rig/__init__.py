@@ -1,1 +1,1 @@
-"""Rig math, numpy only: rotations, retargeting, fitting, mapping, contact cleanup."""
+"""The rig wing: pure numpy rig math (rotations, retargeting, fitting, mapping, contacts), tested without Blender."""
