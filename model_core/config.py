@@ -111,34 +111,33 @@ class SamplerConfig:
 
 @dataclass(frozen=True)
 class CleanupConfig:
-    """The cleanup after sampling (rig/contacts.py): floor, planted feet, eased constraints.
+    """The cleanup after sampling (rig/contacts.py): smoothing, bones, floor, planted feet.
 
     Heights are metres above the floor level of each foot joint (the actor's, see
-    metrics.floor_height); speeds are metres per frame at the model's fps.
+    metrics.floor_height); times are seconds and speeds metres per second, so the settings
+    mean the same at any frame rate.
     """
 
     enabled: bool = True           # False: the raw sampler output (research use)
-    smooth_sigma: float = 1.5      # frames: Gaussian low-pass of every joint track (jitter); 0 = off
+    smooth_seconds: float = 0.05   # Gaussian sigma of the low-pass on every joint track; 0 = off
     keep_bones: bool = True        # every bone back to its median length over the clip
     ground: bool = True            # put the reactor on the actor's floor; no foot under it
     lock_feet: bool = True         # planted feet stay put (two-bone leg IK, knee direction kept)
     contact_height: float = 0.05   # a foot joint this close to its floor level may be planted
     release_height: float = 0.09   # ... and is released above this (hysteresis)
-    contact_speed: float = 0.02    # horizontal speed below which a low foot is planted
-    release_speed: float = 0.04    # ... and above which it is released
-    min_contact_frames: int = 3    # shorter contacts are ignored
-    blend_frames: int = 4          # frames to ease the lock in and out
+    contact_speed: float = 0.6     # m/s horizontal speed below which a low foot is planted
+    release_speed: float = 1.2     # m/s above which it is released
+    min_contact_seconds: float = 0.1   # shorter contacts are ignored
+    blend_seconds: float = 0.13    # the lock eases in and out over this long
     floor_percentile: float = 2.0  # of the actor's foot heights that counts as its floor
 
     def __post_init__(self) -> None:
         if not 0 < self.contact_height <= self.release_height:
             raise ConfigError("cleanup: need 0 < contact_height <= release_height (metres)")
         if not 0 < self.contact_speed <= self.release_speed:
-            raise ConfigError("cleanup: need 0 < contact_speed <= release_speed (metres per frame)")
-        if self.min_contact_frames < 1 or self.blend_frames < 0:
-            raise ConfigError("cleanup: min_contact_frames >= 1 and blend_frames >= 0 are required")
-        if self.smooth_sigma < 0:
-            raise ConfigError("cleanup.smooth_sigma must be >= 0 (frames)")
+            raise ConfigError("cleanup: need 0 < contact_speed <= release_speed (metres per second)")
+        if self.min_contact_seconds < 0 or self.blend_seconds < 0 or self.smooth_seconds < 0:
+            raise ConfigError("cleanup: min_contact_seconds, blend_seconds and smooth_seconds must be >= 0")
         if not 0.0 <= self.floor_percentile < 50.0:
             raise ConfigError("cleanup.floor_percentile must be in [0, 50)")
 

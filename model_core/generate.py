@@ -321,6 +321,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
     p.add_argument("--guidance", type=float, default=None, help="spatial guidance strength (paper: 1e-3)")
+    p.add_argument("--contact-guidance", type=float, default=None,
+                   help="share of the gap to the actor's nearest hand closed per step where the masks mark "
+                        "contact (0 = off; default: the checkpoint's)")
+    p.add_argument("--key-falloff", type=int, default=None,
+                   help="model frames over which pins and keys ease in and out (default: the checkpoint's)")
+    p.add_argument("--no-cleanup", action="store_true",
+                   help="skip the cleanup (smoothing, bone lengths, floor, planted feet): the raw sampler output")
     p.add_argument("--variations", type=int, default=1, help="K samples (seeds seed..seed+K-1)")
     p.add_argument("--pin-joints", default="", help="comma-separated joints to pin, e.g. LeftHand,RightHand")
     p.add_argument("--pin-from", type=Path, default=None, help=".bvh/.npz whose joints the pins follow")
@@ -389,12 +396,14 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     actor_world = actor.pick(skeleton)
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
     targets = build_constraints(args, skeleton, actor, bvh_scale)
-    overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance))
-                 if v is not None}
+    overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance),
+                                   ("contact_guidance", args.contact_guidance),
+                                   ("constraint_falloff", args.key_falloff)) if v is not None}
     try:
         sampler = dataclasses.replace(model.config.sampler, **overrides)
+        cleanup = dataclasses.replace(model.config.cleanup, enabled=not args.no_cleanup)
         pipe = ReactionPipeline(model, sampler, PipelineConfig(variations=args.variations, seed=args.seed,
-                                                               device=args.device))
+                                                               device=args.device), cleanup)
         # a BVH keeps the actor file's bones: fit to its lengths (a rigid clip's first frame has them)
         request = ReactionRequest(actor_world, actor.fps, targets, actor_world[0] if to_bvh else None)
         job = pipe.run(request)

@@ -24,8 +24,9 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .config import ConfigError, SamplerConfig
+from .config import CleanupConfig, ConfigError, SamplerConfig
 from .motion.resample import frame_times, resample_constraints, sample_at
+from .rig.contacts import contact_cleanup
 from .rig.fit import body_height, fit_to_rig
 from .sampler import Constraints, Progress, ReactionSampler, SamplingRun
 from .skeleton import Skeleton
@@ -92,7 +93,8 @@ def model_constraints(targets: Constraints | None, fps: float, model_fps: float)
 class ReactionPipeline:
     """A checkpoint's sampler plus the stages around it; reusable across requests."""
 
-    def __init__(self, model, sampler: SamplerConfig | None = None, config: PipelineConfig | None = None):
+    def __init__(self, model, sampler: SamplerConfig | None = None, config: PipelineConfig | None = None,
+                 cleanup: CleanupConfig | None = None):
         self.model = model
         self.config = config or PipelineConfig()
         try:
@@ -100,6 +102,10 @@ class ReactionPipeline:
         except ValueError as exc:  # unavailable device, overlap >= window
             raise PipelineError(str(exc)) from None
         self.cleanup_stages: list[CleanupStage] = []
+        cleanup = model.config.cleanup if cleanup is None else cleanup
+        if cleanup.enabled:  # smoothing, bones, floor, planted feet, eased pins/keys
+            falloff = self.sampler.config.constraint_falloff / self.fps
+            self.cleanup_stages.append(contact_cleanup(cleanup, falloff))
 
     @property
     def skeleton(self) -> Skeleton:

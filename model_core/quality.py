@@ -147,19 +147,18 @@ def _below(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
     return False
 
 
-def sampler_generator(model, steps: int | None = None, cleanup: bool = True, device: str = "cpu",
-                      **sampler_overrides) -> Generator:
-    """Sample with the model's sampler config (DDIM `steps`), then the contact cleanup if asked."""
-    from .rig.contacts import clean_reaction
-    from .sampler import ReactionSampler
+def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, device: str = "cpu",
+                       **sampler_overrides) -> Generator:
+    """Generate through `ReactionPipeline` (the CLI's and the add-on's path) at the model's fps."""
+    from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
 
     over = dict(sampler_overrides, **({"steps": steps} if steps else {}))
-    sampler = ReactionSampler(model, dataclasses.replace(model.config.sampler, **over), device=device)
+    sampler = dataclasses.replace(model.config.sampler, **over)
     clean = dataclasses.replace(model.config.cleanup, enabled=cleanup)
 
     def generate(actor: np.ndarray, seed: int) -> np.ndarray:
-        raw = sampler.run(actor, seed=seed).run_to_end()[0]
-        return clean_reaction(raw, actor, model.skeleton, clean)
+        pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=seed, device=device), clean)
+        return pipe(ReactionRequest(actor, model.fps))[0]
 
     return generate
 
@@ -181,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}; mm, mm/frame, "
           f"mm/frame² at {model.fps:g} fps")
     for cleanup in (False, True):
-        rows = quality_table(sampler_generator(model, args.steps, cleanup), model.skeleton, model.fps,
+        rows = quality_table(pipeline_generator(model, args.steps, cleanup), model.skeleton, model.fps,
                              tuple(range(args.seeds)))
         if cleanup:
             rows = [r for r in rows if r[1] == "generated"]

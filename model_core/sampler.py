@@ -330,31 +330,31 @@ class SamplingRun:
         net = model.stage_network(stage)
         dev, K, Wn = actor.device, self.variations, len(ws)
         shape = (Wn, ws.size, net.joints, 3)                  # per variation
-        batch = cfg.window_batch
-        chunks = [list(range(i, min(i + batch, K * Wn))) for i in range(0, K * Wn, batch)]
+        # network batches run window-major (all variations of a window together), so Progress
+        # can report each window as it is done
+        order = torch.as_tensor([k * Wn + w for w in range(Wn) for k in range(K)], device=dev)
+        chunks = order.split(cfg.window_batch)
         actor_std = model.standardize(stage, actor)
-        cached = net.encode_actor(actor_std) if Wn <= batch else None
+        cached = net.encode_actor(actor_std) if Wn <= cfg.window_batch else None
         mask_t = torch.as_tensor(mask_win, device=dev)[None, ..., None]
         has_mask = bool(mask_win.any())
         targets_std = model.standardize(stage, torch.as_tensor(targets_win, dtype=torch.float32, device=dev))
         actor_m = actor[None].expand(K, -1, -1, -1, -1)
 
-        def memory(items):
-            w = torch.as_tensor([i % Wn for i in items], device=dev)
-            return cached[w] if cached is not None else net.encode_actor(actor_std[w])
-
         def predict(x_t, t):
             flat = x_t.flatten(0, 1)
             x0 = torch.empty_like(flat)
-            tt = torch.full((len(chunks[0]),), t, device=dev, dtype=torch.long)
             for items in chunks:
-                sl = slice(items[0], items[-1] + 1)
-                x0[sl] = net.denoise(flat[sl], tt[:len(items)], memory(items),
-                                     None if context is None else context[sl],
-                                     None if q_mask is None else q_mask[sl],
-                                     None if k_mask is None else k_mask[sl])
-                self._counter += len(items)
-                yield Progress(stage, min(self._counter, self.total), self.total, items[-1] % Wn, Wn)
+                w = items % Wn
+                memory = cached[w] if cached is not None else net.encode_actor(actor_std[w])
+                tt = torch.full((len(items),), t, device=dev, dtype=torch.long)
+                x0[items] = net.denoise(flat[items], tt, memory,
+                                        None if context is None else context[items],
+                                        None if q_mask is None else q_mask[items],
+                                        None if k_mask is None else k_mask[items])
+                for done in w[items // Wn == K - 1].tolist():
+                    self._counter += 1
+                    yield Progress(stage, self._counter, self.total, done, Wn)
             x0 = model.unstandardize(stage, x0)
             if guide:
                 x0 = spatial_guidance(x0, actor_m.flatten(0, 1), model.skeleton, cfg.guidance, cfg.contact_threshold)

@@ -1,6 +1,6 @@
 """Contact cleanup of a generated reactor (numpy): floor, planted feet, eased constraints.
 
-`clean_reaction` runs after sampling, on world joint tracks (Y-up metres at the model's fps):
+`clean_reaction` runs after sampling, on world joint tracks (Y-up metres, any fps):
 1. smooth: a light Gaussian low-pass of every joint track (sampler jitter; the hand joints
    about their wrist twice as wide), then every bone
    back to its median length over the clip (parent first, directions kept);
@@ -110,8 +110,8 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
 
 
-def detect_contacts(height: np.ndarray, speed: np.ndarray, cfg: CleanupConfig) -> np.ndarray:
-    """Planted flags (N,) from a foot's height above its floor (N,) and horizontal speed (N,)."""
+def detect_contacts(height: np.ndarray, speed: np.ndarray, cfg: CleanupConfig, fps: float) -> np.ndarray:
+    """Planted flags (N,) from a foot's height above its floor (N,) and horizontal speed (N,) in m/s."""
     planted = np.zeros(height.shape[0], dtype=bool)
     on = False
     for i in range(height.shape[0]):
@@ -121,7 +121,7 @@ def detect_contacts(height: np.ndarray, speed: np.ndarray, cfg: CleanupConfig) -
             on = height[i] < cfg.contact_height and speed[i] < cfg.contact_speed
         planted[i] = on
     for start, stop in _runs(planted):
-        if stop - start < cfg.min_contact_frames:
+        if stop - start < max(1, round(cfg.min_contact_seconds * fps)):
             planted[start:stop] = False
     return planted
 
@@ -170,9 +170,9 @@ def _descends(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
 
 
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
-                   mask: np.ndarray | None = None, targets: np.ndarray | None = None,
+                   fps: float, mask: np.ndarray | None = None, targets: np.ndarray | None = None,
                    falloff: int = 0) -> np.ndarray:
-    """The cleaned reactor (..., N, J, 3) (see the module docstring); the input is not changed.
+    """The cleaned reactor (..., N, J, 3) at `fps` (see the module docstring); the input is not changed.
 
     actor (N, J, 3) gives the floor; mask/targets (N, J)/(N, J, 3) are the pins and keys,
     met exactly after cleanup with their residual eased over `falloff` frames.
@@ -186,10 +186,11 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     floor = np.percentile(np.asarray(actor, np.float64)[:, feet, UP], cfg.floor_percentile, axis=0)
     level = dict(zip(feet.tolist(), floor.tolist()))
     for i in range(len(flat)):
-        flat[i] = smooth_tracks(flat[i], cfg.smooth_sigma)
+        sigma = cfg.smooth_seconds * fps
+        flat[i] = smooth_tracks(flat[i], sigma)
         if skeleton.num_hand:  # the hand stage's fingers flicker about the wrist: smooth them more
             hands, wrists = skeleton.hand_indices, skeleton.body_indices[skeleton.hand_wrist_in_body]
-            rel = smooth_tracks(flat[i][:, hands] - flat[i][:, wrists], 2 * cfg.smooth_sigma)
+            rel = smooth_tracks(flat[i][:, hands] - flat[i][:, wrists], 2 * sigma)
             flat[i][:, hands] = flat[i][:, wrists] + rel
         if cfg.keep_bones:
             flat[i] = keep_bone_lengths(flat[i], skeleton.parents)
@@ -198,14 +199,14 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
             x[..., UP] += float(np.median(floor - own))
         for hip, knee, ankle, below in _legs(skeleton):
-            _solve_leg(x, hip, knee, ankle, below, level, cfg)
+            _solve_leg(x, hip, knee, ankle, below, level, cfg, fps)
     if mask is not None and mask.any():
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])
 
 
 def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int], level: dict,
-               cfg: CleanupConfig) -> None:
+               cfg: CleanupConfig, fps: float) -> None:
     """Lock, ground and IK one leg of one motion x (N, J, 3) in place."""
     offsets = x[:, below] - x[:, ankle:ankle + 1]            # the foot below the ankle moves rigidly
     target = x[:, ankle].copy()
@@ -213,10 +214,10 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     heights = np.stack([x[:, j, UP] - level.get(j, level[ankle]) for j in contact_joints], -1).min(-1)
     step = np.diff(x[:, ankle], axis=0, prepend=x[:1, ankle])
     step[:, UP] = 0.0
-    speed = np.linalg.norm(step, axis=-1)
+    speed = np.linalg.norm(step, axis=-1) * fps
     if cfg.lock_feet:
-        planted = detect_contacts(heights, speed, cfg)
-        for lo, hi, w in _lock_weights(planted, cfg.blend_frames):
+        planted = detect_contacts(heights, speed, cfg, fps)
+        for lo, hi, w in _lock_weights(planted, round(cfg.blend_seconds * fps)):
             core = slice(lo + int(np.argmax(w >= 1.0)), hi - int(np.argmax(w[::-1] >= 1.0)))
             spot = x[core, ankle].mean(axis=0)
             # planted on the floor: the lowest foot joint at its floor level
@@ -232,3 +233,16 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
     x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower)
     x[:, below] = x[:, ankle:ankle + 1] + offsets
+
+
+def contact_cleanup(cfg: CleanupConfig, falloff_seconds: float):
+    """A ReactionPipeline cleanup stage running `clean_reaction` at the request's fps, with its pins/keys."""
+
+    def stage(joints: np.ndarray, request, skeleton: Skeleton) -> np.ndarray:
+        targets = request.targets
+        mask = None if targets is None else np.asarray(targets.mask)
+        positions = None if targets is None else np.asarray(targets.positions, np.float64)
+        return clean_reaction(joints, request.actor, skeleton, cfg, request.fps, mask, positions,
+                              int(round(falloff_seconds * request.fps)))
+
+    return stage

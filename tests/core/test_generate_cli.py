@@ -102,7 +102,7 @@ def test_pins_and_keyframes_are_honoured(cmu_pair_dir, tiny_checkpoint, tmp_path
     code = generate.main(["--actor", str(cmu_pair_dir / "a.bvh"), "--checkpoint", str(tiny_checkpoint),
                           "--steps", "1", "--out", str(out), "--pin-joints", "LeftHand,RightHand",
                           "--pin-from", str(partner), "--keyframes", "40,200",
-                          "--keyframes-from", str(partner)])
+                          "--keyframes-from", str(partner), "--no-cleanup"])  # the sampler's own keys
     err = capsys.readouterr().err
     assert code == 0, err
     got = np.load(out)["positions"][0].astype(np.float64)

@@ -16,7 +16,8 @@ from model_core import quality as Q
 from model_core.config import CleanupConfig
 from model_core.model import interaction_masks
 from model_core.rig.contacts import clean_reaction, ease_to_targets, two_bone_ik
-from model_core.sampler import Constraints, ReactionSampler
+from model_core.pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+from model_core.sampler import Constraints
 from model_core.skeleton import preset
 
 STARTER = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
@@ -78,14 +79,14 @@ def test_cleanup_grounds_plants_feet_and_keeps_bones_on_a_damaged_real_walk(pair
     damaged = reactor.copy()
     damaged[..., 1] -= 0.05                                   # sunk 5 cm into the actor's floor
     damaged += 0.004 * rng.normal(size=damaged.shape)         # jitter: feet slide, bones wobble
-    cleaned = clean_reaction(damaged, actor, SKEL, CleanupConfig())
+    cleaned = clean_reaction(damaged, actor, SKEL, CleanupConfig(), 30.0)
     before, after = Q.score(damaged, actor, SKEL), Q.score(cleaned, actor, SKEL)
     real = Q.score(reactor, actor, SKEL)
     assert before.floor_max_depth > 40 and after.floor_max_depth <= 10
     assert after.foot_sliding <= real.foot_sliding < before.foot_sliding
     assert after.bone_std < 1.0 < before.bone_std
     assert after.acceleration <= 1.5 * real.acceleration < before.acceleration
-    off = clean_reaction(damaged, actor, SKEL, CleanupConfig(enabled=False))
+    off = clean_reaction(damaged, actor, SKEL, CleanupConfig(enabled=False), 30.0)
     np.testing.assert_array_equal(off, damaged)
 
 
@@ -106,7 +107,7 @@ def actors(starter, cmu_pair_dir):
 @pytest.mark.parametrize("clip", ["CMU", "10"])
 def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
     c, real = actors[clip], actors["CMU"].reactor
-    out = Q.sampler_generator(starter, STEPS)(c.actor, 0)
+    out = Q.pipeline_generator(starter, STEPS)(c.actor, 0)
     got, own, ref = Q.score(out, c.actor, SKEL), Q.score(c.actor, c.actor, SKEL), Q.score(real, c.actor, SKEL)
     # root: 2x here (1.5x in docs/results.md at the default 50 steps); 8 DDIM steps are noisier
     assert got.root_step_max <= 2.0 * own.root_step_max, (got, own)
@@ -118,24 +119,24 @@ def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
 
 def test_demo_actor_has_no_seams(starter, actors):
     c = actors["demo"]
-    out = Q.sampler_generator(starter, STEPS)(c.actor, 0)
+    out = Q.pipeline_generator(starter, STEPS)(c.actor, 0)
     got, own = Q.score(out, c.actor, SKEL), Q.score(c.actor, c.actor, SKEL)
     assert got.joint_step_p99 <= 1.5 * own.joint_step_p99, (got, own)
     assert got.floor_max_depth <= 10.0 and got.foot_sliding < 1.0
 
 
+def _pipeline(starter, seed=0, variations=1, **over):
+    sampler = dataclasses.replace(starter.config.sampler, steps=STEPS, **over)
+    return ReactionPipeline(starter, sampler, PipelineConfig(variations=variations, seed=seed, device="cpu"))
+
+
 def test_inbetween_keys_from_another_motion_are_met_without_a_snap(starter, actors):
     c = actors["CMU"]
-    cfg = dataclasses.replace(starter.config.sampler, steps=STEPS)
-    sampler = ReactionSampler(starter, cfg, device="cpu")
-    base = sampler.run(c.actor, seed=0).run_to_end()[0]
+    base = _pipeline(starter)(ReactionRequest(c.actor, starter.fps))[0]
     frames = [len(c.actor) // 3, 2 * len(c.actor) // 3]
     keys = Q.raised_arm_keys(base, SKEL, frames)
     assert np.linalg.norm(keys[frames] - base[frames], axis=-1).max() > 0.3   # far from the model's pose
-    con = Constraints.keyframes(frames, keys)
-    raw = sampler.run(c.actor, con, seed=0).run_to_end()[0]
-    out = clean_reaction(raw, c.actor, SKEL, starter.config.cleanup, con.mask, con.positions,
-                         cfg.constraint_falloff)
+    out = _pipeline(starter)(ReactionRequest(c.actor, starter.fps, Constraints.keyframes(frames, keys)))[0]
     assert np.linalg.norm(out[frames] - keys[frames], axis=-1).max() < 0.01
     assert M.key_step(out, frames) <= 1.5 * M.frame_steps(c.actor).max() * 1000
 
@@ -143,11 +144,9 @@ def test_inbetween_keys_from_another_motion_are_met_without_a_snap(starter, acto
 def test_contact_guidance_brings_hands_together_and_keeps_bones(starter, actors):
     c = actors["CMU"]
     wrists = SKEL.indices([SKEL.left_wrist, SKEL.right_wrist])
-    runs = {}
-    for strength in (0.0, starter.config.sampler.contact_guidance):
-        cfg = dataclasses.replace(starter.config.sampler, steps=STEPS, contact_guidance=strength)
-        raw = ReactionSampler(starter, cfg, device="cpu").run(c.actor, variations=2, seed=0).run_to_end()
-        runs[strength] = clean_reaction(raw, c.actor, SKEL, starter.config.cleanup)
+    default = starter.config.sampler.contact_guidance
+    runs = {g: _pipeline(starter, variations=2, contact_guidance=g)(ReactionRequest(c.actor, starter.fps))
+            for g in (0.0, default)}
     off = runs[0.0]
     a_flag, r_flag = interaction_masks(torch.as_tensor(c.actor[None, :, SKEL.body_indices]).expand(2, -1, -1, -1),
                                        torch.as_tensor(off[:, :, SKEL.body_indices]), SKEL,
@@ -159,6 +158,5 @@ def test_contact_guidance_brings_hands_together_and_keeps_bones(starter, actors)
         d = np.linalg.norm(x[:, :, wrists][:, :, :, None] - c.actor[None, :, wrists][:, :, None], axis=-1)
         return d.min(axis=(-1, -2))[contact].mean()
 
-    on = runs[starter.config.sampler.contact_guidance]
-    assert hand_distance(on) <= 0.8 * hand_distance(off)
-    assert M.bone_length_std(on, Q.body_bones_full(SKEL)) <= 5.0
+    assert hand_distance(runs[default]) <= 0.8 * hand_distance(off)
+    assert M.bone_length_std(runs[default], Q.body_bones_full(SKEL)) <= 5.0
