@@ -67,6 +67,10 @@ COLUMNS = (  # key, header, format
     ("diversity", "Div →", ".3f"), ("multimodality", "MModality ↑", ".3f"),
     ("foot_sliding", "foot sliding (mm/frame) ↓", ".2f"),
     ("bone_error", "bone-length err (mm) ↓", ".1f"), ("bone_std", "bone-length std (mm) ↓", ".1f"),
+    ("root_step_max", "root step max (mm)", ".1f"), ("root_step_p99", "root step p99 (mm)", ".1f"),
+    ("joint_step_max", "joint step max (mm)", ".1f"), ("joint_step_p99", "joint step p99 (mm)", ".1f"),
+    ("acceleration", "jitter: mean accel (mm/frame²) ↓", ".2f"),
+    ("floor_max_depth", "under floor max (mm) ↓", ".1f"),
     ("hand_contact", "hand-contact dist (mm) ↓", ".1f"), ("windows", "windows", "d"),
     ("seconds_per_window", "s/window (K samples, median)", ".2f"),
 )
@@ -216,7 +220,24 @@ def evaluate(predictors: list[tuple[str, Predictor]], val: dict[str, np.ndarray]
             fs = M.foot_sliding(world[:, :, feet], height_threshold=cfg.foot_height,
                                 speed_threshold=cfg.foot_speed)
             row["foot_sliding"], row["foot_contact_fraction"] = fs.value, fs.contact_fraction
+            motion_steps(world.reshape(W, k, N, -1, 3), row)
         row["bone_std"] = M.bone_length_std(flat, bones)
+
+    root = skeleton.body_names.index(skeleton.root)
+    if has_world:
+        actor_world = _world(val["actor_body"][:, None], val["origin"], val["yaw"])[:, 0]
+        floors = np.stack([M.floor_height(a[:, feet]) for a in actor_world])          # (W, feet)
+
+    def motion_steps(world: np.ndarray, row: dict) -> None:
+        """Seam/jitter/floor numbers of world body joints (W, K, N, J_B, 3), next to the GT's."""
+        steps = M.frame_steps(world)
+        row["root_step_max"] = float(steps[..., root].max() * M.MM)
+        row["root_step_p99"] = float(np.percentile(steps[..., root], 99) * M.MM)
+        row["joint_step_max"] = float(steps.max() * M.MM)
+        row["joint_step_p99"] = float(np.percentile(steps, 99) * M.MM)
+        row["acceleration"] = M.mean_acceleration(world)
+        row["floor_max_depth"] = max(M.floor_penetration(world[w][..., feet, :], floors[w]).max_depth
+                                     for w in range(W))
 
     def contact(body: np.ndarray, hands: np.ndarray) -> M.HandContact:
         """Nearest reactor-actor hand distance on GT contact frames (pred has a samples axis)."""
@@ -292,6 +313,12 @@ def _notes(report: Report, cfg: EvalConfig, W: int, N: int, contact_frames: int,
                  f"averaged over {cfg.diversity_repeats} random draws; Multimodality is mean ± 95 % CI "
                  "(Student t) over windows.")
     if has_world:
+        notes.append("Steps, jitter and floor (world frame, body joints): max and 99th percentile of the "
+                     "one-frame root (hips) and joint steps over all frames, mean joint acceleration "
+                     "|p[n+1] - 2p[n] + p[n-1]|, and the deepest foot joint under the actor's floor "
+                     "(per foot joint, the 2nd percentile of the actor's heights in the window). These "
+                     "windows are sampled one at a time, so they show jitter, not window seams: seams "
+                     "are measured on whole clips by `python -m model_core quality`.")
         notes.append(f"Foot sliding: mean horizontal foot-joint speed on contact steps, contact = within "
                      f"{cfg.foot_height * 100:.0f} cm of that joint's lowest point in the window and slower "
                      f"than {cfg.foot_speed * 1000:.0f} mm/frame, in the world frame.")

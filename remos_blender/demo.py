@@ -2,7 +2,10 @@
 
 Builds a scene with two CMU-named rigs, keys an actor performance made by the project's own
 code (walk up, reach out, shake hands, step back), generates the reaction with the starter
-model through the add-on's operator, bakes it, and writes out/demo.blend and out/demo.png.
+model through the add-on's operator, bakes it, gives both rigs a simple body mesh skinned to
+their bones (Armature modifier, one vertex group per bone), a floor and a camera, and writes
+out/demo.blend. Blender itself (Workbench, headless) then renders from that scene
+out/demo.png (a strip of frames) and out/demo.mp4 (the whole clip, small and at half rate).
 Needs nothing beyond the repository.
 """
 from __future__ import annotations
@@ -32,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--seconds", type=float, default=6.0, help="length of the actor performance")
     p.add_argument("--checkpoint", default="", help="checkpoint (default: the bundled starter)")
+    p.add_argument("--strip", type=int, default=6, help="frames in the picture strip")
+    p.add_argument("--no-movie", dest="movie", action="store_false", help="skip the MP4")
     args = p.parse_args(argv)
 
     import remos_blender
@@ -76,22 +81,137 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         t = _stage(timings, f"generate + bake ({frames} frames)", t)
 
+        for obj, colour in ((actor, preview.ACTOR_RGB), (reactor, preview.REACTOR_RGB)):
+            add_body_mesh(obj, tuple(c / 255 for c in colour))
+        stage_scene(scene, [actor, reactor], frames)
         blend = out / "demo.blend"
         bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
-        depsgraph = bpy.context.evaluated_depsgraph_get()
-        tracks = []
-        for obj, colour in ((actor, preview.ACTOR_RGB), (reactor, preview.REACTOR_RGB)):
-            m = rig_mapping.resolve_mapping(obj, skeleton)
-            world = scene_io.read_joint_tracks(depsgraph, obj, m, skeleton, 1, frames)
-            tracks.append((scene_io.to_model_space(world, scene), colour))
-        picks = [int(round(x)) for x in np.linspace(0, frames - 1, 8)]
-        png = preview.render_strip(tracks, skeleton, picks, out / "demo.png", panel=200)
-        _stage(timings, "save .blend + picture", t)
+        t = _stage(timings, "meshes + save .blend", t)
+        picks = [int(round(x)) for x in np.linspace(1, frames, args.strip)]
+        png = render_strip(scene, picks, out / "demo.png", preview.write_png)
+        t = _stage(timings, f"render picture ({len(picks)} frames)", t)
+        movie = render_movie(scene, out / "demo.mp4") if args.movie else None
+        if movie:
+            _stage(timings, "render movie", t)
         summary = f"reactor action: {settings.last_actions} (seed {settings.last_seed})"
     finally:
         remos_blender.unregister()
-    print(f"wrote {blend}\nwrote {png}\n{summary}; total {sum(timings.values()):.1f} s", flush=True)
+    print(f"wrote {blend}\nwrote {png}" + (f"\nwrote {movie}" if movie else "")
+          + f"\n{summary}; total {sum(timings.values()):.1f} s", flush=True)
     return 0
+
+
+# ---- what Blender shows: skinned bodies, floor, camera, Workbench renders ---------------------
+def add_body_mesh(rig, colour: tuple[float, float, float]) -> bpy.types.Object:
+    """A low-poly body skinned to `rig`: an octagonal tube along each bone, weighted to that bone."""
+    verts, faces, groups = [], [], []
+    sides = 8
+    ring = np.stack([np.cos(np.arange(sides) * 2 * np.pi / sides), np.sin(np.arange(sides) * 2 * np.pi / sides)], 1)
+    for bone in rig.data.bones:
+        head, tail = np.array(bone.head_local), np.array(bone.tail_local)
+        axis = tail - head
+        length = float(np.linalg.norm(axis))
+        if length < 1e-4:
+            continue
+        axis /= length
+        side = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+        side /= np.linalg.norm(side)
+        up = np.cross(axis, side)
+        radius = 0.09 if bone.name == "Head" else float(np.clip(0.16 * length, 0.02, 0.07))
+        start = len(verts)
+        for end in (head, tail):
+            verts += [end + radius * (c * side + s * up) for c, s in ring]
+        faces += [(start + i, start + (i + 1) % sides, start + sides + (i + 1) % sides, start + sides + i)
+                  for i in range(sides)]
+        faces += [tuple(range(start, start + sides))[::-1], tuple(range(start + sides, start + 2 * sides))]
+        groups.append((bone.name, list(range(start, start + 2 * sides))))
+    mesh = bpy.data.meshes.new(f"{rig.name}_body")
+    mesh.from_pydata([tuple(v) for v in verts], [], faces)
+    body = bpy.data.objects.new(f"{rig.name}_body", mesh)
+    bpy.context.scene.collection.objects.link(body)
+    body.parent = rig
+    for name, indices in groups:
+        body.vertex_groups.new(name=name).add(indices, 1.0, "REPLACE")
+    body.modifiers.new("Armature", "ARMATURE").object = rig
+    body.color = colour + (1.0,)
+    rig.show_in_front = False
+    return body
+
+
+def stage_scene(scene, rigs: list, frames: int) -> None:
+    """Floor, side camera framing both rigs over the clip, Workbench at a small resolution."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    points = []
+    for f in (1, frames // 2, frames):
+        scene.frame_set(f)
+        for rig in rigs:
+            points += [rig.matrix_world @ pb.head for pb in rig.evaluated_get(depsgraph).pose.bones]
+    pts = np.array([tuple(p) for p in points])
+    centre, span = pts.mean(0), float(np.ptp(pts[:, :2], axis=0).max())
+    bpy.ops.mesh.primitive_plane_add(size=max(40.0, 4 * span), location=(centre[0], centre[1], 0.0))
+    bpy.context.object.color = (0.82, 0.82, 0.80, 1.0)
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(cam)
+    # look along +X at the pair (they face each other along Y), slightly from above
+    distance = 1.6 * max(span, 2.0)
+    cam.location = (centre[0] - distance, centre[1], 1.1)
+    direction = np.array([centre[0], centre[1], 0.75]) - np.array(cam.location)
+    from mathutils import Vector
+    cam.rotation_euler = Vector(direction).to_track_quat("-Z", "Y").to_euler()
+    cam.data.lens = 32
+    scene.camera = cam
+    scene.world = scene.world or bpy.data.worlds.new("World")
+    scene.world.color = (0.93, 0.93, 0.95)
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "STUDIO"
+    scene.display.shading.color_type = "OBJECT"
+    scene.display.shading.show_shadows = True
+    scene.render.resolution_x, scene.render.resolution_y = 480, 270
+    scene.render.resolution_percentage = 100
+    for rig in rigs:
+        rig.hide_render = True
+    scene.frame_set(1)
+
+
+def render_strip(scene, frames: list[int], path: Path, write_png) -> Path:
+    """Render the given frames with the scene's camera and write them side by side as one PNG."""
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format = "PNG"
+    tiles = []
+    tmp = Path(path).with_suffix(".frame.png")
+    for f in frames:
+        scene.frame_set(f)
+        scene.render.filepath = str(tmp)
+        bpy.ops.render.render(write_still=True)
+        image = bpy.data.images.load(str(tmp), check_existing=False)
+        w, h = image.size
+        px = np.array(image.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1, :, :3]
+        bpy.data.images.remove(image)
+        tiles.append((np.clip(px, 0, 1) * 255).astype(np.uint8))
+    tmp.unlink(missing_ok=True)
+    return write_png(path, np.concatenate(tiles, axis=1))
+
+
+def render_movie(scene, path: Path, step: int = 3, percent: int = 75) -> Path:
+    """The whole clip as H.264 MP4 at the scene's fps / step (every step-th frame), `percent` size."""
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):  # Blender 5.0 splits images from movies
+        settings.media_type = "VIDEO"
+    settings.file_format = "FFMPEG"
+    scene.render.ffmpeg.format = "MPEG4"
+    scene.render.ffmpeg.codec = "H264"
+    scene.frame_step = step
+    fps = scene.render.fps
+    scene.render.fps = max(1, fps // step)
+    scene.render.filepath = str(path)
+    scene.render.resolution_percentage = percent
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        scene.render.fps, scene.frame_step, scene.render.resolution_percentage = fps, 1, 100
+    return Path(path)
 
 
 if __name__ == "__main__":

@@ -152,6 +152,9 @@ class Request:
     method: str = "ddim"
     steps: int = 50
     guidance: float = 1e-3
+    contact_guidance: float = 0.4
+    key_falloff: int = 8
+    cleanup: bool = True
     contact_threshold: float = 0.45
     seed: int = 0
     variations: int = 1
@@ -173,6 +176,7 @@ class Request:
         return cls(
             actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
+            contact_guidance=s.contact_guidance, key_falloff=s.key_falloff, cleanup=s.cleanup,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
             device=s.device, frame_start=f0, frame_end=f1,
             pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
@@ -325,9 +329,12 @@ def prepare(context, request: Request) -> Plan:
     inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest)
     try:
         sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,
-                                      guidance=request.guidance, contact_threshold=request.contact_threshold)
+                                      guidance=request.guidance, contact_threshold=request.contact_threshold,
+                                      contact_guidance=request.contact_guidance,
+                                      constraint_falloff=request.key_falloff)
         config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
-        pipeline = pipeline_mod.ReactionPipeline(model, sampler, config)
+        cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup)
+        pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup)
         pipeline.check(inputs)
     except pipeline_mod.HeightError as exc:
         rig = actor if exc.role == "actor" else reactor

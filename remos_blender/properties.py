@@ -113,6 +113,14 @@ class REMOS_PG_settings(PropertyGroup):
                        description="DDIM denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")
+    contact_guidance: FloatProperty(name="Contact guidance", default=0.4, min=0.0, max=1.0,
+                                    description="Share of the gap to the actor's nearest hand closed per "
+                                                "denoising step where the hands interact (0 = off)")
+    key_falloff: IntProperty(name="Key falloff", default=8, min=0, max=60,
+                             description="Model frames over which pins and keys ease in and out")
+    cleanup: BoolProperty(name="Clean up", default=True,
+                          description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
+                                      "feet; off gives the raw model output")
     contact_threshold: FloatProperty(name="Contact threshold", default=0.45, min=0.01, soft_max=1.0,
                                      unit="LENGTH",
                                      description="Wrist-to-partner distance below which guidance acts")

@@ -135,6 +135,9 @@ class REMOS_PT_model(_Tab, Panel):
         steps.enabled = s.sampler == "DDIM"
         steps.prop(s, "steps")
         layout.prop(s, "guidance")
+        layout.prop(s, "contact_guidance")
+        layout.prop(s, "key_falloff")
+        layout.prop(s, "cleanup")
         layout.prop(s, "contact_threshold")
         layout.prop(s, "seed")
         layout.prop(s, "variations")

@@ -327,6 +327,11 @@ def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
     assert "fid_hands" not in rows["w/o diffusion"] and "mpjpe_hands" not in rows["w/o diffusion"]
     assert rows["ReMoS DDIM-2"]["fid_hands"] > 0 and rows["static mean pose"]["mpjpe_hands"] > 0
     assert rows["GT"]["foot_sliding"] is not None and rows["GT"]["bone_std"] < 1.0  # rigid BVH bones
+    # motion quality next to the GT: a held mean pose does not jitter, the real partner walks
+    gt, static = rows["GT"], rows["static mean pose"]
+    assert 5 < gt["root_step_max"] < 100 and gt["joint_step_p99"] <= gt["joint_step_max"]
+    assert 0 < gt["acceleration"] < 20 and static["acceleration"] < gt["acceleration"]
+    assert all(r["floor_max_depth"] is not None for r in result["rows"])
     assert any(re.search(r"holds on \d+% of frames", n) for n in result["notes"])
     text = out.read_text()
     assert "| nearest neighbour |" in text and "Notes:" in text
