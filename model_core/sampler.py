@@ -231,8 +231,10 @@ class SamplingRun:
         self.variations, self.seed = variations, seed
         model = sampler.model
         # A window's first and last frames come out worst (the clip's ends have no neighbour to
-        # fade with): the actor's end poses are held for `pad` frames beyond each end, then cropped.
-        self.pad = model.window // 4
+        # fade with): the actor's end poses are held for `pad` frames beyond each end, then cropped
+        # (a clip that fits one window is padded only as far as that window reaches).
+        N, W = actor.shape[0], model.window
+        self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
         held = np.concatenate([np.repeat(actor[:1], self.pad, 0), actor, np.repeat(actor[-1:], self.pad, 0)])
         self.windows = ClipWindows(held, model.skeleton, model.window, sampler.overlap)
         self.starts = self.windows.starts
