@@ -2,9 +2,10 @@
 
 Inputs (actor, --pin-from, --keyframes-from) are BVH files or .npz files:
 - BVH: Y-up (the BVH convention), any unit. `--bvh-scale` is metres per file unit; by default
-  it is the CMU unit (CMU_UNIT_M, 0.0564 m) for files with the CMU conversion's joint names,
-  otherwise it is told from the rest pose's height (metres, centimetres, millimetres, inches,
-  CMU units) and printed; pass it when the guess is refused.
+  it is told from the skeleton's height (metres, centimetres, millimetres, inches, CMU units
+  (CMU_UNIT_M, 0.0564 m)) and printed; files that key every joint's translation (6 channels
+  per joint) collapse in their rest pose, so their skeleton is taken from the first frame.
+  A body height outside 0.5-2.6 m is refused (wrong units): pass --bvh-scale.
 - .npz: `positions` (F, J, 3) metres Y-up, `fps`, `skeleton` (JSON of Skeleton.describe()).
 Joints are picked by name for the checkpoint's skeleton (`--mapping` names the preset the files
 follow and must be the checkpoint's; by default the checkpoint's own skeleton is used). The
@@ -38,9 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .motion.bvh import (CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, motion_from_positions,
-                         read_bvh, write_bvh)
+from .motion.bvh import CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, read_bvh, write_bvh
 from .motion.resample import sample_at
+from .rig.bvh_rig import bone_joints, bvh_rig, finger_chains, has_position_channels, motion_from_retarget, rest_heads, rest_offsets
+from .rig.retarget import retarget
 from .skeleton import Skeleton, preset
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
@@ -48,7 +50,6 @@ STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.p
 _HEIGHT_UNITS = ((0.8, 2.5, 1.0, "metres"), (10.0, 40.0, CMU_UNIT_M, "CMU units"),
                  (40.0, 80.0, 0.0254, "inches"), (80.0, 250.0, 0.01, "centimetres"),
                  (800.0, 2500.0, 0.001, "millimetres"))
-_CMU_NAMES = {"LHipJoint", "RHipJoint", "LowerBack", "Neck1"}
 
 
 class GenerateError(ValueError):
@@ -66,6 +67,7 @@ class Clip:
     template: BvhSkeleton | None = None
     scale: float = 1.0
     frame_time: float | None = None
+    offsets: np.ndarray | None = None   # the template's real rest offsets (file units)
 
     @property
     def frames(self) -> int:
@@ -94,17 +96,17 @@ class Clip:
 
 # ---- reading -------------------------------------------------------------------------------------
 def guess_bvh_scale(motion: BvhMotion) -> tuple[float, str]:
-    """(metres per unit, why) for a BVH that does not state its units."""
-    names = set(motion.skeleton.names)
-    if _CMU_NAMES <= names:
-        return CMU_UNIT_M, "CMU joint names"
-    rest = forward_kinematics(BvhMotion(motion.skeleton, motion.frame_time,
-                                        np.zeros((1, motion.skeleton.num_channels))))[0]
+    """(metres per unit, why) for a BVH that does not state its units.
+
+    The height is the real rest pose's: joints that key their translation (position channels)
+    take it from the first frame, since their all-zero rest pose collapses to a point."""
+    rest = rest_heads(motion.skeleton, rest_offsets(motion))
     height = float(rest[:, 1].max() - rest[:, 1].min())
+    where = "first frame's" if has_position_channels(motion.skeleton) else "rest pose"
     for low, high, scale, unit in _HEIGHT_UNITS:
         if low <= height < high:
-            return scale, f"rest pose {height:.3g} units tall, read as {unit}"
-    raise GenerateError(f"cannot tell the units of the BVH (its rest pose is {height:.3g} units tall); "
+            return scale, f"{where} skeleton {height:.3g} units tall, read as {unit}"
+    raise GenerateError(f"cannot tell the units of the BVH (its {where} skeleton is {height:.3g} units tall); "
                         "pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, 0.0564 for CMU)")
 
 
@@ -119,12 +121,14 @@ def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
             motion = read_bvh(path)
         except BvhError as exc:
             raise GenerateError(f"{what} file is not a readable BVH: {exc}") from None
+        if motion.num_frames == 0:
+            raise GenerateError(f"{what} file {path} has no frames of motion")
         scale = bvh_scale
         if scale is None:
             scale, why = guess_bvh_scale(motion)
             info(f"{path.name}: {scale:g} m per BVH unit ({why}); pass --bvh-scale to override")
         return Clip(path, motion.skeleton.names, forward_kinematics(motion, scale), motion.fps,
-                    motion.skeleton, scale, motion.frame_time)
+                    motion.skeleton, scale, motion.frame_time, rest_offsets(motion))
     if suffix == ".npz":
         return _read_npz(path, what)
     raise GenerateError(f"{what} file {path} must be a .bvh or .npz file")
@@ -251,17 +255,18 @@ def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton
                  skeleton=json.dumps(skeleton.describe()), seed=np.int64(seed))
         return [out]
     _check_bvh_output(actor, skeleton)
-    lookup = {n: i for i, n in enumerate(actor.template.names)}
-    slots = [(lookup[n], j) for j, n in enumerate(skeleton.joint_names) if n in lookup]
+    rig = bvh_rig(actor.template, actor.scale, actor.offsets)
+    names = {n: i for i, n in enumerate(actor.template.names)}
+    joint_at = {j: names[n] for j, n in enumerate(skeleton.joint_names) if n in names}
+    bone_joint = bone_joints(rig, joint_at)
+    fingers = finger_chains(rig, bone_joint, joint_at, skeleton)
     frame_time = actor.frame_time or 1.0 / actor.fps
     paths = []
     for k, positions in enumerate(results):
-        full = np.full((positions.shape[0], actor.template.num_joints, 3), np.nan)
-        for t, j in slots:
-            full[:, t] = positions[:, j]
-        motion = motion_from_positions(actor.template, full, actor.scale, frame_time)
+        # BVH file axes are the model's (Y-up), in metres once scaled: the joints go in as they are
+        pose = retarget(rig.rest, bone_joint, positions, skeleton, fingers, up=(0.0, 1.0, 0.0))
         path = out if len(results) == 1 else out.with_name(f"{out.stem}_{k + 1}{out.suffix}")
-        write_bvh(path, motion)
+        write_bvh(path, motion_from_retarget(rig, pose, frame_time))
         paths.append(path)
     return paths
 

@@ -249,3 +249,44 @@ def test_bvh_units_are_told_from_the_height(cmu_pair_dir, tmp_path):
 def _write(path, text):
     path.write_text(text)
     return path
+
+
+# ---- BVH files from other studios: units from the first frame, their own layout written back -------
+def test_six_channel_centimetre_bvh_round_trip(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
+    """Every joint with 6 channels, in centimetres: the rest pose collapses, the units come from
+    the first frame, and the reactor is written on the file's own hierarchy and channel layout,
+    its bones keeping the file's lengths and pointing where the pipeline's joints do."""
+    from bvh_variants import cmu_six_channel_cm
+    from model_core.motion.bvh import write_bvh
+    from model_core.rig.bvh_rig import rest_heads, rest_offsets
+
+    source = cmu_six_channel_cm(read_bvh(cmu_pair_dir / "a.bvh"))
+    clip = tmp_path / "studio.bvh"
+    write_bvh(clip, source)
+    assert np.ptp(rest_heads(source.skeleton, np.zeros_like(source.skeleton.offsets)), axis=0).max() == 0
+    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint",
+                                         str(tiny_checkpoint), "--steps", "1"])
+    results, actor, skel = generate.reaction(args)
+    assert "0.01 m per BVH unit (first frame's skeleton" in capsys.readouterr().err
+    [path] = generate.write_result(args.out, results, actor, skel, 0)
+    out = read_bvh(path)
+    assert out.skeleton.names == source.skeleton.names and out.skeleton.channels == source.skeleton.channels
+    np.testing.assert_array_equal(out.skeleton.offsets, source.skeleton.offsets)
+    assert out.num_frames == source.num_frames
+    fk = joint_positions_for(SKEL, out, 0.01)
+    worst, compared = _bone_directions_match(fk, results[0])
+    assert compared == 24 and worst < 0.1, f"{compared} bones, worst {worst:.3f} deg"
+    np.testing.assert_allclose(fk, results[0], atol=1e-4)                  # the fitted joints, exactly
+    lengths = lambda pos: np.linalg.norm(pos[:, 1:] - pos[:, np.array(SKEL.parents[1:])], axis=-1)
+    file_rest = joint_positions_for(SKEL, source, 0.01)[:1]
+    np.testing.assert_allclose(lengths(fk), np.broadcast_to(lengths(file_rest), lengths(fk).shape), atol=1e-5)
+    np.testing.assert_allclose(rest_offsets(out), rest_offsets(source), atol=1e-9)   # position channels: the bones
+
+
+def test_implausible_body_height_is_refused_with_the_flag(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
+    """A CMU file read as metres (a 23 m actor) or as millimetres is refused, naming --bvh-scale."""
+    for scale in ("1.0", "0.001"):
+        msg = _fails(capsys, ["--actor", str(cmu_pair_dir / "a.bvh"), "--bvh-scale", scale, "--checkpoint",
+                              str(tiny_checkpoint), "--out", str(tmp_path / "r.bvh")])
+        assert "m tall" in msg and "outside the plausible 0.5-2.6 m" in msg and "--bvh-scale" in msg
+    assert not list(tmp_path.glob("r.*"))
