@@ -156,6 +156,7 @@ class Request:
     seed: int = 0
     variations: int = 1
     device: str = "AUTO"
+    frame_range: str = "CUSTOM"          # ACTOR: prepare() sets frame_start/end to the actor's animation
     frame_start: int = 1
     frame_end: int = 60
     pins: tuple[str, ...] = ()
@@ -166,17 +167,34 @@ class Request:
     def from_scene(cls, scene, inbetween: bool = False) -> "Request":
         """Copy the settings in scene.remos."""
         s = scene.remos
-        if s.use_scene_range:
-            f0, f1 = scene.frame_start, scene.frame_end
-        else:
-            f0, f1 = s.frame_start, s.frame_end
+        f0, f1 = (scene.frame_start, scene.frame_end) if s.frame_range == "SCENE" else (s.frame_start, s.frame_end)
         return cls(
             actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
-            device=s.device, frame_start=f0, frame_end=f1,
+            device=s.device, frame_range=s.frame_range, frame_start=f0, frame_end=f1,
             pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
             cpu_threads=_cpu_threads_setting())
+
+
+def frame_range(scene) -> tuple[int, int]:
+    """The frames scene.remos.frame_range picks (the actor's animation by default)."""
+    s = scene.remos
+    if s.frame_range == "SCENE":
+        return scene.frame_start, scene.frame_end
+    if s.frame_range == "CUSTOM" or s.actor is None or s.actor.type != "ARMATURE":
+        return s.frame_start, s.frame_end
+    return actor_range(s.actor)
+
+
+def actor_range(actor) -> tuple[int, int]:
+    """(first, last) frame of the actor's animation; GenerationError when it has none."""
+    from . import scene_io
+    found = scene_io.animation_range(actor)
+    if found is None:
+        raise GenerationError(f"the actor {actor.name!r} has no animation (no keys or NLA strips): key or "
+                              "import its motion, or set Frames to Scene range or Custom")
+    return found
 
 
 def _cpu_threads_setting() -> int:
@@ -294,12 +312,15 @@ def prepare(context, request: Request) -> Plan:
     if actor == reactor:
         raise GenerationError("actor and reactor are the same armature: pick two different rigs "
                               "(Create reactor makes one)")
-    f0, f1 = request.frame_start, request.frame_end
-    if f1 < f0:
-        raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     ok, _v, _d, reason = torch_env.torch_status()
     if not ok:
         raise GenerationError(reason)
+    if request.frame_range == "ACTOR":
+        first, last = actor_range(actor)
+        request = dataclasses.replace(request, frame_range="CUSTOM", frame_start=first, frame_end=last)
+    f0, f1 = request.frame_start, request.frame_end
+    if f1 < f0:
+        raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     try:
         device = torch_env.resolve_device(request.device)
     except ValueError as exc:

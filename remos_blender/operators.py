@@ -66,8 +66,8 @@ class _Generate:
         self.report({"INFO"}, s.status)
 
     def execute(self, context):
-        request = self._request(context)
         try:
+            request = self._request(context)
             actions, seconds = model_bridge.generate(context, request)
         except model_bridge.GenerationError as exc:
             return self._fail(context, str(exc))
@@ -78,9 +78,8 @@ class _Generate:
         if not interactive(context):
             return self.execute(context)
         global _active_job
-        request = self._request(context)
         try:
-            plan = model_bridge.prepare(context, request)
+            plan = model_bridge.prepare(context, self._request(context))
         except model_bridge.GenerationError as exc:
             return self._fail(context, str(exc))
         try:

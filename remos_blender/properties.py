@@ -72,6 +72,11 @@ SAMPLERS = [
     ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
     ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
 ]
+FRAME_RANGES = [
+    ("ACTOR", "Actor's animation", "The frames the actor's action keys (or its NLA strips) span"),
+    ("SCENE", "Scene range", "The scene's start to end frame"),
+    ("CUSTOM", "Custom", "The Start and End frames below"),
+]
 DEVICES = [
     ("AUTO", "Auto", "CUDA when available, then MPS, else CPU"),
     ("CPU", "CPU", "Run on the CPU"),
@@ -120,8 +125,8 @@ class REMOS_PG_settings(PropertyGroup):
     variations: IntProperty(name="Variations", default=1, min=1, max=16,
                             description="Samples generated at once, one action each")
     device: EnumProperty(name="Device", items=DEVICES, default="AUTO")
-    use_scene_range: BoolProperty(name="Scene range", default=True,
-                                  description="Use the scene's frame range; off: the custom range")
+    frame_range: EnumProperty(name="Frames", items=FRAME_RANGES, default="ACTOR",
+                              description="Which frames to generate")
     frame_start: IntProperty(name="Start", default=1, description="First frame (custom range)")
     frame_end: IntProperty(name="End", default=120, description="Last frame (custom range)")
 

@@ -49,6 +49,22 @@ def scene_fps(scene) -> float:
     return float(scene.render.fps) / float(scene.render.fps_base)
 
 
+def animation_range(obj) -> tuple[int, int] | None:
+    """(first, last) whole frames the object's animation spans: the keys of its action for it
+    and its unmuted NLA strips; None when it has neither."""
+    ad = getattr(obj, "animation_data", None)
+    if ad is None:
+        return None
+    frames = action_keyed_frames(current_action(obj), obj)
+    ends = [frames[0], frames[-1]] if frames else []
+    for track in ad.nla_tracks:
+        if not track.mute:
+            for strip in track.strips:
+                if not strip.mute:
+                    ends += [int(np.floor(strip.frame_start)), int(np.ceil(strip.frame_end))]
+    return (min(ends), max(ends)) if ends else None
+
+
 # ---- reading ------------------------------------------------------------------------------
 def _depsgraph_scene(depsgraph_or_context):
     if depsgraph_or_context is None:

@@ -139,11 +139,17 @@ class REMOS_PT_model(_Tab, Panel):
         layout.prop(s, "seed")
         layout.prop(s, "variations")
         layout.prop(s, "device")
-        layout.prop(s, "use_scene_range")
-        col = layout.column(align=True)
-        col.enabled = not s.use_scene_range
-        col.prop(s, "frame_start")
-        col.prop(s, "frame_end")
+        layout.prop(s, "frame_range")
+        if s.frame_range == "CUSTOM":
+            col = layout.column(align=True)
+            col.prop(s, "frame_start")
+            col.prop(s, "frame_end")
+        else:
+            try:
+                f0, f1 = model_bridge.frame_range(context.scene)
+                layout.label(text=f"Frames {f0}-{f1}")
+            except model_bridge.GenerationError as exc:
+                layout.label(text=str(exc).split(":")[0], icon="ERROR")
 
 
 class REMOS_PT_pins(_Tab, Panel):

@@ -179,11 +179,36 @@ def test_scene_fps_other_than_model_fps(settings, scene):
 
 
 def test_custom_frame_range(settings, scene):
-    settings.use_scene_range, settings.frame_start, settings.frame_end = False, 5, 14
+    settings.frame_range, settings.frame_start, settings.frame_end = "CUSTOM", 5, 14
     _a, reactor = _pair(scene)
     assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
     co = _curves(reactor, reactor.animation_data.action)[(_rotation_path(reactor, "Hips")[0], 0)]
     assert np.array_equal(co[0::2], np.arange(5, 15, dtype=np.float32))
+
+
+def test_frame_range_defaults_to_the_actors_animation(settings, scene):
+    """A BVH import leaves the scene at 1-250 for a shorter clip: the actor's keys decide, not the scene."""
+    scene.frame_start, scene.frame_end = 1, 250
+    actor, reactor = _pair(scene)
+    assert settings.frame_range == "ACTOR"
+    assert model_bridge.frame_range(scene) == (F0, F1)
+    assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
+    co = _curves(reactor, reactor.animation_data.action)[(_rotation_path(reactor, "Hips")[0], 0)]
+    assert np.array_equal(co[0::2], np.arange(F0, F1 + 1, dtype=np.float32))
+    # the action moved into an NLA strip starting at frame 30: the strip's frames
+    action = actor.animation_data.action
+    actor.animation_data.action = None
+    actor.animation_data.nla_tracks.new().strips.new("walk", 30, action)
+    assert model_bridge.frame_range(scene) == (30, 30 + F1 - F0)
+    settings.frame_range = "SCENE"
+    assert model_bridge.frame_range(scene) == (1, 250)
+
+
+def test_error_actor_without_animation(settings, scene):
+    actor = rigs.build_cmu_rig("Still")
+    settings.actor = actor
+    assert bpy.ops.remos.create_reactor() == {"FINISHED"}
+    _expect_error(settings, "'Still' has no animation.*Scene range or Custom")
 
 
 # ---- pins and in-betweening ---------------------------------------------------------------------
@@ -425,7 +450,7 @@ def test_error_unmapped_required_joints_names_them(settings, scene):
 
 def test_error_empty_frame_range(settings, scene):
     _pair(scene)
-    settings.use_scene_range, settings.frame_start, settings.frame_end = False, 10, 5
+    settings.frame_range, settings.frame_start, settings.frame_end = "CUSTOM", 10, 5
     _expect_error(settings, "frame range 10-5 is empty")
 
 

@@ -29,7 +29,7 @@ def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, rando
     sampler = model_bridge.load_model(random_checkpoint).config.sampler
     settings.sampler, settings.steps, settings.seed = "DDIM", 1, 5
     settings.guidance, settings.contact_threshold = sampler.guidance, sampler.contact_threshold
-    settings.use_scene_range, settings.frame_start, settings.frame_end = False, 1, 60
+    settings.frame_range = "ACTOR"   # the default: the imported action's 60 frames
     plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
     try:
         addon = plan.start().run_to_end()

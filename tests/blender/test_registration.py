@@ -15,7 +15,7 @@ from remos_blender import preferences, torch_env
 OPERATORS = ("generate_reaction", "pin_selected", "unpin_selected", "clear_pins", "inbetween_keyed",
              "create_reactor", "detect_mapping")
 SETTINGS = ("actor", "reactor", "checkpoint", "sampler", "steps", "guidance", "contact_threshold",
-            "seed", "variations", "device", "use_scene_range", "frame_start", "frame_end", "progress",
+            "seed", "variations", "device", "frame_range", "frame_start", "frame_end", "progress",
             "status", "last_seed", "last_seconds", "pins")
 
 
