@@ -20,7 +20,8 @@ import torch
 
 from .config import load_config
 from .model import ReMoS
-from .sampler import ReactionSampler, resolve_device
+from .devices import resolve_device
+from .sampler import ReactionSampler
 from .skeleton import preset
 
 SKELETON_FOR = {"paper": "remocap", "cpu": "cmu"}

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .skeleton import CMU_UNIT_M
+
 CONFIG_DIR = Path(__file__).parent / "configs"
 
 
@@ -127,7 +129,7 @@ class DataConfig:
     yaw: bool = True
     time_warp: float = 0.1              # +-10 % speed
     yaw_degrees: float = 15.0           # +- random turn of the canonical facing (train only)
-    bvh_scale: float = 0.0564           # metres per BVH unit (CMU 0.0564; centimetres 0.01)
+    bvh_scale: float = CMU_UNIT_M       # metres per BVH unit (CMU 0.0564; centimetres 0.01)
     seed: int = 0
 
 

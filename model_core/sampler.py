@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from .config import SamplerConfig
+from .devices import resolve_device
 from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
 from .normalization import WindowFrame, check_positions, to_model, to_world, window_frame
@@ -75,23 +76,6 @@ class Constraints:
             raise ValueError(f"constraint positions must have shape {mask.shape + (3,)}; got {pos.shape}")
         if not np.isfinite(pos[mask]).all():
             raise ValueError("constraint positions contain NaN or inf on constrained joints")
-
-
-def resolve_device(device: str) -> torch.device:
-    """'auto' picks CUDA, then MPS, then CPU; an unavailable explicit device is an error."""
-    if device == "auto":
-        if torch.cuda.is_available():
-            return torch.device("cuda")
-        if getattr(torch.backends, "mps", None) and torch.backends.mps.is_available():
-            return torch.device("mps")
-        return torch.device("cpu")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device 'cuda' requested but torch sees no CUDA GPU; use 'auto' or 'cpu'")
-    if device == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-        raise ValueError("device 'mps' requested but MPS is not available; use 'auto' or 'cpu'")
-    if device not in ("cpu", "cuda", "mps"):
-        raise ValueError(f"unknown device {device!r}; use auto, cpu, cuda or mps")
-    return torch.device(device)
 
 
 def window_starts(frames: int, window: int, overlap: int) -> list[int]:

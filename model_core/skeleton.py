@@ -322,27 +322,58 @@ def preset(name: str) -> Skeleton:
         raise KeyError(f"unknown skeleton preset {name!r}; choose one of {sorted(PRESETS)}") from None
 
 
-# Rest offsets of the `cmu` preset (from the CMU BVH hierarchy of trial 18_01), joint relative
-# to its parent in the preset's tree, model space (Y-up, facing +Z), metres. Used to build
-# rigs and procedural motion without the data files.
-_CMU_UNIT = 0.0564
-CMU_REST_OFFSETS_M = {name: np.array(off) * _CMU_UNIT for name, off in {
-    "Hips": (0, 0, 0), "LHipJoint": (0, 0, 0), "LeftUpLeg": (1.37959, -1.78713, 0.86582),
-    "LeftLeg": (2.54611, -6.99539, 0), "LeftFoot": (2.59951, -7.14211, 0),
-    "LeftToeBase": (0.18493, -0.50810, 1.96120), "RHipJoint": (0, 0, 0),
-    "RightUpLeg": (-1.33564, -1.78713, 0.86582), "RightLeg": (-2.52705, -6.94302, 0),
-    "RightFoot": (-2.55964, -7.03257, 0), "RightToeBase": (-0.25804, -0.70896, 2.12109),
-    "LowerBack": (0, 0, 0), "Spine": (-0.02031, 2.24248, -0.18900),
-    "Spine1": (0.08342, 2.24689, -0.03799), "Neck": (0, 0, 0), "Neck1": (-0.11607, 1.55844, 0.24628),
-    "Head": (0.06877, 1.60174, -0.17013), "LeftShoulder": (0, 0, 0),
-    "LeftArm": (3.47537, 0.55866, -0.72348), "LeftForeArm": (5.38154, 0, 0),
-    "LeftHand": (3.33312, 0, 0), "LeftHandIndex1": (0.71079, 0, 0),
-    "LeftHandIndex1End": (0.57306, 0, 0), "LThumbEnd": (0.58181, 0, 0.58181),
-    "RightShoulder": (0, 0, 0), "RightArm": (-3.27844, 0.90739, -0.35708),
-    "RightForeArm": (-5.16954, 0, 0), "RightHand": (-3.38287, 0, 0),
-    "RightHandIndex1": (-0.81797, 0, 0), "RightHandIndex1End": (-0.65947, 0, 0),
-    "RThumbEnd": (-0.66953, 0, 0.66953),
-}.items()}
+CMU_UNIT_M = 0.0564  # metres per CMU BVH unit (ASF "length 0.45": 1/0.45 in)
+
+# The CMU BVH hierarchy (trial 18_01's file): joint -> (parent, offset), end sites apart;
+# Y-up, facing +Z, CMU units. Rigs and procedural motion are built from it without the data files.
+CMU_BVH_OFFSETS = {
+    "Hips": (None, (0, 0, 0)), "LHipJoint": ("Hips", (0, 0, 0)),
+    "LeftUpLeg": ("LHipJoint", (1.37959, -1.78713, 0.86582)),
+    "LeftLeg": ("LeftUpLeg", (2.54611, -6.99539, 0)),
+    "LeftFoot": ("LeftLeg", (2.59951, -7.14211, 0)),
+    "LeftToeBase": ("LeftFoot", (0.18493, -0.50810, 1.96120)),
+    "RHipJoint": ("Hips", (0, 0, 0)),
+    "RightUpLeg": ("RHipJoint", (-1.33564, -1.78713, 0.86582)),
+    "RightLeg": ("RightUpLeg", (-2.52705, -6.94302, 0)),
+    "RightFoot": ("RightLeg", (-2.55964, -7.03257, 0)),
+    "RightToeBase": ("RightFoot", (-0.25804, -0.70896, 2.12109)),
+    "LowerBack": ("Hips", (0, 0, 0)), "Spine": ("LowerBack", (-0.02031, 2.24248, -0.18900)),
+    "Spine1": ("Spine", (0.08342, 2.24689, -0.03799)), "Neck": ("Spine1", (0, 0, 0)),
+    "Neck1": ("Neck", (-0.11607, 1.55844, 0.24628)), "Head": ("Neck1", (0.06877, 1.60174, -0.17013)),
+    "LeftShoulder": ("Spine1", (0, 0, 0)), "LeftArm": ("LeftShoulder", (3.47537, 0.55866, -0.72348)),
+    "LeftForeArm": ("LeftArm", (5.38154, 0, 0)), "LeftHand": ("LeftForeArm", (3.33312, 0, 0)),
+    "LeftFingerBase": ("LeftHand", (0, 0, 0)), "LeftHandIndex1": ("LeftFingerBase", (0.71079, 0, 0)),
+    "LThumb": ("LeftHand", (0, 0, 0)),
+    "RightShoulder": ("Spine1", (0, 0, 0)), "RightArm": ("RightShoulder", (-3.27844, 0.90739, -0.35708)),
+    "RightForeArm": ("RightArm", (-5.16954, 0, 0)), "RightHand": ("RightForeArm", (-3.38287, 0, 0)),
+    "RightFingerBase": ("RightHand", (0, 0, 0)),
+    "RightHandIndex1": ("RightFingerBase", (-0.81797, 0, 0)), "RThumb": ("RightHand", (0, 0, 0)),
+}
+CMU_BVH_END_SITES = {
+    "LeftToeBase": (0, 0, 1.02054), "RightToeBase": (0, 0, 1.11821), "Head": (0.03358, 1.61266, -0.08543),
+    "LeftHandIndex1": (0.57306, 0, 0), "LThumb": (0.58181, 0, 0.58181),
+    "RightHandIndex1": (-0.65947, 0, 0), "RThumb": (-0.66953, 0, 0.66953),
+}
+
+
+
+
+def _cmu_rest_offsets() -> dict[str, np.ndarray]:
+    """The `cmu` preset's joints relative to their preset parents (metres): the BVH hierarchy's
+    rest positions, end sites named `<joint>End` as the BVH reader names them."""
+    pos: dict[str, np.ndarray] = {}
+    for joint, (parent, off) in CMU_BVH_OFFSETS.items():
+        pos[joint] = np.array(off, dtype=np.float64) + (pos[parent] if parent else 0.0)
+    for joint, off in CMU_BVH_END_SITES.items():
+        pos[f"{joint}End"] = pos[joint] + np.array(off, dtype=np.float64)
+    skel = _cmu()
+    return {name: (pos[name] - (pos[skel.joint_names[p]] if p >= 0 else 0.0)) * CMU_UNIT_M
+            for name, p in zip(skel.joint_names, skel.parents)}
+
+
+# Rest offsets of the `cmu` preset, joint relative to its parent in the preset's tree, model space
+# (Y-up, facing +Z), metres.
+CMU_REST_OFFSETS_M = _cmu_rest_offsets()
 
 
 def rest_positions(skeleton: Skeleton, offsets: dict[str, np.ndarray]) -> np.ndarray:

@@ -20,7 +20,7 @@ from torch.utils.data import DataLoader
 from .checkpoint import load_checkpoint, read_payload, save_checkpoint
 from .config import RemosConfig, load_config
 from .model import ReMoS
-from .sampler import resolve_device
+from .devices import resolve_device
 from .skeleton import preset
 
 

@@ -16,13 +16,13 @@ bl_info = {  # legacy add-on metadata; the extension manifest supersedes it
 
 if "bpy" in locals():  # Reload Scripts: pick up edited modules
     import importlib
-    for _name in ("torch_env", "model_bridge", "properties", "jobs", "operators", "preferences", "ui"):
+    for _name in ("torch_env", "model_bridge", "mapping_list", "properties", "jobs", "operators", "preferences", "ui"):
         if _name in locals():
             importlib.reload(locals()[_name])
 
 import bpy  # noqa: E402
 
-from . import jobs, model_bridge, operators, preferences, properties, torch_env, ui  # noqa: E402,F401
+from . import jobs, mapping_list, model_bridge, operators, preferences, properties, torch_env, ui  # noqa: E402,F401
 
 _MODULES = (properties, preferences, operators, ui)
 _registered = False

@@ -18,8 +18,7 @@ from . import torch_env
 from ._core import core, core_module  # the one model_core import shim
 
 if TYPE_CHECKING:  # model_core's torch-importing modules load on the first generation only
-    from model_core.pipeline import PipelineRun, ReactionPipeline, ReactionRequest
-    from model_core.sampler import Constraints
+    from model_core.pipeline import Constraints, PipelineRun, ReactionPipeline, ReactionRequest
 
     from .rig_mapping import RigMapping
 
@@ -59,6 +58,12 @@ def default_checkpoint() -> Path | None:
 
 
 _model_cache: dict[tuple, object] = {}
+
+
+def device_name(choice: str) -> str:
+    """The torch device ('cpu', 'cuda', 'mps') the panel's AUTO/CPU/CUDA/MPS picks; ValueError if unavailable
+    (torch must be importable: check torch_env.torch_status first)."""
+    return str(core_module("devices").resolve_device(choice))
 
 
 def checkpoint_path(text: str) -> Path:
@@ -289,7 +294,7 @@ def _scene_constraints(req: Request, reactor, mapping, skeleton, scene) -> Const
         mask |= key_mask
     if not mask.any():
         return None
-    return core_module("sampler").Constraints(mask, scene_io.to_model_space(positions, scene))
+    return core_module("pipeline").Constraints(mask, scene_io.to_model_space(positions, scene))
 
 
 def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
@@ -322,7 +327,7 @@ def prepare(context, request: Request) -> Plan:
     if f1 < f0:
         raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     try:
-        device = torch_env.resolve_device(request.device)
+        device = device_name(request.device)
     except ValueError as exc:
         raise GenerationError(str(exc)) from None
     model = load_model(checkpoint_path(request.checkpoint), device)
@@ -447,7 +452,7 @@ def _restore_assignment(obj, action, slot) -> None:
     if slot is not None and getattr(obj.animation_data, "action_slot", None) != slot:
         try:
             obj.animation_data.action_slot = slot
-        except Exception:
+        except (RuntimeError, TypeError):  # the old slot no longer suits the action: keep Blender's pick
             pass
 
 

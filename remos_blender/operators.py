@@ -6,7 +6,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty
 from mathutils import Matrix, Vector
 
-from . import model_bridge, properties, torch_env
+from . import mapping_list, model_bridge, torch_env
 from .jobs import GenerationJob
 
 # events that keep the viewport navigable while a generation runs; everything else is held
@@ -84,7 +84,7 @@ class _Generate:
             return self._fail(context, str(exc))
         try:
             self._job = _active_job = GenerationJob(plan).start()
-        except Exception as exc:  # the sampler refused the inputs
+        except ValueError as exc:  # the pipeline refused the inputs
             _active_job = None
             plan.release()
             return self._fail(context, f"sampling cannot start: {exc}")
@@ -247,8 +247,8 @@ def _rest_heads(obj) -> dict[str, Vector]:
 
 def _facing(obj) -> Vector:
     """World forward of a rig: from its hips' left-right line when mapped, else the object's -Y."""
+    from . import rig_mapping
     try:
-        from . import rig_mapping
         skel = model_bridge.model_skeleton(bpy.context.scene.remos.checkpoint)
         mapping = rig_mapping.resolve_mapping(obj, skel)
         heads = _rest_heads(obj)
@@ -258,7 +258,7 @@ def _facing(obj) -> Vector:
         forward.z = 0.0
         if forward.length > 1e-6:
             return forward.normalized()
-    except Exception:  # unmapped hips: fall back to the Blender convention
+    except (rig_mapping.MappingError, KeyError):  # unmapped hips: fall back to the Blender convention
         pass
     forward = obj.matrix_world.to_3x3() @ Vector((0.0, -1.0, 0.0))
     forward.z = 0.0
@@ -304,42 +304,6 @@ class REMOS_OT_create_reactor(bpy.types.Operator):
         return {"FINISHED"}
 
 
-def fill_mapping_rows(context) -> None:
-    """Refresh the mapping review list for the rig mapping_target names."""
-    from . import rig_mapping
-    settings = context.scene.remos
-    obj = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
-    properties._filling_rows = True
-    try:
-        settings.mapping_rows.clear()
-        if obj is None or obj.type != "ARMATURE":
-            settings.mapping_message = "Pick an armature first"
-            return
-        skel = model_bridge.model_skeleton(settings.checkpoint)
-        try:
-            mapping = rig_mapping.resolve_mapping(obj, skel)
-        except rig_mapping.MappingError as exc:
-            settings.mapping_message = str(exc)
-            return
-        specs = rig_mapping.joint_specs(skel)
-        for joint in skel.joint_names:
-            row = settings.mapping_rows.add()
-            row.joint = joint
-            row.bone = mapping.joint_to_bone.get(joint, "")
-            row.required = specs[joint].required
-            row.missing = not row.bone
-            row.tail = joint in mapping.tail_joints
-        if mapping.missing_required:
-            settings.mapping_message = "Missing required: " + ", ".join(mapping.missing_required)
-        elif mapping.missing_optional:
-            settings.mapping_message = (f"Complete; {len(mapping.missing_optional)} finger joints "
-                                        "unmapped (fingers skipped)")
-        else:
-            settings.mapping_message = "Complete"
-    finally:
-        properties._filling_rows = False
-
-
 class REMOS_OT_detect_mapping(bpy.types.Operator):
     """Detect the bone naming preset of the actor and reactor and list the mapping for review"""
 
@@ -367,7 +331,7 @@ class REMOS_OT_detect_mapping(bpy.types.Operator):
         listed = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
         if self.reset and listed is not None:
             rig_mapping.clear_overrides(listed)
-        fill_mapping_rows(context)
+        mapping_list.fill_mapping_rows(context)
         self.report({"INFO"}, settings.mapping_message)
         return {"FINISHED"}
 
@@ -386,7 +350,7 @@ class REMOS_OT_load_checkpoint(bpy.types.Operator):
         settings = context.scene.remos
         try:
             path = model_bridge.checkpoint_path(settings.checkpoint)
-            model_bridge.load_model(path, torch_env.resolve_device(settings.device))
+            model_bridge.load_model(path, model_bridge.device_name(settings.device))
         except (model_bridge.GenerationError, ValueError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

@@ -5,6 +5,8 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
+from . import mapping_list
+
 
 def _is_armature(_self, obj) -> bool:
     return obj.type == "ARMATURE"
@@ -16,14 +18,14 @@ def _rig_changed(role: str):
         if obj is None or obj.type != "ARMATURE":
             setattr(self, f"{role}_preset", "")
             return
-        from . import operators, rig_mapping
+        from . import rig_mapping
         try:
             name, score = rig_mapping.detect_preset(obj)
         except rig_mapping.MappingError:
             return
         setattr(self, f"{role}_preset", f"{name} ({score} landmarks)")
         if self.mapping_target == role.upper():
-            operators.fill_mapping_rows(context)
+            mapping_list.fill_mapping_rows(context)
     return update
 
 
@@ -33,11 +35,8 @@ class REMOS_PG_pin(PropertyGroup):
     bone: StringProperty(name="Bone", description="Reactor pose bone kept where its animation puts it")
 
 
-_filling_rows = False  # set while detect_mapping fills the list, so updates do not become overrides
-
-
 def _mapping_row_changed(self, context) -> None:
-    if _filling_rows:
+    if mapping_list.filling():
         return
     settings = context.scene.remos
     obj = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
@@ -64,8 +63,7 @@ class REMOS_PG_mapping_row(PropertyGroup):
 
 
 def _list_rig(context) -> None:
-    from . import operators
-    operators.fill_mapping_rows(context)
+    mapping_list.fill_mapping_rows(context)
 
 
 SAMPLERS = [

@@ -10,38 +10,9 @@ from mathutils import Vector
 
 from ._core import core_module
 
-CMU_UNIT_M = core_module("motion.bvh").CMU_UNIT_M
-
-# CMU BVH offsets (the 18_01 file's hierarchy), Y-up, facing +Z, in CMU units.
-CMU_BVH_OFFSETS = {
-    "Hips": (None, (0, 0, 0)), "LHipJoint": ("Hips", (0, 0, 0)),
-    "LeftUpLeg": ("LHipJoint", (1.37959, -1.78713, 0.86582)),
-    "LeftLeg": ("LeftUpLeg", (2.54611, -6.99539, 0)),
-    "LeftFoot": ("LeftLeg", (2.59951, -7.14211, 0)),
-    "LeftToeBase": ("LeftFoot", (0.18493, -0.50810, 1.96120)),
-    "RHipJoint": ("Hips", (0, 0, 0)),
-    "RightUpLeg": ("RHipJoint", (-1.33564, -1.78713, 0.86582)),
-    "RightLeg": ("RightUpLeg", (-2.52705, -6.94302, 0)),
-    "RightFoot": ("RightLeg", (-2.55964, -7.03257, 0)),
-    "RightToeBase": ("RightFoot", (-0.25804, -0.70896, 2.12109)),
-    "LowerBack": ("Hips", (0, 0, 0)), "Spine": ("LowerBack", (-0.02031, 2.24248, -0.18900)),
-    "Spine1": ("Spine", (0.08342, 2.24689, -0.03799)), "Neck": ("Spine1", (0, 0, 0)),
-    "Neck1": ("Neck", (-0.11607, 1.55844, 0.24628)), "Head": ("Neck1", (0.06877, 1.60174, -0.17013)),
-    "LeftShoulder": ("Spine1", (0, 0, 0)), "LeftArm": ("LeftShoulder", (3.47537, 0.55866, -0.72348)),
-    "LeftForeArm": ("LeftArm", (5.38154, 0, 0)), "LeftHand": ("LeftForeArm", (3.33312, 0, 0)),
-    "LeftFingerBase": ("LeftHand", (0, 0, 0)), "LeftHandIndex1": ("LeftFingerBase", (0.71079, 0, 0)),
-    "LThumb": ("LeftHand", (0, 0, 0)),
-    "RightShoulder": ("Spine1", (0, 0, 0)), "RightArm": ("RightShoulder", (-3.27844, 0.90739, -0.35708)),
-    "RightForeArm": ("RightArm", (-5.16954, 0, 0)), "RightHand": ("RightForeArm", (-3.38287, 0, 0)),
-    "RightFingerBase": ("RightHand", (0, 0, 0)),
-    "RightHandIndex1": ("RightFingerBase", (-0.81797, 0, 0)), "RThumb": ("RightHand", (0, 0, 0)),
-}
-CMU_BVH_END_SITES = {
-    "LeftToeBase": (0, 0, 1.02054), "RightToeBase": (0, 0, 1.11821), "Head": (0.03358, 1.61266, -0.08543),
-    "LeftHandIndex1": (0.57306, 0, 0), "LThumb": (0.58181, 0, 0.58181),
-    "RightHandIndex1": (-0.65947, 0, 0), "RThumb": (-0.66953, 0, 0.66953),
-}
-
+_skeleton = core_module("skeleton")
+CMU_UNIT_M, CMU_BVH_OFFSETS, CMU_BVH_END_SITES = (_skeleton.CMU_UNIT_M, _skeleton.CMU_BVH_OFFSETS,
+                                                  _skeleton.CMU_BVH_END_SITES)
 
 def yup_to_zup_vector(v) -> Vector:
     return Vector((v[0], -v[2], v[1]))

@@ -33,33 +33,14 @@ def available_devices(torch) -> list[str]:
         if torch.cuda.is_available():
             devices += [f"cuda:{i} ({torch.cuda.get_device_name(i)})"
                         for i in range(torch.cuda.device_count())]
-    except Exception:
+    except (RuntimeError, AssertionError):  # a CUDA build without a usable driver
         pass
     try:
         if torch.backends.mps.is_available():
             devices.append("mps")
-    except Exception:
+    except (AttributeError, RuntimeError):  # builds without the MPS backend
         pass
     return devices
-
-
-def resolve_device(choice: str) -> str:
-    """Map the panel's AUTO/CPU/CUDA/MPS to a torch device string, or raise ValueError saying why not."""
-    ok, _version, devices, reason = torch_status()
-    if not ok:
-        raise ValueError(reason)
-    choice = choice.upper()
-    if choice == "AUTO":
-        if any(d.startswith("cuda") for d in devices):
-            return "cuda"
-        return "mps" if "mps" in devices else "cpu"
-    if choice == "CPU":
-        return "cpu"
-    wanted = choice.lower()
-    if not any(d.startswith(wanted) for d in devices):
-        raise ValueError(f"device {choice} is not available to this PyTorch build "
-                         f"(available: {', '.join(devices)}); choose Auto or CPU")
-    return wanted
 
 
 def default_cpu_threads() -> int:

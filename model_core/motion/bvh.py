@@ -19,9 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..rig.rotations import best_rotation, euler_to_matrix, matrix_between, matrix_to_euler
-from ..skeleton import Skeleton
-
-CMU_UNIT_M = 0.0564  # metres per CMU BVH unit (ASF "length 0.45": 1/0.45 in)
+from ..skeleton import CMU_UNIT_M, Skeleton  # noqa: F401  (CMU_UNIT_M re-exported)
 
 _CHANNELS = {f"{a}{kind}".lower(): f"{a}{kind}" for a in "XYZ" for kind in ("position", "rotation")}
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
