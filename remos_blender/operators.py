@@ -330,13 +330,8 @@ def fill_mapping_rows(context) -> None:
             row.required = specs[joint].required
             row.missing = not row.bone
             row.tail = joint in mapping.tail_joints
-        if mapping.missing_required:
-            settings.mapping_message = "Missing required: " + ", ".join(mapping.missing_required)
-        elif mapping.missing_optional:
-            settings.mapping_message = (f"Complete; {len(mapping.missing_optional)} finger joints "
-                                        "unmapped (fingers skipped)")
-        else:
-            settings.mapping_message = "Complete"
+            row.description = rig_mapping.joint_description(skel, joint)
+        settings.mapping_message = rig_mapping.mapping_status(mapping, skel)
     finally:
         properties._filling_rows = False
 

@@ -61,6 +61,7 @@ class REMOS_PG_mapping_row(PropertyGroup):
     required: BoolProperty(name="Required", description="Generation needs this joint mapped")
     missing: BoolProperty(name="Missing", description="No bone is mapped to this joint")
     tail: BoolProperty(name="Tail", description="The joint is the bone's tail (an end site)")
+    description: StringProperty(name="Description", description="What the model joint is")
 
 
 def _list_rig(context) -> None:

@@ -2,15 +2,9 @@
 
 Positions are read from the EVALUATED armature on every frame, so constraints, IK, NLA and
 drivers count, and pass through the object's world matrix (object scale such as 0.01 from FBX
-imports included). Model joints with no bone of their own are filled:
-- coincident joints (zero offset in the model's data, e.g. CMU LHipJoint, Neck, LeftShoulder)
-  always take their parent's position, mapped or not (a Mixamo clavicle head is off the chest
-  line, the model's data never is);
-- other unmapped joints lie on the straight line from their parent to their nearest mapped
-  descendant, evenly spaced by joint hops (e.g. CMU Neck1 between Neck and Head on a Mixamo
-  rig);
-- unmapped leaves (no mapped descendant) sit at the tail of their parent's bone, and one more
-  hop continues half that vector again (fingerless rigs: index and thumb at the hand's tail).
+imports included). Model joints with no bone of their own are filled in by
+`model_core.rig.mapping.fill_missing_joints` (coincident joints on their parent, others between
+their mapped neighbours or beyond the parent's bone).
 """
 from __future__ import annotations
 
@@ -22,6 +16,7 @@ from ._core import core_module
 _normalization = core_module("normalization")
 yup_from_zup, zup_from_yup = _normalization.yup_from_zup, _normalization.zup_from_yup
 Skeleton = core_module("skeleton").Skeleton
+_rig_mapping = core_module("rig.mapping")
 
 from .anim_compat import action_keyed_frames, current_action
 from .rig_mapping import MappingError, RigMapping, joint_specs
@@ -91,58 +86,7 @@ def _read_frames(depsgraph_or_context, obj, mapping: RigMapping, skeleton: Skele
             tails[i] = buf.reshape(nb, 3) @ mw[:3, :3].T + mw[:3, 3]
     finally:
         scene.frame_set(frame, subframe=subframe)
-    return _joints_from_bones(heads, tails, bone_index, mapping, skeleton)
-
-
-def _joints_from_bones(heads, tails, bone_index, mapping: RigMapping, skeleton: Skeleton):
-    n, J = heads.shape[0], skeleton.num_joints
-    out = np.full((n, J, 3), np.nan)
-    bone_of: dict[int, int] = {}
-    for j, name in enumerate(skeleton.joint_names):
-        bone = mapping.joint_to_bone.get(name)
-        if bone is None:
-            continue
-        b = bone_index[bone]
-        out[:, j] = tails[:, b] if name in mapping.tail_joints else heads[:, b]
-        if name not in mapping.tail_joints:
-            bone_of[j] = b
-    mapped = set(bone_of) | {skeleton.index(n) for n in mapping.tail_joints}
-    children: dict[int, list[int]] = {}
-    for j, p in enumerate(skeleton.parents):
-        children.setdefault(p, []).append(j)
-    specs = joint_specs(skeleton)
-    for j, name in enumerate(skeleton.joint_names):
-        p = skeleton.parents[j]
-        if specs[name].coincident and p >= 0:  # where the model's data has it, mapped or not
-            out[:, j] = out[:, p]
-            continue
-        if j in mapped:
-            continue
-        if p < 0:
-            raise MappingError(f"the root joint {name!r} is not mapped to a bone")
-        hit = _nearest_mapped_descendant(j, children, mapped)
-        if hit is not None:
-            d, hops = hit
-            out[:, j] = out[:, p] + (out[:, d] - out[:, p]) / (hops + 1)
-        elif p in bone_of:
-            b = bone_of[p]
-            out[:, j] = out[:, p] + (tails[:, b] - heads[:, b])
-        else:
-            pp = skeleton.parents[p]
-            out[:, j] = out[:, p] + 0.5 * (out[:, p] - out[:, pp]) if pp >= 0 else out[:, p]
-    return out
-
-
-def _nearest_mapped_descendant(j: int, children, mapped) -> tuple[int, int] | None:
-    """(joint, hops) of the closest mapped joint below j (breadth first, skeleton order)."""
-    level, hops = list(children.get(j, [])), 1
-    while level:
-        for c in level:
-            if c in mapped:
-                return c, hops
-        level = [g for c in level for g in children.get(c, [])]
-        hops += 1
-    return None
+    return _rig_mapping.joints_from_bones(heads, tails, bone_index, mapping, skeleton)
 
 
 def read_joint_tracks(depsgraph_or_context, obj, mapping: RigMapping, skeleton: Skeleton,

@@ -24,6 +24,7 @@ class REMOS_UL_mapping(UIList):
         row = layout.row(align=True)
         icon = "ERROR" if item.missing and item.required else ("DOT" if item.missing else "BONE_DATA")
         row.label(text=item.joint + (" (tail)" if item.tail else ""), icon=icon)
+        row.label(text=item.description)
         if obj is not None and obj.type == "ARMATURE":
             row.prop_search(item, "bone", obj.data, "bones", text="")
         else:
@@ -34,7 +35,7 @@ class REMOS_UL_mapping(UIList):
         flags = [self.bitflag_filter_item] * len(rows)
         if self.filter_name:
             needle = self.filter_name.lower()
-            flags = [self.bitflag_filter_item if needle in (r.joint + r.bone).lower() else 0
+            flags = [self.bitflag_filter_item if needle in (r.joint + r.bone + r.description).lower() else 0
                      for r in rows]
         return flags, []
 

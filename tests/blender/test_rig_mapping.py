@@ -193,6 +193,63 @@ def test_remocap_skeleton_maps_onto_mixamo(scene):
     assert mapping.joint_to_bone["HeadEnd"] == "mixamorig:HeadTop_End"
 
 
+def _anonymize(obj) -> dict[str, str]:
+    """Rename every bone b00, b01, ... (in Blender's bone order); old name -> new name."""
+    renamed = {}
+    for k, bone in enumerate(list(obj.data.bones)):
+        old = bone.name
+        bone.name = f"b{k:02d}"
+        renamed[old] = bone.name
+    return renamed
+
+
+@pytest.mark.parametrize("convention", ["mixamo", "rigify", "cmu_bvh"])
+def test_renamed_bones_map_by_structure_with_sides_in_the_world(scene, convention):
+    """Bones named b00..bNN: the structural matcher maps them as the names did, in armature
+    space (the Mixamo rig is Y-up data turned by its object), left on the world's +X."""
+    obj = BUILDERS[convention]()
+    by_name = resolve_mapping(obj, CMU)
+    fingers = finger_bone_names(obj, by_name)
+    renamed = _anonymize(obj)
+    name, score = detect_preset(obj)
+    assert name == "structure" and score >= 25
+    mapping = resolve_mapping(obj, CMU)
+    assert mapping.preset == "structure" and mapping.missing_required == []
+    require_complete(mapping, obj)
+    for joint, bone in by_name.joint_to_bone.items():
+        if joint not in by_name.tail_joints:
+            assert mapping.joint_to_bone[joint] == renamed[bone], joint
+    mw = np.array(obj.matrix_world)
+    for joint in ("LeftUpLeg", "LeftArm", "LeftHand", "RightUpLeg", "RightArm", "RightHand"):
+        head = mw[:3, :3] @ np.array(obj.data.bones[mapping.joint_to_bone[joint]].head_local)
+        assert (head[0] > 0) == joint.startswith("Left"), joint
+    assert finger_bone_names(obj, mapping) == {k: [renamed[b] for b in v] for k, v in fingers.items()}
+    assert len(finger_chains(obj, mapping)) == len(fingers) >= 4
+
+
+def test_mapping_list_describes_joints_and_counts_body_and_finger_joints(scene):
+    from remos_blender import operators
+
+    settings = scene.remos
+    obj = rigs.build_mixamo_rig()
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for eb in list(obj.data.edit_bones):
+        if any(f in eb.name for f in ("Thumb", "Index", "Middle", "Ring", "Pinky")):
+            obj.data.edit_bones.remove(eb)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    settings.actor = obj
+    settings.mapping_target = "ACTOR"
+    operators.fill_mapping_rows(bpy.context)
+    rows = {r.joint: r for r in settings.mapping_rows}
+    assert rows["Neck1"].description == "upper neck"
+    assert rows["LHipJoint"].description == "left hip (pelvis side)"
+    assert rows["Spine1"].description == "upper chest / neck base"
+    assert settings.mapping_message == (
+        "Complete; 5 body joints placed from their neighbours (LHipJoint, RHipJoint, LowerBack, "
+        "Neck, Neck1); 6 finger joints unmapped (fingers skipped)")
+
+
 # ---- the slotted-action helper ------------------------------------------------------------
 def test_new_action_assign_and_fcurves(scene):
     obj = rigs.build_cmu_rig()
