@@ -19,7 +19,7 @@ from .hierarchy import RigHierarchy
 from .joints import (SKELETON_SPECS, JointSpec, is_fillable, is_tail_joint, joint_description,
                      joint_specs, landmark_description)
 from .naming import FINGERS, PRESETS, lookup, name_index, preset_score, split_side
-from .structure import StructureMatch, match_structure
+from .structure import StructureMatch, match_structure, neck_starts_chest
 
 __all__ = [
     "FINGERS", "PRESETS", "SKELETON_SPECS", "STRUCTURE", "JointSpec", "MappingError", "RigHierarchy",
@@ -162,6 +162,37 @@ def _limb(landmark: str) -> str:
     return ("leg" if landmark[:-2] in _LEG_LANDMARKS else "arm") + landmark[-2:]
 
 
+def _chest_top_by_arms(rig: RigHierarchy, skeleton: Skeleton, specs, joint_to_bone: dict[str, str],
+                       tails: set[str], overrides: dict[str, str]) -> None:
+    """A name preset's chest top moved down to the bone the arms hang from where the arms start
+    nearer that bone's head than the neck bone's (a `Chest` carrying the arms at the neck base,
+    `Neck` then being the mid neck); the bone's other head joints give it up."""
+    by_landmark = {specs[j].landmark: j for j in joint_to_bone if j not in tails}
+    top = by_landmark.get("chest_top")
+    if top is None or top in overrides:
+        return
+    starts = []
+    for side in ("L", "R"):
+        joint = by_landmark.get(f"clavicle.{side}") or by_landmark.get(f"arm.{side}")
+        if joint is None:
+            return
+        starts.append(rig.index(joint_to_bone[joint]))
+    neck = rig.index(joint_to_bone[top])
+    carrier = {rig.parents[b] for b in starts}
+    if len(carrier) != 1 or rig.parents[neck] not in carrier or rig.parents[neck] < 0:
+        return
+    branch = rig.parents[neck]
+    if neck_starts_chest(rig.heads[neck], rig.heads[branch], rig.heads[starts]):
+        return
+    for joint in [j for j, b in joint_to_bone.items() if b == rig.names[branch] and j not in tails]:
+        if joint not in overrides:
+            del joint_to_bone[joint]
+    joint_to_bone[top] = rig.names[branch]
+    mid = next((j for j, s in specs.items() if s.landmark == "neck_mid"), None)
+    if mid is not None and mid not in joint_to_bone and mid not in overrides:
+        joint_to_bone[mid] = rig.names[neck]
+
+
 def resolve_mapping(rig: RigHierarchy, skeleton: Skeleton, preset: str = "auto",
                     overrides: dict[str, str] | None = None) -> RigMapping:
     """The mapping of `skeleton`'s joints onto `rig`: overrides, then the naming preset ("auto":
@@ -204,6 +235,8 @@ def resolve_mapping(rig: RigHierarchy, skeleton: Skeleton, preset: str = "auto",
             if hit is not None:
                 put(joint, hit)
 
+    if preset_name in PRESETS:
+        _chest_top_by_arms(rig, skeleton, specs, joint_to_bone, tails, overrides)
     used_name = preset_name
     match = None
     rejected: set[str] = set()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-FINGERS = ("thumb", "index", "middle", "ring", "pinky")
+from ..skeleton import FINGERS
 
 _SEP = re.compile(r"[._\-\s|]+")
 _SIDE_TOKENS = {"l": "L", "left": "L", "r": "R", "right": "R"}

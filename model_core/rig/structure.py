@@ -142,6 +142,14 @@ class _Tree:
         return self.head(r)
 
 
+def neck_starts_chest(neck_head, branch_head, arm_heads) -> bool:
+    """Whether the chest top (where the neck and the clavicles start) is the neck bone's head
+    (Mixamo, Rigify, CC, Unity-like rigs) rather than the head of the bone the arms hang from
+    (rigs whose arm-carrying bone starts at the neck base): the one nearer the arms' starts."""
+    arms = np.mean(np.asarray(arm_heads, dtype=np.float64), axis=0)
+    return bool(np.linalg.norm(np.asarray(neck_head) - arms) < np.linalg.norm(np.asarray(branch_head) - arms))
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     n = float(np.linalg.norm(v))
     return v / n if n > 1e-12 else v
@@ -339,8 +347,7 @@ class _Matcher:
             elif head is not None and head != first:
                 # the chest top is where the neck and the clavicles start: the neck bone's head
                 # (Mixamo, Rigify, CC) or the head of the bone the clavicles hang from
-                clav = np.mean([t.head(a) for a in arm_starts], axis=0)
-                if np.linalg.norm(t.head(first) - clav) < np.linalg.norm(t.head(chest) - clav):
+                if neck_starts_chest(t.head(first), t.head(chest), [t.head(a) for a in arm_starts]):
                     chest_top = first
         # the spine: bones from the pelvis up to the chest top
         path, b = [], chest

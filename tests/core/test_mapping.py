@@ -338,6 +338,38 @@ def test_a_rig_without_stubs_neck_or_clavicles_is_complete_and_filled():
     assert remocap.missing_required == [] and "Spine" in remocap.filled
 
 
+def studio_rig() -> RigHierarchy:
+    """The real CMU take's rest pose on a 19-joint studio skeleton (UpperArm_L-style names) whose
+    Chest starts at the neck base and carries the arms, its Neck starting mid-neck."""
+    cmu = bvh_rig(CMU_BVH)
+    table = {"Hips": ("Hips", None), "Spine": ("Spine", "Hips"), "Chest": ("Spine1", "Spine"),
+             "Neck": ("Neck1", "Chest"), "Head": ("Head", "Neck"), "HeadEnd": ("HeadEnd", "Head")}
+    for s, side in (("L", "Left"), ("R", "Right")):
+        table.update({f"UpperArm_{s}": (f"{side}Arm", "Chest"), f"LowerArm_{s}": (f"{side}ForeArm", f"UpperArm_{s}"),
+                      f"Hand_{s}": (f"{side}Hand", f"LowerArm_{s}"), f"HandEnd_{s}": (f"{side}HandIndex1", f"Hand_{s}"),
+                      f"UpperLeg_{s}": (f"{side}UpLeg", "Hips"), f"LowerLeg_{s}": (f"{side}Leg", f"UpperLeg_{s}"),
+                      f"Foot_{s}": (f"{side}Foot", f"LowerLeg_{s}"), f"Toes_{s}": (f"{side}ToeBase", f"Foot_{s}"),
+                      f"ToesEnd_{s}": (f"{side}ToeBaseEnd", f"Toes_{s}")})
+    names = list(table)
+    return RigHierarchy(tuple(names), tuple(names.index(p) if p else -1 for _, p in table.values()),
+                        np.array([cmu.heads[cmu.index(src)] for src, _ in table.values()]))
+
+
+def test_a_chest_that_carries_the_arms_at_the_neck_base_is_the_chest_top():
+    rig = studio_rig()
+    for preset_name in ("auto", STRUCTURE):
+        mapping = resolve_mapping(rig, CMU, preset=preset_name)
+        assert mapping.missing_required == []
+        assert mapping.joint_to_bone["Spine1"] == "Chest" and mapping.joint_to_bone["Neck1"] == "Neck"
+        assert mapping.joint_to_bone["Spine"] == "Spine" and mapping.joint_to_bone["Head"] == "Head"
+        assert mapping.joint_to_bone["LeftArm"] == "UpperArm_L"
+        check_sides(rig, mapping, CMU, np.array([1.0, 0.0, 0.0]))
+    assert resolve_mapping(rig, CMU).preset == "humanoid"
+    anon, renamed = anonymous(rig, 4)
+    mapping = resolve_mapping(anon, CMU)
+    assert mapping.joint_to_bone["Spine1"] == renamed["Chest"] and mapping.missing_required == []
+
+
 def test_fill_in_without_tails_uses_the_skeletons_rest_proportions():
     rig = bvh_rig(CMU_BVH)
     overrides = {"LeftHandIndex1": "", "LeftHandIndex1End": "", "Neck1": ""}
