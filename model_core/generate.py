@@ -7,16 +7,20 @@ Inputs (actor, --pin-from, --keyframes-from) are BVH files or .npz files:
   per joint) collapse in their rest pose, so their skeleton is taken from the first frame.
   A body height outside 0.5-2.6 m is refused (wrong units): pass --bvh-scale.
 - .npz: `positions` (F, J, 3) metres Y-up, `fps`, `skeleton` (JSON of Skeleton.describe()).
-Joints are picked by name for the checkpoint's skeleton (`--mapping` names the preset the files
-follow and must be the checkpoint's; by default the checkpoint's own skeleton is used). The
-generation itself is `model_core.pipeline.ReactionPipeline`, the same path the Blender add-on
+A BVH's joints are mapped onto the checkpoint's skeleton by `model_core.rig.mapping` (as the
+add-on maps an armature): `--mapping auto` (the default) takes the best naming preset and lets the
+structural matcher find what the names do not (so `b00..b30` hierarchies work), `--mapping
+PRESET` forces a preset, `--mapping FILE.json` ({"model joint": "file joint"}) overrides joints
+by hand. Joints the file lacks (CMU LHipJoint, LowerBack, Neck1, fingers) are filled in. .npz
+files name the skeleton's joints directly. The generation itself is `model_core.pipeline.ReactionPipeline`, the same path the Blender add-on
 runs: the clip is resampled to the model's fps (covering the whole clip), sampled, resampled
 back to the actor's fps and frame count, and fitted.
 
 Outputs:
-- .bvh: the actor file's hierarchy (its joint names and bone lengths): the reactor is fitted to
-  those lengths (the root height scaled so the feet meet the floor; pins and keys met) and every
-  bone points where the fitted reactor's does, so Blender, Maya or MotionBuilder import it.
+- .bvh: the actor file's hierarchy and channel layout (its joint names, OFFSETs, channels): the
+  reactor is fitted to its bone lengths (the root height scaled so the feet meet the floor; pins
+  and keys met) and retargeted with the add-on's bake solver (`model_core.rig.retarget`), so
+  Blender, Maya or MotionBuilder import it.
   With --variations K > 1: `<name>_1.bvh`..`<name>_K.bvh`.
 - .npz: `positions` (K, F, J, 3) float32 metres Y-up in the skeleton's joint order (the model's
   own proportions), `fps`, `skeleton` (JSON), `seed` (variation k used seed + k).
@@ -41,9 +45,11 @@ import numpy as np
 
 from .motion.bvh import CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, read_bvh, write_bvh
 from .motion.resample import sample_at
-from .rig.bvh_rig import bone_joints, bvh_rig, finger_chains, has_position_channels, motion_from_retarget, rest_heads, rest_offsets
-from .rig.retarget import retarget
-from .skeleton import Skeleton, preset
+from .rig.bvh_rig import bvh_hierarchy, bvh_rig, has_position_channels, motion_from_retarget, rest_heads, rest_offsets
+from .rig.mapping import (PRESETS, MappingError, RigMapping, joints_from_bones, load_mapping_file, require_complete,
+                          resolve_mapping)
+from .rig.retarget import bone_joint_array, retarget
+from .skeleton import Skeleton
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
 # Standing heights (file units) -> metres per unit, for BVH files that do not say.
@@ -58,7 +64,8 @@ class GenerateError(ValueError):
 
 @dataclass(frozen=True)
 class Clip:
-    """One input file: joint names, world positions (F, J, 3) metres Y-up, fps, BVH hierarchy if any."""
+    """One input file: its joint names and world positions (F, J_file, 3) metres Y-up, fps, and for
+    BVH files the hierarchy and the mapping of the model's joints onto it."""
 
     path: Path
     names: tuple[str, ...]
@@ -68,6 +75,7 @@ class Clip:
     scale: float = 1.0
     frame_time: float | None = None
     offsets: np.ndarray | None = None   # the template's real rest offsets (file units)
+    mapping: RigMapping | None = None   # BVH: model joint -> file joint
 
     @property
     def frames(self) -> int:
@@ -75,8 +83,13 @@ class Clip:
         return int(self.positions.shape[0])
 
     def pick(self, skeleton: Skeleton, names: list[str] | None = None, role: str = "") -> np.ndarray:
-        """(F, len(names), 3) positions of skeleton joints by name (all joints by default)."""
+        """(F, len(names), 3) positions of skeleton joints (all joints by default): through the
+        mapping for a BVH (joints the file lacks filled in), by name for an .npz."""
         names = list(skeleton.joint_names) if names is None else names
+        if self.mapping is not None:
+            index = {n: i for i, n in enumerate(self.names)}
+            joints = joints_from_bones(self.positions, None, index, self.mapping, skeleton)
+            return joints[:, skeleton.indices(names)]
         lookup = {n: i for i, n in enumerate(self.names)}
         picks, missing = [], []
         for name in names:
@@ -92,6 +105,25 @@ class Clip:
             raise GenerateError(f"{self.path} lacks joints that the {skeleton.name!r} skeleton{role} needs: "
                                 f"{missing}; rename them in the file or use a checkpoint trained for its skeleton")
         return self.positions[:, picks]
+
+
+MAPPING_FIX = ("pass --mapping PRESET (one of {presets}) or --mapping FILE.json holding "
+               '{{"model joint": "file joint", ...}}')
+
+
+def map_bvh(motion: BvhMotion, scale: float, skeleton: Skeleton, spec: str, label: str) -> RigMapping:
+    """The mapping of the model's joints onto a BVH file's joints (`spec`: auto, a preset, a .json)."""
+    rig = bvh_hierarchy(motion, scale)
+    fix = MAPPING_FIX.format(presets=", ".join(["auto", *sorted(PRESETS)]))
+    try:
+        if spec.lower().endswith(".json"):
+            mapping = resolve_mapping(rig, skeleton, "auto", load_mapping_file(spec, skeleton, rig))
+        else:
+            mapping = resolve_mapping(rig, skeleton, spec)
+        require_complete(mapping, label, how_to_fix=fix)
+    except MappingError as exc:
+        raise GenerateError(f"--mapping {spec}: {exc}") from None
+    return mapping
 
 
 # ---- reading -------------------------------------------------------------------------------------
@@ -110,8 +142,10 @@ def guess_bvh_scale(motion: BvhMotion) -> tuple[float, str]:
                         "pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, 0.0564 for CMU)")
 
 
-def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
-    """Read an actor/pin/key file (.bvh or .npz); scale None means guess it for a BVH."""
+def read_clip(path: Path, bvh_scale: float | None, what: str, skeleton: Skeleton | None = None,
+              mapping: str = "auto") -> Clip:
+    """Read an actor/pin/key file (.bvh or .npz); scale None means guess it for a BVH. With a
+    skeleton, a BVH's joints are mapped onto it (`mapping`: auto, a preset name or a .json file)."""
     path = Path(path)
     if not path.is_file():
         raise GenerateError(f"{what} file {path} does not exist; check the path")
@@ -127,8 +161,14 @@ def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
         if scale is None:
             scale, why = guess_bvh_scale(motion)
             info(f"{path.name}: {scale:g} m per BVH unit ({why}); pass --bvh-scale to override")
+        rig_mapping = None
+        if skeleton is not None:
+            rig_mapping = map_bvh(motion, scale, skeleton, mapping, f"{what} file {path.name}")
+            filled = sorted(rig_mapping.filled)
+            info(f"{path.name}: joints mapped by {rig_mapping.preset!r}"
+                 + (f"; placed from their neighbours: {', '.join(filled)}" if filled else ""))
         return Clip(path, motion.skeleton.names, forward_kinematics(motion, scale), motion.fps,
-                    motion.skeleton, scale, motion.frame_time, rest_offsets(motion))
+                    motion.skeleton, scale, motion.frame_time, rest_offsets(motion), rig_mapping)
     if suffix == ".npz":
         return _read_npz(path, what)
     raise GenerateError(f"{what} file {path} must be a .bvh or .npz file")
@@ -229,7 +269,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
     if args.pin_joints:
         names = _names(args.pin_joints, skeleton, "--pin-joints")
         joints = skeleton.indices(names)
-        source = read_clip(args.pin_from, scale, "--pin-from")
+        source = read_clip(args.pin_from, scale, "--pin-from", skeleton, args.mapping)
         picked = source.pick(skeleton, names, " (pins)")
         mask[:, joints] = True
         positions[:, joints] = _at_times(source, clip_times, picked, "--pin-from", clip_times[-1])
@@ -237,7 +277,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
         raise GenerateError("--keyframes and --keyframes-from go together: list the frames and the file with the poses")
     if args.keyframes:
         frames = _frames(args.keyframes, actor.frames)
-        source = read_clip(args.keyframes_from, scale, "--keyframes-from")
+        source = read_clip(args.keyframes_from, scale, "--keyframes-from", skeleton, args.mapping)
         seconds = clip_times[frames]
         mask[frames] = True
         positions[frames] = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"),
@@ -254,12 +294,14 @@ def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton
         np.savez(out, positions=results.astype(np.float32), fps=np.float64(actor.fps),
                  skeleton=json.dumps(skeleton.describe()), seed=np.int64(seed))
         return [out]
-    _check_bvh_output(actor, skeleton)
+    _check_bvh_output(actor)
     rig = bvh_rig(actor.template, actor.scale, actor.offsets)
-    names = {n: i for i, n in enumerate(actor.template.names)}
-    joint_at = {j: names[n] for j, n in enumerate(skeleton.joint_names) if n in names}
-    bone_joint = bone_joints(rig, joint_at)
-    fingers = finger_chains(rig, bone_joint, joint_at, skeleton)
+    mapping = actor.mapping or _name_mapping(actor.template, skeleton)
+    bones = set(rig.rest.bone_names)  # end sites are no bones: the joints on them are aim targets only
+    on_bones = dataclasses.replace(mapping, joint_to_bone={j: b for j, b in mapping.joint_to_bone.items()
+                                                            if b in bones})
+    bone_joint = bone_joint_array(rig.rest, on_bones, skeleton)
+    fingers = rig.finger_chains(mapping.finger_bones)
     frame_time = actor.frame_time or 1.0 / actor.fps
     paths = []
     for k, positions in enumerate(results):
@@ -269,6 +311,13 @@ def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton
         write_bvh(path, motion_from_retarget(rig, pose, frame_time))
         paths.append(path)
     return paths
+
+
+def _name_mapping(template: BvhSkeleton, skeleton: Skeleton) -> RigMapping:
+    """The identity mapping of a hierarchy made from the skeleton's own joints (an .npz actor)."""
+    names = set(template.names)
+    return RigMapping(joint_to_bone={n: n for n in skeleton.joint_names if n in names}, tail_joints=set(),
+                      preset="names", missing_required=[], missing_optional=[])
 
 
 # ---- progress ------------------------------------------------------------------------------------
@@ -318,10 +367,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="reactor output: .bvh or .npz")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help=f"model file (default: the starter model {STARTER.parent.name}/{STARTER.name})")
-    p.add_argument("--mapping", default=None, help="skeleton preset whose joint names the files use (cmu, "
-                   "remocap, somof); it must be the checkpoint's (the default)")
+    p.add_argument("--mapping", default="auto",
+                   help="how BVH joints stand for the model's: auto (the best naming preset, then the structure "
+                        f"of the hierarchy), a preset ({', '.join(sorted(PRESETS))}), or FILE.json "
+                        '{"model joint": "file joint"} overriding auto')
     p.add_argument("--bvh-scale", type=float, default=None,
-                   help="metres per BVH unit (default: CMU unit for CMU files, else told from the height)")
+                   help="metres per BVH unit (default: told from the skeleton's height)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
@@ -350,29 +401,10 @@ def _load_model(path: Path | None):
         raise GenerateError(str(exc)) from None
 
 
-def _skeleton(mapping: str | None, model) -> Skeleton:
-    if mapping is None:
-        return model.skeleton
-    try:
-        chosen = preset(mapping)
-    except KeyError as exc:
-        raise GenerateError(f"--mapping: {exc.args[0]}") from None
-    missing = [n for n in model.skeleton.joint_names if n not in chosen.joint_names]
-    if chosen.joint_names != model.skeleton.joint_names:
-        raise GenerateError(f"--mapping {mapping} does not give the checkpoint's {model.skeleton.name!r} skeleton "
-                            f"(missing joints {missing or 'none; the order differs'}); use --mapping "
-                            f"{model.skeleton.name} or a checkpoint trained for {mapping}")
-    return model.skeleton
-
-
-def _check_bvh_output(actor: Clip, skeleton: Skeleton) -> None:
+def _check_bvh_output(actor: Clip) -> None:
     if actor.template is None:
         raise GenerateError(f"{actor.path}: its skeleton has no valid parent list, so no BVH can be written; "
                             "write .npz instead")
-    root = actor.template.names[0]
-    if root not in skeleton.joint_names:
-        raise GenerateError(f"the actor's root joint {root!r} is not a {skeleton.name!r} joint, so the "
-                            "reactor's root cannot be placed in a BVH; write .npz instead")
 
 
 def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
@@ -385,12 +417,12 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
         raise GenerateError(f"--variations must be at least 1, got {args.variations}")
     if args.bvh_scale is not None and not args.bvh_scale > 0:
         raise GenerateError(f"--bvh-scale must be a positive number of metres per unit, got {args.bvh_scale}")
-    actor = read_clip(args.actor, args.bvh_scale, "actor")
     model = _load_model(args.checkpoint)
-    skeleton = _skeleton(args.mapping, model)
+    skeleton = model.skeleton
+    actor = read_clip(args.actor, args.bvh_scale, "actor", skeleton, args.mapping)
     to_bvh = args.out.suffix.lower() == ".bvh"
     if to_bvh:
-        _check_bvh_output(actor, skeleton)
+        _check_bvh_output(actor)
     actor_world = actor.pick(skeleton)
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
     targets = build_constraints(args, skeleton, actor, bvh_scale)

@@ -16,13 +16,13 @@ import numpy as np
 from ._core import core_module
 
 RigRest = core_module("rig.rest").RigRest
-retarget = core_module("rig.retarget").retarget
+_retarget = core_module("rig.retarget")
+retarget, bone_joint_array = _retarget.retarget, _retarget.bone_joint_array
 _rotations = core_module("rig.rotations")
 Skeleton = core_module("skeleton").Skeleton
 
 from .anim_compat import assign_action, current_action, new_action_for, new_fcurve
-from .rig_mapping import (MappingError, RigMapping, bone_names_parent_first, finger_chains,
-                          joint_specs)
+from .rig_mapping import MappingError, RigMapping, bone_names_parent_first, finger_chains
 
 
 def rig_rest(obj) -> RigRest:
@@ -40,34 +40,6 @@ def rig_rest(obj) -> RigRest:
     rots = u @ vt
     return RigRest(bone_names=names, parents=parents, heads=heads, tails=tails,
                    rest_rotations=rots)
-
-
-COINCIDENT_RIG_FRACTION = 0.01  # of the rig's height: a bone head this near its parent joint's
-
-
-def bone_joint_array(rest: RigRest, mapping: RigMapping, skeleton: Skeleton) -> np.ndarray:
-    """(B,) model joint index at each bone's head, -1 where the bone is unmapped.
-
-    A bone mapped to a joint the model always has on its parent (CMU LeftShoulder on Spine1)
-    is left unmapped, i.e. rigid with its parent, unless the rig also has its head there
-    (a BVH import): a Mixamo or Rigify clavicle cannot aim along a zero-length model bone.
-    """
-    out = np.full(rest.num_bones, -1, dtype=np.int64)
-    index = {n: i for i, n in enumerate(rest.bone_names)}
-    specs = joint_specs(skeleton)
-    head_of = {j: b for b, j in mapping.bone_joints().items()}
-    tol = COINCIDENT_RIG_FRACTION * float(np.ptp(rest.heads, axis=0).max())
-    for bone, joint in mapping.bone_joints().items():
-        if bone not in index:
-            raise MappingError(f"mapped bone {bone!r} (joint {joint!r}) is not in the armature")
-        parent = skeleton.parents[skeleton.index(joint)]
-        if specs[joint].coincident and parent >= 0:
-            pbone = head_of.get(skeleton.joint_names[parent])
-            if pbone is None or np.linalg.norm(rest.heads[index[bone]]
-                                               - rest.heads[index[pbone]]) > tol:
-                continue
-        out[index[bone]] = skeleton.index(joint)
-    return out
 
 
 def keyed_bones(rest: RigRest, bone_joint: np.ndarray, chains) -> list[int]:

@@ -14,9 +14,8 @@ import dataclasses
 import numpy as np
 
 from ..motion.bvh import BvhError, BvhMotion, BvhSkeleton
-from ..skeleton import FINGERS
-from .planner import finger_direction_joints
-from .rest import SIDES, FingerChain, RetargetResult, RigRest
+from .hierarchy import RigHierarchy
+from .rest import FingerChain, RetargetResult, RigRest
 from .rotations import matrix_to_euler, qmatrix
 
 TAIL_FALLBACK = 0.1  # of the rig's size: the bone length given to a bone with no child offset
@@ -53,6 +52,13 @@ def rest_heads(skeleton: BvhSkeleton, offsets: np.ndarray | None = None) -> np.n
     return heads
 
 
+def bvh_hierarchy(motion: BvhMotion, scale: float = 1.0) -> RigHierarchy:
+    """The file's hierarchy for the mapping: every joint (end sites too) at its real rest
+    position (metres with `scale`), no tails (a BVH leaf's end is its end site)."""
+    sk = motion.skeleton
+    return RigHierarchy(tuple(sk.names), tuple(sk.parents), rest_heads(sk, rest_offsets(motion)) * scale)
+
+
 @dataclasses.dataclass(frozen=True)
 class BvhRig:
     """A BVH hierarchy as retarget bones: every joint that is not an end site is a bone."""
@@ -63,10 +69,15 @@ class BvhRig:
     rest: RigRest               # bones in metres, file axes (Y-up)
     bones: tuple[int, ...]      # BVH joint index of each bone
 
-    @property
-    def heads(self) -> np.ndarray:
-        """(J, 3) rest positions of every BVH joint (end sites included), metres."""
-        return rest_heads(self.skeleton, self.offsets) * self.scale
+    def finger_chains(self, finger_bones: dict[tuple[str, str], tuple[str, ...]]) -> list[FingerChain]:
+        """FingerChains for a mapping's finger bones {(side, finger): BVH joint names base to tip}."""
+        index = {n: b for b, n in enumerate(self.rest.bone_names)}
+        chains = []
+        for (side, finger), names in finger_bones.items():
+            bones = tuple(index[n] for n in names if n in index)
+            if bones:
+                chains.append(FingerChain(side, finger, bones))
+        return chains
 
 
 def bvh_rig(skeleton: BvhSkeleton, scale: float, offsets: np.ndarray | None = None) -> BvhRig:
@@ -143,34 +154,3 @@ def motion_from_retarget(rig: BvhRig, result: RetargetResult, frame_time: float)
                 motion[:, sl.start + n] = angles[:, k]
                 k += 1
     return BvhMotion(sk, float(frame_time), motion)
-
-
-def bone_joints(rig: BvhRig, joint_at: dict[int, int]) -> np.ndarray:
-    """(B,) the model joint at each bone's head (-1: unmapped), from {model joint: BVH joint};
-    where several model joints sit on one BVH joint the first in skeleton order wins."""
-    out = np.full(rig.rest.num_bones, -1, dtype=np.int64)
-    bone_of = {j: b for b, j in enumerate(rig.bones)}
-    for joint, at in sorted(joint_at.items()):
-        b = bone_of.get(at)
-        if b is not None and out[b] < 0:
-            out[b] = joint
-    return out
-
-
-def finger_chains(rig: BvhRig, bone_joint: np.ndarray, joint_at: dict[int, int], skeleton) -> list[FingerChain]:
-    """The unmapped bones that lead to a model finger tip (CMU: the thumb bone above LThumbEnd),
-    as FingerChains, so they point along the model finger instead of staying rigid."""
-    sk, bone_of = rig.skeleton, {j: b for b, j in enumerate(rig.bones)}
-    chains = []
-    for side in SIDES:
-        for finger in FINGERS:
-            pair = finger_direction_joints(skeleton, side, finger)
-            if pair is None or pair[1] not in joint_at:
-                continue
-            bones, j = [], sk.parents[joint_at[pair[1]]] if sk.end_sites[joint_at[pair[1]]] else joint_at[pair[1]]
-            while j >= 0 and j in bone_of and bone_joint[bone_of[j]] < 0:
-                bones.append(bone_of[j])
-                j = sk.parents[j]
-            if bones:
-                chains.append(FingerChain(side, finger, tuple(reversed(bones))))
-    return chains

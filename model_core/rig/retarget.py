@@ -39,6 +39,8 @@ from typing import Sequence
 import numpy as np
 
 from ..skeleton import Skeleton
+from .joints import joint_specs
+from .mapping import MappingError, RigMapping
 from .planner import BonePlan, ModelTopology, Planner, aim_target
 from .rest import FingerChain, RetargetResult, RigRest
 from .rotations import (make_compatible, qaxis_angle, qbetween, qconj, qfrom_matrix, qmul, qrot, sin_between,
@@ -213,3 +215,32 @@ def _height_scale(model: ModelTopology, planner: Planner) -> float:
         rig.append(np.linalg.norm(np.diff(heads, axis=0), axis=1).sum())
         ref.append(length)
     return float(np.sum(rig) / np.sum(ref)) if rig else 1.0
+
+
+# ---- which model joint each rig bone follows ------------------------------------------------
+COINCIDENT_RIG_FRACTION = 0.01  # of the rig's height: a bone head this near its parent joint's
+
+
+def bone_joint_array(rest: RigRest, mapping: RigMapping, skeleton: Skeleton) -> np.ndarray:
+    """(B,) model joint index at each bone's head, -1 where the bone is unmapped.
+
+    A bone mapped to a joint the model always has on its parent (CMU LeftShoulder on Spine1)
+    is left unmapped, i.e. rigid with its parent, unless the rig also has its head there
+    (a BVH file or import): a Mixamo or Rigify clavicle cannot aim along a zero-length model bone.
+    """
+    out = np.full(rest.num_bones, -1, dtype=np.int64)
+    index = {n: i for i, n in enumerate(rest.bone_names)}
+    specs = joint_specs(skeleton)
+    head_of = {j: b for b, j in mapping.bone_joints().items()}
+    tol = COINCIDENT_RIG_FRACTION * float(np.ptp(rest.heads, axis=0).max())
+    for bone, joint in mapping.bone_joints().items():
+        if bone not in index:
+            raise MappingError(f"mapped bone {bone!r} (joint {joint!r}) is not in the rig")
+        parent = skeleton.parents[skeleton.index(joint)]
+        if specs[joint].coincident and parent >= 0:
+            pbone = head_of.get(skeleton.joint_names[parent])
+            if pbone is None or np.linalg.norm(rest.heads[index[bone]]
+                                               - rest.heads[index[pbone]]) > tol:
+                continue
+        out[index[bone]] = skeleton.index(joint)
+    return out

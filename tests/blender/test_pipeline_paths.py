@@ -2,8 +2,12 @@
 joints both ways, and at a 24 fps scene every frame of the result moves."""
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import bpy
 import numpy as np
+import pytest
 import rigs
 
 from model_core import generate
@@ -54,3 +58,20 @@ def test_every_scene_frame_moves_at_24_fps(settings, scene):
     joints = scene_io.read_joint_tracks(bpy.context, reactor, rig_mapping.resolve_mapping(reactor, skel), skel, 1, 100)
     step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=-1)
     assert step.min() > 1e-4, f"scene frame {int(step.argmin()) + 2} holds the pose of the frame before"
+
+
+def test_an_actor_imported_at_the_wrong_scale_is_refused(settings, scene, cmu_pair_dir, tmp_path):
+    """A centimetre BVH imported at Blender's default Scale 1.0 is a ~130 m actor: refused, naming the fix,
+    and nothing is written."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
+    from bvh_variants import studio_bvh
+
+    clip = tmp_path / "studio_cm.bvh"
+    write_bvh(clip, studio_bvh(read_bvh(cmu_pair_dir / "a.bvh")))
+    bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=1.0, update_scene_fps=True, update_scene_duration=True)
+    settings.actor = bpy.context.active_object
+    assert bpy.ops.remos.create_reactor() == {"FINISHED"}
+    actions = len(bpy.data.actions)
+    with pytest.raises(RuntimeError, match=r"actor 'studio_cm': the actor is 1\d\d m tall.*units.*Scale 0.01"):
+        bpy.ops.remos.generate_reaction()
+    assert len(bpy.data.actions) == actions and settings.status.startswith("Error")

@@ -190,21 +190,26 @@ def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
     broken.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0\n")
     assert "not a readable BVH" in _fails(capsys, ["--actor", str(broken)] + ck + out)
 
-    renamed = tmp_path / "renamed.bvh"
-    renamed.write_text((cmu_pair_dir / "a.bvh").read_text().replace("JOINT LeftForeArm", "JOINT LeftElbow"))
-    msg = _fails(capsys, ["--actor", str(renamed), "--bvh-scale", str(CMU_UNIT_M)] + ck + out)
-    assert "lacks joints" in msg and "['LeftForeArm']" in msg and "rename" in msg
-
     msg = _fails(capsys, ["--actor", actor, "--mapping", "somof"] + ck + out)
-    assert "--mapping somof" in msg and "'Hips'" in msg
+    assert "--mapping somof" in msg and "unknown mapping preset 'somof'" in msg
 
-    msg = _fails(capsys, ["--actor", actor, "--mapping", "mixamo"] + ck + out)
-    assert "unknown skeleton preset" in msg
+    msg = _fails(capsys, ["--actor", actor, "--mapping", "rigify"] + ck + out)   # a preset the file does not follow
+    assert "--mapping rigify" in msg and "required joint(s) Hips" in msg and "--mapping FILE.json" in msg
+
+    bad_map = tmp_path / "map.json"
+    bad_map.write_text('{"LeftForeArm": "LeftElbowo"}')
+    msg = _fails(capsys, ["--actor", actor, "--mapping", str(bad_map)] + ck + out)
+    assert "has no bone(s) ['LeftElbowo']" in msg
 
     msg = _fails(capsys, ["--actor", actor, "--keyframes", "10,304", "--keyframes-from", actor] + ck + out)
     assert "bad frame numbers [304]" in msg and "0 to 303" in msg
     assert "whole frame numbers" in _fails(capsys, ["--actor", actor, "--keyframes", "ten",
                                                     "--keyframes-from", actor] + ck + out)
+
+    renamed = tmp_path / "renamed.bvh"   # a joint no preset names: the mapping finds it by structure
+    renamed.write_text((cmu_pair_dir / "a.bvh").read_text().replace("JOINT LeftForeArm", "JOINT LeftElbow"))
+    assert generate.main(["--actor", str(renamed), "--steps", "1"] + ck + ["--out", str(tmp_path / "ok.npz")]) == 0
+    assert "joints mapped by" in capsys.readouterr().err
 
     msg = _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand,LeftPinky", "--pin-from", actor] + ck + out)
     assert "unknown joint names ['LeftPinky']" in msg
@@ -223,6 +228,7 @@ def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
 
     assert "must end in .bvh or .npz" in _fails(capsys, ["--actor", actor] + ck + ["--out", str(tmp_path / "r.fbx")])
     assert not list(tmp_path.glob("r.*")), "a failed run must not write output"
+    assert (tmp_path / "ok.npz").is_file()
 
 
 def test_missing_default_checkpoint(cmu_pair_dir, tmp_path, capsys, monkeypatch):
@@ -290,3 +296,28 @@ def test_implausible_body_height_is_refused_with_the_flag(cmu_pair_dir, tiny_che
                               str(tiny_checkpoint), "--out", str(tmp_path / "r.bvh")])
         assert "m tall" in msg and "outside the plausible 0.5-2.6 m" in msg and "--bvh-scale" in msg
     assert not list(tmp_path.glob("r.*"))
+
+
+def test_studio_and_numbered_bvh_map_without_typing(cmu_pair_dir, tiny_checkpoint, tmp_path):
+    """The issue's two files: `UpperArm_L`-style names with 6 channels in centimetres, and the CMU
+    joints renamed b00..b30, both mapped by --mapping auto (names, then structure), left as left."""
+    from bvh_variants import numbered_bvh, studio_bvh
+    from model_core.motion.bvh import write_bvh
+
+    cmu = read_bvh(cmu_pair_dir / "a.bvh")
+    numbered = numbered_bvh(cmu)
+    renamed = dict(zip(cmu.skeleton.names, numbered.skeleton.names))
+    for name, motion, want in (("studio", studio_bvh(cmu), {"LeftArm": "UpperArm_L", "RightUpLeg": "UpperLeg_R",
+                                                            "Spine1": "Chest", "Neck1": "Neck"}),
+                               ("numbered", numbered, {j: renamed[j] for j in ("LeftArm", "RightUpLeg", "Spine1",
+                                                                               "LeftHand", "RightFoot")})):
+        clip = tmp_path / f"{name}.bvh"
+        write_bvh(clip, motion)
+        args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / f"{name}_r.bvh"),
+                                             "--checkpoint", str(tiny_checkpoint), "--steps", "1"])
+        results, actor, skel = generate.reaction(args)
+        mapping = actor.mapping
+        assert not mapping.missing_required and {j: mapping.joint_to_bone[j] for j in want} == want, name
+        assert results.shape == (1, motion.num_frames, SKEL.num_joints, 3) and np.isfinite(results).all()
+        [path] = generate.write_result(args.out, results, actor, skel, 0)
+        assert read_bvh(path).skeleton.channels == read_bvh(clip).skeleton.channels
