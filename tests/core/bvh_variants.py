@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 
 from model_core.motion.bvh import CMU_UNIT_M, BvhMotion, BvhSkeleton, forward_kinematics, motion_from_positions
+from model_core.rig.bvh_rig import rest_heads
 
 
 
@@ -29,7 +30,8 @@ STUDIO_ENDS = {"Head": "HeadEnd", "Hand_L": "LeftHandIndex1End", "Hand_R": "Righ
 def studio_bvh(cmu: BvhMotion, frames: slice = slice(1, 121), unit_m: float = 0.01,
                order: str = "XYZ") -> BvhMotion:
     """The CMU take on the issue's 19-joint studio skeleton, 6 channels on every joint, `unit_m`
-    metres per unit (centimetres by default); the motion is the CMU joints' own positions."""
+    metres per unit (centimetres by default): the CMU rest pose as its rest pose, the CMU joints'
+    own positions as its motion."""
     world = forward_kinematics(cmu, CMU_UNIT_M)[frames] / unit_m
     cmu_index = {n: i for i, n in enumerate(cmu.skeleton.names)}
     names, parents, sources, ends = [], [], [], []
@@ -44,7 +46,8 @@ def studio_bvh(cmu: BvhMotion, frames: slice = slice(1, 121), unit_m: float = 0.
             sources.append(cmu_index[STUDIO_ENDS[name]])
             ends.append(True)
     positions = world[:, sources]
-    offsets = np.array([positions[0, j] - positions[0, p] if p >= 0 else np.zeros(3) for j, p in enumerate(parents)])
+    rest = rest_heads(cmu.skeleton)[sources] * (CMU_UNIT_M / unit_m)   # the CMU rest (T) pose is the studio's
+    offsets = np.array([rest[j] - rest[p] if p >= 0 else np.zeros(3) for j, p in enumerate(parents)])
     six = ("Xposition", "Yposition", "Zposition") + tuple(f"{a}rotation" for a in order)
     skeleton = BvhSkeleton(tuple(names), tuple(parents), offsets, tuple(() if e else six for e in ends), tuple(ends))
     return motion_from_positions(skeleton, positions, 1.0, cmu.frame_time)

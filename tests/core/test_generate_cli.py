@@ -303,6 +303,7 @@ def test_studio_and_numbered_bvh_map_without_typing(cmu_pair_dir, tiny_checkpoin
     joints renamed b00..b30, both mapped by --mapping auto (names, then structure), left as left."""
     from bvh_variants import numbered_bvh, studio_bvh
     from model_core.motion.bvh import write_bvh
+    from model_core.rig.mapping import joints_from_bones
 
     cmu = read_bvh(cmu_pair_dir / "a.bvh")
     numbered = numbered_bvh(cmu)
@@ -321,3 +322,10 @@ def test_studio_and_numbered_bvh_map_without_typing(cmu_pair_dir, tiny_checkpoin
         assert results.shape == (1, motion.num_frames, SKEL.num_joints, 3) and np.isfinite(results).all()
         [path] = generate.write_result(args.out, results, actor, skel, 0)
         assert read_bvh(path).skeleton.channels == read_bvh(clip).skeleton.channels
+        # the writer is exact on motion the rig can make: the actor's own joints come back as they went in
+        own = actor.pick(SKEL)
+        [back] = generate.write_result(tmp_path / f"{name}_self.bvh", own[None], actor, skel, 0)
+        motion = read_bvh(back)
+        index = {n: i for i, n in enumerate(motion.skeleton.names)}
+        again = joints_from_bones(forward_kinematics(motion, actor.scale), None, index, mapping, SKEL)
+        np.testing.assert_allclose(again, own, atol=1e-6)
