@@ -62,7 +62,7 @@ def bone_names_parent_first(obj) -> tuple[str, ...]:
 
 
 def rig_hierarchy(obj) -> RigHierarchy:
-    """The armature's bones as a RigHierarchy (rest heads/tails in armature space)."""
+    """The armature's bones as a RigHierarchy (rest heads/tails in armature space, deform flags)."""
     _check_armature(obj)
     names = bone_names_parent_first(obj)
     bones = obj.data.bones
@@ -70,7 +70,7 @@ def rig_hierarchy(obj) -> RigHierarchy:
     parents = tuple(index[bones[n].parent.name] if bones[n].parent else -1 for n in names)
     heads = np.array([bones[n].head_local for n in names], dtype=np.float64).reshape(-1, 3)
     tails = np.array([bones[n].tail_local for n in names], dtype=np.float64).reshape(-1, 3)
-    return RigHierarchy(names, parents, heads, tails)
+    return RigHierarchy(names, parents, heads, tails, tuple(bones[n].use_deform for n in names))
 
 
 def detect_preset(obj) -> tuple[str, int]:

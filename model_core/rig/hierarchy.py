@@ -12,13 +12,14 @@ class RigHierarchy:
 
     heads are in the rig's own space (Blender: armature space; BVH: file units, any up axis);
     tails are the bone tails where known (Blender bones), None for BVH joints, whose leaves
-    are end sites.
+    are end sites. deform marks the bones that move the mesh, where known.
     """
 
     names: tuple[str, ...]
     parents: tuple[int, ...]
     heads: np.ndarray
     tails: np.ndarray | None = None
+    deform: tuple[bool, ...] | None = None  # Blender's use_deform where known (False: IK/control)
     _index: dict = field(init=False, repr=False, compare=False)
     _children: tuple = field(init=False, repr=False, compare=False)
 
@@ -41,6 +42,11 @@ class RigHierarchy:
             tails = np.asarray(self.tails, dtype=np.float64).reshape(-1, 3)
             if tails.shape != heads.shape:
                 raise ValueError(f"rig hierarchy: tails {tails.shape} do not match heads {heads.shape}")
+        deform = None
+        if self.deform is not None:
+            deform = tuple(bool(d) for d in self.deform)
+            if len(deform) != len(names):
+                raise ValueError(f"rig hierarchy: {len(deform)} deform flags for {len(names)} bones")
         children = [[] for _ in names]
         for i, p in enumerate(parents):
             if p >= 0:
@@ -49,6 +55,7 @@ class RigHierarchy:
         object.__setattr__(self, "parents", parents)
         object.__setattr__(self, "heads", heads)
         object.__setattr__(self, "tails", tails)
+        object.__setattr__(self, "deform", deform)
         object.__setattr__(self, "_index", {n: i for i, n in enumerate(names)})
         object.__setattr__(self, "_children", tuple(tuple(c) for c in children))
 
@@ -80,6 +87,22 @@ class RigHierarchy:
         """The largest extent of the rest pose along any axis (heads and tails)."""
         pts = self.heads if self.tails is None else np.concatenate([self.heads, self.tails])
         return float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
+
+    def deforming(self) -> "RigHierarchy":
+        """The deforming bones alone, each under its nearest deforming ancestor (a full control
+        rig's DEF bones without its ORG/MCH/IK bones); the rig itself where flags are unknown."""
+        if self.deform is None or all(self.deform) or not any(self.deform):
+            return self
+        keep = [i for i, d in enumerate(self.deform) if d]
+        new = {old: k for k, old in enumerate(keep)}
+        parents = []
+        for i in keep:
+            p = self.parents[i]
+            while p >= 0 and not self.deform[p]:
+                p = self.parents[p]
+            parents.append(new[p] if p >= 0 else -1)
+        tails = None if self.tails is None else self.tails[keep]
+        return RigHierarchy(tuple(self.names[i] for i in keep), tuple(parents), self.heads[keep], tails)
 
     def tail_point(self, i: int) -> tuple[str, bool] | None:
         """Where bone i's tail is: (bone, True) where tails are known, else the head of its only

@@ -8,7 +8,8 @@ Steps:
    or more), of similar length, apart, and hold no limb pair themselves. The pair junction
    nearest the root is the legs' (pelvis side), the other one the arms' (chest).
 3. Each limb follows its longest branch, so twist/roll helpers, end sites and control bones
-   that hang off a limb are passed over. Up is from the feet to the chest; the knee is the
+   that hang off a limb are passed over (where Blender says which bones deform, only those
+   are looked at). Up is from the feet to the chest; the knee is the
    chain joint nearest half-way to the ankle, the ankle the first joint after which the
    chain runs horizontal (the foot); the wrist is where the arm splits into fingers; the
    shoulder and elbow are the chain joints whose segment lengths best fit human proportions
@@ -248,6 +249,8 @@ class _Matcher:
         # the bone that carries both legs and the spine (the CC double hip: legs and spine on
         # two bones at one point; a root bone at the hips: the hips, not the root)
         pelvis = self.common_ancestor([legs[0][0], legs[1][0], chest])
+        if pelvis < 0:
+            return None
         arms = [t.chain(c) for c in pairs[chest]]
         up = _unit(t.head(chest) - np.mean([t.end_point(c[-1]) for c in legs], axis=0))
         leg_joints = [self.leg(c, up) for c in legs]
@@ -424,7 +427,7 @@ class _Matcher:
         if wrist < 1:
             return
         best, best_cost = None, np.inf
-        for s in range(0, wrist - 1 + 1):
+        for s in range(wrist):
             for e in range(s + 1, wrist):
                 lu = np.linalg.norm(t.head(chain[e]) - t.head(chain[s]))
                 lf = np.linalg.norm(t.head(chain[wrist]) - t.head(chain[e]))
@@ -477,9 +480,7 @@ class _Matcher:
             length = sum(float(np.linalg.norm(pts[i + 1] - pts[i])) for i in range(len(pts) - 1))
             if len(bones) >= 2 and np.linalg.norm(t.head(bones[0]) - t.head(w)) < 0.25 * length:
                 bones = bones[1:]  # a palm/metacarpal bone starting at the wrist
-            if len(bones) > 3 and self.rig.tails is None:
-                bones = bones[:3]
-            fingers.append(bones[:3] if len(bones) > 3 else bones)
+            fingers.append(bones[:3])  # phalanges; a 4th bone (Mixamo's Index4) is the tip
         if not fingers:
             return
         names = {}
@@ -502,6 +503,8 @@ class _Matcher:
 
 def match_structure(rig: RigHierarchy) -> StructureMatch | None:
     """Landmarks of a humanoid rig from its hierarchy and rest pose; None if no humanoid is found."""
+    if rig.deform is not None and sum(rig.deform) >= 8:
+        rig = rig.deforming()  # IK targets, poles and control chains are passed over
     if rig.num_bones < 8:
         return None
     return _Matcher(rig).run()

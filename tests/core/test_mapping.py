@@ -125,7 +125,8 @@ def anonymous(rig: RigHierarchy, seed: int) -> tuple[RigHierarchy, dict[str, str
     names = tuple(f"b{k:02d}" for k in range(len(order)))
     parents = tuple(new[rig.parents[o]] if rig.parents[o] >= 0 else -1 for o in order)
     tails = None if rig.tails is None else rig.tails[order]
-    return (RigHierarchy(names, parents, rig.heads[order], tails),
+    deform = None if rig.deform is None else tuple(rig.deform[o] for o in order)
+    return (RigHierarchy(names, parents, rig.heads[order], tails, deform),
             {rig.names[o]: names[new[o]] for o in order})
 
 
@@ -273,6 +274,40 @@ def test_helper_and_control_bones_are_passed_over(name):
         if joint in clean.tail_joints:
             continue
         assert noisy.joint_to_bone[joint] == renamed[bone], joint
+
+
+def control_rig() -> RigHierarchy:
+    """The Rigify deform bones inside a control rig: an ORG copy of every DEF bone at the same
+    place (the DEF chain hanging from ORG-spine), IK chains for the limbs from a root on the
+    floor; only the DEF bones deform."""
+    layout = rig_layouts.rigify_layout()
+    rows = [("root", None, (0, 0, 0), (0, 0.3, 0))]
+    for prefix, top in (("ORG-", "root"), ("DEF-", "ORG-spine")):  # the DEF chain hangs from ORG
+        for name, parent, head, tail, _roll in layout:
+            rows.append((name.replace("DEF-", prefix), parent.replace("DEF-", prefix) if parent else top,
+                         head, tail))
+    for name, parent, head, tail, _roll in layout:
+        if any(k in name for k in ("thigh", "shin", "foot", "upper_arm", "forearm", "hand")):
+            chained = parent is not None and any(k in parent for k in ("thigh", "shin", "upper_arm", "forearm"))
+            rows.append((name.replace("DEF-", "MCH-ik-"),
+                         parent.replace("DEF-", "MCH-ik-") if chained else "root", head, tail))
+    names = [r[0] for r in rows]
+    return RigHierarchy(tuple(names), tuple(names.index(r[1]) if r[1] else -1 for r in rows),
+                        np.array([r[2] for r in rows], float), np.array([r[3] for r in rows], float),
+                        tuple(n.startswith("DEF-") for n in names))
+
+
+def test_only_deforming_bones_are_matched_where_known():
+    rig = control_rig()
+    clean = resolve_mapping(from_layout(rig_layouts.rigify_layout()), CMU)
+    anon, renamed = anonymous(rig, 2)
+    mapping = resolve_mapping(anon, CMU)
+    assert mapping.preset == STRUCTURE and mapping.missing_required == []
+    for joint, bone in clean.joint_to_bone.items():
+        assert mapping.joint_to_bone[joint] == renamed[bone], joint
+    assert len(mapping.finger_bones) == 10
+    blind = RigHierarchy(anon.names, anon.parents, anon.heads, anon.tails)  # no deform flags
+    assert resolve_mapping(blind, CMU).joint_to_bone["Hips"] == renamed["ORG-spine"]  # why they matter
 
 
 def test_names_that_follow_no_preset_on_one_arm_are_completed_by_structure():
