@@ -162,7 +162,7 @@ def _limb(landmark: str) -> str:
     return ("leg" if landmark[:-2] in _LEG_LANDMARKS else "arm") + landmark[-2:]
 
 
-def _chest_top_by_arms(rig: RigHierarchy, skeleton: Skeleton, specs, joint_to_bone: dict[str, str],
+def _chest_top_by_arms(rig: RigHierarchy, specs: dict[str, JointSpec], joint_to_bone: dict[str, str],
                        tails: set[str], overrides: dict[str, str]) -> None:
     """A name preset's chest top moved down to the bone the arms hang from where the arms start
     nearer that bone's head than the neck bone's (a `Chest` carrying the arms at the neck base,
@@ -236,7 +236,7 @@ def resolve_mapping(rig: RigHierarchy, skeleton: Skeleton, preset: str = "auto",
                 put(joint, hit)
 
     if preset_name in PRESETS:
-        _chest_top_by_arms(rig, skeleton, specs, joint_to_bone, tails, overrides)
+        _chest_top_by_arms(rig, specs, joint_to_bone, tails, overrides)
     used_name = preset_name
     match = None
     rejected: set[str] = set()
@@ -244,6 +244,11 @@ def resolve_mapping(rig: RigHierarchy, skeleton: Skeleton, preset: str = "auto",
     needs = [j for j in skeleton.joint_names if specs[j].required and j not in ok]
     if preset == STRUCTURE or (preset == "auto" and needs):
         match = match_structure(rig)
+    if match is not None and preset == "auto" and score < MIN_NAME_SCORE:
+        # a few names that happen to match a preset do not outvote the structure
+        for joint in [j for j in joint_to_bone if j not in overrides]:
+            del joint_to_bone[joint]
+            tails.discard(joint)
     if match is not None:
         heads_used = {b for j, b in joint_to_bone.items() if j not in tails}
         # a limb where the names and the structure disagree is left to the names
@@ -273,10 +278,10 @@ def resolve_mapping(rig: RigHierarchy, skeleton: Skeleton, preset: str = "auto",
     mapped = set(joint_to_bone)
     ok = _satisfied(skeleton, specs, mapped)
     unmapped = [j for j in skeleton.joint_names if j not in mapped]
-    by_name = _finger_names(rig, preset_name if preset_name in PRESETS else None)
+    by_name = _finger_names(rig, preset_name if used_name != STRUCTURE else None)
     by_structure = {} if match is None else {
         k: v for k, v in match.fingers.items() if _limb("wrist." + k[0][0].upper()) not in rejected}
-    first, second = (by_name, by_structure) if preset_name in PRESETS else (by_structure, by_name)
+    first, second = (by_name, by_structure) if used_name != STRUCTURE else (by_structure, by_name)
     fingers = dict(first)
     for key, bones in second.items():
         if not any(k[0] == key[0] for k in first):  # a side the first source found no finger on

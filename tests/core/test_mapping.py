@@ -325,6 +325,20 @@ def test_names_that_follow_no_preset_on_one_arm_are_completed_by_structure():
     check_sides(rig, mapping, CMU, np.array([1.0, 0.0, 0.0]))
 
 
+def test_a_few_names_that_happen_to_match_do_not_outvote_the_structure():
+    rig, renamed = anonymous(from_layout(rig_layouts.rigify_layout()), 6)
+    names = list(rig.names)
+    names[names.index(renamed["DEF-spine.005"])] = "Head"     # the mid neck, named "Head"
+    names[names.index(renamed["DEF-spine.001"])] = "Spine1"   # the low spine, named "Spine1"
+    odd = RigHierarchy(tuple(names), rig.parents, rig.heads, rig.tails)
+    assert detect_preset(odd)[0] == STRUCTURE
+    mapping = resolve_mapping(odd, CMU)
+    assert mapping.preset == STRUCTURE and mapping.missing_required == []
+    assert mapping.joint_to_bone["Head"] == renamed["DEF-spine.006"]
+    assert mapping.joint_to_bone["Spine1"] == renamed["DEF-spine.004"]
+    assert resolve_mapping(odd, CMU, overrides={"Head": "Head"}).joint_to_bone["Head"] == "Head"
+
+
 def test_no_humanoid_no_guess():
     """A chain, a rig with one arm's hand and forearm deleted (its fingers on the upper arm)
     and the iClone BVH's OFFSET pose (legs pointing up) are refused, not guessed at."""
