@@ -9,11 +9,10 @@ Steps:
    nearest the root is the legs' (pelvis side), the other one the arms' (chest).
 3. Each limb follows its longest branch, so twist/roll helpers, end sites and control bones
    that hang off a limb are passed over (where Blender says which bones deform, only those
-   are looked at). Up is from the feet to the chest; the knee is the
-   chain joint nearest half-way to the ankle, the ankle the first joint after which the
-   chain runs horizontal (the foot); the wrist is where the arm splits into fingers; the
-   shoulder and elbow are the chain joints whose segment lengths best fit human proportions
-   (which also tells a clavicle from an upper arm and skips twist segments).
+   are looked at). Up is from the feet to the chest; the knee
+   and ankle, and the shoulder and elbow above the wrist (where the arm splits into
+   fingers), are the chain joints whose segment lengths best fit human proportions, in any
+   pose (which also tells a clavicle from an upper arm and skips twist segments).
 4. Facing is the way the feet point; left is up x forward; each limb pair's side is the
    side its joints lie on. Fingers: the thumb is the finger starting nearest the wrist, then
    index, middle, ring and pinky by distance from the thumb.
@@ -37,12 +36,13 @@ MAX_JUMP = 0.4             # a limb's first joint is at most this fraction of it
 PAIR_RATIO = 0.7            # the shorter of a limb pair is at least this fraction of the longer
 HAND_PER_ARM = 0.45         # a hand with fingers is at most this fraction of the arm above it
 FINGER_RATIO = 0.5          # finger branches at a wrist are at least this fraction of the longest
-HORIZONTAL_COS = 0.7        # a segment is horizontal (the foot) when |cos(angle to up)| is below
+SHIN_PER_THIGH = 1.0        # human proportions used to pick knee and ankle
+FOOT_PER_SHIN = 0.45
 FOREARM_PER_UPPER = 0.85    # human proportions used to pick shoulder and elbow
 CLAVICLE_PER_UPPER = 0.6
 MAX_ARM_COST = 0.5
 MID_PLANE_FRACTION = 0.08   # of the rig's size: the chest is this near the legs' mid-plane
-SPREAD_FRACTION = 0.12      # of the rig's size: the arms lie at least this far apart sideways          # squared log-ratio misfit beyond which no arm is claimed
+SPREAD_FRACTION = 0.12      # of the rig's size: the arms start at least this far apart sideways          # squared log-ratio misfit beyond which no arm is claimed
 
 
 @dataclass(frozen=True)
@@ -238,9 +238,11 @@ class _Matcher:
         mid = 0.5 * (t.head(legs[0][0]) + t.head(legs[1][0]))
 
         def upper_pair(r: int) -> bool:
-            a, b = (t.points(c).mean(0) for c in pairs[r])
+            a, b = (t.chain(c) for c in pairs[r])
+            spread = max(abs(float((t.head(a[k]) - t.head(b[k])) @ lateral))
+                         for k in range(min(3, len(a), len(b))))
             return (abs(float((t.head(r) - mid) @ lateral)) < MID_PLANE_FRACTION * t.size
-                    and abs(float((a - b) @ lateral)) > SPREAD_FRACTION * t.size)
+                    and spread > SPREAD_FRACTION * t.size)
 
         rest = [r for r in pairs if r != legs_at and r not in inside and upper_pair(r)]
         if not rest:
@@ -253,7 +255,7 @@ class _Matcher:
             return None
         arms = [t.chain(c) for c in pairs[chest]]
         up = _unit(t.head(chest) - np.mean([t.end_point(c[-1]) for c in legs], axis=0))
-        leg_joints = [self.leg(c, up) for c in legs]
+        leg_joints = [self.leg(c) for c in legs]
         if any(j is None for j in leg_joints):
             return None
         ankles = [c[j["ankle"]] for c, j in zip(legs, leg_joints)]
@@ -281,7 +283,7 @@ class _Matcher:
         return StructureMatch(self.marks, self.fingers, up, forward, left)
 
     # ---- legs -----------------------------------------------------------------------------
-    def leg(self, chain: list[int], up: np.ndarray) -> dict | None:
+    def leg(self, chain: list[int]) -> dict | None:
         t = self.t
         pts = [t.head(r) for r in chain]
         joints = len(chain) - (1 if t.is_end_site(chain[-1]) else 0)
@@ -289,15 +291,26 @@ class _Matcher:
             pts.append(self.rig.tails[chain[-1]])
         if joints < 3:
             return None
-        ankle = joints - 1
-        for i in range(2, joints):
-            if i + 1 < len(pts):
-                seg = pts[i + 1] - pts[i]
-                n = float(np.linalg.norm(seg))
-                if n > 1e-9 and abs(float(seg @ up)) / n < HORIZONTAL_COS:
-                    ankle = i
-                    break
-        return {"knee": _pick_knee(pts, 0, ankle), "ankle": ankle,
+        # knee and ankle by proportions, which hold in any pose: the shin about as long as the
+        # thigh, the foot (ankle to toe tip) a fraction of the shin
+        seg = [float(np.linalg.norm(pts[i + 1] - pts[i])) for i in range(len(pts) - 1)]
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        best, best_cost = None, np.inf
+        for ankle in range(2, joints):
+            foot = cum[-1] - cum[ankle]
+            for knee in range(1, ankle):
+                thigh = np.linalg.norm(pts[knee] - pts[0])
+                shin = np.linalg.norm(pts[ankle] - pts[knee])
+                if thigh < 1e-9 or shin < 1e-9:
+                    continue
+                cost = np.log(shin / thigh / SHIN_PER_THIGH) ** 2
+                cost += 0.5 * np.log(max(foot, 0.05 * shin) / shin / FOOT_PER_SHIN) ** 2
+                if cost < best_cost:
+                    best, best_cost = (knee, ankle), cost
+        if best is None:
+            return None
+        knee, ankle = best
+        return {"knee": knee, "ankle": ankle,
                 "toe": ankle + 1 if ankle + 1 < joints else None, "pts": pts}
 
     def facing(self, legs, leg_joints, up: np.ndarray) -> np.ndarray:
@@ -315,8 +328,8 @@ class _Matcher:
         return _unit(fwd)
 
     def sides(self, chains, origin: np.ndarray, left: np.ndarray) -> list[str]:
-        lat = [float((np.mean([self.t.head(r) for r in c[:3]], axis=0) - origin) @ left)
-               for c in chains]
+        """Which of a limb pair is left: by where each limb starts (feet and hands may cross)."""
+        lat = [float((self.t.head(c[0]) - origin) @ left) for c in chains]
         return ["L", "R"] if lat[0] >= lat[1] else ["R", "L"]
 
     # ---- spine, neck, head ----------------------------------------------------------------
