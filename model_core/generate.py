@@ -2,20 +2,25 @@
 
 Inputs (actor, --pin-from, --keyframes-from) are BVH files or .npz files:
 - BVH: Y-up (the BVH convention), any unit. `--bvh-scale` is metres per file unit; by default
-  it is the CMU unit (CMU_UNIT_M, 0.0564 m) for files with the CMU conversion's joint names,
-  otherwise it is told from the rest pose's height (metres, centimetres, millimetres, inches,
-  CMU units) and printed; pass it when the guess is refused.
+  it is told from the skeleton's height (metres, centimetres, millimetres, inches, CMU units
+  (CMU_UNIT_M, 0.0564 m)) and printed; files that key every joint's translation (6 channels
+  per joint) collapse in their rest pose, so their skeleton is taken from the first frame.
+  A body height outside 0.5-2.6 m is refused (wrong units): pass --bvh-scale.
 - .npz: `positions` (F, J, 3) metres Y-up, `fps`, `skeleton` (JSON of Skeleton.describe()).
-Joints are picked by name for the checkpoint's skeleton (`--mapping` names the preset the files
-follow and must be the checkpoint's; by default the checkpoint's own skeleton is used). The
-generation itself is `model_core.pipeline.ReactionPipeline`, the same path the Blender add-on
+A BVH's joints are mapped onto the checkpoint's skeleton by `model_core.rig.mapping` (as the
+add-on maps an armature): `--mapping auto` (the default) takes the best naming preset and lets the
+structural matcher find what the names do not (so `b00..b30` hierarchies work), `--mapping
+PRESET` forces a preset, `--mapping FILE.json` ({"model joint": "file joint"}) overrides joints
+by hand. Joints the file lacks (CMU LHipJoint, LowerBack, Neck1, fingers) are filled in. .npz
+files name the skeleton's joints directly. The generation itself is `model_core.pipeline.ReactionPipeline`, the same path the Blender add-on
 runs: the clip is resampled to the model's fps (covering the whole clip), sampled, resampled
 back to the actor's fps and frame count, and fitted.
 
 Outputs:
-- .bvh: the actor file's hierarchy (its joint names and bone lengths): the reactor is fitted to
-  those lengths (the root height scaled so the feet meet the floor; pins and keys met) and every
-  bone points where the fitted reactor's does, so Blender, Maya or MotionBuilder import it.
+- .bvh: the actor file's hierarchy and channel layout (its joint names, OFFSETs, channels): the
+  reactor is fitted to its bone lengths (the root height scaled so the feet meet the floor; pins
+  and keys met) and retargeted with the add-on's bake solver (`model_core.rig.retarget`), so
+  Blender, Maya or MotionBuilder import it.
   With --variations K > 1: `<name>_1.bvh`..`<name>_K.bvh`.
 - .npz: `positions` (K, F, J, 3) float32 metres Y-up in the skeleton's joint order (the model's
   own proportions), `fps`, `skeleton` (JSON), `seed` (variation k used seed + k).
@@ -24,7 +29,10 @@ Pins: --pin-joints joints follow their positions in --pin-from on every frame. K
 The sampler meets both at the model's frames (a key at the nearest one); the written positions
 are then set to the targets on every actor frame.
 Progress goes to stderr, written paths to stdout.
-Bad input exits with code 2 and a one-line message saying what to fix.
+Bad input exits with code 2 and a one-line message saying what to fix, before sampling starts;
+an output that is an input (same path or same file through a link) is refused, and outputs are
+written beside their targets and renamed into place only when all are complete. Limits
+(`model_core/limits.py`): --max-minutes, --max-variations, --max-memory-gb.
 """
 from __future__ import annotations
 
@@ -38,10 +46,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .motion.bvh import (CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, forward_kinematics, motion_from_positions,
-                         read_bvh, write_bvh)
+from .limits import (DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_fps, check_guidance,
+                     check_steps)
+from .motion.bvh import CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, format_bvh, forward_kinematics, read_bvh
 from .motion.resample import sample_at
-from .skeleton import Skeleton, preset
+from .rig.bvh_rig import bvh_hierarchy, bvh_rig, has_position_channels, motion_from_retarget, rest_heads, rest_offsets
+from .rig.mapping import (PRESETS, MappingError, RigMapping, joints_from_bones, load_mapping_file, require_complete,
+                          resolve_mapping)
+from .rig.retarget import bone_joint_array, retarget
+from .safe_io import atomic_outputs, check_output_location, open_npz, refuse_overwriting_inputs
+from .skeleton import Skeleton
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
 # Standing heights (file units) -> metres per unit, for BVH files that do not say.
@@ -51,13 +65,14 @@ _HEIGHT_UNITS = ((0.8, 2.5, 1.0, "metres"), (10.0, 40.0, CMU_UNIT_M, "CMU units"
 _CMU_NAMES = {"LHipJoint", "RHipJoint", "LowerBack", "Neck1"}
 
 
-class GenerateError(ValueError):
+class GenerateError(InputError):
     """The command cannot run as asked; the message says what to fix."""
 
 
 @dataclass(frozen=True)
 class Clip:
-    """One input file: joint names, world positions (F, J, 3) metres Y-up, fps, BVH hierarchy if any."""
+    """One input file: its joint names and world positions (F, J_file, 3) metres Y-up, fps, and for
+    BVH files the hierarchy and the mapping of the model's joints onto it."""
 
     path: Path
     names: tuple[str, ...]
@@ -66,6 +81,8 @@ class Clip:
     template: BvhSkeleton | None = None
     scale: float = 1.0
     frame_time: float | None = None
+    offsets: np.ndarray | None = None   # the template's real rest offsets (file units)
+    mapping: RigMapping | None = None   # BVH: model joint -> file joint
 
     @property
     def frames(self) -> int:
@@ -73,8 +90,13 @@ class Clip:
         return int(self.positions.shape[0])
 
     def pick(self, skeleton: Skeleton, names: list[str] | None = None, role: str = "") -> np.ndarray:
-        """(F, len(names), 3) positions of skeleton joints by name (all joints by default)."""
+        """(F, len(names), 3) positions of skeleton joints (all joints by default): through the
+        mapping for a BVH (joints the file lacks filled in), by name for an .npz."""
         names = list(skeleton.joint_names) if names is None else names
+        if self.mapping is not None:
+            index = {n: i for i, n in enumerate(self.names)}
+            joints = joints_from_bones(self.positions, None, index, self.mapping, skeleton)
+            return joints[:, skeleton.indices(names)]
         lookup = {n: i for i, n in enumerate(self.names)}
         picks, missing = [], []
         for name in names:
@@ -92,24 +114,47 @@ class Clip:
         return self.positions[:, picks]
 
 
+MAPPING_FIX = ("pass --mapping PRESET (one of {presets}) or --mapping FILE.json holding "
+               '{{"model joint": "file joint", ...}}')
+
+
+def map_bvh(motion: BvhMotion, scale: float, skeleton: Skeleton, spec: str, label: str) -> RigMapping:
+    """The mapping of the model's joints onto a BVH file's joints (`spec`: auto, a preset, a .json)."""
+    rig = bvh_hierarchy(motion, scale)
+    fix = MAPPING_FIX.format(presets=", ".join(["auto", *sorted(PRESETS)]))
+    try:
+        if spec.lower().endswith(".json"):
+            mapping = resolve_mapping(rig, skeleton, "auto", load_mapping_file(spec, skeleton, rig))
+        else:
+            mapping = resolve_mapping(rig, skeleton, spec)
+        require_complete(mapping, label, how_to_fix=fix)
+    except MappingError as exc:
+        raise GenerateError(f"--mapping {spec}: {exc}") from None
+    return mapping
+
+
 # ---- reading -------------------------------------------------------------------------------------
 def guess_bvh_scale(motion: BvhMotion) -> tuple[float, str]:
-    """(metres per unit, why) for a BVH that does not state its units."""
-    names = set(motion.skeleton.names)
-    if _CMU_NAMES <= names:
-        return CMU_UNIT_M, "CMU joint names"
-    rest = forward_kinematics(BvhMotion(motion.skeleton, motion.frame_time,
-                                        np.zeros((1, motion.skeleton.num_channels))))[0]
+    """(metres per unit, why) for a BVH that does not state its units.
+
+    The height is the real rest pose's: joints that key their translation (position channels)
+    take it from the first frame, since their all-zero rest pose collapses to a point."""
+    rest = rest_heads(motion.skeleton, rest_offsets(motion))
     height = float(rest[:, 1].max() - rest[:, 1].min())
+    where = "first frame's" if has_position_channels(motion.skeleton) else "rest pose"
     for low, high, scale, unit in _HEIGHT_UNITS:
         if low <= height < high:
-            return scale, f"rest pose {height:.3g} units tall, read as {unit}"
-    raise GenerateError(f"cannot tell the units of the BVH (its rest pose is {height:.3g} units tall); "
+            return scale, f"{where} skeleton {height:.3g} units tall, read as {unit}"
+    if _CMU_NAMES <= set(motion.skeleton.names):  # the pipeline then says how tall that makes it
+        return CMU_UNIT_M, f"CMU joint names ({where} skeleton {height:.3g} units tall)"
+    raise GenerateError(f"cannot tell the units of the BVH (its {where} skeleton is {height:.3g} units tall); "
                         "pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, 0.0564 for CMU)")
 
 
-def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
-    """Read an actor/pin/key file (.bvh or .npz); scale None means guess it for a BVH."""
+def read_clip(path: Path, bvh_scale: float | None, what: str, limits: Limits = DEFAULT_LIMITS,
+              skeleton: Skeleton | None = None, mapping: str = "auto") -> Clip:
+    """Read an actor/pin/key file (.bvh or .npz); scale None means guess it for a BVH. With a
+    skeleton, a BVH's joints are mapped onto it (`mapping`: auto, a preset name or a .json file)."""
     path = Path(path)
     if not path.is_file():
         raise GenerateError(f"{what} file {path} does not exist; check the path")
@@ -119,28 +164,39 @@ def read_clip(path: Path, bvh_scale: float | None, what: str) -> Clip:
             motion = read_bvh(path)
         except BvhError as exc:
             raise GenerateError(f"{what} file is not a readable BVH: {exc}") from None
+        if motion.num_frames == 0:
+            raise GenerateError(f"{what} file {path} has no frames of motion")
+        limits.check_duration(motion.num_frames, motion.fps, f"{what} file {path}")  # before FK allocates
         scale = bvh_scale
         if scale is None:
             scale, why = guess_bvh_scale(motion)
             info(f"{path.name}: {scale:g} m per BVH unit ({why}); pass --bvh-scale to override")
+        rig_mapping = None
+        if skeleton is not None:
+            rig_mapping = map_bvh(motion, scale, skeleton, mapping, f"{what} file {path.name}")
+            filled = sorted(rig_mapping.filled)
+            info(f"{path.name}: joints mapped by {rig_mapping.preset!r}"
+                 + (f"; placed from their neighbours: {', '.join(filled)}" if filled else ""))
         return Clip(path, motion.skeleton.names, forward_kinematics(motion, scale), motion.fps,
-                    motion.skeleton, scale, motion.frame_time)
+                    motion.skeleton, scale, motion.frame_time, rest_offsets(motion), rig_mapping)
     if suffix == ".npz":
-        return _read_npz(path, what)
+        clip = _read_npz(path, what)
+        limits.check_duration(clip.frames, clip.fps, f"{what} file {path}")
+        return clip
     raise GenerateError(f"{what} file {path} must be a .bvh or .npz file")
 
 
 def _read_npz(path: Path, what: str) -> Clip:
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open_npz(path, what) as data:
             missing = [k for k in ("positions", "fps", "skeleton") if k not in data]
             if missing:
                 raise GenerateError(f"{what} file {path} lacks {missing}; it needs positions (F, J, 3) "
                                     "metres Y-up, fps and skeleton (JSON of Skeleton.describe())")
             positions = np.asarray(data["positions"], dtype=np.float64)
-            fps = float(data["fps"])
+            fps = data["fps"].item() if data["fps"].size == 1 else data["fps"]
             desc = json.loads(str(data["skeleton"]))
-    except GenerateError:
+    except InputError:
         raise
     except Exception as exc:  # not a zip, bad JSON, object arrays
         raise GenerateError(f"{what} file {path} is not a readable .npz clip: {type(exc).__name__}: {exc}") from None
@@ -150,8 +206,10 @@ def _read_npz(path: Path, what: str) -> Clip:
     if positions.ndim != 3 or positions.shape[1:] != (len(names), 3):
         raise GenerateError(f"{what} file {path}: positions must be (frames, {len(names)}, 3) for its "
                             f"skeleton's {len(names)} joints; got {positions.shape}")
-    if fps <= 0 or not np.isfinite(positions).all():
-        raise GenerateError(f"{what} file {path}: fps must be positive and positions finite")
+    fps = check_fps(fps, f"{what} file {path}:")
+    if positions.shape[0] == 0:
+        raise GenerateError(f"{what} file {path} has no frames (positions is {positions.shape})")
+    check_finite_positions(positions, names, f"{what} file {path}", 0, "file frame")
     parents = tuple(desc.get("parents", ()))
     return Clip(path, names, positions, fps, _template_from(names, parents, positions[0]))
 
@@ -225,7 +283,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
     if args.pin_joints:
         names = _names(args.pin_joints, skeleton, "--pin-joints")
         joints = skeleton.indices(names)
-        source = read_clip(args.pin_from, scale, "--pin-from")
+        source = read_clip(args.pin_from, scale, "--pin-from", _limits(args), skeleton, args.mapping)
         picked = source.pick(skeleton, names, " (pins)")
         mask[:, joints] = True
         positions[:, joints] = _at_times(source, clip_times, picked, "--pin-from", clip_times[-1])
@@ -233,7 +291,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
         raise GenerateError("--keyframes and --keyframes-from go together: list the frames and the file with the poses")
     if args.keyframes:
         frames = _frames(args.keyframes, actor.frames)
-        source = read_clip(args.keyframes_from, scale, "--keyframes-from")
+        source = read_clip(args.keyframes_from, scale, "--keyframes-from", _limits(args), skeleton, args.mapping)
         seconds = clip_times[frames]
         mask[frames] = True
         positions[frames] = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"),
@@ -242,28 +300,48 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
 
 
 # ---- writing -------------------------------------------------------------------------------------
-def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton, seed: int) -> list[Path]:
-    """Write (K, F, J, 3) reactor positions as .npz or BVH (one per variation); returns the paths."""
+def output_paths(out: Path, variations: int) -> list[Path]:
+    """The files a run writes: `out`, or `<name>_1..K` for K > 1 BVH variations."""
     out = Path(out)
-    if out.suffix.lower() == ".npz":
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, positions=results.astype(np.float32), fps=np.float64(actor.fps),
-                 skeleton=json.dumps(skeleton.describe()), seed=np.int64(seed))
+    if out.suffix.lower() == ".npz" or variations == 1:
         return [out]
-    _check_bvh_output(actor, skeleton)
-    lookup = {n: i for i, n in enumerate(actor.template.names)}
-    slots = [(lookup[n], j) for j, n in enumerate(skeleton.joint_names) if n in lookup]
+    return [out.with_name(f"{out.stem}_{k + 1}{out.suffix}") for k in range(variations)]
+
+
+def write_result(out: Path, results: np.ndarray, actor: Clip, skeleton: Skeleton, seed: int) -> list[Path]:
+    """Write (K, F, J, 3) reactor positions as .npz or BVH (one per variation); returns the paths.
+
+    Every file goes to a temporary file beside its target; all are renamed into place only when
+    all are complete, so a failure leaves earlier files as they were."""
+    out = Path(out)
+    paths = output_paths(out, len(results))
+    if out.suffix.lower() == ".npz":
+        with atomic_outputs(paths) as (handle,):
+            np.savez(handle, positions=results.astype(np.float32), fps=np.float64(actor.fps),
+                     skeleton=json.dumps(skeleton.describe()), seed=np.int64(seed))
+        return paths
+    _check_bvh_output(actor)
+    rig = bvh_rig(actor.template, actor.scale, actor.offsets)
+    mapping = actor.mapping or _name_mapping(actor.template, skeleton)
+    bones = set(rig.rest.bone_names)  # end sites are no bones: the joints on them are aim targets only
+    on_bones = dataclasses.replace(mapping, joint_to_bone={j: b for j, b in mapping.joint_to_bone.items()
+                                                            if b in bones})
+    bone_joint = bone_joint_array(rig.rest, on_bones, skeleton)
+    fingers = rig.finger_chains(mapping.finger_bones)
     frame_time = actor.frame_time or 1.0 / actor.fps
-    paths = []
-    for k, positions in enumerate(results):
-        full = np.full((positions.shape[0], actor.template.num_joints, 3), np.nan)
-        for t, j in slots:
-            full[:, t] = positions[:, j]
-        motion = motion_from_positions(actor.template, full, actor.scale, frame_time)
-        path = out if len(results) == 1 else out.with_name(f"{out.stem}_{k + 1}{out.suffix}")
-        write_bvh(path, motion)
-        paths.append(path)
+    with atomic_outputs(paths) as handles:
+        for positions, handle in zip(results, handles):
+            # BVH file axes are the model's (Y-up), in metres once scaled: the joints go in as they are
+            pose = retarget(rig.rest, bone_joint, positions, skeleton, fingers, up=(0.0, 1.0, 0.0))
+            handle.write(format_bvh(motion_from_retarget(rig, pose, frame_time)).encode("utf-8"))
     return paths
+
+
+def _name_mapping(template: BvhSkeleton, skeleton: Skeleton) -> RigMapping:
+    """The identity mapping of a hierarchy made from the skeleton's own joints (an .npz actor)."""
+    names = set(template.names)
+    return RigMapping(joint_to_bone={n: n for n in skeleton.joint_names if n in names}, tail_joints=set(),
+                      preset="names", missing_required=[], missing_optional=[])
 
 
 # ---- progress ------------------------------------------------------------------------------------
@@ -313,10 +391,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="reactor output: .bvh or .npz")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help=f"model file (default: the starter model {STARTER.parent.name}/{STARTER.name})")
-    p.add_argument("--mapping", default=None, help="skeleton preset whose joint names the files use (cmu, "
-                   "remocap, somof); it must be the checkpoint's (the default)")
+    p.add_argument("--mapping", default="auto",
+                   help="how BVH joints stand for the model's: auto (the best naming preset, then the structure "
+                        f"of the hierarchy), a preset ({', '.join(sorted(PRESETS))}), or FILE.json "
+                        '{"model joint": "file joint"} overriding auto')
     p.add_argument("--bvh-scale", type=float, default=None,
-                   help="metres per BVH unit (default: CMU unit for CMU files, else told from the height)")
+                   help="metres per BVH unit (default: told from the skeleton's height)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
@@ -334,7 +414,37 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframes", default="", help="comma-separated 0-based actor frames to key, e.g. 10,40")
     p.add_argument("--keyframes-from", type=Path, default=None, help=".bvh/.npz holding the key poses")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps")
+    d = DEFAULT_LIMITS
+    p.add_argument("--max-minutes", type=float, default=d.max_minutes,
+                   help=f"longest actor clip, in minutes (default {d.max_minutes:g})")
+    p.add_argument("--max-variations", type=int, default=d.max_variations,
+                   help=f"most --variations per run (default {d.max_variations})")
+    p.add_argument("--max-memory-gb", type=float, default=d.max_memory_gb,
+                   help="estimated peak memory allowed, GiB (default: 80%% of the memory available)")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     return p
+
+
+def _limits(args: argparse.Namespace) -> Limits:
+    return Limits(max_minutes=args.max_minutes, max_variations=args.max_variations, max_memory_gb=args.max_memory_gb)
+
+
+def check_arguments(args: argparse.Namespace, limits: Limits) -> None:
+    """Every argument that needs no file, and the output location, before anything is read."""
+    if args.out.suffix.lower() not in (".bvh", ".npz"):
+        raise GenerateError(f"--out {args.out} must end in .bvh or .npz")
+    limits.check_variations(args.variations)
+    limits.check_seed(args.seed, args.variations)
+    if args.guidance is not None:
+        check_guidance(args.guidance)
+    if args.bvh_scale is not None and not 0 < args.bvh_scale < float("inf"):
+        raise GenerateError(f"--bvh-scale must be a positive number of metres per unit, got {args.bvh_scale}")
+    outputs = output_paths(args.out, args.variations)
+    for path in outputs:
+        check_output_location(path)
+    inputs = {"actor": args.actor, "--pin-from": args.pin_from, "--keyframes-from": args.keyframes_from,
+              "--checkpoint": args.checkpoint or STARTER}
+    refuse_overwriting_inputs(inputs, outputs)
 
 
 def _load_model(path: Path | None):
@@ -352,47 +462,26 @@ def _load_model(path: Path | None):
         raise GenerateError(str(exc)) from None
 
 
-def _skeleton(mapping: str | None, model) -> Skeleton:
-    if mapping is None:
-        return model.skeleton
-    try:
-        chosen = preset(mapping)
-    except KeyError as exc:
-        raise GenerateError(f"--mapping: {exc.args[0]}") from None
-    missing = [n for n in model.skeleton.joint_names if n not in chosen.joint_names]
-    if chosen.joint_names != model.skeleton.joint_names:
-        raise GenerateError(f"--mapping {mapping} does not give the checkpoint's {model.skeleton.name!r} skeleton "
-                            f"(missing joints {missing or 'none; the order differs'}); use --mapping "
-                            f"{model.skeleton.name} or a checkpoint trained for {mapping}")
-    return model.skeleton
-
-
-def _check_bvh_output(actor: Clip, skeleton: Skeleton) -> None:
+def _check_bvh_output(actor: Clip) -> None:
     if actor.template is None:
         raise GenerateError(f"{actor.path}: its skeleton has no valid parent list, so no BVH can be written; "
                             "write .npz instead")
-    root = actor.template.names[0]
-    if root not in skeleton.joint_names:
-        raise GenerateError(f"the actor's root joint {root!r} is not a {skeleton.name!r} joint, so the "
-                            "reactor's root cannot be placed in a BVH; write .npz instead")
 
 
 def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     """Read the inputs and run the pipeline: ((K, F, J, 3) reactor joints, the actor, the skeleton)."""
     from .pipeline import HeightError, PipelineConfig, PipelineError, ReactionPipeline, ReactionRequest
 
-    if args.out.suffix.lower() not in (".bvh", ".npz"):
-        raise GenerateError(f"--out {args.out} must end in .bvh or .npz")
-    if args.variations < 1:
-        raise GenerateError(f"--variations must be at least 1, got {args.variations}")
-    if args.bvh_scale is not None and not args.bvh_scale > 0:
-        raise GenerateError(f"--bvh-scale must be a positive number of metres per unit, got {args.bvh_scale}")
-    actor = read_clip(args.actor, args.bvh_scale, "actor")
+    limits = _limits(args)
+    check_arguments(args, limits)
     model = _load_model(args.checkpoint)
-    skeleton = _skeleton(args.mapping, model)
+    if model.objective != "regression":
+        check_steps(args.sampler or model.config.sampler.method, args.steps, model.schedule.num_steps)
+    skeleton = model.skeleton
+    actor = read_clip(args.actor, args.bvh_scale, "actor", limits, skeleton, args.mapping)
     to_bvh = args.out.suffix.lower() == ".bvh"
     if to_bvh:
-        _check_bvh_output(actor, skeleton)
+        _check_bvh_output(actor)
     actor_world = actor.pick(skeleton)
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
     targets = build_constraints(args, skeleton, actor, bvh_scale)
@@ -403,9 +492,10 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
         sampler = dataclasses.replace(model.config.sampler, **overrides)
         cleanup = dataclasses.replace(model.config.cleanup, enabled=not args.no_cleanup)
         pipe = ReactionPipeline(model, sampler, PipelineConfig(variations=args.variations, seed=args.seed,
-                                                               device=args.device), cleanup)
+                                                               device=args.device), limits, cleanup=cleanup)
         # a BVH keeps the actor file's bones: fit to its lengths (a rigid clip's first frame has them)
-        request = ReactionRequest(actor_world, actor.fps, targets, actor_world[0] if to_bvh else None)
+        request = ReactionRequest(actor_world, actor.fps, targets, actor_world[0] if to_bvh else None,
+                                  first_frame=0, frame_label="file frame")
         job = pipe.run(request)
     except HeightError as exc:
         raise GenerateError(f"{args.actor}: {exc}; pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, "
@@ -441,8 +531,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         paths = run(args)
-    except (GenerateError, BvhError) as exc:
-        print(f"generate: error: {exc}", file=sys.stderr)
+    except (InputError, BvhError) as exc:  # GenerateError is an InputError
+        print(f"generate: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     for path in paths:
         print(path)

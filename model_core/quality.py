@@ -157,7 +157,7 @@ def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, de
     clean = dataclasses.replace(model.config.cleanup, enabled=cleanup)
 
     def generate(actor: np.ndarray, seed: int) -> np.ndarray:
-        pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=seed, device=device), clean)
+        pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=seed, device=device), cleanup=clean)
         return pipe(ReactionRequest(actor, model.fps))[0]
 
     return generate

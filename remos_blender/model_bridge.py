@@ -18,8 +18,7 @@ from . import torch_env
 from ._core import core, core_module  # the one model_core import shim
 
 if TYPE_CHECKING:  # model_core's torch-importing modules load on the first generation only
-    from model_core.pipeline import PipelineRun, ReactionPipeline, ReactionRequest
-    from model_core.sampler import Constraints
+    from model_core.pipeline import Constraints, PipelineRun, ReactionPipeline, ReactionRequest
 
     from .rig_mapping import RigMapping
 
@@ -59,6 +58,12 @@ def default_checkpoint() -> Path | None:
 
 
 _model_cache: dict[tuple, object] = {}
+
+
+def device_name(choice: str) -> str:
+    """The torch device ('cpu', 'cuda', 'mps') the panel's AUTO/CPU/CUDA/MPS picks; ValueError if unavailable
+    (torch must be importable: check torch_env.torch_status first)."""
+    return str(core_module("devices").resolve_device(choice))
 
 
 def checkpoint_path(text: str) -> Path:
@@ -159,6 +164,7 @@ class Request:
     seed: int = 0
     variations: int = 1
     device: str = "AUTO"
+    frame_range: str = "CUSTOM"          # ACTOR: prepare() sets frame_start/end to the actor's animation
     frame_start: int = 1
     frame_end: int = 60
     pins: tuple[str, ...] = ()
@@ -169,18 +175,35 @@ class Request:
     def from_scene(cls, scene, inbetween: bool = False) -> "Request":
         """Copy the settings in scene.remos."""
         s = scene.remos
-        if s.use_scene_range:
-            f0, f1 = scene.frame_start, scene.frame_end
-        else:
-            f0, f1 = s.frame_start, s.frame_end
+        f0, f1 = (scene.frame_start, scene.frame_end) if s.frame_range == "SCENE" else (s.frame_start, s.frame_end)
         return cls(
             actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
             contact_guidance=s.contact_guidance, key_falloff=s.key_falloff, cleanup=s.cleanup,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
-            device=s.device, frame_start=f0, frame_end=f1,
+            device=s.device, frame_range=s.frame_range, frame_start=f0, frame_end=f1,
             pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
             cpu_threads=_cpu_threads_setting())
+
+
+def frame_range(scene) -> tuple[int, int]:
+    """The frames scene.remos.frame_range picks (the actor's animation by default)."""
+    s = scene.remos
+    if s.frame_range == "SCENE":
+        return scene.frame_start, scene.frame_end
+    if s.frame_range == "CUSTOM" or s.actor is None or s.actor.type != "ARMATURE":
+        return s.frame_start, s.frame_end
+    return actor_range(s.actor)
+
+
+def actor_range(actor) -> tuple[int, int]:
+    """(first, last) frame of the actor's animation; GenerationError when it has none."""
+    from . import scene_io
+    found = scene_io.animation_range(actor)
+    if found is None:
+        raise GenerationError(f"the actor {actor.name!r} has no animation (no keys or NLA strips): key or "
+                              "import its motion, or set Frames to Scene range or Custom")
+    return found
 
 
 def _cpu_threads_setting() -> int:
@@ -199,6 +222,7 @@ class Plan:
     reactor_mapping: RigMapping
     threads_before: int | None = None    # torch CPU threads to restore when the run ends
     started: float = field(default_factory=time.perf_counter)
+    reactor_uid: int = 0                 # the reactor's session_uid: names can change mid-run
 
     @property
     def skeleton(self):
@@ -234,6 +258,16 @@ def _armature(name: str, role: str, ui_name: str):
         raise GenerationError(f"the {role} {name!r} is a {obj.type.lower()}, not an armature: "
                               f"pick an armature object")
     return obj
+
+
+def _object_by_uid(uid: int, name: str, role: str):
+    """The object with this session_uid (it survives renames); GenerationError when it is gone."""
+    import bpy
+    for obj in bpy.data.objects:
+        if obj.session_uid == uid:
+            return obj
+    raise GenerationError(f"the {role} {name!r} was deleted while generating: nothing was baked; "
+                          "pick a reactor and generate again")
 
 
 def _mapping(obj, skeleton, role: str) -> RigMapping:
@@ -275,7 +309,7 @@ def _scene_constraints(req: Request, reactor, mapping, skeleton, scene) -> Const
         mask |= key_mask
     if not mask.any():
         return None
-    return core_module("sampler").Constraints(mask, scene_io.to_model_space(positions, scene))
+    return core_module("pipeline").Constraints(mask, scene_io.to_model_space(positions, scene))
 
 
 def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
@@ -298,14 +332,17 @@ def prepare(context, request: Request) -> Plan:
     if actor == reactor:
         raise GenerationError("actor and reactor are the same armature: pick two different rigs "
                               "(Create reactor makes one)")
-    f0, f1 = request.frame_start, request.frame_end
-    if f1 < f0:
-        raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     ok, _v, _d, reason = torch_env.torch_status()
     if not ok:
         raise GenerationError(reason)
+    if request.frame_range == "ACTOR":
+        first, last = actor_range(actor)
+        request = dataclasses.replace(request, frame_range="CUSTOM", frame_start=first, frame_end=last)
+    f0, f1 = request.frame_start, request.frame_end
+    if f1 < f0:
+        raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     try:
-        device = torch_env.resolve_device(request.device)
+        device = device_name(request.device)
     except ValueError as exc:
         raise GenerationError(str(exc)) from None
     model = load_model(checkpoint_path(request.checkpoint), device)
@@ -326,7 +363,8 @@ def prepare(context, request: Request) -> Plan:
         scene.frame_set(frame, subframe=subframe)
     pipeline_mod = core_module("pipeline")
     actor_world = scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
-    inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest)
+    inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest,
+                                          first_frame=f0, frame_label="scene frame")
     try:
         sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,
                                       guidance=request.guidance, contact_threshold=request.contact_threshold,
@@ -334,19 +372,21 @@ def prepare(context, request: Request) -> Plan:
                                       constraint_falloff=request.key_falloff)
         config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
         cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup)
-        pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup)
+        pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup=cleanup)
         pipeline.check(inputs)
     except pipeline_mod.HeightError as exc:
         rig = actor if exc.role == "actor" else reactor
         raise GenerationError(f"{exc.role} {rig.name!r}: {exc}. Re-import it at the right scale (BVH in "
                               "centimetres: Scale 0.01) or scale the armature object") from None
-    except ValueError as exc:  # ConfigError (an out-of-range setting), a bad overlap/device, bad inputs
+    except pipeline_mod.PipelineError as exc:  # bad inputs, a limit, steps past the schedule
+        raise GenerationError(str(exc)) from None
+    except ValueError as exc:  # ConfigError (an out-of-range setting), a bad overlap/device
         raise GenerationError(f"sampler settings: {exc}") from None
     threads = None
     if device == "cpu":  # fewer threads than cores keeps each step (and each UI tick) short
         threads = torch_env.set_cpu_threads(request.cpu_threads)
     return Plan(request=request, pipeline=pipeline, inputs=inputs, actor_mapping=actor_mapping,
-                reactor_mapping=reactor_mapping, threads_before=threads)
+                reactor_mapping=reactor_mapping, threads_before=threads, reactor_uid=reactor.session_uid)
 
 
 def action_name(seed: int, variation: int) -> str:
@@ -359,7 +399,7 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
     assign the first; returns the actions."""
     import bpy
     from . import bake
-    reactor = _armature(plan.request.reactor, "reactor", "Reactor")
+    reactor = _object_by_uid(plan.reactor_uid, plan.request.reactor, "reactor")
     result = np.asarray(result)
     if result.ndim == 3:
         result = result[None]
@@ -433,7 +473,7 @@ def _restore_assignment(obj, action, slot) -> None:
     if slot is not None and getattr(obj.animation_data, "action_slot", None) != slot:
         try:
             obj.animation_data.action_slot = slot
-        except Exception:
+        except (RuntimeError, TypeError):  # the old slot no longer suits the action: keep Blender's pick
             pass
 
 

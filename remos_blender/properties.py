@@ -5,6 +5,8 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
+from . import mapping_list
+
 
 def _is_armature(_self, obj) -> bool:
     return obj.type == "ARMATURE"
@@ -16,14 +18,14 @@ def _rig_changed(role: str):
         if obj is None or obj.type != "ARMATURE":
             setattr(self, f"{role}_preset", "")
             return
-        from . import operators, rig_mapping
+        from . import rig_mapping
         try:
             name, score = rig_mapping.detect_preset(obj)
         except rig_mapping.MappingError:
             return
         setattr(self, f"{role}_preset", f"{name} ({score} landmarks)")
         if self.mapping_target == role.upper():
-            operators.fill_mapping_rows(context)
+            mapping_list.fill_mapping_rows(context)
     return update
 
 
@@ -33,11 +35,8 @@ class REMOS_PG_pin(PropertyGroup):
     bone: StringProperty(name="Bone", description="Reactor pose bone kept where its animation puts it")
 
 
-_filling_rows = False  # set while detect_mapping fills the list, so updates do not become overrides
-
-
 def _mapping_row_changed(self, context) -> None:
-    if _filling_rows:
+    if mapping_list.filling():
         return
     settings = context.scene.remos
     obj = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
@@ -61,16 +60,21 @@ class REMOS_PG_mapping_row(PropertyGroup):
     required: BoolProperty(name="Required", description="Generation needs this joint mapped")
     missing: BoolProperty(name="Missing", description="No bone is mapped to this joint")
     tail: BoolProperty(name="Tail", description="The joint is the bone's tail (an end site)")
+    description: StringProperty(name="Description", description="What the model joint is")
 
 
 def _list_rig(context) -> None:
-    from . import operators
-    operators.fill_mapping_rows(context)
+    mapping_list.fill_mapping_rows(context)
 
 
 SAMPLERS = [
     ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
     ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
+]
+FRAME_RANGES = [
+    ("ACTOR", "Actor's animation", "The frames the actor's action keys (or its NLA strips) span"),
+    ("SCENE", "Scene range", "The scene's start to end frame"),
+    ("CUSTOM", "Custom", "The Start and End frames below"),
 ]
 DEVICES = [
     ("AUTO", "Auto", "CUDA when available, then MPS, else CPU"),
@@ -128,8 +132,8 @@ class REMOS_PG_settings(PropertyGroup):
     variations: IntProperty(name="Variations", default=1, min=1, max=16,
                             description="Samples generated at once, one action each")
     device: EnumProperty(name="Device", items=DEVICES, default="AUTO")
-    use_scene_range: BoolProperty(name="Scene range", default=True,
-                                  description="Use the scene's frame range; off: the custom range")
+    frame_range: EnumProperty(name="Frames", items=FRAME_RANGES, default="ACTOR",
+                              description="Which frames to generate")
     frame_start: IntProperty(name="Start", default=1, description="First frame (custom range)")
     frame_end: IntProperty(name="End", default=120, description="Last frame (custom range)")
 

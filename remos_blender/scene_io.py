@@ -2,15 +2,9 @@
 
 Positions are read from the EVALUATED armature on every frame, so constraints, IK, NLA and
 drivers count, and pass through the object's world matrix (object scale such as 0.01 from FBX
-imports included). Model joints with no bone of their own are filled:
-- coincident joints (zero offset in the model's data, e.g. CMU LHipJoint, Neck, LeftShoulder)
-  always take their parent's position, mapped or not (a Mixamo clavicle head is off the chest
-  line, the model's data never is);
-- other unmapped joints lie on the straight line from their parent to their nearest mapped
-  descendant, evenly spaced by joint hops (e.g. CMU Neck1 between Neck and Head on a Mixamo
-  rig);
-- unmapped leaves (no mapped descendant) sit at the tail of their parent's bone, and one more
-  hop continues half that vector again (fingerless rigs: index and thumb at the hand's tail).
+imports included). Model joints with no bone of their own are filled in by
+`model_core.rig.mapping.fill_missing_joints` (coincident joints on their parent, others between
+their mapped neighbours or beyond the parent's bone).
 """
 from __future__ import annotations
 
@@ -22,6 +16,7 @@ from ._core import core_module
 _normalization = core_module("normalization")
 yup_from_zup, zup_from_yup = _normalization.yup_from_zup, _normalization.zup_from_yup
 Skeleton = core_module("skeleton").Skeleton
+_rig_mapping = core_module("rig.mapping")
 
 from .anim_compat import action_keyed_frames, current_action
 from .rig_mapping import MappingError, RigMapping, joint_specs
@@ -47,6 +42,22 @@ def from_model_space(points_model: np.ndarray, scene=None) -> np.ndarray:
 def scene_fps(scene) -> float:
     """The scene's frame rate (fps / fps_base)."""
     return float(scene.render.fps) / float(scene.render.fps_base)
+
+
+def animation_range(obj) -> tuple[int, int] | None:
+    """(first, last) whole frames the object's animation spans: the keys of its action for it
+    and its unmuted NLA strips; None when it has neither."""
+    ad = getattr(obj, "animation_data", None)
+    if ad is None:
+        return None
+    frames = action_keyed_frames(current_action(obj), obj)
+    ends = [frames[0], frames[-1]] if frames else []
+    for track in ad.nla_tracks:
+        if not track.mute:
+            for strip in track.strips:
+                if not strip.mute:
+                    ends += [int(np.floor(strip.frame_start)), int(np.ceil(strip.frame_end))]
+    return (min(ends), max(ends)) if ends else None
 
 
 # ---- reading ------------------------------------------------------------------------------
@@ -91,58 +102,7 @@ def _read_frames(depsgraph_or_context, obj, mapping: RigMapping, skeleton: Skele
             tails[i] = buf.reshape(nb, 3) @ mw[:3, :3].T + mw[:3, 3]
     finally:
         scene.frame_set(frame, subframe=subframe)
-    return _joints_from_bones(heads, tails, bone_index, mapping, skeleton)
-
-
-def _joints_from_bones(heads, tails, bone_index, mapping: RigMapping, skeleton: Skeleton):
-    n, J = heads.shape[0], skeleton.num_joints
-    out = np.full((n, J, 3), np.nan)
-    bone_of: dict[int, int] = {}
-    for j, name in enumerate(skeleton.joint_names):
-        bone = mapping.joint_to_bone.get(name)
-        if bone is None:
-            continue
-        b = bone_index[bone]
-        out[:, j] = tails[:, b] if name in mapping.tail_joints else heads[:, b]
-        if name not in mapping.tail_joints:
-            bone_of[j] = b
-    mapped = set(bone_of) | {skeleton.index(n) for n in mapping.tail_joints}
-    children: dict[int, list[int]] = {}
-    for j, p in enumerate(skeleton.parents):
-        children.setdefault(p, []).append(j)
-    specs = joint_specs(skeleton)
-    for j, name in enumerate(skeleton.joint_names):
-        p = skeleton.parents[j]
-        if specs[name].coincident and p >= 0:  # where the model's data has it, mapped or not
-            out[:, j] = out[:, p]
-            continue
-        if j in mapped:
-            continue
-        if p < 0:
-            raise MappingError(f"the root joint {name!r} is not mapped to a bone")
-        hit = _nearest_mapped_descendant(j, children, mapped)
-        if hit is not None:
-            d, hops = hit
-            out[:, j] = out[:, p] + (out[:, d] - out[:, p]) / (hops + 1)
-        elif p in bone_of:
-            b = bone_of[p]
-            out[:, j] = out[:, p] + (tails[:, b] - heads[:, b])
-        else:
-            pp = skeleton.parents[p]
-            out[:, j] = out[:, p] + 0.5 * (out[:, p] - out[:, pp]) if pp >= 0 else out[:, p]
-    return out
-
-
-def _nearest_mapped_descendant(j: int, children, mapped) -> tuple[int, int] | None:
-    """(joint, hops) of the closest mapped joint below j (breadth first, skeleton order)."""
-    level, hops = list(children.get(j, [])), 1
-    while level:
-        for c in level:
-            if c in mapped:
-                return c, hops
-        level = [g for c in level for g in children.get(c, [])]
-        hops += 1
-    return None
+    return _rig_mapping.joints_from_bones(heads, tails, bone_index, mapping, skeleton)
 
 
 def read_joint_tracks(depsgraph_or_context, obj, mapping: RigMapping, skeleton: Skeleton,
