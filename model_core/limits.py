@@ -213,8 +213,12 @@ def estimate_sampling_bytes(model, model_frames: int, actor_frames: int, variati
     cfg, skel = model.config.model, model.skeleton
     window = int(model.window)  # a shorter clip is padded to the full window
     tokens = window * max(skel.num_body, skel.num_hand, 1)
-    activations = variations * tokens * (cfg.ffn + 12 * cfg.d_model) * 4 * 2
-    attention = variations * cfg.heads * tokens * tokens * 4   # when SDPA takes its math path
+    # the sampler runs all windows of a clip together, `window_batch` (window, variation) items
+    # per network call
+    hop = max(window - min(max(model.config.sampler.window_overlap, 2 * window // 3), window - 1), 1)
+    items = min(variations * (model_frames // hop + 2), model.config.sampler.window_batch)
+    activations = items * tokens * (cfg.ffn + 12 * cfg.d_model) * 4 * 2
+    attention = items * cfg.heads * tokens * tokens * 4   # when SDPA takes its math path
     results = variations * (model_frames + 4 * actor_frames) * skel.num_joints * 3 * 8
     writing = actor_frames * skel.num_joints * 30 * 8 * 3   # one BVH's FK and text at a time
     return int(activations + attention + results + writing)
