@@ -172,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default=str(STARTER))
     p.add_argument("--steps", type=int, default=20, help="DDIM steps")
     p.add_argument("--seeds", type=int, default=2, help="seeds 0..S-1, pooled")
+    p.add_argument("--long-minutes", type=float, default=0.0,
+                   help="also time a ping-pong a.bvh clip this long at DDIM-2 and print its peak memory")
     args = p.parse_args(argv)
     if not (CMU_TAKE / "a.bvh").exists():
         print(f"quality: the CMU take is not at {CMU_TAKE}; nothing to measure", file=sys.stderr)
@@ -185,4 +187,23 @@ def main(argv: list[str] | None = None) -> int:
         if cleanup:
             rows = [r for r in rows if r[1] == "generated"]
         print(f"\n{'with' if cleanup else 'without'} cleanup\n" + markdown(rows), flush=True)
+    if args.long_minutes > 0:
+        long_clip(model, args.long_minutes)
     return 0
+
+
+def long_clip(model, minutes: float) -> None:
+    """Time and peak memory (ru_maxrss) of sampling a long ping-pong clip at DDIM-2 (all windows at once)."""
+    import resource
+
+    from .sampler import ReactionSampler
+
+    actor = ping_pong(cmu_pair(model.skeleton, model.fps)[0], int(round(minutes * 60 * model.fps)))
+    sampler = ReactionSampler(model, dataclasses.replace(model.config.sampler, steps=2), device="cpu")
+    started = time.perf_counter()
+    run = sampler.run(actor, seed=0)
+    run.run_to_end()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\n{minutes:g} min clip ({len(actor)} frames, {len(run.starts)} windows, "
+          f"{sampler.config.window_batch} per network call): DDIM-2 in {time.perf_counter() - started:.0f} s, "
+          f"peak RSS {peak:.0f} MB", flush=True)

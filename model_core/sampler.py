@@ -130,6 +130,14 @@ class ReactionSampler:
 HAND_CONTACT_GAP = 0.08  # m: wrist-to-wrist distance of two hands that touch; guidance stops there
 
 
+def _pad_end(clip: np.ndarray, frames: int) -> np.ndarray:
+    """`frames` frames to follow the clip: it played backward from its end (no stop, no jump)."""
+    if frames <= 0:
+        return clip[:0]
+    reflected = clip[-2::-1][:frames] if len(clip) > 1 else clip[-1:]
+    return np.concatenate([reflected, np.repeat(reflected[-1:], frames - len(reflected), 0)])
+
+
 def _smoothstep(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
@@ -215,12 +223,12 @@ class SamplingRun:
         self.variations, self.seed = variations, seed
         model = sampler.model
         # A window's first and last frames come out worst (the clip's ends have no neighbour to
-        # fade with): the actor's end poses are held for `pad` frames beyond each end, then cropped
+        # fade with): the actor is played backward for `pad` frames beyond each end, then cropped
         # (a clip that fits one window is padded only as far as that window reaches).
         N, W = actor.shape[0], model.window
         self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
-        held = np.concatenate([np.repeat(actor[:1], self.pad, 0), actor, np.repeat(actor[-1:], self.pad, 0)])
-        self.windows = ClipWindows(held, model.skeleton, model.window, sampler.overlap)
+        self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
+        self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap)
         self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
@@ -270,8 +278,7 @@ class SamplingRun:
             mask[pad:N - pad] = self.constraints.mask
             targets[pad:N - pad] = self.constraints.positions
         bi, hi = skel.body_indices, skel.hand_indices
-        actor_body_world = np.concatenate([np.repeat(self.actor[:1, bi], pad, 0), self.actor[:, bi],
-                                           np.repeat(self.actor[-1:, bi], pad, 0)])
+        actor_body_world = self.padded[:, bi]
 
         def body_fix(world: np.ndarray) -> np.ndarray:
             if cfg.contact_guidance > 0:

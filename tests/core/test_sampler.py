@@ -155,3 +155,10 @@ def test_bad_inputs_say_what_is_wrong(model, actor):
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="no CUDA GPU"):
             ReactionSampler(model, device="cuda")
+
+
+def test_window_batch_bounds_memory_without_changing_the_result(model, actor):
+    """Long clips run `window_batch` windows per network call; the result does not depend on it."""
+    whole = sampler(model).run(actor, variations=2, seed=5).run_to_end()
+    pieces = sampler(model, window_batch=1).run(actor, variations=2, seed=5).run_to_end()
+    np.testing.assert_allclose(pieces, whole, atol=1e-4)
