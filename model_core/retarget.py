@@ -444,7 +444,7 @@ def _hand_joints(skel: Skeleton, side: str) -> tuple[int | None, list[int]]:
     full, short = _side_prefix(side)
     names = skel.joint_names
     index = f"{full}HandIndex1" if f"{full}HandIndex1" in names else None
-    thumbs = [n for n in (f"{full}HandThumb1", f"{full}HandThumbEnd", f"{short}ThumbEnd")
+    thumbs = [n for n in (f"{full}HandThumb1", f"{full}HandThumbEnd", f"{full}HandThumb3End", f"{short}ThumbEnd")
               if n in names]
     return (skel.index(index) if index else None), [skel.index(n) for n in thumbs]
 
@@ -453,9 +453,10 @@ def finger_direction_joints(skel: Skeleton, side: str, finger: str) -> tuple[int
     """Model joints (from, to) whose direction a finger chain follows; None without hands."""
     full, short = _side_prefix(side)
     names = skel.joint_names
-    own = (f"{full}Hand{finger.capitalize()}1", f"{full}Hand{finger.capitalize()}End")
-    if all(n in names for n in own):
-        return skel.index(own[0]), skel.index(own[1])
+    base = f"{full}Hand{finger.capitalize()}"
+    for end in (f"{base}End", f"{base}3End"):  # remocap names the end site after the third joint
+        if base + "1" in names and end in names:
+            return skel.index(base + "1"), skel.index(end)
     if finger == "thumb":
         if f"{short}ThumbEnd" in names:
             wrist = skel.left_wrist if side == "left" else skel.right_wrist

@@ -245,35 +245,36 @@ def _cmu() -> Skeleton:
     )
 
 
-_FINGERS = ("Thumb", "Index", "Middle", "Ring", "Pinky")
+REMOCAP_FINGER_ORDER = ("Pinky", "Ring", "Middle", "Index", "Thumb")
 
 
 def _remocap() -> Skeleton:
-    # ReMoCap (Captury): 27 body joints and, per hand, the wrist followed by each finger's
-    # first joint and end site (11 per hand). The wrist is shared, so it appears once, in
-    # the body; the hand arrays hold the 10 finger joints plus a duplicate wrist slot
-    # ("LeftHandWrist") that the loader fills with the wrist position.
+    # ReMoCap (Captury), as the released ReMoS networks order it (official_compat SPEC §4): the
+    # 27 body joints in the release's `body_only` order (names as our BVH reader calls the
+    # end sites), then per hand (right first) the wrist and each finger's first joint and
+    # end site, pinky to thumb (11 per hand). The wrist is shared, so it appears once, in the
+    # body; each hand array starts with a duplicate wrist slot ("RightHandWrist") that the
+    # loaders fill with the wrist position.
     body = [
-        ("Hips", None), ("Spine", "Hips"), ("Spine1", "Spine"), ("Spine2", "Spine1"),
-        ("Spine3", "Spine2"), ("Neck", "Spine3"), ("Head", "Neck"), ("HeadEnd", "Head"),
-        ("LeftShoulder", "Spine3"), ("LeftArm", "LeftShoulder"), ("LeftForeArm", "LeftArm"),
-        ("LeftHand", "LeftForeArm"),
+        ("Hips", None),
+        ("RightUpLeg", "Hips"), ("RightLeg", "RightUpLeg"), ("RightFoot", "RightLeg"),
+        ("RightToeBase", "RightFoot"), ("RightToeBaseEnd", "RightToeBase"),
+        ("LeftUpLeg", "Hips"), ("LeftLeg", "LeftUpLeg"), ("LeftFoot", "LeftLeg"),
+        ("LeftToeBase", "LeftFoot"), ("LeftToeBaseEnd", "LeftToeBase"),
+        ("Spine", "Hips"), ("Spine1", "Spine"), ("Spine2", "Spine1"), ("Spine3", "Spine2"),
         ("RightShoulder", "Spine3"), ("RightArm", "RightShoulder"),
         ("RightForeArm", "RightArm"), ("RightHand", "RightForeArm"),
-        ("LeftUpLeg", "Hips"), ("LeftLeg", "LeftUpLeg"), ("LeftFoot", "LeftLeg"),
-        ("LeftToeBase", "LeftFoot"), ("LeftToeEnd", "LeftToeBase"),
-        ("RightUpLeg", "Hips"), ("RightLeg", "RightUpLeg"), ("RightFoot", "RightLeg"),
-        ("RightToeBase", "RightFoot"), ("RightToeEnd", "RightToeBase"),
-        ("Chest", "Spine3"),
+        ("LeftShoulder", "Spine3"), ("LeftArm", "LeftShoulder"), ("LeftForeArm", "LeftArm"),
+        ("LeftHand", "LeftForeArm"),
+        ("Spine4", "Spine3"), ("Neck", "Spine4"), ("Head", "Neck"), ("HeadEnd", "Head"),
     ]
     spec = list(body)
     hands = {}
-    for side in ("Left", "Right"):
-        wrist = f"{side}Hand"
+    for side in ("Right", "Left"):
         names = [f"{side}HandWrist"]
-        spec.append((f"{side}HandWrist", wrist))
-        for finger in _FINGERS:
-            first, end = f"{side}Hand{finger}1", f"{side}Hand{finger}End"
+        spec.append((f"{side}HandWrist", f"{side}Hand"))
+        for finger in REMOCAP_FINGER_ORDER:
+            first, end = f"{side}Hand{finger}1", f"{side}Hand{finger}3End"
             spec += [(first, f"{side}HandWrist"), (end, first)]
             names += [first, end]
         hands[side] = tuple(names)

@@ -178,20 +178,20 @@ def _remocap_specs() -> dict[str, JointSpec]:
     specs = {"Hips": JointSpec("pelvis", True), "Spine": JointSpec("spine_low"),
              "Spine1": JointSpec("spine_mid"), "Spine2": JointSpec("spine_upper"),
              "Spine3": JointSpec(None), "Neck": JointSpec("chest_top", True),
-             "Head": JointSpec("head", True), "HeadEnd": JointSpec("head_end"),
-             "Chest": JointSpec(None, coincident=True)}
+             "Spine4": JointSpec(None), "Head": JointSpec("head", True),
+             "HeadEnd": JointSpec("head_end")}
     for s, p in (("L", "Left"), ("R", "Right")):
         specs.update({
             f"{p}Shoulder": JointSpec(f"clavicle.{s}"), f"{p}Arm": JointSpec(f"arm.{s}", True),
             f"{p}ForeArm": JointSpec(f"elbow.{s}", True), f"{p}Hand": JointSpec(f"wrist.{s}", True),
             f"{p}UpLeg": JointSpec(f"upleg.{s}", True), f"{p}Leg": JointSpec(f"knee.{s}", True),
             f"{p}Foot": JointSpec(f"ankle.{s}", True), f"{p}ToeBase": JointSpec(f"toe.{s}"),
-            f"{p}ToeEnd": JointSpec(f"toe_end.{s}"),
+            f"{p}ToeBaseEnd": JointSpec(f"toe_end.{s}"),
             f"{p}HandWrist": JointSpec(None, coincident=True),
         })
         for finger in FINGERS:
             specs[f"{p}Hand{finger.capitalize()}1"] = JointSpec(f"{finger}1.{s}")
-            specs[f"{p}Hand{finger.capitalize()}End"] = JointSpec(f"{finger}_tip.{s}")
+            specs[f"{p}Hand{finger.capitalize()}3End"] = JointSpec(f"{finger}_tip.{s}")
     return specs
 
 

@@ -306,20 +306,20 @@ def stylized_rig(skel: Skeleton, rng: np.random.Generator, clavicles_on: str = "
 def remocap_offsets(skel: Skeleton) -> np.ndarray:
     """(J, 3) armature-space rest offsets for the remocap preset (a plausible human, metres)."""
     off = {"Hips": (0, 0, 0), "Spine": (0, 0.1, 0), "Spine1": (0, 0.1, -0.01),
-           "Spine2": (0, 0.1, 0), "Spine3": (0, 0.1, 0.01), "Neck": (0, 0.12, 0.01),
-           "Head": (0, 0.1, 0.02), "HeadEnd": (0, 0.15, 0), "Chest": (0, 0.02, 0.08)}
+           "Spine2": (0, 0.1, 0), "Spine3": (0, 0.1, 0.01), "Neck": (0, 0.06, 0),
+           "Spine4": (0, 0.06, 0.01), "Head": (0, 0.1, 0.02), "HeadEnd": (0, 0.15, 0)}
     for sign, side in ((1, "Left"), (-1, "Right")):
         off.update({
             f"{side}Shoulder": (sign * 0.04, 0.08, 0), f"{side}Arm": (sign * 0.14, 0, 0),
             f"{side}ForeArm": (sign * 0.28, 0, 0), f"{side}Hand": (sign * 0.25, 0, 0),
             f"{side}UpLeg": (sign * 0.09, -0.06, 0), f"{side}Leg": (0.01 * sign, -0.42, 0),
             f"{side}Foot": (0, -0.41, -0.01), f"{side}ToeBase": (0, -0.06, 0.12),
-            f"{side}ToeEnd": (0, 0, 0.06), f"{side}HandWrist": (0, 0, 0),
-            f"{side}HandThumb1": (sign * 0.03, -0.01, 0.03), f"{side}HandThumbEnd": (sign * 0.04, 0, 0.04),
-            f"{side}HandIndex1": (sign * 0.09, 0, 0.025), f"{side}HandIndexEnd": (sign * 0.08, 0, 0),
-            f"{side}HandMiddle1": (sign * 0.09, 0, 0.005), f"{side}HandMiddleEnd": (sign * 0.085, 0, 0),
-            f"{side}HandRing1": (sign * 0.085, 0, -0.015), f"{side}HandRingEnd": (sign * 0.075, 0, 0),
-            f"{side}HandPinky1": (sign * 0.08, 0, -0.035), f"{side}HandPinkyEnd": (sign * 0.06, 0, 0),
+            f"{side}ToeBaseEnd": (0, 0, 0.06), f"{side}HandWrist": (0, 0, 0),
+            f"{side}HandThumb1": (sign * 0.03, -0.01, 0.03), f"{side}HandThumb3End": (sign * 0.04, 0, 0.04),
+            f"{side}HandIndex1": (sign * 0.09, 0, 0.025), f"{side}HandIndex3End": (sign * 0.08, 0, 0),
+            f"{side}HandMiddle1": (sign * 0.09, 0, 0.005), f"{side}HandMiddle3End": (sign * 0.085, 0, 0),
+            f"{side}HandRing1": (sign * 0.085, 0, -0.015), f"{side}HandRing3End": (sign * 0.075, 0, 0),
+            f"{side}HandPinky1": (sign * 0.08, 0, -0.035), f"{side}HandPinky3End": (sign * 0.06, 0, 0),
         })
     return zup(np.array([off[n] for n in skel.joint_names], dtype=np.float64))
 
@@ -329,9 +329,9 @@ def remocap_rig(skel: Skeleton, rng: np.random.Generator) -> Rig:
     offsets = remocap_offsets(skel) * 1.1
     pos = rest_positions(skel, offsets, {"LeftArm": (0, 0.5, 0), "RightArm": (0, -0.5, 0)})
     at = {n: pos[i] for i, n in enumerate(skel.joint_names)}
-    skip = {"HeadEnd", "LeftToeEnd", "RightToeEnd", "Chest"}
-    tail_to = {"Hips": "Spine", "Spine3": "Neck", "Head": "HeadEnd", "LeftToeBase": "LeftToeEnd",
-               "RightToeBase": "RightToeEnd", "LeftHand": "LeftHandMiddle1",
+    skip = {"HeadEnd", "LeftToeBaseEnd", "RightToeBaseEnd"}
+    tail_to = {"Hips": "Spine", "Spine3": "Spine4", "Head": "HeadEnd", "LeftToeBase": "LeftToeBaseEnd",
+               "RightToeBase": "RightToeBaseEnd", "LeftHand": "LeftHandMiddle1",
                "RightHand": "RightHandMiddle1"}
     spec = []
     for i, name in enumerate(skel.body_names):
@@ -345,7 +345,7 @@ def remocap_rig(skel: Skeleton, rng: np.random.Generator) -> Rig:
     chains = []
     for side in ("Left", "Right"):
         for finger in ("Thumb", "Index", "Middle", "Ring", "Pinky"):
-            a, b = at[f"{side}Hand{finger}1"], at[f"{side}Hand{finger}End"]
+            a, b = at[f"{side}Hand{finger}1"], at[f"{side}Hand{finger}3End"]
             bones, parent = [], f"{side}Hand"
             for k in range(3):  # curled rest chain between the finger's first joint and its end
                 h = a + (b - a) * k / 3 + np.array([0, 0, -0.004 * k])

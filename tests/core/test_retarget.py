@@ -235,7 +235,7 @@ def test_remocap_finger_chains_follow_their_own_fingers():
     joints = random_poses(REMOCAP, remocap_offsets(REMOCAP), 40, rng, spread=0.4)
     mats = posed_matrices(rig.rest, retarget(rig.rest, rig.bone_joint, joints, REMOCAP, rig.fingers))
     _check_fingers(rig, mats, lambda side, finger: (
-        f"{side}Hand{finger.capitalize()}1", f"{side}Hand{finger.capitalize()}End"), joints, REMOCAP)
+        f"{side}Hand{finger.capitalize()}1", f"{side}Hand{finger.capitalize()}3End"), joints, REMOCAP)
     # wrist: aims at the index base (the index chain's first head) with the thumb as twist
     heads = posed_heads(rig.rest, retarget(rig.rest, rig.bone_joint, joints, REMOCAP, rig.fingers))
     err = _angle_deg(heads[:, rig.bone("LeftIndex1")] - heads[:, rig.bone("LeftHand")],
