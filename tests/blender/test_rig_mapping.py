@@ -188,8 +188,8 @@ def test_remocap_skeleton_maps_onto_mixamo(scene):
     mapping = resolve_mapping(obj, preset("remocap"))
     assert mapping.missing_required == []
     assert mapping.joint_to_bone["LeftHandMiddle1"] == "mixamorig:LeftHandMiddle1"
-    assert mapping.joint_to_bone["RightHandPinkyEnd"] == "mixamorig:RightHandPinky3"
-    assert "RightHandPinkyEnd" in mapping.tail_joints
+    assert mapping.joint_to_bone["RightHandPinky3End"] == "mixamorig:RightHandPinky3"
+    assert "RightHandPinky3End" in mapping.tail_joints
     assert mapping.joint_to_bone["HeadEnd"] == "mixamorig:HeadTop_End"
 
 
