@@ -1,4 +1,4 @@
-"""Command line: python -m model_core {bench,train,evaluate,generate} ..."""
+"""Command line: python -m model_core {bench,train,evaluate,generate,import-official} ..."""
 from __future__ import annotations
 
 import argparse
@@ -36,8 +36,13 @@ def _generate(argv: list[str]) -> int:
     return run(argv)
 
 
+def _import_official(argv: list[str]) -> int:
+    from .official.importer import main as run
+    return run(argv)
+
+
 COMMANDS = {"bench": _bench, "train": _train, "evaluate": _evaluate,
-            "generate": _generate}
+            "generate": _generate, "import-official": _import_official}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -10,9 +10,10 @@ import zipfile
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from .config import ConfigError, config_from_dict
-from .model import ReMoS
+from .model import build_model
 from .skeleton import Skeleton
 
 FORMAT = "remos-checkpoint"
@@ -31,7 +32,7 @@ def _plain(value):
     return value
 
 
-def save_checkpoint(path: str | Path, model: ReMoS, extra: dict | None = None) -> Path:
+def save_checkpoint(path: str | Path, model: nn.Module, extra: dict | None = None) -> Path:
     """Write the model and everything needed to use it to one file (atomically)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -43,6 +44,8 @@ def save_checkpoint(path: str | Path, model: ReMoS, extra: dict | None = None) -
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "extra": _plain(extra or {}),
     }
+    if getattr(model, "official_specs", None) is not None:  # the released networks' sizes
+        payload["official"] = _plain(model.official_specs)
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(payload, tmp)
     tmp.replace(path)
@@ -75,7 +78,7 @@ def read_payload(path: str | Path) -> dict:
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
-                    expect_skeleton: str | Skeleton | None = None) -> ReMoS:
+                    expect_skeleton: str | Skeleton | None = None) -> nn.Module:
     """Build the model stored in `path`; refuses unsafe, corrupt or mismatched files."""
     payload = read_payload(path)
     try:
@@ -89,7 +92,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
         if skeleton.name != name or (want and want.joint_names != skeleton.joint_names):
             raise CheckpointError(f"{path} was trained for skeleton {skeleton.name!r} but "
                                   f"{name!r} is needed; choose a checkpoint for that skeleton")
-    model = ReMoS(config, skeleton, payload["fps"], payload["window"])
+    try:
+        model = build_model(config, skeleton, payload["fps"], payload["window"], payload.get("official"))
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: stored {config.model.family!r} model cannot be built: {exc}") from None
     try:
         model.load_state_dict(payload["state_dict"])
     except RuntimeError as exc:
@@ -105,4 +111,5 @@ def describe_checkpoint(path: str | Path) -> dict:
     payload = read_payload(path)
     return {"skeleton": payload["skeleton"]["name"], "fps": payload["fps"],
             "window": payload["window"], "objective": payload["config"]["train"]["objective"],
+            "family": payload["config"]["model"].get("family", "remos"),
             "extra": payload.get("extra", {})}

@@ -19,6 +19,10 @@ class ConfigError(ValueError):
     """A configuration file or value is wrong; the message says what to fix."""
 
 
+FAMILIES = ("remos", "official")
+GUIDANCE_KINDS = ("remos", "official")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Sizes of one stage's denoiser (body and hand stages share these)."""
@@ -32,8 +36,13 @@ class ModelConfig:
     # "cost": CoST-XA, one (N*J) x (N*J) cross-attention (the paper).
     # "spatial_temporal": spatial then temporal cross-attention (the "w/o CoST-XA" ablation).
     cross_attention: str = "cost"
+    # "remos": our networks (model_core.networks); "official": the authors' released networks
+    # (model_core.official), made by `python -m model_core import-official`, inference only.
+    family: str = "remos"
 
     def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ConfigError(f"model.family must be one of {list(FAMILIES)}, not {self.family!r}")
         if self.d_model % self.heads:
             raise ConfigError(f"model.d_model={self.d_model} must be divisible by "
                               f"model.heads={self.heads}")
@@ -77,8 +86,14 @@ class SamplerConfig:
     # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
     contact_threshold: float = 0.45
     window_overlap: int = 8          # frames shared by consecutive windows on long clips
+    # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
+    # sample after each step (model_core.official.diffusion.arm_guidance), official models only
+    guidance_kind: str = "remos"
 
     def __post_init__(self) -> None:
+        if self.guidance_kind not in GUIDANCE_KINDS:
+            raise ConfigError(f"sampler.guidance_kind must be one of {list(GUIDANCE_KINDS)}, "
+                              f"not {self.guidance_kind!r}")
         if self.method not in ("ddpm", "ddim"):
             raise ConfigError(f"sampler.method must be 'ddpm' or 'ddim', not {self.method!r}")
         if self.steps < 1:

@@ -386,6 +386,23 @@ def _check_bvh_output(actor: Clip, skeleton: Skeleton) -> None:
                             "reactor's root cannot be placed in a BVH; write .npz instead")
 
 
+def _actor_positions(actor: Clip, skeleton: Skeleton) -> tuple[np.ndarray, Skeleton]:
+    """(actor joints on the model skeleton, the skeleton the file follows): by name, or through a
+    skeleton map when the file follows another preset (a CMU actor for a remocap model)."""
+    from .official.skeleton_map import can_map, map_positions
+    from .skeleton import PRESETS
+
+    try:
+        return actor.pick(skeleton), skeleton
+    except GenerateError:
+        for name in PRESETS:
+            source = preset(name)
+            if name != skeleton.name and can_map(source, skeleton) and set(source.joint_names) <= set(actor.names):
+                info(f"{actor.path.name}: {name!r} joints mapped onto the model's {skeleton.name!r} skeleton")
+                return map_positions(actor.pick(source), source, skeleton), source
+        raise
+
+
 def run(args: argparse.Namespace) -> list[Path]:
     """Everything after argument parsing; raises GenerateError for bad input."""
     from .sampler import ReactionSampler
@@ -401,7 +418,7 @@ def run(args: argparse.Namespace) -> list[Path]:
     skeleton = _skeleton(args.mapping, model)
     if args.out.suffix.lower() == ".bvh":
         _check_bvh_output(actor, skeleton)
-    actor_world = actor.pick(skeleton)
+    actor_world, actor_skeleton = _actor_positions(actor, skeleton)
     # model frames cover the whole clip (the last one may sit just past its end: clamped)
     actor_model = sample_at(actor_world, frame_times(actor.frames, actor.fps, model.fps, cover=True))
     model_frames = actor_model.shape[0]
@@ -426,6 +443,9 @@ def run(args: argparse.Namespace) -> list[Path]:
         bar.close()
     back = np.arange(actor.frames) * (model.fps / actor.fps)
     results = targets.apply(np.stack([sample_at(r.astype(np.float64), back) for r in job.result]))
+    if args.out.suffix.lower() == ".bvh" and actor_skeleton is not skeleton:  # back onto the actor's joints
+        from .official.skeleton_map import map_positions
+        results, skeleton = map_positions(results, skeleton, actor_skeleton), actor_skeleton
     paths = write_result(args.out, results, actor, skeleton, args.seed)
     info(f"sampled in {time.perf_counter() - started:.1f} s")
     return paths

@@ -45,6 +45,8 @@ def hand_token_masks(side_flags: torch.Tensor, skeleton: Skeleton) -> torch.Tens
 class ReMoS(nn.Module):
     """Both stages of the cascade plus what is needed to use them."""
 
+    canonical_yaw = True   # windows are turned so the actor faces +Z on their first frame
+
     def __init__(self, config: RemosConfig, skeleton: Skeleton, fps: float, window: int,
                  body_stats: Stats | None = None, hand_stats: Stats | None = None):
         super().__init__()
@@ -163,3 +165,13 @@ class ReMoS(nn.Module):
         """Trainable parameters per stage."""
         count = lambda m: sum(p.numel() for p in m.parameters() if p.requires_grad) if m else 0
         return {"body": count(self.body), "hand": count(self.hand)}
+
+
+def build_model(config: RemosConfig, skeleton: Skeleton, fps: float, window: int,
+                official_specs: dict | None = None) -> nn.Module:
+    """The model of `config.model.family`: our `ReMoS`, or the released networks ("official",
+    sized by `official_specs` as a converted checkpoint stores them)."""
+    if config.model.family == "official":
+        from .official.model import OfficialReMoS
+        return OfficialReMoS.from_specs(config, skeleton, fps, window, official_specs)
+    return ReMoS(config, skeleton, fps, window)

@@ -10,7 +10,7 @@ the first is constrained on its overlap by the previous window's output, so ther
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Iterator
 
 import numpy as np
@@ -111,6 +111,8 @@ class ReactionSampler:
         self.config = config or model.config.sampler
         self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
+        if self.config.guidance_kind == "official" and not hasattr(model, "guide_sample"):
+            raise ValueError("sampler.guidance_kind 'official' needs a model of the official family")
         if self.config.window_overlap >= model.window:
             raise ValueError(f"sampler.window_overlap={self.config.window_overlap} must be smaller "
                              f"than the model window ({model.window} frames)")
@@ -196,6 +198,8 @@ class SamplingRun:
             if length < W:  # short clip: hold the last actor pose; the padding is cropped
                 actor_w = np.concatenate([actor_w, np.repeat(actor_w[-1:], W - length, axis=0)])
             frame = window_frame(actor_w, skel)
+            if not model.canonical_yaw:  # e.g. the released networks: translation only
+                frame = replace(frame, yaw=0.0)
             body, hands = yield from self._sample_window(actor_w, frame, mask, targets, gens, wi, counter)
             world = to_world(body, hands, frame, skel)
             out[:, start:start + length] = world[:, :length]
@@ -243,7 +247,7 @@ class SamplingRun:
         def predict(x_t, t):
             tt = torch.full((K,), t, device=x_t.device, dtype=torch.long)
             x0 = model.unstandardize(stage, net.denoise(x_t, tt, memory, context, q_mask, k_mask))
-            if guide:
+            if guide and cfg.guidance_kind == "remos":
                 x0 = spatial_guidance(x0, actor, model.skeleton, cfg.guidance, cfg.contact_threshold)
             if has_mask:
                 x0 = torch.where(mask[None, ..., None], targets, x0)
@@ -263,6 +267,8 @@ class SamplingRun:
         for t in sched.timesteps:
             x0 = predict(x_t, t)
             x_t = self._step(sched, x0, t, x_t, gens)
+            if guide and cfg.guidance_kind == "official":  # the release guides the sample, not x0
+                x_t = model.guide_sample(x_t, model.unstandardize(stage, x0), actor, cfg.guidance)
             t_prev = sched.previous(t)
             if has_mask and t_prev >= 0:
                 noised = sched.add_noise(targets_std, self._randn(gens, shape), t_prev)

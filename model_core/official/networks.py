@@ -236,25 +236,31 @@ class OfficialDenoiser(nn.Module):
         x = self.m1_temporal_pos_encoder(self.motion1_pre_proj(self._tokens(motion1)))
         return self.mot1_ln(self.mot1TransEncoder(x))
 
-    def masks(self, motion1: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """(self-attention mask, cross-attention mask), each broadcastable to (B, L, L)."""
+    def masks(self, frames: int, flags: torch.Tensor | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(self-attention mask, cross-attention mask), each broadcastable to (B, L, L).
+
+        flags: the hand network's (B, T, 4) contact flags (unused by the body network).
+        """
         dtype, device = self.out.weight.dtype, self.out.weight.device
-        L = motion1.shape[1] * self.spec.tokens_per_frame
         if self.spec.kind == "body":
+            L = frames * self.spec.tokens_per_frame
             causal = 1 - torch.triu(torch.ones(L, L, dtype=dtype, device=device), 1)
             return causal[None], causal[None]
-        rows = hand_row_mask(motion1[..., 2 * HAND_JOINTS * 3:]).to(dtype)
-        return None, rows[:, :, None]
+        if flags is None or flags.shape[1:] != (frames, CONTACT_FLAGS):
+            raise ValueError(f"the official hand network needs (B, {frames}, {CONTACT_FLAGS}) contact flags")
+        return None, hand_row_mask(flags).to(dtype)[:, :, None]
 
-    def decode(self, x_t: torch.Tensor, t: torch.Tensor, actor_tokens: torch.Tensor, motion1: torch.Tensor,
-               stop_after: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def decode(self, x_t: torch.Tensor, t: torch.Tensor, actor_tokens: torch.Tensor,
+               flags: torch.Tensor | None = None, stop_after: int | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(x0 prediction shaped like x_t, last block's self logits, cross logits).
 
-        stop_after: return the hidden state (B, L, d) after that decoder block instead of x0.
+        flags: (B, T, 4) contact flags (hand network only). stop_after: return the hidden
+        state (B, L, d) after that decoder block instead of x0.
         """
         self._check(x_t, "x_t")
         emb = self.time_embedding(t)
-        sa_mask, ca_mask = self.masks(motion1)
+        sa_mask, ca_mask = self.masks(x_t.shape[1], flags)
         h = self.m2_temporal_pos_encoder(self.motion2_pre_proj(self._tokens(x_t)))
         s_logits = c_logits = None
         for i, block in enumerate(self.temporal_decoder_blocks):
@@ -265,7 +271,8 @@ class OfficialDenoiser(nn.Module):
 
     def forward(self, motion2: torch.Tensor, timesteps: torch.Tensor, motion1: torch.Tensor):
         """The release's forward: (x0_hat, s_attn, c_attn), logits shaped (B, L, L, H)."""
-        return self.decode(motion2, timesteps, self.encode_actor(motion1), motion1)
+        flags = motion1[..., 2 * HAND_JOINTS * 3:] if self.spec.kind == "hand" else None
+        return self.decode(motion2, timesteps, self.encode_actor(motion1), flags)
 
     def _check(self, x: torch.Tensor, what: str) -> None:
         spec = self.spec
