@@ -245,7 +245,8 @@ def _cmu() -> Skeleton:
     )
 
 
-REMOCAP_FINGER_ORDER = ("Pinky", "Ring", "Middle", "Index", "Thumb")
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")  # the one list of finger names
+REMOCAP_FINGER_ORDER = ("Pinky", "Ring", "Middle", "Index", "Thumb")  # the release's hand order
 
 
 def _remocap() -> Skeleton:
