@@ -24,11 +24,8 @@ import torch
 from ..config import RemosConfig, config_from_dict
 from ..skeleton import preset
 from .networks import BODY_JOINTS, HAND_JOINTS, KINDS, OfficialDenoiser, OfficialNetSpec
+from .release import CONVERTED_NAME, LICENCE, PROJECT_PAGE
 
-PROJECT_PAGE = "https://vcai.mpi-inf.mpg.de/projects/remos/"
-WEIGHTS_URL = "https://vcai.mpi-inf.mpg.de/projects/remos/LindyHop_pretrained_weights.zip"
-LICENCE = ("The ReMoS weights are the MPI for Informatics' (2024), for non-commercial use only; "
-           "they may not be redistributed, so each user downloads them from the project page.")
 FPS = 20.0                 # the release's data rate (SPEC §4)
 DEFAULT_HEADS = 4
 # official args.args keys for the heads of each network (SPEC §2)
@@ -148,16 +145,21 @@ def _sha256(path: Path) -> str:
 
 
 def import_official(body_path: str | Path, hand_path: str | Path, out: str | Path,
-                    args_path: str | Path | None = None, log=print) -> Path:
-    """Convert the two released files into one of our checkpoints at `out`; returns its path."""
+                    args_path: str | Path | None = None, log=print, hand_args_path: str | Path | None = None) -> Path:
+    """Convert the two released files into one of our checkpoints at `out`; returns its path.
+
+    args_path: the body run's args.args (its `num_head`, `frames`, `diffusion_steps`);
+    hand_args_path: the hand run's (its `num_head_hands`), else the hand heads come from args_path.
+    """
     from ..checkpoint import save_checkpoint
     from .model import OfficialReMoS
 
     args = read_args(args_path)
+    hand_args = read_args(hand_args_path) if hand_args_path else args
     states = {"body": read_release_file(body_path, "body"), "hand": read_release_file(hand_path, "hands")}
     specs = {}
     for kind in KINDS:
-        heads = args.get(HEAD_KEYS[kind])
+        heads = (args if kind == "body" else hand_args).get(HEAD_KEYS[kind])
         if heads is None:
             heads = DEFAULT_HEADS
             log(f"{kind}: {DEFAULT_HEADS} attention heads assumed (no shape fixes them; pass --args "
@@ -192,13 +194,71 @@ def import_official(body_path: str | Path, hand_path: str | Path, out: str | Pat
     return save_checkpoint(out, model, extra)
 
 
+def release_kind(path: str | Path) -> str:
+    """'body' or 'hand' for a released .p file, told from its positional table (27 or 22 joints/frame)."""
+    state = read_release_file(path, "release")
+    pe = state.get("m1_temporal_pos_encoder.pe")
+    tokens = int(pe.shape[1]) if pe is not None and pe.dim() == 3 else 0
+    kinds = [k for k, per in (("body", BODY_JOINTS), ("hand", 2 * HAND_JOINTS)) if tokens and tokens % per == 0]
+    if len(kinds) != 1:
+        raise OfficialImportError(f"{path} is neither a released body nor hand network "
+                                  f"(positional table of {tokens} tokens)")
+    return kinds[0]
+
+
+def args_beside(path: str | Path) -> Path | None:
+    """The experiment's `<name>args.args` next to a released `<name><epoch>.p`, if it is there."""
+    path = Path(path)
+    found = sorted(path.parent.glob("*args.args"))
+    same = [f for f in found if path.name.startswith(f.name[: -len("args.args")])]
+    return (same or (found if len(found) == 1 else [None]))[0]
+
+
+def install_model(paths: list[str | Path], folder: str | Path, log=print) -> Path:
+    """Put a model into a user's model folder: two released .p files (converted, their
+    args.args picked up when beside them) or one converted/our own .pt (checked, copied).
+    Never overwrites: an existing name gets a numbered suffix."""
+    import shutil
+
+    from ..checkpoint import CheckpointError, describe_checkpoint
+
+    paths = [Path(p) for p in paths]
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def free(name: str) -> Path:
+        target, n = folder / name, 2
+        while target.exists():
+            target, n = folder / f"{Path(name).stem}_{n}{Path(name).suffix}", n + 1
+        return target
+
+    if len(paths) == 1 and paths[0].suffix.lower() == ".pt":
+        try:
+            describe_checkpoint(paths[0])
+        except CheckpointError as exc:
+            raise OfficialImportError(str(exc)) from None
+        target = free(paths[0].name)
+        shutil.copyfile(paths[0], target)
+        return target
+    if len(paths) != 2 or any(p.suffix.lower() != ".p" for p in paths):
+        raise OfficialImportError("choose either the two released .p files (body and hands) together, "
+                                  "or one converted .pt model")
+    kinds = {release_kind(p): p for p in paths}
+    if set(kinds) != set(KINDS):
+        raise OfficialImportError(f"both files are {next(iter(kinds))} networks; choose one body and one hand .p file")
+    body, hand = kinds["body"], kinds["hand"]
+    return import_official(body, hand, free(CONVERTED_NAME), args_beside(body), log, args_beside(hand))
+
+
 def parser() -> argparse.ArgumentParser:
     """The `import-official` arguments."""
     p = argparse.ArgumentParser(prog="python -m model_core import-official",
                                 description=__doc__.split("\n\n")[0].strip("`"))
     p.add_argument("--body", required=True, type=Path, help="released body denoiser .p file")
     p.add_argument("--hands", required=True, type=Path, help="released hand denoiser .p file")
-    p.add_argument("--args", type=Path, default=None, help="the release's <name>args.args (for the heads)")
+    p.add_argument("--args", type=Path, nargs="+", default=None, metavar="ARGS",
+                   help="the release's <name>args.args: the body run's, then optionally the hand run's "
+                        "(they fix the attention heads)")
     p.add_argument("--out", required=True, type=Path, help="converted checkpoint to write (.pt)")
     return p
 
@@ -211,7 +271,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     info = lambda msg: print(msg, file=sys.stderr, flush=True)
     try:
-        path = import_official(args.body, args.hands, args.out, args.args, log=info)
+        if args.args and len(args.args) > 2:
+            raise OfficialImportError("--args takes at most two files (body run, hand run)")
+        body_args, hand_args = (args.args + [None])[:2] if args.args else (None, None)
+        path = import_official(args.body, args.hands, args.out, body_args, log=info, hand_args_path=hand_args)
     except OfficialImportError as exc:
         print(f"import-official: error: {exc}", file=sys.stderr)
         return 2

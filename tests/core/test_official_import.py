@@ -175,3 +175,54 @@ def test_generate_cli_with_a_cmu_actor(converted, cmu_pair_dir, tmp_path):
                 "--out", str(npz), "--sampler", "ddim", "--steps", "3"]) == 0
     with np.load(npz) as data:
         assert data["positions"].shape == (1, 304, preset("remocap").num_joints, 3)
+
+
+def test_install_model_converts_the_two_release_files_or_copies_a_checkpoint(release, converted, tmp_path):
+    from model_core.official.importer import install_model
+
+    folder = tmp_path / "models"
+    exp = tmp_path / "exp_35_model_DiffusionTransformer_batchsize_64_frames_20_"
+    exp.mkdir()
+    hand = exp / f"{exp.name}000700.p"
+    hand.write_bytes(release["hand"].read_bytes())
+    (exp / f"{exp.name}args.args").write_text(json.dumps({"num_head_hands": 2}))
+    first = install_model([hand, release["body"]], folder, log=lambda m: None)  # any order
+    assert first == folder / "remos_lindyhop.pt"
+    model = load_checkpoint(first)
+    assert (model.body.spec.num_heads, model.hand.spec.num_heads) == (4, 2)  # the hand run's args beside it
+    second = install_model([converted], folder)   # same name as the first: never overwritten
+    assert second.name == "remos_lindyhop_2.pt" and second.read_bytes() == converted.read_bytes()
+    assert load_checkpoint(first).hand.spec.num_heads == 2
+    with pytest.raises(OfficialImportError, match="one body and one hand"):
+        install_model([release["body"], release["body"]], folder)
+    with pytest.raises(OfficialImportError, match="two released .p files"):
+        install_model([release["body"]], folder)
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"not a checkpoint")
+    with pytest.raises(OfficialImportError, match="not a readable"):
+        install_model([broken], folder)
+    assert sorted(p.name for p in folder.iterdir()) == ["remos_lindyhop.pt", "remos_lindyhop_2.pt"]
+
+
+@pytest.mark.slow
+def test_evaluate_runs_on_a_converted_checkpoint(converted, cmu_pair_dir, tmp_path, capsys):
+    """evaluate takes the converted file like any checkpoint (ReMoCap-skeleton pairs: the CMU
+    take mapped onto remocap, as ReMoCap itself is not available here)."""
+    from model_core.motion.bvh import joint_positions_for, read_bvh
+    from model_core.motion.dataset import save_pair_npz
+    from model_core.motion.resample import sample_at
+    from model_core.official.skeleton_map import map_positions
+
+    cmu, remocap = preset("cmu"), preset("remocap")
+    people = [joint_positions_for(cmu, read_bvh(cmu_pair_dir / f), 0.0564)[1:] for f in ("a.bvh", "b.bvh")]
+    at20 = np.arange(0, people[0].shape[0] - 1, 6.0)
+    save_pair_npz(tmp_path / "pair.npz", *(map_positions(sample_at(p, at20), cmu, remocap) for p in people),
+                  20.0, remocap)
+    data = tmp_path / "data.toml"
+    data.write_text(f'[data]\nformat = "npz"\nroot = "{tmp_path / "pair.npz"}"\nskeleton = "remocap"\n'
+                    'fps = 20.0\nwindow = 20\nholdout_fraction = 0.5\nholdout_start = 0.5\n')
+    assert cli(["evaluate", "--checkpoint", str(converted), "--data", str(data), "--allow-split-mismatch",
+                "--skip-ddpm", "--ddim-steps", "2", "--samples", "2", "--max-windows", "2",
+                "--feature-steps", "5", "--features", str(tmp_path / "feats"), "--ablation-sampler", "ddim"]) == 0
+    table = capsys.readouterr().out
+    assert "ReMoS DDIM-2" in table and "remocap / 20 / 20" in table
