@@ -1,4 +1,5 @@
-"""Add-on preferences: is torch importable, Install PyTorch, an existing site-packages folder."""
+"""Add-on preferences: is torch importable, Install PyTorch, an existing site-packages folder,
+and the authors' released weights (where to get them, their licence, Add model...)."""
 
 import os
 import subprocess
@@ -8,10 +9,11 @@ import time
 from pathlib import Path
 
 import bpy
-from bpy.props import IntProperty, StringProperty
-from bpy.types import AddonPreferences, Operator
+from bpy.props import CollectionProperty, IntProperty, StringProperty
+from bpy.types import AddonPreferences, Operator, OperatorFileListElement
 
 from . import torch_env
+from ._core import core_module
 
 ADDON_ID = __package__
 OFFLINE_HINT = ("Blender is offline: enable Edit > Preferences > System > Network > "
@@ -174,6 +176,54 @@ class REMOS_OT_refresh_torch(Operator):
         return {"FINISHED"}
 
 
+def model_folder(create: bool = False) -> Path:
+    """The user's model folder: the extension's checkpoints folder (listed in the panel), or the
+    add-on's per-user folder when it runs from a plain add-on install."""
+    from . import model_bridge
+    return model_bridge.user_checkpoint_dir(create=create) or user_dir("checkpoints", create=create)
+
+
+class REMOS_OT_add_model(Operator):
+    """Add the authors' two released .p files (converted) or a converted .pt to your model folder"""
+
+    bl_idname = "remos.add_model"
+    bl_label = "Add model..."
+
+    filepath: StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
+    directory: StringProperty(subtype="DIR_PATH", options={"SKIP_SAVE"})
+    files: CollectionProperty(type=OperatorFileListElement, options={"SKIP_SAVE"})
+    filter_glob: StringProperty(default="*.p;*.pt", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        paths = [Path(self.directory) / f.name for f in self.files if f.name] or (
+            [Path(self.filepath)] if self.filepath else [])
+        ok, _v, _d, reason = torch_env.torch_status()
+        if not ok:
+            return self._fail(context, f"Adding a model needs PyTorch ({reason}); install it above first")
+        importer = core_module("official.importer")
+        log: list[str] = []
+        try:
+            target = importer.install_model(paths, model_folder(create=True), log=log.append)
+        except importer.OfficialImportError as exc:
+            return self._fail(context, str(exc))
+        remos = getattr(context.scene, "remos", None)
+        if remos is not None:  # use it right away
+            remos.checkpoint = str(target)
+        message = f"Added {target.name} to {target.parent}" + (f" ({'; '.join(log)})" if log else "")
+        self.report({"INFO"}, message)
+        _set_result(context, message)
+        return {"FINISHED"}
+
+    def _fail(self, context, message: str):
+        self.report({"ERROR"}, message)
+        _set_result(context, message)
+        return {"CANCELLED"}
+
+
 def _set_result(context, text: str) -> None:
     prefs = addon_prefs(context)
     if prefs is not None:
@@ -212,8 +262,20 @@ class REMOS_AddonPreferences(AddonPreferences):
         layout.label(text=f"Installs into {install_target()}")
         layout.prop(self, "site_packages")
         layout.prop(self, "cpu_threads")
+        release = core_module("official.release")
+        box = layout.box()
+        box.label(text="The authors' released Lindy Hop model (body and hand networks)", icon="ARMATURE_DATA")
+        for part in wrap(release.LICENCE, 90):
+            box.label(text=part)
+        row = box.row()
+        row.operator("wm.url_open", text="Project page", icon="URL").url = release.PROJECT_PAGE
+        row.operator(REMOS_OT_add_model.bl_idname, icon="ADD")
+        box.label(text=f"Download {release.WEIGHTS_URL} yourself, unzip it, then Add model... with the "
+                       "two .p files (or a converted .pt).")
+        box.label(text=f"Models go to {model_folder()}")
         if self.install_result:
-            layout.label(text=self.install_result)
+            for part in wrap(self.install_result, 110):
+                layout.label(text=part)
 
 
 def wrap(text: str, width: int) -> list[str]:
@@ -228,7 +290,7 @@ def wrap(text: str, width: int) -> list[str]:
     return lines + ([line] if line else [])
 
 
-CLASSES = (REMOS_OT_install_torch, REMOS_OT_refresh_torch, REMOS_AddonPreferences)
+CLASSES = (REMOS_OT_install_torch, REMOS_OT_refresh_torch, REMOS_OT_add_model, REMOS_AddonPreferences)
 
 
 def register() -> None:
