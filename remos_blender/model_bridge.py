@@ -287,6 +287,28 @@ def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
     return scene_io.to_model_space(rest, context.scene)
 
 
+def _actor_model_joints(context, actor, mapping, skeleton, f0: int, f1: int) -> np.ndarray:
+    """(F, J, 3) model-space actor joints. An actor rig that lacks the model's finger joints but
+    maps completely onto another preset with a skeleton map (a CMU rig for a remocap model) is
+    read as that preset and mapped, as the CLI does (model_core.official.skeleton_map)."""
+    from . import rig_mapping, scene_io
+    scene = context.scene
+    specs, hands = rig_mapping.joint_specs(skeleton), set(skeleton.hand_names)
+    if any(j in hands and not specs[j].coincident for j in mapping.missing_optional):
+        smap, skeletons = core_module("official.skeleton_map"), core_module("skeleton")
+        for name in skeletons.PRESETS:
+            source = skeletons.preset(name)
+            if name == skeleton.name or not smap.can_map(source, skeleton):
+                continue
+            other = rig_mapping.resolve_mapping(actor, source)
+            if not other.missing_required and not other.missing_optional:
+                tracks = scene_io.read_joint_tracks(context, actor, other, source, f0, f1)
+                return smap.map_positions(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene),
+                                          source, skeleton)
+    tracks = scene_io.read_joint_tracks(context, actor, mapping, skeleton, f0, f1)
+    return scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
+
+
 def prepare(context, request: Request) -> Plan:
     """Validate the request, load the model and read the scene; raises GenerationError."""
     actor = _armature(request.actor, "actor", "Actor")
@@ -313,7 +335,7 @@ def prepare(context, request: Request) -> Plan:
     scene = context.scene
     frame, subframe = scene.frame_current, scene.frame_subframe
     try:
-        tracks = scene_io.read_joint_tracks(context, actor, actor_mapping, skeleton, f0, f1)
+        actor_world = _actor_model_joints(context, actor, actor_mapping, skeleton, f0, f1)
         scene_constraints = _scene_constraints(request, reactor, reactor_mapping, skeleton, scene)
         reactor_rest = _rest_joints(context, reactor, reactor_mapping, skeleton, f0)
     except (rig_mapping.MappingError, ValueError) as exc:
@@ -321,7 +343,6 @@ def prepare(context, request: Request) -> Plan:
     finally:
         scene.frame_set(frame, subframe=subframe)
     pipeline_mod = core_module("pipeline")
-    actor_world = scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
     inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest)
     try:
         sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,

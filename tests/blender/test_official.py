@@ -124,3 +124,34 @@ def test_converted_model_output_bakes_moving_fingers(scene, release, models, cmu
                 err = np.degrees(np.arccos(np.clip(np.einsum("fi,fi->f", want, np.array(got)), -1, 1)))
                 assert err.mean() < 10.0, (builder.__name__, side, finger, err.round(1))
         assert np.isfinite(back).all()
+
+
+@pytest.mark.parametrize("actor_builder", [rigs.build_mixamo_rig, rigs.build_cmu_rig], ids=["mixamo", "cmu"])
+def test_generate_reaction_in_blender_with_a_converted_model(scene, release, models, actor_builder):
+    """The panel's Generate reaction on a converted official model: a five-finger Mixamo actor,
+    and a CMU-named actor rig (no finger chains) onto a Rigify reactor."""
+    assert bpy.ops.remos.add_model(directory=str(release), files=[
+        {"name": "exp_4_body_000600.p"}, {"name": "exp_35_hand_000700.p"}]) == {"FINISHED"}
+    s = scene.remos
+    s.sampler, s.steps, s.seed, s.variations, s.device = "DDIM", 3, 1, 1, "CPU"
+    actor = actor_builder("Actor")
+    rigs.key_actor_motion(actor, [1, 24])
+    reactor = rigs.build_rigify_rig("Reactor", location=(0.0, 1.2, 0.0))
+    s.actor, s.reactor = actor, reactor
+    from remos_blender import model_bridge
+    missing = [j for j in resolve_mapping(actor, REMOCAP).missing_optional if "Pinky" in j]
+    assert bool(missing) == (actor_builder is rigs.build_cmu_rig)   # the CMU rig has no pinky
+    plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
+    fed = plan.inputs.actor            # the actor joints the model sees (model space, remocap)
+    for side in ("Left", "Right"):     # both rigs give hand-sized hands (CMU: from the template)
+        wrist = fed[:, REMOCAP.index(f"{side}Hand")]
+        reach = np.linalg.norm(fed[:, REMOCAP.index(f"{side}HandMiddle3End")] - wrist, axis=-1)
+        assert (reach > 0.05).all() and (reach < 0.4).all(), reach
+    assert bpy.ops.remos.generate_reaction() == {"FINISHED"}, s.status
+    mapping = resolve_mapping(reactor, REMOCAP)
+    scene.frame_set(1)
+    first = {b: reactor.pose.bones[b].matrix.copy() for b in _finger_bones(reactor, mapping)}
+    scene.frame_set(20)
+    moved = [b for b in first if (reactor.pose.bones[b].matrix.to_quaternion().rotation_difference(
+        first[b].to_quaternion()).angle > 0.02)]
+    assert len(moved) == len(first) == 30
