@@ -80,8 +80,8 @@ def test_intermediates_float32(vectors, states, kind):
 
 
 def test_quirks_matter(vectors, states):
-    """The hand's query-row mask and the multiplicative body mask change the output: a port
-    that dropped them would fail the vector tests above."""
+    """The hand's query-row mask changes the output (a port that dropped it would fail the
+    vector tests above), and the stored positional tables are the release's formula."""
     hand = _net(states, "hand")
     x_t, t, actor = _inputs(vectors, "hand")
     with torch.no_grad():
