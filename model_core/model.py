@@ -52,6 +52,9 @@ class ReMoS(nn.Module):
         super().__init__()
         if window < 4:
             raise ValueError(f"window must be at least 4 frames, got {window}")
+        if config.model.family != "remos":
+            raise ValueError(f"[model] family = {config.model.family!r} is not ours: official-family "
+                             "models come from `python -m model_core import-official` and cannot be trained")
         self.config, self.skeleton, self.fps, self.window = config, skeleton, float(fps), int(window)
         self.objective = config.train.objective
         self.schedule = NoiseSchedule(config.diffusion)

@@ -156,11 +156,13 @@ def test_sampler_drives_the_official_model(converted, cmu_pair_dir):
     # hands sit on the generated wrists: the wrist slot is the network's (near-zero) wrist output
     wrist = a[:, :, remocap.index("LeftHand")]
     assert np.linalg.norm(a[:, :, remocap.index("LeftHandPinky1")] - wrist, axis=-1).max() < 1.0
-    # our own model's guidance kind on an official model is refused, and the reverse
+    # the release's guidance needs an official model; our ReMoS cannot be built as one
+    from model_core.config import load_config
+    from model_core.model import ReMoS
     with pytest.raises(ValueError, match="official family"):
-        from model_core.config import load_config
-        from model_core.model import ReMoS
         ReactionSampler(ReMoS.from_config(load_config("cpu"), preset("cmu")), fast, device="cpu")
+    with pytest.raises(ValueError, match="cannot be trained"):
+        ReMoS.from_config(model.config, remocap)
 
 
 def test_generate_cli_with_a_cmu_actor(converted, cmu_pair_dir, tmp_path):
