@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from .config import ConfigError, config_from_dict
+from .limits import checkpoint_payload_problem
 from .model import build_model
 from .skeleton import Skeleton
 
@@ -74,6 +75,9 @@ def read_payload(path: str | Path) -> dict:
     if payload.get("version") != VERSION:
         raise CheckpointError(f"{path} has checkpoint format version {payload.get('version')}, this "
                               f"code reads version {VERSION}; update the add-on or re-export the model")
+    problem = checkpoint_payload_problem(payload)
+    if problem:
+        raise CheckpointError(f"checkpoint {path} cannot be used: {problem}")
     return payload
 
 
