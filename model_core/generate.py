@@ -55,7 +55,8 @@ from .rig.mapping import (PRESETS, MappingError, RigMapping, joints_from_bones, 
                           resolve_mapping)
 from .rig.retarget import bone_joint_array, retarget
 from .safe_io import atomic_outputs, check_output_location, open_npz, refuse_overwriting_inputs
-from .skeleton import Skeleton
+from .skeleton import PRESETS as SKELETON_PRESETS
+from .skeleton import Skeleton, preset
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
 # Standing heights (file units) -> metres per unit, for BVH files that do not say.
@@ -461,6 +462,41 @@ def _check_bvh_output(actor: Clip) -> None:
                             "write .npz instead")
 
 
+def _read_actor(args: argparse.Namespace, limits: Limits, skeleton: Skeleton) -> tuple[Clip, np.ndarray, Skeleton]:
+    """(the actor clip, its joints on the model's skeleton, the skeleton the file is read as).
+
+    The file is read as the model's own skeleton unless it lacks that skeleton's finger joints and
+    maps completely onto another preset with a skeleton map onto the model's (a CMU actor for a
+    remocap model: its fingers then come from the map's template hand, not from collapsed joints)."""
+    from .official.skeleton_map import can_map, map_positions
+
+    sources = [preset(n) for n in SKELETON_PRESETS if n != skeleton.name and can_map(preset(n), skeleton)]
+    first_error: GenerateError | None = None
+    try:
+        actor = read_clip(args.actor, args.bvh_scale, "actor", limits, skeleton, args.mapping)
+        if actor.mapping is not None and (not actor.mapping.missing_optional or not sources):
+            return actor, actor.pick(skeleton), skeleton
+        if actor.mapping is None:  # .npz: by joint name
+            return actor, actor.pick(skeleton), skeleton
+    except GenerateError as exc:
+        if not sources:
+            raise
+        first_error = exc
+    for source in sources:
+        try:
+            other = read_clip(args.actor, args.bvh_scale, "actor", limits, source, args.mapping)
+            if other.mapping is not None and other.mapping.missing_optional:
+                continue
+            joints = other.pick(source)
+        except GenerateError:
+            continue
+        info(f"{other.path.name}: read as {source.name!r} joints, mapped onto the model's {skeleton.name!r} skeleton")
+        return other, map_positions(joints, source, skeleton), source
+    if first_error is not None:
+        raise first_error
+    return actor, actor.pick(skeleton), skeleton
+
+
 def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     """Read the inputs and run the pipeline: ((K, F, J, 3) reactor joints, the actor, the skeleton)."""
     from .pipeline import HeightError, PipelineConfig, PipelineError, ReactionPipeline, ReactionRequest
@@ -471,11 +507,10 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     if model.objective != "regression":
         check_steps(args.sampler or model.config.sampler.method, args.steps, model.schedule.num_steps)
     skeleton = model.skeleton
-    actor = read_clip(args.actor, args.bvh_scale, "actor", limits, skeleton, args.mapping)
+    actor, actor_world, actor_skeleton = _read_actor(args, limits, skeleton)
     to_bvh = args.out.suffix.lower() == ".bvh"
     if to_bvh:
         _check_bvh_output(actor)
-    actor_world = actor.pick(skeleton)
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
     targets = build_constraints(args, skeleton, actor, bvh_scale)
     overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance))
@@ -502,6 +537,9 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
             bar.update(progress)
     finally:
         bar.close()
+    if to_bvh and actor_skeleton is not skeleton:  # back onto the joints the actor file has
+        from .official.skeleton_map import map_positions
+        return map_positions(job.result, skeleton, actor_skeleton), actor, actor_skeleton
     return job.result, actor, skeleton
 
 
