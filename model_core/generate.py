@@ -468,7 +468,7 @@ def _read_actor(args: argparse.Namespace, limits: Limits, skeleton: Skeleton) ->
     The file is read as the model's own skeleton unless it lacks that skeleton's finger joints and
     maps completely onto another preset with a skeleton map onto the model's (a CMU actor for a
     remocap model: its fingers then come from the map's template hand, not from collapsed joints)."""
-    from .official.skeleton_map import can_map, map_positions
+    from .rig.skeleton_map import can_map, map_positions
 
     sources = [preset(n) for n in SKELETON_PRESETS if n != skeleton.name and can_map(preset(n), skeleton)]
     first_error: GenerateError | None = None
@@ -538,7 +538,7 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     finally:
         bar.close()
     if to_bvh and actor_skeleton is not skeleton:  # back onto the joints the actor file has
-        from .official.skeleton_map import map_positions
+        from .rig.skeleton_map import map_positions
         return map_positions(job.result, skeleton, actor_skeleton), actor, actor_skeleton
     return job.result, actor, skeleton
 

@@ -324,12 +324,12 @@ def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
 def _actor_model_joints(context, actor, mapping, skeleton, f0: int, f1: int) -> np.ndarray:
     """(F, J, 3) model-space actor joints. An actor rig that lacks the model's finger joints but
     maps completely onto another preset with a skeleton map (a CMU rig for a remocap model) is
-    read as that preset and mapped, as the CLI does (model_core.official.skeleton_map)."""
+    read as that preset and mapped, as the CLI does (model_core.rig.skeleton_map)."""
     from . import rig_mapping, scene_io
     scene = context.scene
     specs, hands = rig_mapping.joint_specs(skeleton), set(skeleton.hand_names)
     if any(j in hands and not specs[j].coincident for j in mapping.missing_optional):
-        smap, skeletons = core_module("official.skeleton_map"), core_module("skeleton")
+        smap, skeletons = core_module("rig.skeleton_map"), core_module("skeleton")
         for name in skeletons.PRESETS:
             source = skeletons.preset(name)
             if name == skeleton.name or not smap.can_map(source, skeleton):

@@ -179,8 +179,7 @@ class REMOS_OT_refresh_torch(Operator):
 def model_folder(create: bool = False) -> Path:
     """The user's model folder: the extension's checkpoints folder (listed in the panel), or the
     add-on's per-user folder when it runs from a plain add-on install."""
-    from . import model_bridge
-    return model_bridge.user_checkpoint_dir(create=create) or user_dir("checkpoints", create=create)
+    return user_dir("checkpoints", create=create)  # the extension's own folder when installed as one
 
 
 class REMOS_OT_add_model(Operator):

@@ -11,6 +11,8 @@ REPO = Path(__file__).resolve().parents[2]
 # skeleton (the joint-set type the mapping speaks), normalization (the Y-up/Z-up axis
 # convention), devices (the one device resolver).
 ALLOWED_CORE = {"pipeline", "checkpoint", "skeleton", "normalization", "devices"}
+# Checkpoint import of the authors' released weights (Add model... in the preferences).
+ALLOWED_MODULES = {"model_core.official.importer", "model_core.official.release"}
 
 
 def _module_name(path: Path, package: str) -> str:
@@ -90,7 +92,7 @@ def test_the_addon_reaches_model_core_only_through_the_pipeline_checkpoints_and_
             if dep.startswith("model_core."):
                 top = dep.split(".")[1]   # model_core.<top>[.name]
                 used.add(top)
-                assert top == "rig" or top in ALLOWED_CORE, f"{module} reaches {dep}"
+                assert top == "rig" or top in ALLOWED_CORE or dep in ALLOWED_MODULES, f"{module} reaches {dep}"
     assert {"pipeline", "checkpoint", "rig"} <= used
 
 

@@ -177,7 +177,7 @@ def test_remocap_skeleton_is_the_release_order():
 
 def test_cmu_actor_maps_onto_remocap(cmu_pair_dir):
     from model_core.motion.bvh import joint_positions_for, read_bvh
-    from model_core.official.skeleton_map import map_positions
+    from model_core.rig.skeleton_map import map_positions
 
     cmu, remocap = preset("cmu"), preset("remocap")
     pos = joint_positions_for(cmu, read_bvh(cmu_pair_dir / "a.bvh"), 0.0564)[1:]

@@ -137,7 +137,7 @@ def test_contact_flags_follow_the_release_columns():
 
 def test_sampler_drives_the_official_model(converted, cmu_pair_dir):
     from model_core.motion.bvh import joint_positions_for, read_bvh
-    from model_core.official.skeleton_map import map_positions
+    from model_core.rig.skeleton_map import map_positions
 
     model = load_checkpoint(converted)
     cmu, remocap = preset("cmu"), preset("remocap")
@@ -213,7 +213,7 @@ def test_evaluate_runs_on_a_converted_checkpoint(converted, cmu_pair_dir, tmp_pa
     from model_core.motion.bvh import joint_positions_for, read_bvh
     from model_core.motion.dataset import save_pair_npz
     from model_core.motion.resample import sample_at
-    from model_core.official.skeleton_map import map_positions
+    from model_core.rig.skeleton_map import map_positions
 
     cmu, remocap = preset("cmu"), preset("remocap")
     people = [joint_positions_for(cmu, read_bvh(cmu_pair_dir / f), 0.0564)[1:] for f in ("a.bvh", "b.bvh")]
