@@ -22,6 +22,10 @@ class ConfigError(ValueError):
     """A configuration file or value is wrong; the message says what to fix."""
 
 
+FAMILIES = ("remos", "official")
+GUIDANCE_KINDS = ("remos", "official")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Sizes of one stage's denoiser (body and hand stages share these)."""
@@ -35,8 +39,13 @@ class ModelConfig:
     # "cost": CoST-XA, one (N*J) x (N*J) cross-attention (the paper).
     # "spatial_temporal": spatial then temporal cross-attention (the "w/o CoST-XA" ablation).
     cross_attention: str = "cost"
+    # "remos": our networks (model_core.networks); "official": the authors' released networks
+    # (model_core.official), made by `python -m model_core import-official`, inference only.
+    family: str = "remos"
 
     def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ConfigError(f"model.family must be one of {list(FAMILIES)}, not {self.family!r}")
         if self.d_model % self.heads:
             raise ConfigError(f"model.d_model={self.d_model} must be divisible by "
                               f"model.heads={self.heads}")
@@ -90,8 +99,14 @@ class SamplerConfig:
     # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
     # closed on each body step where the interaction masks mark contact (arm IK keeps bones); 0 = off
     contact_guidance: float = 0.4
+    # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
+    # sample after each step (model_core.official.diffusion.arm_guidance), official models only
+    guidance_kind: str = "remos"
 
     def __post_init__(self) -> None:
+        if self.guidance_kind not in GUIDANCE_KINDS:
+            raise ConfigError(f"sampler.guidance_kind must be one of {list(GUIDANCE_KINDS)}, "
+                              f"not {self.guidance_kind!r}")
         if self.method not in ("ddpm", "ddim"):
             raise ConfigError(f"sampler.method must be 'ddpm' or 'ddim', not {self.method!r}")
         if self.steps < 1:

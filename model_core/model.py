@@ -45,11 +45,16 @@ def hand_token_masks(side_flags: torch.Tensor, skeleton: Skeleton) -> torch.Tens
 class ReMoS(nn.Module):
     """Both stages of the cascade plus what is needed to use them."""
 
+    canonical_yaw = True   # windows are turned so the actor faces +Z on their first frame
+
     def __init__(self, config: RemosConfig, skeleton: Skeleton, fps: float, window: int,
                  body_stats: Stats | None = None, hand_stats: Stats | None = None):
         super().__init__()
         if window < 4:
             raise ValueError(f"window must be at least 4 frames, got {window}")
+        if config.model.family != "remos":
+            raise ValueError(f"[model] family = {config.model.family!r} is not ours: official-family "
+                             "models come from `python -m model_core import-official` and cannot be trained")
         self.config, self.skeleton, self.fps, self.window = config, skeleton, float(fps), int(window)
         self.objective = config.train.objective
         self.schedule = NoiseSchedule(config.diffusion)
@@ -163,3 +168,13 @@ class ReMoS(nn.Module):
         """Trainable parameters per stage."""
         count = lambda m: sum(p.numel() for p in m.parameters() if p.requires_grad) if m else 0
         return {"body": count(self.body), "hand": count(self.hand)}
+
+
+def build_model(config: RemosConfig, skeleton: Skeleton, fps: float, window: int,
+                official_specs: dict | None = None) -> nn.Module:
+    """The model of `config.model.family`: our `ReMoS`, or the released networks ("official",
+    sized by `official_specs` as a converted checkpoint stores them)."""
+    if config.model.family == "official":
+        from .official.model import OfficialReMoS
+        return OfficialReMoS.from_specs(config, skeleton, fps, window, official_specs)
+    return ReMoS(config, skeleton, fps, window)

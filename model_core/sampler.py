@@ -17,7 +17,7 @@ forward-noised targets (appendix A.4). Pins and keys are met exactly.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Iterator
 
 import numpy as np
@@ -103,6 +103,8 @@ class ReactionSampler:
         self.config = config or model.config.sampler
         self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
+        if self.config.guidance_kind == "official" and not hasattr(model, "guide_sample"):
+            raise ValueError("sampler.guidance_kind 'official' needs a model of the official family")
         # At least two thirds of the window: where two windows' motions differ, the cross-fade is
         # the transition, and a short overlap squeezes it into a visible jump (measured on the
         # starter: overlap 8 of 24 frames left 0.13 m/frame root steps, 16 left 0.05).
@@ -151,7 +153,7 @@ class ClipWindows:
     smoothly over each overlap and are normalized, so every frame is a convex combination.
     """
 
-    def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int):
+    def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int, canonical_yaw: bool = True):
         self.frames, self.size = actor.shape[0], window
         self.starts = window_starts(self.frames, window, overlap)
         self.lengths = [min(window, self.frames - s) for s in self.starts]
@@ -161,6 +163,8 @@ class ClipWindows:
             if length < window:  # short clip: hold the last actor pose; the padding is cropped
                 a = np.concatenate([a, np.repeat(a[-1:], window - length, axis=0)])
             frame = window_frame(a, skeleton)
+            if not canonical_yaw:  # e.g. the released networks: translation only
+                frame = replace(frame, yaw=0.0)
             b, h = to_model(a, frame, skeleton)
             bodies.append(b), hands.append(h), rots.append(frame.rotation), origins.append(frame.origin)
         self.actor_body, self.actor_hands = np.stack(bodies), np.stack(hands)
@@ -228,7 +232,8 @@ class SamplingRun:
         N, W = actor.shape[0], model.window
         self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
         self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
-        self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap)
+        self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
+                                   getattr(model, "canonical_yaw", True))
         self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
@@ -349,7 +354,7 @@ class SamplingRun:
                     self._counter += 1
                     yield Progress(stage, self._counter, self.total, done, Wn)
             x0 = model.unstandardize(stage, x0)
-            if guide:
+            if guide and cfg.guidance_kind == "remos":
                 x0 = spatial_guidance(x0, actor_m.flatten(0, 1), model.skeleton, cfg.guidance, cfg.contact_threshold)
             x0 = x0.reshape(x_t.shape).cpu().numpy().astype(np.float64)
             world = fix(ws.fuse(x0, relative))
@@ -370,6 +375,10 @@ class SamplingRun:
             world, fused = yield from predict(x_t, t)
             x0_std = model.standardize(stage, torch.as_tensor(fused, dtype=torch.float32, device=dev))
             x_t = self._step(sched, x0_std, t, x_t, gens)
+            if guide and cfg.guidance_kind == "official":  # the release guides the sample, not x0
+                x0_m = torch.as_tensor(fused, dtype=torch.float32, device=dev).flatten(0, 1)
+                x_t = model.guide_sample(x_t.flatten(0, 1), x0_m, actor_m.flatten(0, 1),
+                                         cfg.guidance).reshape(x_t.shape)
             t_prev = sched.previous(t)
             if has_mask and t_prev >= 0:
                 noised = sched.add_noise(targets_std, self._randn(gens, shape), t_prev)
