@@ -327,7 +327,8 @@ class SamplingRun:
         model, cfg, ws = self.sampler.model, self.sampler.config, self.windows
         net = model.stage_network(stage)
         dev, K, Wn = actor.device, self.variations, len(ws)
-        shape = (Wn, ws.size, net.joints, 3)                  # per variation
+        joints = targets_win.shape[-2]
+        shape = (Wn, ws.size, joints, 3)                      # per variation
         # network batches run window-major (all variations of a window together), so Progress
         # can report each window as it is done
         order = torch.as_tensor([k * Wn + w for w in range(Wn) for k in range(K)], device=dev)
@@ -366,7 +367,7 @@ class SamplingRun:
             world, fused = yield from predict(torch.zeros((K,) + shape, device=dev), t)
             return world, fused
         sched = make_scheduler(cfg.method, model.schedule, cfg.steps, cfg.eta)
-        x_t = self._clip_noise(gens, net.joints)
+        x_t = self._clip_noise(gens, joints)
         if has_mask:
             noised = sched.add_noise(targets_std, self._randn(gens, shape), sched.timesteps[0])
             x_t = torch.where(mask_t, noised, x_t)
