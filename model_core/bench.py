@@ -50,7 +50,7 @@ def _peak_mib(device: torch.device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _rest_pose(skeleton) -> np.ndarray:
+def rest_pose(skeleton) -> np.ndarray:
     """A plausible upright rest pose (only the sampler's speed is measured)."""
     rng = np.random.default_rng(0)
     pos = np.zeros((skeleton.num_joints, 3))
@@ -75,7 +75,7 @@ def time_sampling(model: ReMoS, method: str, steps: int, frames: int, device: st
     if max_steps and max_steps < per_stage:
         cfg, scale = dataclasses.replace(cfg, method="ddim", steps=max_steps), per_stage / max_steps
     sampler = ReactionSampler(model, cfg, device)
-    actor = np.repeat(_rest_pose(model.skeleton)[None], frames, axis=0)
+    actor = np.repeat(rest_pose(model.skeleton)[None], frames, axis=0)
     actor += np.random.default_rng(1).normal(scale=0.01, size=actor.shape)
     warm = ReactionSampler(model, dataclasses.replace(cfg, method="ddim", steps=2), device)
     warm.run(actor, seed=0).run_to_end()

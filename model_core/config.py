@@ -67,9 +67,9 @@ class DiffusionConfig:
 
 @dataclass(frozen=True)
 class SamplerConfig:
-    """How to sample: DDPM (all T steps, the paper) or DDIM with `steps` steps."""
+    """How to sample: DDPM (all T steps, the paper), DDIM or DPM-Solver++(2M) with `steps` steps."""
 
-    method: str = "ddim"
+    method: str = "ddim"             # ddpm | ddim | dpmpp2m
     steps: int = 50
     eta: float = 0.0
     guidance: float = 1e-3
@@ -77,10 +77,15 @@ class SamplerConfig:
     # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
     contact_threshold: float = 0.45
     window_overlap: int = 8          # frames shared by consecutive windows on long clips
+    # compute per-window invariants (cross-attention keys/values, embeddings) once, not per step
+    cache: bool = True
+    precision: str = "float32"       # float32 | bfloat16 (autocast of the denoiser)
 
     def __post_init__(self) -> None:
-        if self.method not in ("ddpm", "ddim"):
-            raise ConfigError(f"sampler.method must be 'ddpm' or 'ddim', not {self.method!r}")
+        if self.method not in ("ddpm", "ddim", "dpmpp2m"):
+            raise ConfigError(f"sampler.method must be 'ddpm', 'ddim' or 'dpmpp2m', not {self.method!r}")
+        if self.precision not in ("float32", "bfloat16"):
+            raise ConfigError(f"sampler.precision must be 'float32' or 'bfloat16', not {self.precision!r}")
         if self.steps < 1:
             raise ConfigError("sampler.steps must be at least 1")
         if self.eta < 0:

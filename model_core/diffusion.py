@@ -1,8 +1,10 @@
-"""Noise schedule and schedulers for x0-predicting diffusion (DDPM ancestral and DDIM).
+"""Noise schedule and schedulers for x0-predicting diffusion (DDPM, DDIM, DPM-Solver++ 2M).
 
 Like diffusers' schedulers these own no weights and know nothing about motion: the whole
 interface is `set_timesteps`, `step(model_output, t, sample) -> (prev_sample, x0)` and
 `add_noise`. `model_output` is always the predicted clean sample x0 (the paper's choice).
+A scheduler whose `stochastic` is False draws no noise, so one `step` call on the whole
+batch equals per-sample calls; a multistep one (DPM-Solver++) must be called that way.
 """
 from __future__ import annotations
 
@@ -47,6 +49,8 @@ class NoiseSchedule:
 
 
 class _Scheduler:
+    stochastic = True
+
     def __init__(self, schedule: NoiseSchedule):
         self.schedule = schedule
         self.timesteps: list[int] = []
@@ -101,13 +105,14 @@ class DDIMScheduler(_Scheduler):
         super().__init__(schedule)
         self.eta = eta
 
+    @property
+    def stochastic(self) -> bool:
+        """DDIM draws noise only with eta > 0."""
+        return self.eta > 0
+
     def set_timesteps(self, num_steps: int) -> list[int]:
         """Evenly spaced steps from T-1 down to 0."""
-        T = self.schedule.num_steps
-        if not 1 <= num_steps <= T:
-            raise ValueError(f"DDIM steps must be between 1 and {T}, got {num_steps}")
-        steps = torch.linspace(T - 1, 0, num_steps).round().long().tolist()
-        self.timesteps = list(dict.fromkeys(steps))
+        self.timesteps = _even_timesteps(self.schedule.num_steps, num_steps, "DDIM")
         return self.timesteps
 
     def step(self, model_output: torch.Tensor, t: int, sample: torch.Tensor,
@@ -128,14 +133,91 @@ class DDIMScheduler(_Scheduler):
         return prev, x0
 
 
+def _even_timesteps(T: int, num_steps: int, name: str) -> list[int]:
+    if not 1 <= num_steps <= T:
+        raise ValueError(f"{name} steps must be between 1 and {T}, got {num_steps}")
+    steps = torch.linspace(T - 1, 0, num_steps).round().long().tolist()
+    return list(dict.fromkeys(steps))
+
+
+class DPMSolverPP2MScheduler(_Scheduler):
+    """DPM-Solver++(2M) for x0 prediction (Lu et al. 2022, Alg. 2): deterministic, multistep.
+
+    With lambda = log(alpha / sigma), alpha = sqrt(abar), sigma = sqrt(1 - abar) and
+    h = lambda_next - lambda_t, each step is
+        x_next = sigma_next / sigma_t * x_t - alpha_next * (exp(-h) - 1) * D,
+    D = x0 on the first step, else (1 + 1/(2r)) x0 - 1/(2r) x0_prev with r = h_prev / h.
+    The step into the clean sample returns the current x0. Timesteps are spaced uniformly
+    in lambda (log-SNR, as the paper recommends; uniform-in-t steps put one huge lambda step
+    at the end that the extrapolation amplifies), rounded to distinct integer steps; N steps
+    cost N network calls.
+    """
+
+    stochastic = False
+
+    def __init__(self, schedule: NoiseSchedule):
+        super().__init__(schedule)
+        self._last: tuple[int, torch.Tensor] | None = None   # (t, x0) of the previous step
+
+    def set_timesteps(self, num_steps: int) -> list[int]:
+        """Steps uniform in log-SNR from T-1 down to 0; forgets any previous run's history."""
+        T = self.schedule.num_steps
+        _even_timesteps(T, num_steps, "DPM-Solver++")            # the range check
+        abar = self.schedule.alphas_cumprod
+        lam = 0.5 * torch.log(abar / (1 - abar))                 # increasing as t falls
+        targets = torch.linspace(float(lam[T - 1]), float(lam[0]), num_steps)
+        picked = [int((lam - v).abs().argmin()) for v in targets]
+        steps = [0] * num_steps
+        for i in range(num_steps - 1, -1, -1):                   # distinct: push up from the end
+            steps[i] = picked[i] if i == num_steps - 1 else max(picked[i], steps[i + 1] + 1)
+        for i in range(num_steps):                               # and stay within T-1
+            steps[i] = min(steps[i], T - 1 - i)
+        self.timesteps = steps
+        self._last = None
+        return self.timesteps
+
+    def _lambda(self, t: int) -> float:
+        abar = self.schedule.alpha_bar(t)
+        return 0.5 * math.log(abar / (1 - abar))
+
+    def step(self, model_output: torch.Tensor, t: int, sample: torch.Tensor,
+             generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One multistep update from x_t to the next scheduled step given the predicted x0."""
+        i = self.timesteps.index(t)
+        t_prev = self.previous(t)
+        x0 = model_output
+        last, self._last = self._last, (t, x0)
+        if last is not None and (i == 0 or last[0] != self.timesteps[i - 1]):
+            raise RuntimeError("DPM-Solver++ is multistep: call step once per timestep, in order, "
+                               "on the whole batch (set_timesteps starts a new run)")
+        if t_prev < 0:
+            return x0, x0
+        abar_t, abar_next = self.schedule.alpha_bar(t), self.schedule.alpha_bar(t_prev)
+        lam_t, lam_next = self._lambda(t), self._lambda(t_prev)
+        h = lam_next - lam_t
+        d = x0
+        if last is not None:
+            r = (lam_t - self._lambda(last[0])) / h
+            d = (1 + 0.5 / r) * x0 - (0.5 / r) * last[1]
+        ratio = math.sqrt((1 - abar_next) / (1 - abar_t))
+        prev = ratio * sample - math.sqrt(abar_next) * math.expm1(-h) * d
+        return prev, x0
+
+
+SAMPLER_METHODS = ("ddpm", "ddim", "dpmpp2m")
+
+
 def make_scheduler(method: str, schedule: NoiseSchedule, steps: int, eta: float = 0.0) -> _Scheduler:
-    """A ready scheduler ('ddpm' or 'ddim') with its timesteps set."""
+    """A ready scheduler ('ddpm', 'ddim' or 'dpmpp2m') with its timesteps set."""
     if method == "ddpm":
         sched = DDPMScheduler(schedule)
         sched.set_timesteps(None)
     elif method == "ddim":
         sched = DDIMScheduler(schedule, eta=eta)
         sched.set_timesteps(steps)
+    elif method == "dpmpp2m":
+        sched = DPMSolverPP2MScheduler(schedule)
+        sched.set_timesteps(steps)
     else:
-        raise ValueError(f"unknown sampler method {method!r}; use 'ddpm' or 'ddim'")
+        raise ValueError(f"unknown sampler method {method!r}; use one of {', '.join(SAMPLER_METHODS)}")
     return sched

@@ -9,10 +9,20 @@ scale/shift after the attention blocks, then an FFN; a SiLU head predicts x0.
 - Hand stage: H-XA, queries and keys multiplied by the hand-interaction masks before the
   softmax (eq. 8), plus the stage-one reactor body as a per-frame condition.
 All attention goes through `scaled_dot_product_attention` (memory linear in tokens).
+
+Sampling calls `denoise` tens to hundreds of times per window with the same actor. What does
+not change across those calls is computed once: `encode_actor` returns an `ActorMemory` that
+also carries every decoder layer's cross-attention keys/values, and lazily keeps the reactor's
+positional/joint embeddings, the hand stage's projected body context and the H-XA key scaling
+for its window; timestep embeddings are kept per network (keyed on the weights' versions, so
+a training step or a weight load never reuses a stale one). `cache=False` recomputes
+everything on every call (the reference the caching is tested against).
 """
 from __future__ import annotations
 
 import math
+from contextlib import nullcontext
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -28,6 +38,49 @@ def sinusoidal(positions: torch.Tensor, dim: int) -> torch.Tensor:
     args = positions.float()[..., None] * freqs
     emb = torch.cat([torch.sin(args), torch.cos(args)], dim=-1)
     return F.pad(emb, (0, dim % 2))
+
+
+PRECISIONS = ("float32", "bfloat16")
+
+
+@dataclass
+class ActorMemory:
+    """An encoded actor window and the per-window invariants every denoising step reuses.
+
+    tokens: (B, N*J_a, d) encoder output. cross_kv: per decoder layer, the linear-projected
+    cross-attention keys/values of the normalized tokens (None when caching is off).
+    precision: 'float32', or 'bfloat16' to run the network under CPU/GPU autocast.
+    """
+
+    tokens: torch.Tensor
+    frames: int
+    cache: bool = True
+    precision: str = "float32"
+    cross_kv: list | None = None
+    _kept: dict = field(default_factory=dict, repr=False)
+
+    def reuse(self, name: str, source, make):
+        """make() once per window for the same `source` object (tensor or None), then reuse it.
+
+        A tensor source counts as the same while it is the same object, unchanged in place.
+        """
+        if not self.cache:
+            return make()
+        key = (source, getattr(source, "_version", None))
+        kept = self._kept.get(name)
+        if kept is not None and kept[0][0] is key[0] and kept[0][1] == key[1]:
+            return kept[1]
+        value = make()
+        self._kept[name] = (key, value)
+        return value
+
+
+def _autocast(device: torch.device, precision: str):
+    if precision == "float32":
+        return nullcontext()
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, not {precision!r}")
+    return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
 class MultiHeadAttention(nn.Module):
@@ -46,20 +99,27 @@ class MultiHeadAttention(nn.Module):
         b, n, d = x.shape
         return x.view(b, n, self.heads, d // self.heads).transpose(1, 2)
 
-    def project(self, query: torch.Tensor, memory: torch.Tensor,
-                q_scale: torch.Tensor | None = None, k_scale: torch.Tensor | None = None):
-        """Per-head q, k, v with the H-XA masks applied to q and k (eq. 8)."""
-        q, k, v = self._split(self.q(query)), self._split(self.k(memory)), self._split(self.v(memory))
+    def project_memory(self, memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Linear keys and values (B, Nk, d) of the memory (constant across denoising steps)."""
+        return self.k(memory), self.v(memory)
+
+    def project(self, query: torch.Tensor, memory: torch.Tensor | None,
+                q_scale: torch.Tensor | None = None, k_scale: torch.Tensor | None = None,
+                kv: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """Per-head q, k, v with the H-XA masks applied to q and k (eq. 8); kv: precomputed."""
+        k_lin, v_lin = kv if kv is not None else self.project_memory(memory)
+        q, k, v = self._split(self.q(query)), self._split(k_lin), self._split(v_lin)
         if q_scale is not None:
             q = q * q_scale[:, None, :, None]
         if k_scale is not None:
             k = k * k_scale[:, None, :, None]
         return q, k, v
 
-    def forward(self, query: torch.Tensor, memory: torch.Tensor,
-                q_scale: torch.Tensor | None = None, k_scale: torch.Tensor | None = None) -> torch.Tensor:
-        """Attend from (B, Nq, d) queries over (B, Nk, d) memory."""
-        q, k, v = self.project(query, memory, q_scale, k_scale)
+    def forward(self, query: torch.Tensor, memory: torch.Tensor | None,
+                q_scale: torch.Tensor | None = None, k_scale: torch.Tensor | None = None,
+                kv: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """Attend from (B, Nq, d) queries over (B, Nk, d) memory (or its precomputed kv)."""
+        q, k, v = self.project(query, memory, q_scale, k_scale, kv)
         drop = self.dropout if self.training else 0.0
         y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop)
         b, h, n, e = y.shape
@@ -81,21 +141,28 @@ class SpatialTemporalCrossAttention(nn.Module):
         self.temporal = MultiHeadAttention(d_model, heads, dropout)
         self.norm = nn.LayerNorm(d_model)
 
-    def forward(self, query, memory, frames: int, q_scale=None, k_scale=None):
-        """query (B, N*Jq, d), memory (B, N*Jk, d) in frame-major token order."""
+    def project_memory(self, memory: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Spatial and temporal linear keys/values (B, Nk, d) each, in token order."""
+        return self.spatial.project_memory(memory) + self.temporal.project_memory(memory)
+
+    def forward(self, query, memory, frames: int, q_scale=None, k_scale=None, kv=None):
+        """query (B, N*Jq, d), memory (B, N*Jk, d) in frame-major token order (or its kv)."""
         b, nq, d = query.shape
-        jq, jk = nq // frames, memory.shape[1] // frames
+        sk_lin, sv_lin, tk_lin, tv_lin = kv if kv is not None else self.project_memory(memory)
+        jq, jk = nq // frames, sk_lin.shape[1] // frames
         qs = query.reshape(b * frames, jq, d)
-        ms = memory.reshape(b * frames, jk, d)
+        per_frame = lambda x: x.reshape(b * frames, jk, d)                      # noqa: E731
+        per_joint = lambda x: x.reshape(b, frames, jk, d).transpose(1, 2).reshape(b * jk, frames, d)  # noqa: E731
         sq = None if q_scale is None else q_scale.reshape(b * frames, jq)
         sk = None if k_scale is None else k_scale.reshape(b * frames, jk)
-        spatial = self.spatial(qs, ms, sq, sk).reshape(b, frames, jq, d)
+        spatial = self.spatial(qs, None, sq, sk, kv=(per_frame(sk_lin), per_frame(sv_lin)))
+        spatial = spatial.reshape(b, frames, jq, d)
         # temporal: each reactor joint attends over the same actor joint's frames
         if jq != jk:
             raise ValueError("spatial-temporal cross-attention needs the same joints on both sides")
         tq = self.norm(query.reshape(b, frames, jq, d) + spatial).transpose(1, 2).reshape(b * jq, frames, d)
-        tm = memory.reshape(b, frames, jk, d).transpose(1, 2).reshape(b * jk, frames, d)
-        temporal = self.temporal(tq, tm).reshape(b, jq, frames, d).transpose(1, 2)
+        temporal = self.temporal(tq, None, kv=(per_joint(tk_lin), per_joint(tv_lin)))
+        temporal = temporal.reshape(b, jq, frames, d).transpose(1, 2)
         return (spatial + temporal).reshape(b, nq, d)
 
 
@@ -119,16 +186,25 @@ class DecoderLayer(nn.Module):
                                  nn.Linear(cfg.ffn, d))
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, x, memory, t_emb, frames: int, q_scale=None, k_scale=None):
-        """x (B, Nq, d), memory (B, Nk, d), t_emb (B, d)."""
+    def memory_kv(self, memory: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """This layer's cross-attention keys/values of the (B, Nk, d) actor memory."""
+        return self.cross_attn.project_memory(self.norm_memory(memory))
+
+    def forward(self, x, memory, t_emb, frames: int, q_scale=None, k_scale=None, kv=None,
+                time_mod=None):
+        """x (B, Nq, d), memory (B, Nk, d) (or kv = memory_kv(memory)), t_emb (B, d).
+
+        time_mod: precomputed (scale, shift) of t_emb for this layer.
+        """
         h = self.norm_self(x)
         x = x + self.drop(self.self_attn(h, h))
-        h, m = self.norm_cross(x), self.norm_memory(memory)
+        h = self.norm_cross(x)
+        kv = kv if kv is not None else self.memory_kv(memory)
         if isinstance(self.cross_attn, SpatialTemporalCrossAttention):
-            x = x + self.drop(self.cross_attn(h, m, frames, q_scale, k_scale))
+            x = x + self.drop(self.cross_attn(h, None, frames, q_scale, k_scale, kv=kv))
         else:
-            x = x + self.drop(self.cross_attn(h, m, q_scale, k_scale))
-        scale, shift = self.time(t_emb).chunk(2, dim=-1)
+            x = x + self.drop(self.cross_attn(h, None, q_scale, k_scale, kv=kv))
+        scale, shift = time_mod if time_mod is not None else self.time(t_emb).chunk(2, dim=-1)
         h = self.norm_ffn(x) * (1 + scale[:, None]) + shift[:, None]
         return x + self.drop(self.ffn(h))
 
@@ -156,40 +232,91 @@ class StageDenoiser(nn.Module):
         self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.decoder_layers))
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.SiLU(), nn.Linear(d, 3))
         self.diffusion_steps = diffusion_steps
+        self._time_cache: dict = {}
 
-    def _tokens(self, x: torch.Tensor, proj: nn.Linear, joint_emb: torch.Tensor) -> torch.Tensor:
+    def _positions(self, n: int, joint_emb: torch.Tensor) -> torch.Tensor:
+        """(N, J, d) frame (sinusoidal) + joint identity embeddings."""
+        frames = sinusoidal(torch.arange(n, device=joint_emb.device), self.d_model)
+        return joint_emb[None] + frames[:, None]
+
+    def _tokens(self, x: torch.Tensor, proj: nn.Linear, positions: torch.Tensor) -> torch.Tensor:
         b, n, j, _ = x.shape
-        frames = sinusoidal(torch.arange(n, device=x.device), self.d_model)
-        tok = proj(x) + joint_emb[None, None] + frames[None, :, None]
-        return tok.reshape(b, n * j, self.d_model)
+        return (proj(x) + positions[None]).reshape(b, n * j, self.d_model)
 
-    def encode_actor(self, actor: torch.Tensor) -> torch.Tensor:
-        """(B, N, J_a, 3) standardized actor -> (B, N*J_a, d) memory (cache it across steps)."""
+    def encode_actor(self, actor: torch.Tensor, cache: bool = True,
+                     precision: str = "float32") -> ActorMemory:
+        """(B, N, J_a, 3) standardized actor -> its memory for every denoising step of a window.
+
+        cache: precompute each decoder layer's cross-attention keys/values now and keep the
+        other per-window invariants; False recomputes them on every `denoise` call.
+        precision: 'float32' or 'bfloat16' (autocast) for this memory's `denoise` calls.
+        """
         if actor.shape[-2] != self.actor_joints:
             raise ValueError(f"actor has {actor.shape[-2]} joints, this stage expects {self.actor_joints}")
-        return self.actor_encoder(self._tokens(actor, self.actor_in, self.actor_joint_emb))
+        with _autocast(actor.device, precision):
+            tokens = self.actor_encoder(self._tokens(actor, self.actor_in,
+                                                     self._positions(actor.shape[1], self.actor_joint_emb)))
+            kv = [layer.memory_kv(tokens) for layer in self.layers] if cache else None
+        return ActorMemory(tokens, actor.shape[1], cache, precision, kv)
 
-    def denoise(self, x_t: torch.Tensor, t: torch.Tensor, memory: torch.Tensor,
+    def memory_from_tokens(self, tokens: torch.Tensor, frames: int, cache: bool = True,
+                           precision: str = "float32") -> ActorMemory:
+        """Wrap (B, N*J_a, d) memory tokens made elsewhere (e.g. a learned 'no actor' memory)."""
+        with _autocast(tokens.device, precision):
+            kv = [layer.memory_kv(tokens) for layer in self.layers] if cache else None
+        return ActorMemory(tokens, frames, cache, precision, kv)
+
+    def _time_modulation(self, t: torch.Tensor) -> list:
+        """Per-layer (scale, shift) of the timestep embedding; kept per t at inference."""
+        def make():
+            t_emb = self.time_mlp(sinusoidal(t, self.d_model))
+            return [layer.time(t_emb).chunk(2, dim=-1) for layer in self.layers]
+        if self.training or torch.is_grad_enabled():
+            return make()
+        params = [self.time_mlp[0].weight, self.time_mlp[2].weight] + [layer.time.weight for layer in self.layers]
+        key = (tuple(t.tolist()), t.device, torch.is_autocast_enabled(t.device.type),
+               tuple(p._version for p in params), tuple(p.data_ptr() for p in params))
+        if key not in self._time_cache:
+            if len(self._time_cache) > 4096:
+                self._time_cache.clear()
+            self._time_cache[key] = make()
+        return self._time_cache[key]
+
+    def denoise(self, x_t: torch.Tensor, t: torch.Tensor, memory: "ActorMemory | torch.Tensor",
                 context: torch.Tensor | None = None, q_mask: torch.Tensor | None = None,
                 k_mask: torch.Tensor | None = None) -> torch.Tensor:
         """Predict x0 (B, N, J, 3) from x_t (B, N, J, 3), steps t (B,), encoded actor memory.
 
+        memory: `encode_actor`'s result (a bare (B, N*J_a, d) tensor is used uncached).
         context: (B, N, C) per-frame condition (hand stage: the reactor body).
         q_mask (B, N, J) and k_mask (B, N, J_a): H-XA multipliers for queries and keys.
         """
         b, n, j, _ = x_t.shape
         if j != self.joints:
             raise ValueError(f"x_t has {j} joints, this stage expects {self.joints}")
-        h = self._tokens(x_t, self.in_proj, self.joint_emb)
+        if isinstance(memory, torch.Tensor):
+            memory = ActorMemory(memory, n, cache=False)
+        if self.context_proj is not None and context is None:
+            raise ValueError("this stage needs a context (the stage-one reactor body)")
+        with _autocast(x_t.device, memory.precision):
+            out = self._denoise(x_t, t, memory, context, q_mask, k_mask)
+        return out.float()
+
+    def _denoise(self, x_t, t, memory: ActorMemory, context, q_mask, k_mask) -> torch.Tensor:
+        b, n, j, _ = x_t.shape
+        positions = memory.reuse("positions", self.joint_emb, lambda: self._positions(n, self.joint_emb))
+        h = self._tokens(x_t, self.in_proj, positions)
         if self.context_proj is not None:
-            if context is None:
-                raise ValueError("this stage needs a context (the stage-one reactor body)")
-            h = h + self.context_proj(context).repeat_interleave(j, dim=1)
-        t_emb = self.time_mlp(sinusoidal(t, self.d_model))
-        qs = None if q_mask is None else q_mask.reshape(b, n * j).to(h.dtype)
-        ks = None if k_mask is None else k_mask.reshape(b, -1).to(h.dtype)
-        for layer in self.layers:
-            h = layer(h, memory, t_emb, n, qs, ks)
+            h = h + memory.reuse("context", context,
+                                 lambda: self.context_proj(context).repeat_interleave(j, dim=1))
+        time_mod = self._time_modulation(t) if memory.cache else None
+        t_emb = None if memory.cache else self.time_mlp(sinusoidal(t, self.d_model))
+        qs = None if q_mask is None else memory.reuse("q_mask", q_mask, lambda: q_mask.reshape(b, n * j).to(h.dtype))
+        ks = None if k_mask is None else memory.reuse("k_mask", k_mask, lambda: k_mask.reshape(b, -1).to(h.dtype))
+        for i, layer in enumerate(self.layers):
+            h = layer(h, memory.tokens, t_emb, n, qs, ks,
+                      kv=memory.cross_kv[i] if memory.cross_kv is not None else None,
+                      time_mod=None if time_mod is None else time_mod[i])
         return self.head(h).reshape(b, n, j, 3)
 
     def forward(self, x_t, t, actor, context=None, q_mask=None, k_mask=None):

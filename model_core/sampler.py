@@ -233,7 +233,7 @@ class SamplingRun:
                        k_mask, guide):
         model, cfg = self.sampler.model, self.sampler.config
         net = model.stage_network(stage)
-        memory = net.encode_actor(model.standardize(stage, actor))
+        memory = net.encode_actor(model.standardize(stage, actor), cache=cfg.cache, precision=cfg.precision)
         targets_std = model.standardize(stage, targets)
         has_mask = bool(mask.any())
         shape = targets.shape[1:]
@@ -272,6 +272,8 @@ class SamplingRun:
         return model.unstandardize(stage, x0)
 
     def _step(self, sched, x0, t, x_t, gens):
+        if not sched.stochastic:  # no noise drawn: one call on the batch (multistep solvers need it)
+            return sched.step(x0, t, x_t)[0]
         # per-variation generators keep variation k equal to a single run with seed + k
         prevs = [sched.step(x0[k:k + 1], t, x_t[k:k + 1], generator=g)[0] for k, g in enumerate(gens)]
         return torch.cat(prevs)

@@ -23,7 +23,7 @@ def test_paper_config_has_the_papers_parameter_count():
 def test_cost_xa_attends_over_all_frame_joint_tokens(model):
     s, n = model.skeleton, 8
     actor = torch.randn(1, n, s.num_body, 3)
-    memory = model.body.encode_actor(actor)
+    memory = model.body.encode_actor(actor).tokens
     assert memory.shape == (1, n * s.num_body, model.body.d_model)
     layer = model.body.layers[0]
     h = torch.randn(1, n * s.num_body, model.body.d_model)
