@@ -334,8 +334,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--bvh-scale", type=float, default=None,
                    help="metres per BVH unit (default: CMU unit for CMU files, else told from the height)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--sampler", choices=("ddim", "ddpm"), default=None, help="default: the checkpoint's")
-    p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
+    p.add_argument("--sampler", choices=("ddim", "ddpm", "dpmpp2m"), default=None,
+                   help="default: the checkpoint's; dpmpp2m (DPM-Solver++ 2M) needs the fewest steps")
+    p.add_argument("--steps", type=int, default=None, help="DDIM/DPM-Solver++ steps (default: the checkpoint's)")
     p.add_argument("--guidance", type=float, default=None, help="spatial guidance strength (paper: 1e-3)")
     p.add_argument("--variations", type=int, default=1, help="K samples (seeds seed..seed+K-1)")
     p.add_argument("--pin-joints", default="", help="comma-separated joints to pin, e.g. LeftHand,RightHand")
@@ -343,6 +344,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframes", default="", help="comma-separated 0-based actor frames to key, e.g. 10,40")
     p.add_argument("--keyframes-from", type=Path, default=None, help=".bvh/.npz holding the key poses")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads (default 0: the physical cores but one, which stays fast "
+                        "when the machine is busy)")
     return p
 
 
@@ -437,11 +441,19 @@ def main(argv: list[str] | None = None) -> int:
         args = parser().parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2, message already printed)
         return int(exc.code or 0)
+    from .threads import set_threads
+    try:
+        threads_before = set_threads(args.threads)
+    except ValueError as exc:
+        print(f"generate: error: --threads: {exc}", file=sys.stderr)
+        return 2
     try:
         paths = run(args)
     except (GenerateError, BvhError) as exc:
         print(f"generate: error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        set_threads(threads_before)  # an in-process caller keeps its own thread count
     for path in paths:
         print(path)
     return 0

@@ -63,8 +63,9 @@ def resolve_device(choice: str) -> str:
 
 
 def default_cpu_threads() -> int:
-    """Torch CPU threads when the user sets none: all cores but one (kept for Blender's UI)."""
-    return max(1, min(8, (os.cpu_count() or 2) - 1))
+    """Torch CPU threads when the user sets none: physical cores but one (model_core.threads)."""
+    from ._core import core_module
+    return core_module("threads").default_threads()
 
 
 def set_cpu_threads(requested: int = 0) -> int:
