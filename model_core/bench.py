@@ -1,9 +1,14 @@
 """Sampling benchmark: python -m model_core bench [--configs cpu,paper] [--json] [--full].
 
-Prints parameters per stage, seconds per window (body + hands) for DDPM-500 and DDIM with
-50/20/10 steps, and peak memory, for random-weight models (speed does not depend on the
-weights). The paper config's DDPM-500 on a CPU takes minutes, so by default it is timed
-over its first steps and extrapolated (marked so); `--full` runs it to the end.
+For random-weight models (speed does not depend on the weights) it prints, per config and
+sampler: seconds per window (body + hands; the minimum of --repeats runs), milliseconds per
+denoising step of each stage, the model's FLOPs per step (counted with
+torch.utils.flop_counter), the achieved GFLOP/s and its fraction of this machine's fp32
+matmul peak (a large torch.mm timed in the same run), and peak memory. The paper config's
+DDPM-500 on a CPU takes minutes, so by default it is timed over its first steps and
+extrapolated (marked so); `--full` runs it to the end. Then sampler parity on the starter:
+each fast sampler's body MPJPE, one-frame step, jitter and seam jitter on the CMU validation
+windows relative to DDPM-500 (skipped, with the reason, without ../shared/data).
 """
 from __future__ import annotations
 
@@ -14,16 +19,21 @@ import os
 import platform
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
-from .config import load_config
+from .config import ConfigError, SamplerConfig, load_config
 from .model import ReMoS
 from .sampler import ReactionSampler, resolve_device
 from .skeleton import preset
+from .threads import set_threads
 
 SKELETON_FOR = {"paper": "remocap", "cpu": "cmu"}
+SPEED_SAMPLERS = ("ddpm-500", "ddim-50", "ddim-20", "ddim-10", "dpmpp2m-20", "dpmpp2m-10",
+                  "dpmpp2m-10:bfloat16", "dpmpp2m-6:bfloat16")
 
 
 def _reset_peak() -> None:
@@ -50,6 +60,11 @@ def _peak_mib(device: torch.device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
 def rest_pose(skeleton) -> np.ndarray:
     """A plausible upright rest pose (only the sampler's speed is measured)."""
     rng = np.random.default_rng(0)
@@ -62,75 +77,280 @@ def rest_pose(skeleton) -> np.ndarray:
     return pos
 
 
+def _bench_actor(model: ReMoS, frames: int) -> np.ndarray:
+    actor = np.repeat(rest_pose(model.skeleton)[None], frames, axis=0)
+    return actor + np.random.default_rng(1).normal(scale=0.01, size=actor.shape)
+
+
+def matmul_peak_gflops(device: str | torch.device = "cpu", size: int = 2048, repeats: int = 5,
+                       dtype: torch.dtype = torch.float32) -> float:
+    """This machine's matmul throughput now: the best of `repeats` (size x size) @ (size x size)."""
+    dev = torch.device(device)
+    a = torch.randn(size, size, device=dev).to(dtype)
+    b = torch.randn(size, size, device=dev).to(dtype)
+    torch.mm(a, b)
+    best = float("inf")
+    for _ in range(repeats):
+        _sync(dev)
+        start = time.perf_counter()
+        torch.mm(a, b)
+        _sync(dev)
+        best = min(best, time.perf_counter() - start)
+    return 2 * size ** 3 / best / 1e9
+
+
+def _flash_cpu_flops(query, key, value, *args, out_shape=None, **kwargs) -> int:
+    return sdpa_flop_count(query, key, value)
+
+
+# the counter knows the CUDA attention kernels but not the CPU flash kernel
+_FLOP_EXTRA = {torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: _flash_cpu_flops}
+
+
+@torch.no_grad()
+def step_flops(model: ReMoS, frames: int, device: str | torch.device = "cpu") -> dict[str, int]:
+    """FLOPs of one denoising network call per stage on a `frames` window (actor encoding,
+    computed once per window, not included)."""
+    dev = torch.device(device)
+    skel, out = model.skeleton, {}
+    for stage, joints in (("body", skel.num_body), ("hand", skel.num_hand)):
+        if stage == "hand" and model.hand is None:
+            out[stage] = 0
+            continue
+        net = model.stage_network(stage)
+        actor = torch.randn(1, frames, joints, 3, device=dev)
+        memory = net.encode_actor(actor)
+        context = torch.randn(1, frames, skel.num_body * 3, device=dev) if stage == "hand" else None
+        mask = torch.ones(1, frames, joints, device=dev) if stage == "hand" else None
+        with FlopCounterMode(display=False, custom_mapping=_FLOP_EXTRA) as counter:
+            net.denoise(torch.randn(1, frames, joints, 3, device=dev), torch.tensor([100], device=dev),
+                        memory, context, mask, mask)
+        out[stage] = int(counter.get_total_flops())
+    return out
+
+
 def time_sampling(model: ReMoS, method: str, steps: int, frames: int, device: str,
-                  max_steps: int | None = None) -> dict:
-    """Seconds to sample one window of `frames` (body + hands).
+                  max_steps: int | None = None, precision: str = "float32", repeats: int = 1,
+                  cache: bool = True) -> dict:
+    """Seconds to sample one window of `frames` (body + hands), the best of `repeats` runs,
+    and the median milliseconds per denoising step of each stage in that run.
 
     With max_steps below the run's step count, a DDIM run of max_steps steps is timed and
     scaled (each step costs one network call per stage whatever the scheduler).
     """
-    cfg = dataclasses.replace(model.config.sampler, method=method, steps=steps)
+    cfg = dataclasses.replace(model.config.sampler, method=method, steps=steps, precision=precision,
+                              cache=cache)
     per_stage = ReactionSampler(model, cfg, device).steps_per_stage()
     scale = 1.0
     if max_steps and max_steps < per_stage:
         cfg, scale = dataclasses.replace(cfg, method="ddim", steps=max_steps), per_stage / max_steps
     sampler = ReactionSampler(model, cfg, device)
-    actor = np.repeat(rest_pose(model.skeleton)[None], frames, axis=0)
-    actor += np.random.default_rng(1).normal(scale=0.01, size=actor.shape)
+    actor = _bench_actor(model, frames)
     warm = ReactionSampler(model, dataclasses.replace(cfg, method="ddim", steps=2), device)
     warm.run(actor, seed=0).run_to_end()
     _reset_peak()
-    start = time.perf_counter()
-    sampler.run(actor, seed=0).run_to_end()
-    if sampler.device.type == "cuda":
-        torch.cuda.synchronize()
-    seconds = (time.perf_counter() - start) * scale
-    return {"seconds": seconds, "peak_mib": _peak_mib(sampler.device), "extrapolated": scale != 1.0}
+    best, best_steps = float("inf"), {}
+    for _ in range(max(1, repeats)):
+        per_step: dict[str, list[float]] = {"body": [], "hand": []}
+        start = last = time.perf_counter()
+        for progress in sampler.run(actor, seed=0):
+            _sync(sampler.device)
+            now = time.perf_counter()
+            per_step[progress.stage].append(now - last)
+            last = now
+        seconds = (time.perf_counter() - start) * scale
+        if seconds < best:
+            best, best_steps = seconds, per_step
+    ms = {f"{stage}_ms_per_step": float(np.median(v) * 1000) if v else 0.0 for stage, v in best_steps.items()}
+    return {"seconds": best, "peak_mib": _peak_mib(sampler.device), "extrapolated": scale != 1.0, **ms}
 
 
-def run_bench(configs: list[str], frames: int, device: str, full: bool) -> dict:
+# ---- sampler parity on the starter ------------------------------------------------------------
+STARTER = Path(__file__).parent / "checkpoints" / "remos_cmu_starter.pt"
+PARITY_SAMPLERS = ("ddpm-500", "ddim-50", "ddim-20", "ddim-10", "dpmpp2m-20", "dpmpp2m-10",
+                   "dpmpp2m-8", "dpmpp2m-6", "dpmpp2m-5", "dpmpp2m-10:bfloat16", "dpmpp2m-8:bfloat16")
+
+
+def parse_sampler(spec: str, base: SamplerConfig) -> SamplerConfig:
+    """'ddim-50', 'ddpm-500', 'dpmpp2m-10:bfloat16' -> the base config with those settings."""
+    name, _, precision = spec.strip().lower().partition(":")
+    method, _, steps = name.partition("-")
+    try:
+        return dataclasses.replace(base, method=method, steps=int(steps or base.steps),
+                                   precision=precision or "float32")
+    except (ValueError, ConfigError) as exc:
+        raise ConfigError(f"sampler {spec!r}: write METHOD-STEPS[:PRECISION], e.g. ddim-50 or "
+                          f"dpmpp2m-10:bfloat16 ({exc})") from None
+
+
+def sampler_label(cfg: SamplerConfig) -> str:
+    """'DDIM-50', 'DPMPP2M-10 bf16'."""
+    steps = 500 if cfg.method == "ddpm" else cfg.steps
+    return f"{cfg.method.upper()}-{steps}" + (" bf16" if cfg.precision == "bfloat16" else "")
+
+
+def frame_steps_mm(x: np.ndarray) -> float:
+    """Mean one-frame joint displacement (mm) of (..., N, J, 3) positions."""
+    return float(np.linalg.norm(np.diff(x, axis=-3), axis=-1).mean() * 1000)
+
+
+def acceleration_mm(x: np.ndarray, frames: slice | None = None) -> float:
+    """Mean second difference ||x[n+1] - 2 x[n] + x[n-1]|| (mm/frame^2), optionally at some frames."""
+    acc = np.linalg.norm(x[..., 2:, :, :] - 2 * x[..., 1:-1, :, :] + x[..., :-2, :, :], axis=-1)
+    return float((acc if frames is None else acc[..., frames, :]).mean() * 1000)
+
+
+def sampler_parity(specs: list[str], checkpoint: Path = STARTER, samples: int = 4, seed: int = 0,
+                   device: str = "cpu", log=lambda s: None) -> dict:
+    """Body MPJPE, one-frame step, jitter and seam jitter of each sampler relative to DDPM-500 on
+    the checkpoint's validation windows; {'skipped': reason} without the data."""
+    from .baselines import SamplerPredictor
+    from .checkpoint import load_checkpoint
+    from .evaluate import plain_windows
+    from .motion.dataset import build_datasets
+    from .motion.resample import sample_at
+
+    model = load_checkpoint(checkpoint)
+    data = model.config.data
+    try:
+        _, val = build_datasets(data, model.skeleton)
+    except (OSError, ValueError) as exc:
+        return {"skipped": f"no validation data for {checkpoint.name} ({data.root}): {exc}"}
+    arrays = plain_windows(val, model.skeleton)
+    body_idx = model.skeleton.body_indices
+    # the whole held-out segment of each role, longer than a window: sampled in overlapping
+    # windows, so the seam (where the second window takes over) is measured too
+    clips = []
+    for seg in val.segments:
+        times = np.arange(0, seg.a.shape[0] - 1, seg.fps / data.fps)
+        clips += [sample_at(seg.a, times), sample_at(seg.b, times)]
+    clips = [c for c in clips if c.shape[0] > model.window]
+    rows = []
+    for spec in specs:
+        cfg = parse_sampler(spec, model.config.sampler)
+        pred = SamplerPredictor(None, cfg, device, model=model)
+        started = time.perf_counter()
+        body, _ = zip(*(pred.predict(arrays["actor_body"][w], arrays["actor_hands"][w], samples, seed + 100 * w)
+                        for w in range(arrays["actor_body"].shape[0])))
+        body = np.stack(body)                                             # (W, K, N, J_B, 3)
+        row = {"sampler": sampler_label(cfg),
+               "mpjpe_body_mm": float(np.linalg.norm(body - arrays["reactor_body"][:, None], axis=-1).mean() * 1000),
+               "step_mm": frame_steps_mm(body), "accel_mm": acceleration_mm(body)}
+        seams = []
+        for c, clip in enumerate(clips):
+            out = pred.sampler.run(clip, variations=samples, seed=seed + 7 * c).run_to_end()[:, :, body_idx]
+            seam = model.window - 1                    # second differences centred on the seam frames
+            seams.append(acceleration_mm(out, slice(seam - 2, seam + 1)) / acceleration_mm(out))
+        row["seam_accel_ratio"] = float(np.mean(seams)) if seams else float("nan")
+        row["seconds"] = time.perf_counter() - started
+        rows.append(row)
+        log(f"  parity {row['sampler']:18s} MPJPE {row['mpjpe_body_mm']:6.1f} mm  accel "
+            f"{row['accel_mm']:5.2f}  seam/mean accel {row['seam_accel_ratio']:.2f}  ({row['seconds']:.0f} s)")
+    ref = next((r for r in rows if r["sampler"] == "DDPM-500"), None)
+    for r in rows:
+        for key in ("mpjpe_body_mm", "step_mm", "accel_mm", "seam_accel_ratio"):
+            r[f"{key}_vs_ddpm"] = r[key] / ref[key] if ref else None
+    truth = np.stack([arrays["reactor_body"]])
+    return {"checkpoint": checkpoint.name, "windows": int(arrays["actor_body"].shape[0]), "samples": samples,
+            "seam_clips": len(clips), "real_partner": {"step_mm": frame_steps_mm(truth), "accel_mm": acceleration_mm(truth)},
+            "rows": rows}
+
+
+def _load() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def run_bench(configs: list[str], frames: int, device: str, full: bool,
+              samplers: list[str] = list(SPEED_SAMPLERS), repeats: int = 3,
+              parity: list[str] | None = list(PARITY_SAMPLERS), parity_samples: int = 4) -> dict:
     """All measurements as a dict (the table and --json print this)."""
     torch.manual_seed(0)
     dev = resolve_device(device)
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    peak = matmul_peak_gflops(dev)
     result = {"machine": {"python": platform.python_version(), "torch": torch.__version__,
                           "device": str(dev), "threads": torch.get_num_threads(),
                           "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                          "gpu": torch.cuda.get_device_name() if dev.type == "cuda" else None},
-              "frames": frames, "rows": []}
+                          "gpu": torch.cuda.get_device_name() if dev.type == "cuda" else None,
+                          "matmul_peak_gflops": peak,
+                          "matmul_peak_bf16_gflops": matmul_peak_gflops(dev, dtype=torch.bfloat16),
+                          "load_average_start": _load()},
+              "frames": frames, "repeats": repeats, "rows": []}
     for name in configs:
         config = load_config(name)
         skel = preset(SKELETON_FOR.get(name, config.data.skeleton))
         model = ReMoS.from_config(config, skel, window=frames)
         counts = model.parameter_counts()
-        for method, steps in (("ddpm", 500), ("ddim", 50), ("ddim", 20), ("ddim", 10)):
-            slow = name != "cpu" and method == "ddpm" and dev.type == "cpu" and not full
-            m = time_sampling(model, method, steps, frames, device, max_steps=40 if slow else None)
+        flops = step_flops(model, frames, dev)
+        per_step = (flops["body"] + flops["hand"]) / 1e9
+        for spec in samplers:
+            cfg = parse_sampler(spec, config.sampler)
+            slow = name != "cpu" and cfg.method == "ddpm" and dev.type == "cpu" and not full
+            m = time_sampling(model, cfg.method, cfg.steps, frames, device, max_steps=40 if slow else None,
+                              precision=cfg.precision, repeats=1 if slow else repeats)
+            step_s = (m["body_ms_per_step"] + m["hand_ms_per_step"]) / 1000
+            gflops = per_step / step_s if step_s > 0 else 0.0
             result["rows"].append({"config": name, "skeleton": skel.name, "body_params": counts["body"],
-                                   "hand_params": counts["hand"], "sampler": f"{method.upper()}-{steps}",
-                                   **m})
-            print(f"  {name:6s} {method.upper()}-{steps:<3d} {m['seconds']:8.2f} s", file=sys.stderr, flush=True)
+                                   "hand_params": counts["hand"], "sampler": sampler_label(cfg), **m,
+                                   "precision": cfg.precision, "gflop_per_step": per_step,
+                                   "gflops": gflops, "peak_fraction": gflops / peak})
+            log(f"  {name:6s} {sampler_label(cfg):18s} {m['seconds']:8.2f} s  body {m['body_ms_per_step']:6.1f} "
+                f"hand {m['hand_ms_per_step']:6.1f} ms/step  {gflops:6.1f} GFLOP/s ({gflops / peak:.0%} of peak)")
+    result["machine"]["load_average_end"] = _load()
+    if parity:
+        result["parity"] = sampler_parity(parity, samples=parity_samples, device=device, log=log)
     return result
 
 
 def format_table(result: dict) -> str:
-    """Markdown table of a run_bench result."""
+    """Markdown tables of a run_bench result."""
     mach = result["machine"]
-    lines = [f"Sampling one {result['frames']}-frame window (body + hands), random weights; "
-             f"device {mach['device']} ({mach['gpu'] or mach['cpu']}, {mach['threads']} threads), "
-             f"torch {mach['torch']}.", "",
-             "| config | skeleton | body params | hand params | sampler | s / window | peak MiB |",
-             "|---|---|---:|---:|---|---:|---:|"]
+    lines = [f"Sampling one {result['frames']}-frame window (body + hands), random weights, best of "
+             f"{result['repeats']}; device {mach['device']} ({mach['gpu'] or mach['cpu']}, {mach['threads']} "
+             f"threads), torch {mach['torch']}; fp32 matmul peak {mach['matmul_peak_gflops']:.0f} GFLOP/s "
+             f"(bf16 {mach['matmul_peak_bf16_gflops']:.0f}); load average {mach['load_average_start']} -> "
+             f"{mach['load_average_end']}.", "",
+             "| config | skeleton | body params | hand params | sampler | s / window | body ms/step | "
+             "hand ms/step | GFLOP/step | GFLOP/s | of fp32 peak | peak MiB |",
+             "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in result["rows"]:
         mark = " (extrapolated)" if r["extrapolated"] else ""
         lines.append(f"| {r['config']} | {r['skeleton']} | {r['body_params'] / 1e6:.2f}M | "
                      f"{r['hand_params'] / 1e6:.2f}M | {r['sampler']} | {r['seconds']:.2f}{mark} | "
-                     f"{r['peak_mib']:.0f} |")
+                     f"{r['body_ms_per_step']:.1f} | {r['hand_ms_per_step']:.1f} | {r['gflop_per_step']:.2f} | "
+                     f"{r['gflops']:.0f} | {r['peak_fraction']:.0%} | {r['peak_mib']:.0f} |")
     speedups = []
     for cfg in dict.fromkeys(r["config"] for r in result["rows"]):
         rows = {r["sampler"]: r["seconds"] for r in result["rows"] if r["config"] == cfg}
         if "DDPM-500" in rows and "DDIM-50" in rows:
             speedups.append(f"{cfg}: DDIM-50 is {rows['DDPM-500'] / rows['DDIM-50']:.1f}x faster than DDPM-500")
-    return "\n".join(lines + [""] + speedups)
+    lines += [""] + speedups
+    par = result.get("parity")
+    if par:
+        lines.append("")
+        if "skipped" in par:
+            lines.append(f"Sampler parity skipped: {par['skipped']}")
+        else:
+            real = par["real_partner"]
+            lines += [f"Sampler parity on {par['checkpoint']}: {par['windows']} CMU validation windows x "
+                      f"{par['samples']} samples, seam over {par['seam_clips']} held-out clips longer than a "
+                      f"window; the real partner steps {real['step_mm']:.1f} mm/frame, accel "
+                      f"{real['accel_mm']:.2f} mm/frame^2.", "",
+                      "| sampler | MPJPE body mm | vs DDPM-500 | step mm/frame | accel mm/frame^2 | "
+                      "vs DDPM-500 | seam/mean accel | vs DDPM-500 |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+            fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+            for r in par["rows"]:
+                lines.append(f"| {r['sampler']} | {r['mpjpe_body_mm']:.1f} | {fmt(r['mpjpe_body_mm_vs_ddpm'])} | "
+                             f"{r['step_mm']:.1f} | {r['accel_mm']:.2f} | {fmt(r['accel_mm_vs_ddpm'])} | "
+                             f"{r['seam_accel_ratio']:.2f} | {fmt(r['seam_accel_ratio_vs_ddpm'])} |")
+    return "\n".join(lines)
+
+
+def _specs(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
 
 
 def main(argv: list[str]) -> int:
@@ -141,9 +361,24 @@ def main(argv: list[str]) -> int:
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--device", default="auto")
     p.add_argument("--full", action="store_true", help="run the paper DDPM-500 to the end on CPU")
+    p.add_argument("--samplers", default=",".join(SPEED_SAMPLERS),
+                   help="METHOD-STEPS[:bfloat16], comma-separated (default: %(default)s)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per row; the fastest counts")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: physical cores but one)")
+    p.add_argument("--parity", default=",".join(PARITY_SAMPLERS),
+                   help="samplers compared with DDPM-500 on the starter ('none' to skip)")
+    p.add_argument("--parity-samples", type=int, default=4, help="samples per validation window")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = p.parse_args(argv)
-    result = run_bench([c.strip() for c in args.configs.split(",") if c.strip()], args.frames,
-                       args.device, args.full)
+    try:
+        set_threads(args.threads)
+        parity = [] if args.parity.strip().lower() == "none" else _specs(args.parity)
+        for spec in _specs(args.samplers) + parity:
+            parse_sampler(spec, SamplerConfig())
+        result = run_bench(_specs(args.configs), args.frames, args.device, args.full, _specs(args.samplers),
+                           args.repeats, parity, args.parity_samples)
+    except (ConfigError, ValueError) as exc:
+        print(f"bench: error: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0

@@ -20,6 +20,7 @@ everything on every call (the reference the caching is tested against).
 """
 from __future__ import annotations
 
+import copy
 import math
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -233,6 +234,7 @@ class StageDenoiser(nn.Module):
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.SiLU(), nn.Linear(d, 3))
         self.diffusion_steps = diffusion_steps
         self._time_cache: dict = {}
+        self._bf16_layers: tuple | None = None     # (weights key, decoder layers with bf16 Linears)
 
     def _positions(self, n: int, joint_emb: torch.Tensor) -> torch.Tensor:
         """(N, J, d) frame (sinusoidal) + joint identity embeddings."""
@@ -274,8 +276,7 @@ class StageDenoiser(nn.Module):
         if self.training or torch.is_grad_enabled():
             return make()
         params = [self.time_mlp[0].weight, self.time_mlp[2].weight] + [layer.time.weight for layer in self.layers]
-        key = (tuple(t.tolist()), t.device, torch.is_autocast_enabled(t.device.type),
-               tuple(p._version for p in params), tuple(p.data_ptr() for p in params))
+        key = (tuple(t.tolist()), t.device, torch.is_autocast_enabled(t.device.type), self._weights_key(params))
         if key not in self._time_cache:
             if len(self._time_cache) > 4096:
                 self._time_cache.clear()
@@ -302,6 +303,23 @@ class StageDenoiser(nn.Module):
             out = self._denoise(x_t, t, memory, context, q_mask, k_mask)
         return out.float()
 
+    def _weights_key(self, params: list[torch.Tensor]) -> tuple:
+        return tuple(p._version for p in params), tuple(p.data_ptr() for p in params)
+
+    def _decoder(self, precision: str) -> nn.ModuleList:
+        """The decoder layers to run: under bfloat16 inference a copy whose Linear weights are
+        cast once (autocast would cast every weight on every call); LayerNorms stay float32."""
+        if precision == "float32" or self.training or torch.is_grad_enabled():
+            return self.layers
+        key = self._weights_key(list(self.layers.parameters()))
+        if self._bf16_layers is None or self._bf16_layers[0] != key:
+            layers = copy.deepcopy(self.layers)
+            for module in layers.modules():
+                if isinstance(module, nn.Linear):
+                    module.to(torch.bfloat16)
+            self._bf16_layers = (key, layers)
+        return self._bf16_layers[1]
+
     def _denoise(self, x_t, t, memory: ActorMemory, context, q_mask, k_mask) -> torch.Tensor:
         b, n, j, _ = x_t.shape
         positions = memory.reuse("positions", self.joint_emb, lambda: self._positions(n, self.joint_emb))
@@ -313,7 +331,7 @@ class StageDenoiser(nn.Module):
         t_emb = None if memory.cache else self.time_mlp(sinusoidal(t, self.d_model))
         qs = None if q_mask is None else memory.reuse("q_mask", q_mask, lambda: q_mask.reshape(b, n * j).to(h.dtype))
         ks = None if k_mask is None else memory.reuse("k_mask", k_mask, lambda: k_mask.reshape(b, -1).to(h.dtype))
-        for i, layer in enumerate(self.layers):
+        for i, layer in enumerate(self._decoder(memory.precision)):
             h = layer(h, memory.tokens, t_emb, n, qs, ks,
                       kv=memory.cross_kv[i] if memory.cross_kv is not None else None,
                       time_mod=None if time_mod is None else time_mod[i])

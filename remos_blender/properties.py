@@ -71,6 +71,7 @@ def _list_rig(context) -> None:
 SAMPLERS = [
     ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
     ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
+    ("DPMPP2M", "DPM-Solver++", "Second-order deterministic solver: DDIM's quality in fewer steps (10-20)"),
 ]
 DEVICES = [
     ("AUTO", "Auto", "CUDA when available, then MPS, else CPU"),
@@ -110,7 +111,7 @@ class REMOS_PG_settings(PropertyGroup):
                                        description="Checkpoints found in the add-on and user folders")
     sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DDIM")
     steps: IntProperty(name="Steps", default=50, min=1, max=1000,
-                       description="DDIM denoising steps (DDPM always runs every diffusion step)")
+                       description="DDIM / DPM-Solver++ denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")
     contact_threshold: FloatProperty(name="Contact threshold", default=0.45, min=0.01, soft_max=1.0,

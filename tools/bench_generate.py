@@ -1,13 +1,17 @@
 """Generation benchmark (real bpy): UI tick times of the modal job and generate-to-baked seconds.
 
-Usage: .venv/bin/python tools/bench_generate.py [--seconds 10] [--steps 50] [--checkpoint PATH]
+Usage: .venv/bin/python tools/bench_generate.py [--seconds 10] [--sampler DPMPP2M] [--steps 10]
+       [--checkpoint PATH] [--threads N] [--json]
 A keyed CMU-named actor and a reactor made by Create reactor; the job is ticked exactly as the
 modal operator ticks it (budget 0.08 s per tick), then baked. Without --checkpoint it uses the
 bundled starter model, or a random-weight `cpu` config model when none is installed.
+Button-to-keys is read + sample + bake (the checkpoint load is cached after the first run).
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
 import sys
 import tempfile
@@ -38,11 +42,20 @@ def _checkpoint(path: str | None) -> Path:
     return save_checkpoint(Path(tempfile.mkdtemp()) / "random_cpu.pt", model)
 
 
+def job_threads() -> int:
+    """Torch's CPU threads as the add-on set them for the run."""
+    import torch
+    return torch.get_num_threads()
+
+
 def main(argv=None) -> None:
     """Run the benchmark and print a small table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="clip length at 30 fps")
-    ap.add_argument("--steps", type=int, default=50, help="DDIM steps")
+    ap.add_argument("--sampler", default="DDIM", choices=["DDIM", "DDPM", "DPMPP2M"])
+    ap.add_argument("--steps", type=int, default=50, help="DDIM / DPM-Solver++ steps")
+    ap.add_argument("--threads", type=int, default=0, help="CPU threads (0: the add-on's default)")
+    ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--device", default="CPU", choices=["AUTO", "CPU", "CUDA", "MPS"])
     args = ap.parse_args(argv)
@@ -60,7 +73,9 @@ def main(argv=None) -> None:
     s.actor = actor
     bpy.ops.remos.create_reactor()
     ckpt = _checkpoint(args.checkpoint)
-    s.checkpoint, s.sampler, s.steps, s.device = str(ckpt), "DDIM", args.steps, args.device
+    s.checkpoint, s.sampler, s.steps, s.device = str(ckpt), args.sampler, args.steps, args.device
+    if args.threads:
+        bpy.context.preferences.addons["remos_blender"].preferences.cpu_threads = args.threads
 
     t0 = time.perf_counter()
     model_bridge.load_model(ckpt, "cpu" if args.device == "CPU" else args.device.lower())
@@ -69,6 +84,7 @@ def main(argv=None) -> None:
     plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
     t_read = time.perf_counter() - t0
     job = jobs.GenerationJob(plan).start()
+    threads = job_threads()
     t0 = time.perf_counter()
     per_tick = []
     while True:
@@ -82,17 +98,29 @@ def main(argv=None) -> None:
     actions = job.finish(bpy.context)
     t_bake = time.perf_counter() - t0
     ticks = np.array(job.tick_seconds)
+    label = f"{args.sampler}-{job._run.sampler.steps_per_stage()}"
+    if args.json:
+        print(json.dumps({
+            "machine": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+            "load_average": [round(x, 2) for x in os.getloadavg()], "bpy": bpy.app.version_string,
+            "checkpoint": ckpt.name, "frames": frames, "sampler": label, "threads": threads,
+            "windows": len(job._run.starts), "denoising_steps": job.steps_done,
+            "load_s": t_load, "read_s": t_read, "sample_s": t_sample, "bake_s": t_bake,
+            "button_to_keys_s": t_read + t_sample + t_bake,
+            "tick_median_s": float(np.median(ticks)), "tick_p95_s": float(np.percentile(ticks, 95)),
+            "tick_max_s": float(ticks.max())}, indent=2))
+        return
 
     print(f"machine: {platform.processor() or platform.machine()}, bpy {bpy.app.version_string}, "
           f"checkpoint {ckpt.name} ({model_bridge.cached_model_info(ckpt)})")
-    print(f"clip: {frames} frames at 30 fps, DDIM-{args.steps}, {job.steps_done} denoising steps "
+    print(f"clip: {frames} frames at 30 fps, {label}, {threads} threads, {job.steps_done} denoising steps "
           f"({job._run.total} planned over {len(job._run.starts)} windows)")
     print("| stage | seconds |\n|---|---|")
     print(f"| load checkpoint (once, cached) | {t_load:.2f} |")
     print(f"| read actor + constraints | {t_read:.2f} |")
     print(f"| sampling ({len(ticks)} ticks) | {t_sample:.2f} |")
     print(f"| fit + bake ({len(actions)} action) | {t_bake:.2f} |")
-    print(f"| generate-to-baked (read + sample + bake) | {t_read + t_sample + t_bake:.2f} |")
+    print(f"| button-to-keys (read + sample + bake) | {t_read + t_sample + t_bake:.2f} |")
     print(f"tick seconds: median {np.median(ticks):.3f}, p95 {np.percentile(ticks, 95):.3f}, "
           f"max {ticks.max():.3f}; steps per tick: median {int(np.median(per_tick))}, "
           f"max {max(per_tick)}")
