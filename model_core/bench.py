@@ -32,8 +32,9 @@ from .skeleton import preset
 from .threads import set_threads
 
 SKELETON_FOR = {"paper": "remocap", "cpu": "cmu"}
-SPEED_SAMPLERS = ("ddpm-500", "ddim-50", "ddim-20", "ddim-10", "dpmpp2m-20", "dpmpp2m-10",
-                  "dpmpp2m-10:bfloat16", "dpmpp2m-6:bfloat16")
+LONG_RUN_S = 20.0
+SPEED_SAMPLERS = ("ddpm-500", "ddim-50", "ddim-20", "ddim-10", "dpmpp2m-20", "dpmpp2m-10", "dpmpp2m-8",
+                  "dpmpp2m-10:bfloat16", "dpmpp2m-8:bfloat16", "dpmpp2m-5:bfloat16")
 
 
 def _reset_peak() -> None:
@@ -122,9 +123,10 @@ def step_flops(model: ReMoS, frames: int, device: str | torch.device = "cpu") ->
         memory = net.encode_actor(actor)
         context = torch.randn(1, frames, skel.num_body * 3, device=dev) if stage == "hand" else None
         mask = torch.ones(1, frames, joints, device=dev) if stage == "hand" else None
+        x_t, t = torch.randn(1, frames, joints, 3, device=dev), torch.tensor([100], device=dev)
+        net.denoise(x_t, t, memory, context, mask, mask)    # as in sampling: t's embedding is kept
         with FlopCounterMode(display=False, custom_mapping=_FLOP_EXTRA) as counter:
-            net.denoise(torch.randn(1, frames, joints, 3, device=dev), torch.tensor([100], device=dev),
-                        memory, context, mask, mask)
+            net.denoise(x_t, t, memory, context, mask, mask)
         out[stage] = int(counter.get_total_flops())
     return out
 
@@ -150,7 +152,9 @@ def time_sampling(model: ReMoS, method: str, steps: int, frames: int, device: st
     warm.run(actor, seed=0).run_to_end()
     _reset_peak()
     best, best_steps = float("inf"), {}
-    for _ in range(max(1, repeats)):
+    for i in range(max(1, repeats)):
+        if i and best > LONG_RUN_S:   # repeats are for short runs, where load spikes matter most
+            break
         per_step: dict[str, list[float]] = {"body": [], "hand": []}
         start = last = time.perf_counter()
         for progress in sampler.run(actor, seed=0):
@@ -167,8 +171,10 @@ def time_sampling(model: ReMoS, method: str, steps: int, frames: int, device: st
 
 # ---- sampler parity on the starter ------------------------------------------------------------
 STARTER = Path(__file__).parent / "checkpoints" / "remos_cmu_starter.pt"
-PARITY_SAMPLERS = ("ddpm-500", "ddim-50", "ddim-20", "ddim-10", "dpmpp2m-20", "dpmpp2m-10",
-                   "dpmpp2m-8", "dpmpp2m-6", "dpmpp2m-5", "dpmpp2m-10:bfloat16", "dpmpp2m-8:bfloat16")
+ODE_STEPS = 100
+PARITY_SAMPLERS = ("ddpm-500", "ddim-50", "ddim-20", "ddim-10", "ddim-5", "dpmpp2m-20", "dpmpp2m-10",
+                   "dpmpp2m-8", "dpmpp2m-5", "dpmpp2m-3", "dpmpp2m-10:bfloat16", "dpmpp2m-8:bfloat16",
+                   "dpmpp2m-5:bfloat16")
 
 
 def parse_sampler(spec: str, base: SamplerConfig) -> SamplerConfig:
@@ -202,8 +208,9 @@ def acceleration_mm(x: np.ndarray, frames: slice | None = None) -> float:
 
 def sampler_parity(specs: list[str], checkpoint: Path = STARTER, samples: int = 4, seed: int = 0,
                    device: str = "cpu", log=lambda s: None) -> dict:
-    """Body MPJPE, one-frame step, jitter and seam jitter of each sampler relative to DDPM-500 on
-    the checkpoint's validation windows; {'skipped': reason} without the data."""
+    """Body MPJPE, distance from the converged ODE solution, one-frame step, jitter and seam
+    jitter of each sampler relative to DDPM-500 on the checkpoint's validation windows;
+    {'skipped': reason} without the data."""
     from .baselines import SamplerPredictor
     from .checkpoint import load_checkpoint
     from .evaluate import plain_windows
@@ -225,16 +232,24 @@ def sampler_parity(specs: list[str], checkpoint: Path = STARTER, samples: int = 
         times = np.arange(0, seg.a.shape[0] - 1, seg.fps / data.fps)
         clips += [sample_at(seg.a, times), sample_at(seg.b, times)]
     clips = [c for c in clips if c.shape[0] > model.window]
+    def sample_windows(cfg: SamplerConfig) -> tuple[np.ndarray, SamplerPredictor]:
+        pred = SamplerPredictor(None, cfg, device, model=model)
+        body, _ = zip(*(pred.predict(arrays["actor_body"][w], arrays["actor_hands"][w], samples, seed + 100 * w)
+                        for w in range(arrays["actor_body"].shape[0])))
+        return np.stack(body), pred                                       # (W, K, N, J_B, 3)
+
+    # the deterministic samplers all integrate one ODE from the same noise: its converged
+    # solution tells how far a few-step solver is from where more steps would take it
+    ode, _ = sample_windows(dataclasses.replace(model.config.sampler, method="dpmpp2m", steps=ODE_STEPS))
     rows = []
     for spec in specs:
         cfg = parse_sampler(spec, model.config.sampler)
-        pred = SamplerPredictor(None, cfg, device, model=model)
         started = time.perf_counter()
-        body, _ = zip(*(pred.predict(arrays["actor_body"][w], arrays["actor_hands"][w], samples, seed + 100 * w)
-                        for w in range(arrays["actor_body"].shape[0])))
-        body = np.stack(body)                                             # (W, K, N, J_B, 3)
+        body, pred = sample_windows(cfg)
+        deterministic = cfg.method != "ddpm" and not (cfg.method == "ddim" and cfg.eta > 0)
         row = {"sampler": sampler_label(cfg),
                "mpjpe_body_mm": float(np.linalg.norm(body - arrays["reactor_body"][:, None], axis=-1).mean() * 1000),
+               "ode_error_mm": float(np.linalg.norm(body - ode, axis=-1).mean() * 1000) if deterministic else None,
                "step_mm": frame_steps_mm(body), "accel_mm": acceleration_mm(body)}
         seams = []
         for c, clip in enumerate(clips):
@@ -244,7 +259,8 @@ def sampler_parity(specs: list[str], checkpoint: Path = STARTER, samples: int = 
         row["seam_accel_ratio"] = float(np.mean(seams)) if seams else float("nan")
         row["seconds"] = time.perf_counter() - started
         rows.append(row)
-        log(f"  parity {row['sampler']:18s} MPJPE {row['mpjpe_body_mm']:6.1f} mm  accel "
+        ode_text = "-" if row["ode_error_mm"] is None else f"{row['ode_error_mm']:.1f}"
+        log(f"  parity {row['sampler']:18s} MPJPE {row['mpjpe_body_mm']:6.1f} mm  from ODE {ode_text} mm  accel "
             f"{row['accel_mm']:5.2f}  seam/mean accel {row['seam_accel_ratio']:.2f}  ({row['seconds']:.0f} s)")
     ref = next((r for r in rows if r["sampler"] == "DDPM-500"), None)
     for r in rows:
@@ -339,12 +355,14 @@ def format_table(result: dict) -> str:
                       f"{par['samples']} samples, seam over {par['seam_clips']} held-out clips longer than a "
                       f"window; the real partner steps {real['step_mm']:.1f} mm/frame, accel "
                       f"{real['accel_mm']:.2f} mm/frame^2.", "",
-                      "| sampler | MPJPE body mm | vs DDPM-500 | step mm/frame | accel mm/frame^2 | "
-                      "vs DDPM-500 | seam/mean accel | vs DDPM-500 |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+                      f"'from ODE' is the mean body-joint distance to the converged deterministic "
+                      f"solution (DPM-Solver++ with {ODE_STEPS} steps, same noise).", "",
+                      "| sampler | MPJPE body mm | vs DDPM-500 | from ODE mm | step mm/frame | accel mm/frame^2 | "
+                      "vs DDPM-500 | seam/mean accel | vs DDPM-500 |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
             fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
             for r in par["rows"]:
                 lines.append(f"| {r['sampler']} | {r['mpjpe_body_mm']:.1f} | {fmt(r['mpjpe_body_mm_vs_ddpm'])} | "
-                             f"{r['step_mm']:.1f} | {r['accel_mm']:.2f} | {fmt(r['accel_mm_vs_ddpm'])} | "
+                             f"{fmt(r['ode_error_mm'])} | {r['step_mm']:.1f} | {r['accel_mm']:.2f} | {fmt(r['accel_mm_vs_ddpm'])} | "
                              f"{r['seam_accel_ratio']:.2f} | {fmt(r['seam_accel_ratio_vs_ddpm'])} |")
     return "\n".join(lines)
 

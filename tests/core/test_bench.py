@@ -1,0 +1,48 @@
+import pytest
+import torch
+
+from model_core import bench
+from model_core.config import ConfigError, ModelConfig, SamplerConfig, load_config
+from model_core.model import ReMoS
+from model_core.skeleton import preset
+
+
+def test_sampler_specs_parse_and_bad_ones_say_how_to_write_them():
+    cfg = bench.parse_sampler("dpmpp2m-10:bfloat16", SamplerConfig())
+    assert (cfg.method, cfg.steps, cfg.precision) == ("dpmpp2m", 10, "bfloat16")
+    assert bench.sampler_label(cfg) == "DPMPP2M-10 bf16"
+    assert bench.sampler_label(bench.parse_sampler("ddpm-500", SamplerConfig())) == "DDPM-500"
+    with pytest.raises(ConfigError, match="METHOD-STEPS"):
+        bench.parse_sampler("euler-10", SamplerConfig())
+
+
+def test_counted_flops_match_the_closed_form():
+    """One body step of a 1-layer model: every Linear and both attentions, nothing missing."""
+    d, f, n, joints = 32, 64, 6, preset("cmu").num_body
+    cfg = load_config("cpu")
+    cfg = type(cfg)(**{**cfg.__dict__, "model": ModelConfig(d_model=d, decoder_layers=1, encoder_layers=1,
+                                                             heads=4, ffn=f, dropout=0.0)})
+    model = ReMoS.from_config(cfg, preset("cmu"), window=n).eval()
+    tokens = n * joints
+    linear = 2 * tokens * (3 * d            # in_proj
+                           + 4 * d * d      # self-attention q, k, v, out
+                           + 2 * d * d      # cross-attention q, out (k, v cached per window)
+                           + 2 * d * f      # FFN
+                           + d * d + d * 3)  # head
+    attention = 2 * (4 * tokens * tokens * d)
+    assert bench.step_flops(model, n)["body"] == linear + attention
+
+
+def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
+    before = torch.get_num_threads()
+    result = bench.run_bench(["cpu"], 12, "cpu", False, samplers=["dpmpp2m-2", "ddim-2:bfloat16"],
+                             repeats=1, parity=None)
+    torch.set_num_threads(before)
+    assert result["machine"]["matmul_peak_gflops"] > 0
+    for row in result["rows"]:
+        assert {"config", "skeleton", "body_params", "hand_params", "sampler", "seconds", "peak_mib",
+                "extrapolated"} <= set(row)
+        assert row["body_ms_per_step"] > 0 and row["hand_ms_per_step"] > 0
+        assert row["gflop_per_step"] > 0 and row["gflops"] > 0
+        assert row["peak_fraction"] == pytest.approx(row["gflops"] / result["machine"]["matmul_peak_gflops"])
+    assert "| DPMPP2M-2 |" in bench.format_table(result)
