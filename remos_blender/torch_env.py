@@ -70,12 +70,8 @@ def default_cpu_threads() -> int:
 
 def set_cpu_threads(requested: int = 0) -> int:
     """Apply a torch intra-op thread count (0: the default above); returns the previous count."""
-    import torch
-    previous = torch.get_num_threads()
-    n = requested if requested > 0 else default_cpu_threads()
-    if previous != n:
-        torch.set_num_threads(n)
-    return previous
+    from ._core import core_module
+    return core_module("threads").set_threads(max(0, requested))
 
 
 def add_site_packages(path: str) -> bool:

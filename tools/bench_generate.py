@@ -98,13 +98,13 @@ def main(argv=None) -> None:
     actions = job.finish(bpy.context)
     t_bake = time.perf_counter() - t0
     ticks = np.array(job.tick_seconds)
-    label = f"{args.sampler}-{job._run.sampler.steps_per_stage()}"
+    label = f"{args.sampler}-{job._run.sampling.sampler.steps_per_stage()}"
     if args.json:
         print(json.dumps({
             "machine": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "load_average": [round(x, 2) for x in os.getloadavg()], "bpy": bpy.app.version_string,
             "checkpoint": ckpt.name, "frames": frames, "sampler": label, "threads": threads,
-            "windows": len(job._run.starts), "denoising_steps": job.steps_done,
+            "windows": len(job._run.sampling.starts), "denoising_steps": job.steps_done,
             "load_s": t_load, "read_s": t_read, "sample_s": t_sample, "bake_s": t_bake,
             "button_to_keys_s": t_read + t_sample + t_bake,
             "tick_median_s": float(np.median(ticks)), "tick_p95_s": float(np.percentile(ticks, 95)),
@@ -114,12 +114,12 @@ def main(argv=None) -> None:
     print(f"machine: {platform.processor() or platform.machine()}, bpy {bpy.app.version_string}, "
           f"checkpoint {ckpt.name} ({model_bridge.cached_model_info(ckpt)})")
     print(f"clip: {frames} frames at 30 fps, {label}, {threads} threads, {job.steps_done} denoising steps "
-          f"({job._run.total} planned over {len(job._run.starts)} windows)")
+          f"({job._run.total} planned over {len(job._run.sampling.starts)} windows)")
     print("| stage | seconds |\n|---|---|")
     print(f"| load checkpoint (once, cached) | {t_load:.2f} |")
     print(f"| read actor + constraints | {t_read:.2f} |")
     print(f"| sampling ({len(ticks)} ticks) | {t_sample:.2f} |")
-    print(f"| fit + bake ({len(actions)} action) | {t_bake:.2f} |")
+    print(f"| bake ({len(actions)} action) | {t_bake:.2f} |")
     print(f"| button-to-keys (read + sample + bake) | {t_read + t_sample + t_bake:.2f} |")
     print(f"tick seconds: median {np.median(ticks):.3f}, p95 {np.percentile(ticks, 95):.3f}, "
           f"max {ticks.max():.3f}; steps per tick: median {int(np.median(per_tick))}, "
