@@ -110,10 +110,10 @@ class MultiHeadAttention(nn.Module):
         """Per-head q, k, v with the H-XA masks applied to q and k (eq. 8); kv: precomputed."""
         k_lin, v_lin = kv if kv is not None else self.project_memory(memory)
         q, k, v = self._split(self.q(query)), self._split(k_lin), self._split(v_lin)
-        if q_scale is not None:
-            q = q * q_scale[:, None, :, None]
+        if q_scale is not None:   # in q's dtype: a float32 mask would promote bf16 q back to float32
+            q = q * q_scale[:, None, :, None].to(q.dtype)
         if k_scale is not None:
-            k = k * k_scale[:, None, :, None]
+            k = k * k_scale[:, None, :, None].to(k.dtype)
         return q, k, v
 
     def forward(self, query: torch.Tensor, memory: torch.Tensor | None,

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "tests" / "blender")]
+sys.path[:0] = [str(REPO), str(REPO / "tests"), str(REPO / "tests" / "blender")]
 
 import bpy  # noqa: E402  (first: it puts addon_utils on the path)
 import addon_utils  # noqa: E402
