@@ -110,8 +110,8 @@ class REMOS_PG_settings(PropertyGroup):
     installed_checkpoint: EnumProperty(name="Installed", items=_checkpoint_items,
                                        update=_installed_chosen,
                                        description="Checkpoints found in the add-on and user folders")
-    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DDIM")
-    steps: IntProperty(name="Steps", default=50, min=1, max=1000,
+    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DPMPP2M")
+    steps: IntProperty(name="Steps", default=10, min=1, max=1000,
                        description="DDIM / DPM-Solver++ denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")

@@ -133,7 +133,7 @@ class REMOS_PT_model(_Tab, Panel):
         row.operator("remos.load_checkpoint", text="", icon="FILE_REFRESH")
         layout.prop(s, "sampler")
         steps = layout.row()
-        steps.enabled = s.sampler == "DDIM"
+        steps.enabled = s.sampler != "DDPM"   # DDPM always runs every diffusion step
         steps.prop(s, "steps")
         layout.prop(s, "guidance")
         layout.prop(s, "contact_threshold")

@@ -52,13 +52,19 @@ def main(argv=None) -> None:
     """Run the benchmark and print a small table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="clip length at 30 fps")
-    ap.add_argument("--sampler", default="DDIM", choices=["DDIM", "DDPM", "DPMPP2M"])
-    ap.add_argument("--steps", type=int, default=50, help="DDIM / DPM-Solver++ steps")
+    ap.add_argument("--sampler", default="DPMPP2M", choices=["DDIM", "DDPM", "DPMPP2M"],
+                    help="default: the add-on's default")
+    ap.add_argument("--steps", type=int, default=10, help="DDIM / DPM-Solver++ steps")
     ap.add_argument("--threads", type=int, default=0, help="CPU threads (0: the add-on's default)")
     ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--device", default="CPU", choices=["AUTO", "CPU", "CUDA", "MPS"])
     args = ap.parse_args(argv)
+    json_out = None
+    if args.json:  # Blender prints operator reports on fd 1: keep stdout for the JSON alone
+        sys.stdout.flush()
+        json_out = os.fdopen(os.dup(1), "w")
+        os.dup2(2, 1)
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     addon_utils.enable("remos_blender", default_set=True, handle_error=None)
@@ -100,6 +106,7 @@ def main(argv=None) -> None:
     ticks = np.array(job.tick_seconds)
     label = f"{args.sampler}-{job._run.sampling.sampler.steps_per_stage()}"
     if args.json:
+        sys.stdout.flush()
         print(json.dumps({
             "machine": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "load_average": [round(x, 2) for x in os.getloadavg()], "bpy": bpy.app.version_string,
@@ -108,7 +115,7 @@ def main(argv=None) -> None:
             "load_s": t_load, "read_s": t_read, "sample_s": t_sample, "bake_s": t_bake,
             "button_to_keys_s": t_read + t_sample + t_bake,
             "tick_median_s": float(np.median(ticks)), "tick_p95_s": float(np.percentile(ticks, 95)),
-            "tick_max_s": float(ticks.max())}, indent=2))
+            "tick_max_s": float(ticks.max())}, indent=2), file=json_out, flush=True)
         return
 
     print(f"machine: {platform.processor() or platform.machine()}, bpy {bpy.app.version_string}, "

@@ -54,7 +54,7 @@ def test_public_surface(scene):
     assert bpy.types.REMOS_PT_main.bl_category == "ReMoS"
     assert bpy.types.REMOS_PT_main.bl_space_type == "VIEW_3D"
     items = {i.identifier for i in s.bl_rna.properties["sampler"].enum_items}
-    assert items == {"DDIM", "DDPM"}
+    assert items == {"DDIM", "DDPM", "DPMPP2M"}
     devices = {i.identifier for i in s.bl_rna.properties["device"].enum_items}
     assert devices == {"AUTO", "CPU", "CUDA", "MPS"}
     assert "UNDO" in bpy.types.REMOS_OT_generate_reaction.bl_options
