@@ -12,11 +12,13 @@ All attention goes through `scaled_dot_product_attention` (memory linear in toke
 
 Sampling calls `denoise` tens to hundreds of times per window with the same actor. What does
 not change across those calls is computed once: `encode_actor` returns an `ActorMemory` that
-also carries every decoder layer's cross-attention keys/values, and lazily keeps the reactor's
-positional/joint embeddings, the hand stage's projected body context and the H-XA key scaling
-for its window; timestep embeddings are kept per network (keyed on the weights' versions, so
-a training step or a weight load never reuses a stale one). `cache=False` recomputes
-everything on every call (the reference the caching is tested against).
+also carries every decoder layer's cross-attention keys/values, and lazily keeps the frame
+embeddings, the hand stage's projected body context and the H-XA masks for
+its window; timestep modulations are kept per network (keyed on the weights' versions, so a
+training step or a weight load never reuses a stale one). `cache=False` recomputes
+everything on every call (the reference the caching is tested against). With
+precision='bfloat16' the denoiser runs under autocast on a decoder copy whose Linear weights
+are cast once per weight version.
 """
 from __future__ import annotations
 
@@ -236,14 +238,15 @@ class StageDenoiser(nn.Module):
         self._time_cache: dict = {}
         self._bf16_layers: tuple | None = None     # (weights key, decoder layers with bf16 Linears)
 
-    def _positions(self, n: int, joint_emb: torch.Tensor) -> torch.Tensor:
-        """(N, J, d) frame (sinusoidal) + joint identity embeddings."""
-        frames = sinusoidal(torch.arange(n, device=joint_emb.device), self.d_model)
-        return joint_emb[None] + frames[:, None]
+    def _frame_features(self, n: int, device: torch.device) -> torch.Tensor:
+        """(N, d) sinusoidal frame identity."""
+        return sinusoidal(torch.arange(n, device=device), self.d_model)
 
-    def _tokens(self, x: torch.Tensor, proj: nn.Linear, positions: torch.Tensor) -> torch.Tensor:
+    def _tokens(self, x: torch.Tensor, proj: nn.Linear, joint_emb: torch.Tensor,
+                frames: torch.Tensor) -> torch.Tensor:
         b, n, j, _ = x.shape
-        return (proj(x) + positions[None]).reshape(b, n * j, self.d_model)
+        tok = proj(x) + joint_emb[None, None] + frames[None, :, None]
+        return tok.reshape(b, n * j, self.d_model)
 
     def encode_actor(self, actor: torch.Tensor, cache: bool = True,
                      precision: str = "float32") -> ActorMemory:
@@ -256,8 +259,8 @@ class StageDenoiser(nn.Module):
         if actor.shape[-2] != self.actor_joints:
             raise ValueError(f"actor has {actor.shape[-2]} joints, this stage expects {self.actor_joints}")
         with _autocast(actor.device, precision):
-            tokens = self.actor_encoder(self._tokens(actor, self.actor_in,
-                                                     self._positions(actor.shape[1], self.actor_joint_emb)))
+            frames = self._frame_features(actor.shape[1], actor.device)
+            tokens = self.actor_encoder(self._tokens(actor, self.actor_in, self.actor_joint_emb, frames))
             kv = [layer.memory_kv(tokens) for layer in self.layers] if cache else None
         return ActorMemory(tokens, actor.shape[1], cache, precision, kv)
 
@@ -322,8 +325,8 @@ class StageDenoiser(nn.Module):
 
     def _denoise(self, x_t, t, memory: ActorMemory, context, q_mask, k_mask) -> torch.Tensor:
         b, n, j, _ = x_t.shape
-        positions = memory.reuse("positions", self.joint_emb, lambda: self._positions(n, self.joint_emb))
-        h = self._tokens(x_t, self.in_proj, positions)
+        frames = memory.reuse("frames", None, lambda: self._frame_features(n, x_t.device))
+        h = self._tokens(x_t, self.in_proj, self.joint_emb, frames)
         if self.context_proj is not None:
             h = h + memory.reuse("context", context,
                                  lambda: self.context_proj(context).repeat_interleave(j, dim=1))
