@@ -62,6 +62,14 @@ class ActorMemory:
     cross_kv: list | None = None
     _kept: dict = field(default_factory=dict, repr=False)
 
+    def __getitem__(self, index) -> "ActorMemory":
+        """The memory of some batch items (e.g. memory[windows]), their cached keys/values included."""
+        kv = None if self.cross_kv is None else [tuple(x[index] for x in layer) for layer in self.cross_kv]
+        tokens = self.tokens[index]
+        if tokens.dim() == 2:                        # an integer index keeps the batch axis
+            tokens, kv = tokens[None], None if kv is None else [tuple(x[None] for x in layer) for layer in kv]
+        return ActorMemory(tokens, self.frames, self.cache, self.precision, kv)
+
     def reuse(self, name: str, source, make):
         """make() once per window for the same `source` object (tensor or None), then reuse it.
 

@@ -68,6 +68,23 @@ def test_cached_memory_denoises_like_the_bare_tensor(cross):
             torch.testing.assert_close(cached, bare, rtol=0, atol=1e-5)
 
 
+def test_a_memory_indexed_by_batch_items_denoises_like_those_items_encoded_alone():
+    torch.manual_seed(0)
+    m = ReMoS.from_config(load_config("cpu"), SKEL, window=6).eval()
+    net = m.body
+    a, x = torch.randn(3, 6, SKEL.num_body, 3), torch.randn(2, 6, SKEL.num_body, 3)
+    pick = torch.tensor([2, 0])
+    with torch.no_grad():
+        sub = net.encode_actor(a)[pick]
+        assert sub.tokens.shape[0] == 2 and sub.cross_kv[0][0].shape[0] == 2
+        alone = net.encode_actor(a[pick])
+        t = torch.tensor([50, 50])
+        torch.testing.assert_close(net.denoise(x, t, sub), net.denoise(x, t, alone), rtol=0, atol=1e-5)
+        one = net.encode_actor(a)[1]
+        torch.testing.assert_close(net.denoise(x[:1], t[:1], one), net.denoise(x[:1], t[:1], net.encode_actor(a[1:2])),
+                                   rtol=0, atol=1e-5)
+
+
 def test_changed_weights_are_never_served_from_a_cache():
     torch.manual_seed(0)
     m = ReMoS.from_config(load_config("cpu"), SKEL, window=6).eval()
@@ -75,12 +92,17 @@ def test_changed_weights_are_never_served_from_a_cache():
     a, x, t = torch.randn(1, 6, SKEL.num_body, 3), torch.randn(1, 6, SKEL.num_body, 3), torch.tensor([100])
     with torch.no_grad():
         before = net.denoise(x, t, net.encode_actor(a))
+        net.denoise(x, t, net.encode_actor(a, precision="bfloat16"))      # builds the bf16 copy
         net.time_mlp[2].weight.mul_(3.0)             # in place, like an optimizer step
         net.layers[0].time.bias.add_(0.5)
+        net.layers[1].ffn[0].weight.mul_(2.0)
         after = net.denoise(x, t, net.encode_actor(a))
         fresh = net.denoise(x, t, net.encode_actor(a, cache=False))
+        after_bf16 = net.denoise(x, t, net.encode_actor(a, precision="bfloat16"))
     assert (after - before).abs().max() > 1e-3
     torch.testing.assert_close(after, fresh, rtol=0, atol=1e-5)
+    # the bf16 decoder copy follows the new weights too (a stale copy would sit near `before`)
+    assert (after_bf16 - after).abs().mean() < 0.1 * (after - before).abs().mean()
 
 
 def test_dpm_solver_meets_pins_and_keys_exactly_over_windows(model, actor, targets):
