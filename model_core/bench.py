@@ -27,7 +27,8 @@ from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
 from .config import ConfigError, SamplerConfig, load_config
 from .model import ReMoS
-from .sampler import ReactionSampler, resolve_device
+from .devices import resolve_device
+from .sampler import ReactionSampler
 from .skeleton import preset
 from .threads import set_threads
 

@@ -13,11 +13,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .skeleton import CMU_UNIT_M
+
 CONFIG_DIR = Path(__file__).parent / "configs"
 
 
 class ConfigError(ValueError):
     """A configuration file or value is wrong; the message says what to fix."""
+
+
+FAMILIES = ("remos", "official")
+GUIDANCE_KINDS = ("remos", "official")
 
 
 @dataclass(frozen=True)
@@ -33,8 +39,13 @@ class ModelConfig:
     # "cost": CoST-XA, one (N*J) x (N*J) cross-attention (the paper).
     # "spatial_temporal": spatial then temporal cross-attention (the "w/o CoST-XA" ablation).
     cross_attention: str = "cost"
+    # "remos": our networks (model_core.networks); "official": the authors' released networks
+    # (model_core.official), made by `python -m model_core import-official`, inference only.
+    family: str = "remos"
 
     def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ConfigError(f"model.family must be one of {list(FAMILIES)}, not {self.family!r}")
         if self.d_model % self.heads:
             raise ConfigError(f"model.d_model={self.d_model} must be divisible by "
                               f"model.heads={self.heads}")
@@ -81,8 +92,14 @@ class SamplerConfig:
     # compute per-window invariants (cross-attention keys/values, embeddings) once, not per step
     cache: bool = True
     precision: str = "float32"       # float32 | bfloat16 (autocast of the denoiser)
+    # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
+    # sample after each step (model_core.official.diffusion.arm_guidance), official models only
+    guidance_kind: str = "remos"
 
     def __post_init__(self) -> None:
+        if self.guidance_kind not in GUIDANCE_KINDS:
+            raise ConfigError(f"sampler.guidance_kind must be one of {list(GUIDANCE_KINDS)}, "
+                              f"not {self.guidance_kind!r}")
         if self.method not in ("ddpm", "ddim", "dpmpp2m"):
             raise ConfigError(f"sampler.method must be 'ddpm', 'ddim' or 'dpmpp2m', not {self.method!r}")
         if self.precision not in ("float32", "bfloat16"):
@@ -134,7 +151,7 @@ class DataConfig:
     yaw: bool = True
     time_warp: float = 0.1              # +-10 % speed
     yaw_degrees: float = 15.0           # +- random turn of the canonical facing (train only)
-    bvh_scale: float = 0.0564           # metres per BVH unit (CMU 0.0564; centimetres 0.01)
+    bvh_scale: float = CMU_UNIT_M       # metres per BVH unit (CMU 0.0564; centimetres 0.01)
     seed: int = 0
 
 

@@ -18,8 +18,7 @@ from . import torch_env
 from ._core import core, core_module  # the one model_core import shim
 
 if TYPE_CHECKING:  # model_core's torch-importing modules load on the first generation only
-    from model_core.pipeline import PipelineRun, ReactionPipeline, ReactionRequest
-    from model_core.sampler import Constraints
+    from model_core.pipeline import Constraints, PipelineRun, ReactionPipeline, ReactionRequest
 
     from .rig_mapping import RigMapping
 
@@ -59,6 +58,12 @@ def default_checkpoint() -> Path | None:
 
 
 _model_cache: dict[tuple, object] = {}
+
+
+def device_name(choice: str) -> str:
+    """The torch device ('cpu', 'cuda', 'mps') the panel's AUTO/CPU/CUDA/MPS picks; ValueError if unavailable
+    (torch must be importable: check torch_env.torch_status first)."""
+    return str(core_module("devices").resolve_device(choice))
 
 
 def checkpoint_path(text: str) -> Path:
@@ -156,6 +161,7 @@ class Request:
     seed: int = 0
     variations: int = 1
     device: str = "AUTO"
+    frame_range: str = "CUSTOM"          # ACTOR: prepare() sets frame_start/end to the actor's animation
     frame_start: int = 1
     frame_end: int = 60
     pins: tuple[str, ...] = ()
@@ -166,17 +172,34 @@ class Request:
     def from_scene(cls, scene, inbetween: bool = False) -> "Request":
         """Copy the settings in scene.remos."""
         s = scene.remos
-        if s.use_scene_range:
-            f0, f1 = scene.frame_start, scene.frame_end
-        else:
-            f0, f1 = s.frame_start, s.frame_end
+        f0, f1 = (scene.frame_start, scene.frame_end) if s.frame_range == "SCENE" else (s.frame_start, s.frame_end)
         return cls(
             actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
-            device=s.device, frame_start=f0, frame_end=f1,
+            device=s.device, frame_range=s.frame_range, frame_start=f0, frame_end=f1,
             pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
             cpu_threads=_cpu_threads_setting())
+
+
+def frame_range(scene) -> tuple[int, int]:
+    """The frames scene.remos.frame_range picks (the actor's animation by default)."""
+    s = scene.remos
+    if s.frame_range == "SCENE":
+        return scene.frame_start, scene.frame_end
+    if s.frame_range == "CUSTOM" or s.actor is None or s.actor.type != "ARMATURE":
+        return s.frame_start, s.frame_end
+    return actor_range(s.actor)
+
+
+def actor_range(actor) -> tuple[int, int]:
+    """(first, last) frame of the actor's animation; GenerationError when it has none."""
+    from . import scene_io
+    found = scene_io.animation_range(actor)
+    if found is None:
+        raise GenerationError(f"the actor {actor.name!r} has no animation (no keys or NLA strips): key or "
+                              "import its motion, or set Frames to Scene range or Custom")
+    return found
 
 
 def _cpu_threads_setting() -> int:
@@ -282,7 +305,7 @@ def _scene_constraints(req: Request, reactor, mapping, skeleton, scene) -> Const
         mask |= key_mask
     if not mask.any():
         return None
-    return core_module("sampler").Constraints(mask, scene_io.to_model_space(positions, scene))
+    return core_module("pipeline").Constraints(mask, scene_io.to_model_space(positions, scene))
 
 
 def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
@@ -298,6 +321,28 @@ def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
     return scene_io.to_model_space(rest, context.scene)
 
 
+def _actor_model_joints(context, actor, mapping, skeleton, f0: int, f1: int) -> np.ndarray:
+    """(F, J, 3) model-space actor joints. An actor rig that lacks the model's finger joints but
+    maps completely onto another preset with a skeleton map (a CMU rig for a remocap model) is
+    read as that preset and mapped, as the CLI does (model_core.rig.skeleton_map)."""
+    from . import rig_mapping, scene_io
+    scene = context.scene
+    specs, hands = rig_mapping.joint_specs(skeleton), set(skeleton.hand_names)
+    if any(j in hands and not specs[j].coincident for j in mapping.missing_optional):
+        smap, skeletons = core_module("rig.skeleton_map"), core_module("skeleton")
+        for name in skeletons.PRESETS:
+            source = skeletons.preset(name)
+            if name == skeleton.name or not smap.can_map(source, skeleton):
+                continue
+            other = rig_mapping.resolve_mapping(actor, source)
+            if not other.missing_required and not other.missing_optional:
+                tracks = scene_io.read_joint_tracks(context, actor, other, source, f0, f1)
+                return smap.map_positions(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene),
+                                          source, skeleton)
+    tracks = scene_io.read_joint_tracks(context, actor, mapping, skeleton, f0, f1)
+    return scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
+
+
 def prepare(context, request: Request) -> Plan:
     """Validate the request, load the model and read the scene; raises GenerationError."""
     actor = _armature(request.actor, "actor", "Actor")
@@ -305,14 +350,17 @@ def prepare(context, request: Request) -> Plan:
     if actor == reactor:
         raise GenerationError("actor and reactor are the same armature: pick two different rigs "
                               "(Create reactor makes one)")
-    f0, f1 = request.frame_start, request.frame_end
-    if f1 < f0:
-        raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     ok, _v, _d, reason = torch_env.torch_status()
     if not ok:
         raise GenerationError(reason)
+    if request.frame_range == "ACTOR":
+        first, last = actor_range(actor)
+        request = dataclasses.replace(request, frame_range="CUSTOM", frame_start=first, frame_end=last)
+    f0, f1 = request.frame_start, request.frame_end
+    if f1 < f0:
+        raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     try:
-        device = torch_env.resolve_device(request.device)
+        device = device_name(request.device)
     except ValueError as exc:
         raise GenerationError(str(exc)) from None
     model = load_model(checkpoint_path(request.checkpoint), device)
@@ -324,7 +372,7 @@ def prepare(context, request: Request) -> Plan:
     scene = context.scene
     frame, subframe = scene.frame_current, scene.frame_subframe
     try:
-        tracks = scene_io.read_joint_tracks(context, actor, actor_mapping, skeleton, f0, f1)
+        actor_world = _actor_model_joints(context, actor, actor_mapping, skeleton, f0, f1)
         scene_constraints = _scene_constraints(request, reactor, reactor_mapping, skeleton, scene)
         reactor_rest = _rest_joints(context, reactor, reactor_mapping, skeleton, f0)
     except (rig_mapping.MappingError, ValueError) as exc:
@@ -332,7 +380,6 @@ def prepare(context, request: Request) -> Plan:
     finally:
         scene.frame_set(frame, subframe=subframe)
     pipeline_mod = core_module("pipeline")
-    actor_world = scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
     inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest,
                                           first_frame=f0, frame_label="scene frame")
     try:
@@ -440,7 +487,7 @@ def _restore_assignment(obj, action, slot) -> None:
     if slot is not None and getattr(obj.animation_data, "action_slot", None) != slot:
         try:
             obj.animation_data.action_slot = slot
-        except Exception:
+        except (RuntimeError, TypeError):  # the old slot no longer suits the action: keep Blender's pick
             pass
 
 

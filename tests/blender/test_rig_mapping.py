@@ -188,8 +188,8 @@ def test_remocap_skeleton_maps_onto_mixamo(scene):
     mapping = resolve_mapping(obj, preset("remocap"))
     assert mapping.missing_required == []
     assert mapping.joint_to_bone["LeftHandMiddle1"] == "mixamorig:LeftHandMiddle1"
-    assert mapping.joint_to_bone["RightHandPinkyEnd"] == "mixamorig:RightHandPinky3"
-    assert "RightHandPinkyEnd" in mapping.tail_joints
+    assert mapping.joint_to_bone["RightHandPinky3End"] == "mixamorig:RightHandPinky3"
+    assert "RightHandPinky3End" in mapping.tail_joints
     assert mapping.joint_to_bone["HeadEnd"] == "mixamorig:HeadTop_End"
 
 
@@ -228,7 +228,7 @@ def test_renamed_bones_map_by_structure_with_sides_in_the_world(scene, conventio
 
 
 def test_mapping_list_describes_joints_and_counts_body_and_finger_joints(scene):
-    from remos_blender import operators
+    from remos_blender import mapping_list
 
     settings = scene.remos
     obj = rigs.build_mixamo_rig()
@@ -240,7 +240,7 @@ def test_mapping_list_describes_joints_and_counts_body_and_finger_joints(scene):
     bpy.ops.object.mode_set(mode="OBJECT")
     settings.actor = obj
     settings.mapping_target = "ACTOR"
-    operators.fill_mapping_rows(bpy.context)
+    mapping_list.fill_mapping_rows(bpy.context)
     rows = {r.joint: r for r in settings.mapping_rows}
     assert rows["Neck1"].description == "upper neck"
     assert rows["LHipJoint"].description == "left hip (pelvis side)"
