@@ -9,8 +9,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 # remos_blender -> model_core: the generation path, checkpoints, the rig wing (rig.*), and
 # skeleton (the joint-set type the mapping speaks), normalization (the Y-up/Z-up axis
-# convention), devices (the one device resolver).
-ALLOWED_CORE = {"pipeline", "checkpoint", "skeleton", "normalization", "devices"}
+# convention), devices (the one device resolver), threads (the one CPU-thread default).
+ALLOWED_CORE = {"pipeline", "checkpoint", "skeleton", "normalization", "devices", "threads"}
 # Checkpoint import of the authors' released weights (Add model... in the preferences).
 ALLOWED_MODULES = {"model_core.official.importer", "model_core.official.release"}
 
