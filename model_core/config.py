@@ -79,9 +79,9 @@ class DiffusionConfig:
 
 @dataclass(frozen=True)
 class SamplerConfig:
-    """How to sample: DDPM (all T steps, the paper) or DDIM with `steps` steps."""
+    """How to sample: DDPM (all T steps, the paper), DDIM or DPM-Solver++(2M) with `steps` steps."""
 
-    method: str = "ddim"
+    method: str = "ddim"             # ddpm | ddim | dpmpp2m
     steps: int = 50
     eta: float = 0.0
     guidance: float = 1e-3
@@ -99,6 +99,9 @@ class SamplerConfig:
     # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
     # closed on each body step where the interaction masks mark contact (arm IK keeps bones); 0 = off
     contact_guidance: float = 0.4
+    # compute per-window invariants (cross-attention keys/values, embeddings) once, not per step
+    cache: bool = True
+    precision: str = "float32"       # float32 | bfloat16 (autocast of the denoiser)
     # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
     # sample after each step (model_core.official.diffusion.arm_guidance), official models only
     guidance_kind: str = "remos"
@@ -107,8 +110,10 @@ class SamplerConfig:
         if self.guidance_kind not in GUIDANCE_KINDS:
             raise ConfigError(f"sampler.guidance_kind must be one of {list(GUIDANCE_KINDS)}, "
                               f"not {self.guidance_kind!r}")
-        if self.method not in ("ddpm", "ddim"):
-            raise ConfigError(f"sampler.method must be 'ddpm' or 'ddim', not {self.method!r}")
+        if self.method not in ("ddpm", "ddim", "dpmpp2m"):
+            raise ConfigError(f"sampler.method must be 'ddpm', 'ddim' or 'dpmpp2m', not {self.method!r}")
+        if self.precision not in ("float32", "bfloat16"):
+            raise ConfigError(f"sampler.precision must be 'float32' or 'bfloat16', not {self.precision!r}")
         if self.steps < 1:
             raise ConfigError("sampler.steps must be at least 1")
         # written so that NaN fails too (NaN compares false)

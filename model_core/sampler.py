@@ -334,7 +334,8 @@ class SamplingRun:
         order = torch.as_tensor([k * Wn + w for w in range(Wn) for k in range(K)], device=dev)
         chunks = order.split(cfg.window_batch)
         actor_std = model.standardize(stage, actor)
-        cached = net.encode_actor(actor_std) if Wn <= cfg.window_batch else None
+        encode = lambda a: net.encode_actor(a, cache=cfg.cache, precision=cfg.precision)
+        cached = encode(actor_std) if Wn <= cfg.window_batch else None
         mask_t = torch.as_tensor(mask_win, device=dev)[None, ..., None]
         has_mask = bool(mask_win.any())
         targets_std = model.standardize(stage, torch.as_tensor(targets_win, dtype=torch.float32, device=dev))
@@ -345,7 +346,7 @@ class SamplingRun:
             x0 = torch.empty_like(flat)
             for items in chunks:
                 w = items % Wn
-                memory = cached[w] if cached is not None else net.encode_actor(actor_std[w])
+                memory = cached[w] if cached is not None else encode(actor_std[w])
                 tt = torch.full((len(items),), t, device=dev, dtype=torch.long)
                 x0[items] = net.denoise(flat[items], tt, memory,
                                         None if context is None else context[items],
@@ -387,6 +388,8 @@ class SamplingRun:
         return world, fused
 
     def _step(self, sched, x0, t, x_t, gens):
+        if not sched.stochastic:  # no noise drawn: one call on the batch (multistep solvers need it)
+            return sched.step(x0, t, x_t)[0]
         # per-variation generators keep variation k equal to a single run with seed + k
         prevs = [sched.step(x0[k], t, x_t[k], generator=g)[0] for k, g in enumerate(gens)]
         return torch.stack(prevs)

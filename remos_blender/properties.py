@@ -70,6 +70,7 @@ def _list_rig(context) -> None:
 SAMPLERS = [
     ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
     ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
+    ("DPMPP2M", "DPM-Solver++", "Second-order deterministic solver: DDIM's quality in fewer steps (10-20)"),
 ]
 FRAME_RANGES = [
     ("ACTOR", "Actor's animation", "The frames the actor's action keys (or its NLA strips) span"),
@@ -112,9 +113,9 @@ class REMOS_PG_settings(PropertyGroup):
     installed_checkpoint: EnumProperty(name="Installed", items=_checkpoint_items,
                                        update=_installed_chosen,
                                        description="Checkpoints found in the add-on and user folders")
-    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DDIM")
-    steps: IntProperty(name="Steps", default=50, min=1, max=1000,
-                       description="DDIM denoising steps (DDPM always runs every diffusion step)")
+    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DPMPP2M")
+    steps: IntProperty(name="Steps", default=10, min=1, max=1000,
+                       description="DDIM / DPM-Solver++ denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")
     contact_guidance: FloatProperty(name="Contact guidance", default=0.4, min=0.0, max=1.0,

@@ -44,18 +44,15 @@ def available_devices(torch) -> list[str]:
 
 
 def default_cpu_threads() -> int:
-    """Torch CPU threads when the user sets none: all cores but one (kept for Blender's UI)."""
-    return max(1, min(8, (os.cpu_count() or 2) - 1))
+    """Torch CPU threads when the user sets none: physical cores but one (model_core.threads)."""
+    from ._core import core_module
+    return core_module("threads").default_threads()
 
 
 def set_cpu_threads(requested: int = 0) -> int:
     """Apply a torch intra-op thread count (0: the default above); returns the previous count."""
-    import torch
-    previous = torch.get_num_threads()
-    n = requested if requested > 0 else default_cpu_threads()
-    if previous != n:
-        torch.set_num_threads(n)
-    return previous
+    from ._core import core_module
+    return core_module("threads").set_threads(max(0, requested))
 
 
 def add_site_packages(path: str) -> bool:

@@ -51,14 +51,20 @@ def _swap_hands(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x[..., HAND_JOINTS:, :], x[..., :HAND_JOINTS, :]], dim=-2)
 
 
+def _float32_only(precision: str) -> None:
+    if precision != "float32":
+        raise ValueError(f"sampler.precision={precision!r}: the official networks run in float32 only")
+
+
 class _BodyStage:
     """The body network as the sampler calls a stage network."""
 
     def __init__(self, net: OfficialDenoiser):
         self.net = net
 
-    def encode_actor(self, actor: torch.Tensor) -> torch.Tensor:
-        """(B, N, 27, 3) actor body -> encoded actor tokens."""
+    def encode_actor(self, actor: torch.Tensor, cache: bool = True, precision: str = "float32") -> torch.Tensor:
+        """(B, N, 27, 3) actor body -> encoded actor tokens (no per-window cache; float32 only)."""
+        _float32_only(precision)
         return self.net.encode_actor(actor)
 
     def denoise(self, x_t, t, memory, context=None, q_mask=None, k_mask=None) -> torch.Tensor:
@@ -72,8 +78,9 @@ class _HandStage:
     def __init__(self, net: OfficialDenoiser):
         self.net = net
 
-    def encode_actor(self, actor: torch.Tensor) -> torch.Tensor:
-        """(B, N, 22, 3) wrist-relative actor hands, left first -> encoded actor tokens."""
+    def encode_actor(self, actor: torch.Tensor, cache: bool = True, precision: str = "float32") -> torch.Tensor:
+        """(B, N, 22, 3) wrist-relative actor hands, left first -> encoded actor tokens (float32 only)."""
+        _float32_only(precision)
         flat = _swap_hands(actor).flatten(2)
         return self.net.encode_actor(torch.cat([flat, flat.new_zeros(flat.shape[:2] + (4,))], dim=-1))
 
