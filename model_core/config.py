@@ -13,11 +13,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .skeleton import CMU_UNIT_M
+
 CONFIG_DIR = Path(__file__).parent / "configs"
 
 
 class ConfigError(ValueError):
     """A configuration file or value is wrong; the message says what to fix."""
+
+
+FAMILIES = ("remos", "official")
+GUIDANCE_KINDS = ("remos", "official")
 
 
 @dataclass(frozen=True)
@@ -33,11 +39,16 @@ class ModelConfig:
     # "cost": CoST-XA, one (N*J) x (N*J) cross-attention (the paper).
     # "spatial_temporal": spatial then temporal cross-attention (the "w/o CoST-XA" ablation).
     cross_attention: str = "cost"
+    # "remos": our networks (model_core.networks); "official": the authors' released networks
+    # (model_core.official), made by `python -m model_core import-official`, inference only.
+    family: str = "remos"
     # a learned "no actor" memory per stage: single-person training windows and classifier-
     # free guidance on the actor (sampler.reaction_strength)
     null_actor: bool = False
 
     def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ConfigError(f"model.family must be one of {list(FAMILIES)}, not {self.family!r}")
         if self.d_model % self.heads:
             raise ConfigError(f"model.d_model={self.d_model} must be divisible by "
                               f"model.heads={self.heads}")
@@ -71,23 +82,44 @@ class DiffusionConfig:
 
 @dataclass(frozen=True)
 class SamplerConfig:
-    """How to sample: DDPM (all T steps, the paper) or DDIM with `steps` steps."""
+    """How to sample: DDPM (all T steps, the paper), DDIM or DPM-Solver++(2M) with `steps` steps."""
 
-    method: str = "ddim"
+    method: str = "ddim"             # ddpm | ddim | dpmpp2m
     steps: int = 50
     eta: float = 0.0
     guidance: float = 1e-3
     # metres, wrist to the nearest body joint of the other person (the paper gives no value; at
     # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
     contact_threshold: float = 0.45
-    window_overlap: int = 8          # frames shared by consecutive windows on long clips
+    # frames shared by consecutive windows on long clips; the sampler uses at least 2/3 of the
+    # model's window (shorter overlaps measured visibly worse: docs/results.md)
+    window_overlap: int = 16
+    # windows denoised together per network call (all windows of a clip are denoised at every
+    # step and their x0 estimates averaged in world space; this bounds memory on long clips)
+    window_batch: int = 64
+    # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only
+    constraint_falloff: int = 8
+    # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
+    # closed on each body step where the interaction masks mark contact (arm IK keeps bones); 0 = off
+    contact_guidance: float = 0.4
     # classifier-free guidance on the actor (models with model.null_actor): 1 = plain
     # conditional sampling, > 1 follows the actor more, 0 ignores it
     reaction_strength: float = 1.0
+    # compute per-window invariants (cross-attention keys/values, embeddings) once, not per step
+    cache: bool = True
+    precision: str = "float32"       # float32 | bfloat16 (autocast of the denoiser)
+    # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
+    # sample after each step (model_core.official.diffusion.arm_guidance), official models only
+    guidance_kind: str = "remos"
 
     def __post_init__(self) -> None:
-        if self.method not in ("ddpm", "ddim"):
-            raise ConfigError(f"sampler.method must be 'ddpm' or 'ddim', not {self.method!r}")
+        if self.guidance_kind not in GUIDANCE_KINDS:
+            raise ConfigError(f"sampler.guidance_kind must be one of {list(GUIDANCE_KINDS)}, "
+                              f"not {self.guidance_kind!r}")
+        if self.method not in ("ddpm", "ddim", "dpmpp2m"):
+            raise ConfigError(f"sampler.method must be 'ddpm', 'ddim' or 'dpmpp2m', not {self.method!r}")
+        if self.precision not in ("float32", "bfloat16"):
+            raise ConfigError(f"sampler.precision must be 'float32' or 'bfloat16', not {self.precision!r}")
         if self.steps < 1:
             raise ConfigError("sampler.steps must be at least 1")
         # written so that NaN fails too (NaN compares false)
@@ -99,8 +131,47 @@ class SamplerConfig:
             raise ConfigError(f"sampler.contact_threshold must be a finite number > 0 (metres), not {self.contact_threshold}")
         if self.window_overlap < 0:
             raise ConfigError("sampler.window_overlap must be >= 0")
+        if self.window_batch < 1:
+            raise ConfigError("sampler.window_batch must be at least 1")
+        if self.constraint_falloff < 0:
+            raise ConfigError("sampler.constraint_falloff must be >= 0 (frames)")
         if not 0.0 <= self.reaction_strength <= 10.0:
             raise ConfigError("sampler.reaction_strength must be in [0, 10] (1 = plain conditional)")
+        if not 0.0 <= self.contact_guidance <= 1.0:
+            raise ConfigError("sampler.contact_guidance must be in [0, 1] (share of the hand gap closed per step)")
+
+
+@dataclass(frozen=True)
+class CleanupConfig:
+    """The cleanup after sampling (rig/contacts.py): smoothing, bones, floor, planted feet.
+
+    Heights are metres above the floor level of each foot joint (the actor's, see
+    metrics.floor_height); times are seconds and speeds metres per second, so the settings
+    mean the same at any frame rate.
+    """
+
+    enabled: bool = True           # False: the raw sampler output (research use)
+    smooth_seconds: float = 0.05   # Gaussian sigma of the low-pass on every joint track; 0 = off
+    keep_bones: bool = True        # every bone back to its median length over the clip
+    ground: bool = True            # put the reactor on the actor's floor; no foot under it
+    lock_feet: bool = True         # planted feet stay put (two-bone leg IK, knee direction kept)
+    contact_height: float = 0.05   # a foot joint this close to its floor level may be planted
+    release_height: float = 0.09   # ... and is released above this (hysteresis)
+    contact_speed: float = 0.6     # m/s horizontal speed below which a low foot is planted
+    release_speed: float = 1.2     # m/s above which it is released
+    min_contact_seconds: float = 0.1   # shorter contacts are ignored
+    blend_seconds: float = 0.13    # the lock eases in and out over this long
+    floor_percentile: float = 2.0  # of the actor's foot heights that counts as its floor
+
+    def __post_init__(self) -> None:
+        if not 0 < self.contact_height <= self.release_height:
+            raise ConfigError("cleanup: need 0 < contact_height <= release_height (metres)")
+        if not 0 < self.contact_speed <= self.release_speed:
+            raise ConfigError("cleanup: need 0 < contact_speed <= release_speed (metres per second)")
+        if self.min_contact_seconds < 0 or self.blend_seconds < 0 or self.smooth_seconds < 0:
+            raise ConfigError("cleanup: min_contact_seconds, blend_seconds and smooth_seconds must be >= 0")
+        if not 0.0 <= self.floor_percentile < 50.0:
+            raise ConfigError("cleanup.floor_percentile must be in [0, 50)")
 
 
 @dataclass(frozen=True)
@@ -137,7 +208,7 @@ class DataConfig:
     yaw: bool = True
     time_warp: float = 0.1              # +-10 % speed
     yaw_degrees: float = 15.0           # +- random turn of the canonical facing (train only)
-    bvh_scale: float = 0.0564           # metres per BVH unit (CMU 0.0564; centimetres 0.01)
+    bvh_scale: float = CMU_UNIT_M       # metres per BVH unit (CMU 0.0564; centimetres 0.01)
     seed: int = 0
     # "per_frame": translate by the actor's root on every frame (the paper);
     # "first_frame_ground": by the actor's frame-0 root on the floor (see normalization.py)
@@ -193,6 +264,7 @@ class RemosConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    cleanup: CleanupConfig = field(default_factory=CleanupConfig)
 
     def to_dict(self) -> dict:
         """Plain nested dict (stored in checkpoints)."""
@@ -201,7 +273,7 @@ class RemosConfig:
 
 _SECTION_TYPES = {
     "model": ModelConfig, "diffusion": DiffusionConfig, "sampler": SamplerConfig,
-    "loss": LossConfig, "data": DataConfig, "train": TrainConfig,
+    "loss": LossConfig, "data": DataConfig, "train": TrainConfig, "cleanup": CleanupConfig,
 }
 
 

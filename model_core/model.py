@@ -45,11 +45,16 @@ def hand_token_masks(side_flags: torch.Tensor, skeleton: Skeleton) -> torch.Tens
 class ReMoS(nn.Module):
     """Both stages of the cascade plus what is needed to use them."""
 
+    canonical_yaw = True   # windows are turned so the actor faces +Z on their first frame
+
     def __init__(self, config: RemosConfig, skeleton: Skeleton, fps: float, window: int,
                  body_stats: Stats | None = None, hand_stats: Stats | None = None):
         super().__init__()
         if window < 4:
             raise ValueError(f"window must be at least 4 frames, got {window}")
+        if config.model.family != "remos":
+            raise ValueError(f"[model] family = {config.model.family!r} is not ours: official-family "
+                             "models come from `python -m model_core import-official` and cannot be trained")
         self.config, self.skeleton, self.fps, self.window = config, skeleton, float(fps), int(window)
         self.objective = config.train.objective
         self.schedule = NoiseSchedule(config.diffusion)
@@ -131,18 +136,19 @@ class ReMoS(nn.Module):
     def actor_memory(self, stage: str, actor_std: torch.Tensor,
                      present: torch.Tensor | None = None) -> torch.Tensor:
         """Encoded actor memory; where present (B,) is 0 the "no actor" memory instead."""
-        memory = self.stage_network(stage).encode_actor(actor_std)
+        memory = self.stage_network(stage).encode_actor(actor_std, cache=False).tokens
         if present is None or stage not in self.null_actor:
             return memory
         null = self.null_memory(stage, actor_std.shape[0], actor_std.shape[1])
         return torch.where(present[:, None, None] > 0.5, memory, null)
 
-    def guided_denoise(self, stage: str, x_t: torch.Tensor, t: torch.Tensor, memory: torch.Tensor,
+    def guided_denoise(self, stage: str, x_t: torch.Tensor, t: torch.Tensor, memory,
                        context=None, q_mask=None, k_mask=None, strength: float = 1.0) -> torch.Tensor:
         """Standardized x0 with classifier-free guidance on the actor: u + w (c - u).
 
-        strength 1 (or a model without "no actor") is plain conditional denoising; the
-        unconditional pass sees the "no actor" memory and no hand-interaction masks.
+        memory: `encode_actor`'s result. Strength 1 (or a model without "no actor") is plain
+        conditional denoising; the unconditional pass sees the "no actor" memory (uncached) and
+        no hand-interaction masks.
         """
         net = self.stage_network(stage)
         cond = net.denoise(x_t, t, memory, context, q_mask, k_mask)
@@ -219,3 +225,13 @@ class ReMoS(nn.Module):
         nulls = {k: v.numel() for k, v in self.null_actor.items()}
         return {"body": count(self.body) + nulls.get("body", 0),
                 "hand": count(self.hand) + nulls.get("hand", 0)}
+
+
+def build_model(config: RemosConfig, skeleton: Skeleton, fps: float, window: int,
+                official_specs: dict | None = None) -> nn.Module:
+    """The model of `config.model.family`: our `ReMoS`, or the released networks ("official",
+    sized by `official_specs` as a converted checkpoint stores them)."""
+    if config.model.family == "official":
+        from .official.model import OfficialReMoS
+        return OfficialReMoS.from_specs(config, skeleton, fps, window, official_specs)
+    return ReMoS(config, skeleton, fps, window)

@@ -24,10 +24,11 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .config import ConfigError, SamplerConfig
+from .config import CleanupConfig, ConfigError, SamplerConfig
 from .limits import (DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_finite_result, check_steps,
                      estimate_sampling_bytes, model_frame_count)
 from .motion.resample import frame_times, resample_constraints, sample_at
+from .rig.contacts import contact_cleanup
 from .rig.fit import body_height, fit_to_rig
 from .sampler import Constraints, Progress, ReactionSampler, SamplingRun
 from .skeleton import Skeleton
@@ -97,7 +98,7 @@ class ReactionPipeline:
     """A checkpoint's sampler plus the stages around it; reusable across requests."""
 
     def __init__(self, model, sampler: SamplerConfig | None = None, config: PipelineConfig | None = None,
-                 limits: Limits | None = None):
+                 limits: Limits | None = None, cleanup: CleanupConfig | None = None):
         self.model = model
         self.config = config or PipelineConfig()
         self.limits = limits or DEFAULT_LIMITS
@@ -109,6 +110,10 @@ class ReactionPipeline:
         except ValueError as exc:  # steps past the schedule, unavailable device, overlap >= window
             raise PipelineError(str(exc)) from None
         self.cleanup_stages: list[CleanupStage] = []
+        cleanup = model.config.cleanup if cleanup is None else cleanup
+        if cleanup.enabled:  # smoothing, bones, floor, planted feet, eased pins/keys
+            falloff = self.sampler.config.constraint_falloff / self.fps
+            self.cleanup_stages.append(contact_cleanup(cleanup, falloff))
 
     @property
     def skeleton(self) -> Skeleton:

@@ -5,6 +5,8 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
+from . import mapping_list
+
 
 def _is_armature(_self, obj) -> bool:
     return obj.type == "ARMATURE"
@@ -16,14 +18,14 @@ def _rig_changed(role: str):
         if obj is None or obj.type != "ARMATURE":
             setattr(self, f"{role}_preset", "")
             return
-        from . import operators, rig_mapping
+        from . import rig_mapping
         try:
             name, score = rig_mapping.detect_preset(obj)
         except rig_mapping.MappingError:
             return
         setattr(self, f"{role}_preset", f"{name} ({score} landmarks)")
         if self.mapping_target == role.upper():
-            operators.fill_mapping_rows(context)
+            mapping_list.fill_mapping_rows(context)
     return update
 
 
@@ -33,11 +35,8 @@ class REMOS_PG_pin(PropertyGroup):
     bone: StringProperty(name="Bone", description="Reactor pose bone kept where its animation puts it")
 
 
-_filling_rows = False  # set while detect_mapping fills the list, so updates do not become overrides
-
-
 def _mapping_row_changed(self, context) -> None:
-    if _filling_rows:
+    if mapping_list.filling():
         return
     settings = context.scene.remos
     obj = settings.reactor if settings.mapping_target == "REACTOR" else settings.actor
@@ -61,16 +60,22 @@ class REMOS_PG_mapping_row(PropertyGroup):
     required: BoolProperty(name="Required", description="Generation needs this joint mapped")
     missing: BoolProperty(name="Missing", description="No bone is mapped to this joint")
     tail: BoolProperty(name="Tail", description="The joint is the bone's tail (an end site)")
+    description: StringProperty(name="Description", description="What the model joint is")
 
 
 def _list_rig(context) -> None:
-    from . import operators
-    operators.fill_mapping_rows(context)
+    mapping_list.fill_mapping_rows(context)
 
 
 SAMPLERS = [
     ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
     ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
+    ("DPMPP2M", "DPM-Solver++", "Second-order deterministic solver: DDIM's quality in fewer steps (10-20)"),
+]
+FRAME_RANGES = [
+    ("ACTOR", "Actor's animation", "The frames the actor's action keys (or its NLA strips) span"),
+    ("SCENE", "Scene range", "The scene's start to end frame"),
+    ("CUSTOM", "Custom", "The Start and End frames below"),
 ]
 DEVICES = [
     ("AUTO", "Auto", "CUDA when available, then MPS, else CPU"),
@@ -108,11 +113,19 @@ class REMOS_PG_settings(PropertyGroup):
     installed_checkpoint: EnumProperty(name="Installed", items=_checkpoint_items,
                                        update=_installed_chosen,
                                        description="Checkpoints found in the add-on and user folders")
-    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DDIM")
-    steps: IntProperty(name="Steps", default=50, min=1, max=1000,
-                       description="DDIM denoising steps (DDPM always runs every diffusion step)")
+    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DPMPP2M")
+    steps: IntProperty(name="Steps", default=10, min=1, max=1000,
+                       description="DDIM / DPM-Solver++ denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")
+    contact_guidance: FloatProperty(name="Contact guidance", default=0.4, min=0.0, max=1.0,
+                                    description="Share of the gap to the actor's nearest hand closed per "
+                                                "denoising step where the hands interact (0 = off)")
+    key_falloff: IntProperty(name="Key falloff", default=8, min=0, max=60,
+                             description="Model frames over which pins and keys ease in and out")
+    cleanup: BoolProperty(name="Clean up", default=True,
+                          description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
+                                      "feet; off gives the raw model output")
     reaction_strength: FloatProperty(name="Reaction strength", default=1.0, min=0.0, soft_max=3.0, max=10.0,
                                      description="How strongly the reaction follows the actor (classifier-free "
                                                  "guidance; 1 = plain, more = follows the actor more; models "
@@ -124,8 +137,8 @@ class REMOS_PG_settings(PropertyGroup):
     variations: IntProperty(name="Variations", default=1, min=1, max=16,
                             description="Samples generated at once, one action each")
     device: EnumProperty(name="Device", items=DEVICES, default="AUTO")
-    use_scene_range: BoolProperty(name="Scene range", default=True,
-                                  description="Use the scene's frame range; off: the custom range")
+    frame_range: EnumProperty(name="Frames", items=FRAME_RANGES, default="ACTOR",
+                              description="Which frames to generate")
     frame_start: IntProperty(name="Start", default=1, description="First frame (custom range)")
     frame_end: IntProperty(name="End", default=120, description="Last frame (custom range)")
 

@@ -24,6 +24,7 @@ class REMOS_UL_mapping(UIList):
         row = layout.row(align=True)
         icon = "ERROR" if item.missing and item.required else ("DOT" if item.missing else "BONE_DATA")
         row.label(text=item.joint + (" (tail)" if item.tail else ""), icon=icon)
+        row.label(text=item.description)
         if obj is not None and obj.type == "ARMATURE":
             row.prop_search(item, "bone", obj.data, "bones", text="")
         else:
@@ -34,7 +35,7 @@ class REMOS_UL_mapping(UIList):
         flags = [self.bitflag_filter_item] * len(rows)
         if self.filter_name:
             needle = self.filter_name.lower()
-            flags = [self.bitflag_filter_item if needle in (r.joint + r.bone).lower() else 0
+            flags = [self.bitflag_filter_item if needle in (r.joint + r.bone + r.description).lower() else 0
                      for r in rows]
         return flags, []
 
@@ -132,19 +133,28 @@ class REMOS_PT_model(_Tab, Panel):
         row.operator("remos.load_checkpoint", text="", icon="FILE_REFRESH")
         layout.prop(s, "sampler")
         steps = layout.row()
-        steps.enabled = s.sampler == "DDIM"
+        steps.enabled = s.sampler != "DDPM"   # DDPM always runs every diffusion step
         steps.prop(s, "steps")
         layout.prop(s, "guidance")
         layout.prop(s, "reaction_strength")
+        layout.prop(s, "contact_guidance")
+        layout.prop(s, "key_falloff")
+        layout.prop(s, "cleanup")
         layout.prop(s, "contact_threshold")
         layout.prop(s, "seed")
         layout.prop(s, "variations")
         layout.prop(s, "device")
-        layout.prop(s, "use_scene_range")
-        col = layout.column(align=True)
-        col.enabled = not s.use_scene_range
-        col.prop(s, "frame_start")
-        col.prop(s, "frame_end")
+        layout.prop(s, "frame_range")
+        if s.frame_range == "CUSTOM":
+            col = layout.column(align=True)
+            col.prop(s, "frame_start")
+            col.prop(s, "frame_end")
+        else:
+            try:
+                f0, f1 = model_bridge.frame_range(context.scene)
+                layout.label(text=f"Frames {f0}-{f1}")
+            except model_bridge.GenerationError as exc:
+                layout.label(text=str(exc).split(":")[0], icon="ERROR")
 
 
 class REMOS_PT_pins(_Tab, Panel):

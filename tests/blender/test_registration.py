@@ -15,7 +15,7 @@ from remos_blender import preferences, torch_env
 OPERATORS = ("generate_reaction", "pin_selected", "unpin_selected", "clear_pins", "inbetween_keyed",
              "create_reactor", "detect_mapping")
 SETTINGS = ("actor", "reactor", "checkpoint", "sampler", "steps", "guidance", "contact_threshold",
-            "seed", "variations", "device", "use_scene_range", "frame_start", "frame_end", "progress",
+            "seed", "variations", "device", "frame_range", "frame_start", "frame_end", "progress",
             "status", "last_seed", "last_seconds", "pins")
 
 
@@ -54,7 +54,7 @@ def test_public_surface(scene):
     assert bpy.types.REMOS_PT_main.bl_category == "ReMoS"
     assert bpy.types.REMOS_PT_main.bl_space_type == "VIEW_3D"
     items = {i.identifier for i in s.bl_rna.properties["sampler"].enum_items}
-    assert items == {"DDIM", "DDPM"}
+    assert items == {"DDIM", "DDPM", "DPMPP2M"}
     devices = {i.identifier for i in s.bl_rna.properties["device"].enum_items}
     assert devices == {"AUTO", "CPU", "CUDA", "MPS"}
     assert "UNDO" in bpy.types.REMOS_OT_generate_reaction.bl_options

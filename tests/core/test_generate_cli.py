@@ -102,7 +102,7 @@ def test_pins_and_keyframes_are_honoured(cmu_pair_dir, tiny_checkpoint, tmp_path
     code = generate.main(["--actor", str(cmu_pair_dir / "a.bvh"), "--checkpoint", str(tiny_checkpoint),
                           "--steps", "1", "--out", str(out), "--pin-joints", "LeftHand,RightHand",
                           "--pin-from", str(partner), "--keyframes", "40,200",
-                          "--keyframes-from", str(partner)])
+                          "--keyframes-from", str(partner), "--no-cleanup"])  # the sampler's own keys
     err = capsys.readouterr().err
     assert code == 0, err
     got = np.load(out)["positions"][0].astype(np.float64)
@@ -190,21 +190,26 @@ def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
     broken.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0\n")
     assert "not a readable BVH" in _fails(capsys, ["--actor", str(broken)] + ck + out)
 
-    renamed = tmp_path / "renamed.bvh"
-    renamed.write_text((cmu_pair_dir / "a.bvh").read_text().replace("JOINT LeftForeArm", "JOINT LeftElbow"))
-    msg = _fails(capsys, ["--actor", str(renamed), "--bvh-scale", str(CMU_UNIT_M)] + ck + out)
-    assert "lacks joints" in msg and "['LeftForeArm']" in msg and "rename" in msg
-
     msg = _fails(capsys, ["--actor", actor, "--mapping", "somof"] + ck + out)
-    assert "--mapping somof" in msg and "'Hips'" in msg
+    assert "--mapping somof" in msg and "unknown mapping preset 'somof'" in msg
 
-    msg = _fails(capsys, ["--actor", actor, "--mapping", "mixamo"] + ck + out)
-    assert "unknown skeleton preset" in msg
+    msg = _fails(capsys, ["--actor", actor, "--mapping", "rigify"] + ck + out)   # a preset the file does not follow
+    assert "--mapping rigify" in msg and "required joint(s) Hips" in msg and "--mapping FILE.json" in msg
+
+    bad_map = tmp_path / "map.json"
+    bad_map.write_text('{"LeftForeArm": "LeftElbowo"}')
+    msg = _fails(capsys, ["--actor", actor, "--mapping", str(bad_map)] + ck + out)
+    assert "has no bone(s) ['LeftElbowo']" in msg
 
     msg = _fails(capsys, ["--actor", actor, "--keyframes", "10,304", "--keyframes-from", actor] + ck + out)
     assert "bad frame numbers [304]" in msg and "0 to 303" in msg
     assert "whole frame numbers" in _fails(capsys, ["--actor", actor, "--keyframes", "ten",
                                                     "--keyframes-from", actor] + ck + out)
+
+    renamed = tmp_path / "renamed.bvh"   # a joint no preset names: the mapping finds it by structure
+    renamed.write_text((cmu_pair_dir / "a.bvh").read_text().replace("JOINT LeftForeArm", "JOINT LeftElbow"))
+    assert generate.main(["--actor", str(renamed), "--steps", "1"] + ck + ["--out", str(tmp_path / "ok.npz")]) == 0
+    assert "joints mapped by" in capsys.readouterr().err
 
     msg = _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand,LeftPinky", "--pin-from", actor] + ck + out)
     assert "unknown joint names ['LeftPinky']" in msg
@@ -223,6 +228,7 @@ def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
 
     assert "must end in .bvh or .npz" in _fails(capsys, ["--actor", actor] + ck + ["--out", str(tmp_path / "r.fbx")])
     assert not list(tmp_path.glob("r.*")), "a failed run must not write output"
+    assert (tmp_path / "ok.npz").is_file()
 
 
 def test_missing_default_checkpoint(cmu_pair_dir, tmp_path, capsys, monkeypatch):
@@ -249,3 +255,77 @@ def test_bvh_units_are_told_from_the_height(cmu_pair_dir, tmp_path):
 def _write(path, text):
     path.write_text(text)
     return path
+
+
+# ---- BVH files from other studios: units from the first frame, their own layout written back -------
+def test_six_channel_centimetre_bvh_round_trip(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
+    """Every joint with 6 channels, in centimetres: the rest pose collapses, the units come from
+    the first frame, and the reactor is written on the file's own hierarchy and channel layout,
+    its bones keeping the file's lengths and pointing where the pipeline's joints do."""
+    from bvh_variants import cmu_six_channel_cm
+    from model_core.motion.bvh import write_bvh
+    from model_core.rig.bvh_rig import rest_heads, rest_offsets
+
+    source = cmu_six_channel_cm(read_bvh(cmu_pair_dir / "a.bvh"))
+    clip = tmp_path / "studio.bvh"
+    write_bvh(clip, source)
+    assert np.ptp(rest_heads(source.skeleton, np.zeros_like(source.skeleton.offsets)), axis=0).max() == 0
+    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint",
+                                         str(tiny_checkpoint), "--steps", "1"])
+    results, actor, skel = generate.reaction(args)
+    assert "0.01 m per BVH unit (first frame's skeleton" in capsys.readouterr().err
+    [path] = generate.write_result(args.out, results, actor, skel, 0)
+    out = read_bvh(path)
+    assert out.skeleton.names == source.skeleton.names and out.skeleton.channels == source.skeleton.channels
+    np.testing.assert_array_equal(out.skeleton.offsets, source.skeleton.offsets)
+    assert out.num_frames == source.num_frames
+    fk = joint_positions_for(SKEL, out, 0.01)
+    worst, compared = _bone_directions_match(fk, results[0])
+    assert compared == 24 and worst < 0.1, f"{compared} bones, worst {worst:.3f} deg"
+    np.testing.assert_allclose(fk, results[0], atol=1e-4)                  # the fitted joints, exactly
+    lengths = lambda pos: np.linalg.norm(pos[:, 1:] - pos[:, np.array(SKEL.parents[1:])], axis=-1)
+    file_rest = joint_positions_for(SKEL, source, 0.01)[:1]
+    np.testing.assert_allclose(lengths(fk), np.broadcast_to(lengths(file_rest), lengths(fk).shape), atol=1e-5)
+    np.testing.assert_allclose(rest_offsets(out), rest_offsets(source), atol=1e-9)   # position channels: the bones
+
+
+def test_implausible_body_height_is_refused_with_the_flag(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
+    """A CMU file read as metres (a 23 m actor) or as millimetres is refused, naming --bvh-scale."""
+    for scale in ("1.0", "0.001"):
+        msg = _fails(capsys, ["--actor", str(cmu_pair_dir / "a.bvh"), "--bvh-scale", scale, "--checkpoint",
+                              str(tiny_checkpoint), "--out", str(tmp_path / "r.bvh")])
+        assert "m tall" in msg and "outside the plausible 0.5-2.6 m" in msg and "--bvh-scale" in msg
+    assert not list(tmp_path.glob("r.*"))
+
+
+def test_studio_and_numbered_bvh_map_without_typing(cmu_pair_dir, tiny_checkpoint, tmp_path):
+    """The issue's two files: `UpperArm_L`-style names with 6 channels in centimetres, and the CMU
+    joints renamed b00..b30, both mapped by --mapping auto (names, then structure), left as left."""
+    from bvh_variants import numbered_bvh, studio_bvh
+    from model_core.motion.bvh import write_bvh
+    from model_core.rig.mapping import joints_from_bones
+
+    cmu = read_bvh(cmu_pair_dir / "a.bvh")
+    numbered = numbered_bvh(cmu)
+    renamed = dict(zip(cmu.skeleton.names, numbered.skeleton.names))
+    for name, motion, want in (("studio", studio_bvh(cmu), {"LeftArm": "UpperArm_L", "RightUpLeg": "UpperLeg_R",
+                                                            "Spine1": "Chest", "Neck1": "Neck"}),
+                               ("numbered", numbered, {j: renamed[j] for j in ("LeftArm", "RightUpLeg", "Spine1",
+                                                                               "LeftHand", "RightFoot")})):
+        clip = tmp_path / f"{name}.bvh"
+        write_bvh(clip, motion)
+        args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / f"{name}_r.bvh"),
+                                             "--checkpoint", str(tiny_checkpoint), "--steps", "1"])
+        results, actor, skel = generate.reaction(args)
+        mapping = actor.mapping
+        assert not mapping.missing_required and {j: mapping.joint_to_bone[j] for j in want} == want, name
+        assert results.shape == (1, motion.num_frames, SKEL.num_joints, 3) and np.isfinite(results).all()
+        [path] = generate.write_result(args.out, results, actor, skel, 0)
+        assert read_bvh(path).skeleton.channels == read_bvh(clip).skeleton.channels
+        # the writer is exact on motion the rig can make: the actor's own joints come back as they went in
+        own = actor.pick(SKEL)
+        [back] = generate.write_result(tmp_path / f"{name}_self.bvh", own[None], actor, skel, 0)
+        motion = read_bvh(back)
+        index = {n: i for i, n in enumerate(motion.skeleton.names)}
+        again = joints_from_bones(forward_kinematics(motion, actor.scale), None, index, mapping, SKEL)
+        np.testing.assert_allclose(again, own, atol=1e-6)
