@@ -48,6 +48,10 @@ def test_every_frame_of_the_result_moves(pipe, actor120, fps):
     """A 100-frame actor at 24 fps (and 60 fps, where the old whole-model-frames resampling held the
     last two frames on one model frame): same frame count out, and no frame repeats the one before."""
     actor = _at(actor120, fps, 100)
+    # 10 steps, not the fixture's 2: the starter's 2-step samples slow down towards the clip's
+    # end (tail/median speed 0.19 at 2 steps, 0.32 at 10, 2.3 at 50), which is not what this tests
+    pipe = ReactionPipeline(pipe.model, dataclasses.replace(pipe.model.config.sampler, steps=10),
+                            PipelineConfig(seed=3, device="cpu"))
     out = pipe(ReactionRequest(actor, fps))
     assert out.shape == (1, 100, pipe.skeleton.num_joints, 3) and np.isfinite(out).all()
     step = np.linalg.norm(np.diff(out[0], axis=0), axis=-1).max(axis=-1)   # per frame, the joint moving most
