@@ -162,12 +162,15 @@ class CleanupConfig:
     min_contact_seconds: float = 0.1   # shorter contacts are ignored
     blend_seconds: float = 0.13    # the lock eases in and out over this long
     floor_percentile: float = 2.0  # of the actor's foot heights that counts as its floor
+    max_airborne_seconds: float = 0.25  # both feet off the floor longer than +-this: brought down
 
     def __post_init__(self) -> None:
         if not 0 < self.contact_height <= self.release_height:
             raise ConfigError("cleanup: need 0 < contact_height <= release_height (metres)")
         if not 0 < self.contact_speed <= self.release_speed:
             raise ConfigError("cleanup: need 0 < contact_speed <= release_speed (metres per second)")
+        if not self.max_airborne_seconds >= 0:
+            raise ConfigError("cleanup: max_airborne_seconds must be >= 0 (0 = never bring a floating body down)")
         if self.min_contact_seconds < 0 or self.blend_seconds < 0 or self.smooth_seconds < 0:
             raise ConfigError("cleanup: min_contact_seconds, blend_seconds and smooth_seconds must be >= 0")
         if not 0.0 <= self.floor_percentile < 50.0:

@@ -5,7 +5,8 @@
    about their wrist twice as wide), then every bone
    back to its median length over the clip (parent first, directions kept);
 2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
-   actor's floor (per-foot-joint levels estimated from the actor's feet);
+   actor's floor (per-foot-joint levels estimated from the actor's feet), then bring down a
+   body whose feet stay off the floor longer than a jump (`max_airborne_seconds`, eased);
 3. detect foot contacts on the reactor (low and slow, with hysteresis), lock each planted
    foot at one spot on the floor, eased in and out over a few frames;
 4. solve every frame's legs with analytic two-bone IK (hip fixed, knee bend direction kept,
@@ -198,11 +199,24 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         if cfg.ground:
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
             x[..., UP] += float(np.median(floor - own))
+            x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
         for hip, knee, ankle, below in _legs(skeleton):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps)
     if mask is not None and mask.any():
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])
+
+
+def sustained_lift(heights: np.ndarray, span: int, sigma: float) -> np.ndarray:
+    """(N,) how far to lower each frame: the height the lowest foot joint (heights (N, F) above
+    their floors) never comes under within +-span frames, so a body floating longer than a jump
+    comes down while steps and short jumps are kept; smoothed so it eases in and out."""
+    low = np.maximum(heights.min(axis=1), 0.0)
+    if span < 1 or len(low) == 0:
+        return np.zeros(len(low))
+    padded = np.pad(low, span, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * span + 1)
+    return smooth_tracks(windows.min(axis=1)[:, None, None], max(sigma, span / 2.0))[:, 0, 0]
 
 
 def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int], level: dict,

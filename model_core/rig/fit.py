@@ -34,13 +34,6 @@ def _legs(skeleton: Skeleton) -> list[list[int]]:
     return legs
 
 
-def _leg_length(points: np.ndarray, legs: list[list[int]]) -> float:
-    """Median over frames of the summed leg segment lengths (points (..., J, 3))."""
-    points = points.reshape((-1,) + points.shape[-2:])
-    total = sum(np.linalg.norm(np.diff(points[:, path], axis=1), axis=-1).sum(axis=1) for path in legs)
-    return float(np.median(total)) if legs else 0.0
-
-
 def body_height(points: np.ndarray, skeleton: Skeleton) -> float:
     """Standing height (points' units) of one pose (J, 3): the longer leg chain plus the longest
     chain from the root up that is neither a leg nor an arm. It does not depend on the pose;
@@ -107,8 +100,9 @@ def fit_to_rig(joints: np.ndarray, rest: np.ndarray, skeleton: Skeleton,
 
     rest: (J, 3) the rig's rest joints (its segment lengths). constraints: (mask (F, J) bool,
     targets (F, J, 3)) in the same space, or None. Directions come from the generated joints;
-    the root keeps its horizontal path (Y is up) and its height is scaled by rig leg /
-    generated leg (feet stay on the floor). Constrained joints sit on their targets; the
+    the root keeps its horizontal path (Y is up) and each frame is lifted or lowered so its
+    lowest foot joint keeps its generated height (feet stay on the cleaned-up floor with any
+    leg length). Constrained joints sit on their targets; the
     joints between them and their nearest constrained ancestor (or the root) are solved by
     multi-end FABRIK; when a target is out of reach of the chain from the root, the root
     moves toward it. Other joints follow their parents rigidly.
@@ -120,11 +114,10 @@ def fit_to_rig(joints: np.ndarray, rest: np.ndarray, skeleton: Skeleton,
     rest_dirs = _unit(rest - rest[np.maximum(parents, 0)], np.array([0.0, 1.0, 0.0]))
     dirs = _unit(joints - joints[:, np.maximum(parents, 0)], rest_dirs[None])
     out = joints.copy()
-    legs = _legs(skeleton)
-    generated_leg = _leg_length(joints, legs)
-    if generated_leg > 1e-6:
-        out[:, 0, 1] *= _leg_length(rest, legs) / generated_leg
     _fk(out, dirs, lengths, parents, np.ones(J, dtype=bool))
+    feet = [skeleton.index(f) for f in skeleton.feet]
+    if feet:  # the rig's legs differ: lift or lower each frame so the lowest foot keeps its height
+        out[..., 1] += (joints[:, feet, 1].min(axis=1) - out[:, feet, 1].min(axis=1))[:, None]
     if constraints is None:
         return out
     mask, targets = constraints

@@ -100,15 +100,17 @@ def test_target_out_of_reach_moves_the_root():
     assert (_cos(moved, np.broadcast_to(away, moved.shape)) > 0.9).all()  # toward the target
 
 
-def test_root_height_scales_with_the_rig_legs():
+def test_the_lowest_foot_keeps_its_height_with_the_rig_legs():
     rng = np.random.default_rng(4)
     rest = _rest(rng, scale=0.1)
     generated = np.repeat(2.0 * rest[None], 5, axis=0)    # a twice-as-large character
     generated[:, :, 1] += 1.0 + 0.1 * np.arange(5)[:, None]
     generated[:, :, [0, 2]] += rng.normal(size=(5, 1, 2))
     out = fit_to_rig(generated, rest, CMU)
-    np.testing.assert_allclose(out[:, 0, 1], generated[:, 0, 1] / 2.0)     # root height halved
+    feet = [CMU.index(f) for f in CMU.feet]
+    np.testing.assert_allclose(out[:, feet, 1].min(axis=1), generated[:, feet, 1].min(axis=1))  # floor kept
     np.testing.assert_allclose(out[:, 0, [0, 2]], generated[:, 0, [0, 2]])  # ground path kept
+    assert np.all(out[:, 0, 1] < generated[:, 0, 1] - 0.05)  # the shorter legs bring the hips down
 
 
 def test_skeleton_without_legs_in_the_data_keeps_the_root_height():

@@ -75,12 +75,11 @@ def test_bvh_output_is_the_actor_skeleton_with_the_sampled_directions(runs, cmu_
     fk = joint_positions_for(SKEL, out, CMU_UNIT_M)
     worst, compared = _bone_directions_match(fk, sampled)
     assert compared == 24 and worst < 1.0, f"{compared} bones, worst {worst:.3f} deg"
-    # the root where the model put it, its height scaled so the feet meet the floor with the file's legs
+    # the root's ground path where the model put it; with the file's legs, each frame's lowest foot
+    # joint stays at its height in the sampled motion (the feet stay on the cleaned-up floor)
     np.testing.assert_allclose(fk[:, 0, [0, 2]], sampled[:, 0, [0, 2]], atol=1e-4)
-    legs = [SKEL.indices(["LeftUpLeg", "LeftLeg", "LeftFoot"]), SKEL.indices(["RightUpLeg", "RightLeg", "RightFoot"])]
-    leg = lambda x: sum(np.linalg.norm(np.diff(x[:, path], axis=1), axis=-1).sum(axis=1) for path in legs)
-    ratio = np.median(leg(fk)) / np.median(leg(sampled))
-    np.testing.assert_allclose(fk[:, 0, 1], sampled[:, 0, 1] * ratio, atol=1e-4)
+    feet = SKEL.indices(list(SKEL.feet))
+    np.testing.assert_allclose(fk[:, feet, 1].min(axis=1), sampled[:, feet, 1].min(axis=1), atol=1e-4)
     # the reactor is not a copy of the actor
     assert np.abs(fk - joint_positions_for(SKEL, actor, CMU_UNIT_M)).max() > 0.05
 
