@@ -125,7 +125,7 @@ def raised_arm_keys(reactor: np.ndarray, skeleton: Skeleton, frames: list[int], 
     about the shoulder (sideways axis) on the given frames; other frames are left as they are."""
     keys = np.array(reactor, np.float64, copy=True)
     shoulder = skeleton.index(skeleton.right_arm[0])
-    arm = [j for j in range(skeleton.num_joints) if j == shoulder or _below(skeleton, j, shoulder)]
+    arm = [j for j in range(skeleton.num_joints) if j == shoulder or skeleton.descends(j, shoulder)]
     a = np.radians(degrees)
     for f in frames:
         pose = keys[f]
@@ -136,15 +136,6 @@ def raised_arm_keys(reactor: np.ndarray, skeleton: Skeleton, frames: list[int], 
         rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
         pose[arm] = (pose[arm] - pose[shoulder]) @ rot.T + pose[shoulder]
     return keys
-
-
-def _below(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
-    p = skeleton.parents[joint]
-    while p >= 0:
-        if p == ancestor:
-            return True
-        p = skeleton.parents[p]
-    return False
 
 
 def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, device: str = "cpu",

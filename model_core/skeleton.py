@@ -160,6 +160,15 @@ class Skeleton:
         """(B, 2) child/parent pairs within the hand array (hand joints only)."""
         return self._bones_within(self.hand_names)
 
+    def descends(self, joint: int, ancestor: int) -> bool:
+        """Whether `joint` lies below `ancestor` in the tree (not the joint itself)."""
+        p = self.parents[joint]
+        while p >= 0:
+            if p == ancestor:
+                return True
+            p = self.parents[p]
+        return False
+
     @cached_property
     def mirror_permutation(self) -> np.ndarray:
         """Index map that swaps left and right joints (for mirroring augmentation)."""

@@ -156,18 +156,9 @@ def _legs(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
         hip = skeleton.parents[knee] if knee >= 0 else -1
         if hip < 0:
             raise ValueError(f"skeleton {skeleton.name!r}: foot {name!r} has no knee and hip above it")
-        below = [k for k in range(skeleton.num_joints) if _descends(skeleton, k, j)]
+        below = [k for k in range(skeleton.num_joints) if skeleton.descends(k, j)]
         legs.append((hip, knee, j, below))
     return legs
-
-
-def _descends(skeleton: Skeleton, joint: int, ancestor: int) -> bool:
-    p = skeleton.parents[joint]
-    while p >= 0:
-        if p == ancestor:
-            return True
-        p = skeleton.parents[p]
-    return False
 
 
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
