@@ -5,8 +5,6 @@ Files are written with `torch.save` of plain containers and tensors only and rea
 """
 from __future__ import annotations
 
-import pickle
-import zipfile
 from pathlib import Path
 
 import torch
@@ -15,6 +13,7 @@ from torch import nn
 from .config import ConfigError, config_from_dict
 from .limits import checkpoint_payload_problem
 from .model import build_model
+from .safe_io import WeightsFileError, load_weights_only
 from .skeleton import Skeleton
 
 FORMAT = "remos-checkpoint"
@@ -59,17 +58,17 @@ def read_payload(path: str | Path) -> dict:
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist; pick an installed model or "
                               "train one with `python -m model_core train`")
-    if not zipfile.is_zipfile(path):
-        raise CheckpointError(f"checkpoint {path} is not a readable ReMoS checkpoint (corrupt, "
-                              "truncated or not a torch file); re-download or re-train it")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        raise CheckpointError(f"checkpoint {path} contains objects other than weights and plain data "
-                              f"(pickled code?) and was refused for safety: {str(exc).splitlines()[0]}") from None
-    except Exception as exc:  # zip errors, truncation, not a torch file
-        raise CheckpointError(f"checkpoint {path} is not a readable ReMoS checkpoint (corrupt or "
-                              f"not a torch file): {type(exc).__name__}: {exc}") from None
+        payload = load_weights_only(path)
+    except WeightsFileError as exc:
+        raise CheckpointError({
+            "not_zip": f"checkpoint {path} is not a readable ReMoS checkpoint (corrupt, truncated or not a "
+                       "torch file); re-download or re-train it",
+            "pickled": f"checkpoint {path} contains objects other than weights and plain data (pickled "
+                       f"code?) and was refused for safety: {exc.detail}",
+            "unreadable": f"checkpoint {path} is not a readable ReMoS checkpoint (corrupt or not a torch "
+                          f"file): {exc.detail}",
+        }[exc.kind]) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is a torch file but not a ReMoS checkpoint (format tag missing)")
     if payload.get("version") != VERSION:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import errno
 import os
+import pickle
 import tempfile
 import zipfile
 from contextlib import contextmanager
@@ -170,3 +171,26 @@ def open_npz(path: str | Path, what: str):
         return np.load(path, allow_pickle=False)
     except Exception as exc:  # a zip whose members are not .npy arrays
         raise InputError(f"{what} file {path} is not a readable .npz clip: {type(exc).__name__}: {exc}") from None
+
+
+class WeightsFileError(Exception):
+    """A torch file could not be loaded weights-only; `kind` is 'not_zip', 'pickled' or 'unreadable'."""
+
+    def __init__(self, kind: str, detail: str = ""):
+        self.kind, self.detail = kind, detail
+        super().__init__(f"{kind}: {detail}" if detail else kind)
+
+
+def load_weights_only(path: Path) -> object:
+    """`torch.load(weights_only=True)` of a torch zip file on the CPU; WeightsFileError otherwise, so
+    every caller refuses pickled code the same way and words the message for its own file."""
+    import torch
+
+    if not zipfile.is_zipfile(path):
+        raise WeightsFileError("not_zip")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise WeightsFileError("pickled", str(exc).splitlines()[0]) from None
+    except Exception as exc:  # zip errors, truncation, not a torch file
+        raise WeightsFileError("unreadable", f"{type(exc).__name__}: {exc}") from None

@@ -13,15 +13,14 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import pickle
 import re
 import sys
-import zipfile
 from pathlib import Path
 
 import torch
 
 from ..config import RemosConfig, config_from_dict
+from ..safe_io import WeightsFileError, load_weights_only
 from ..skeleton import preset
 from .networks import BODY_JOINTS, HAND_JOINTS, KINDS, OfficialDenoiser, OfficialNetSpec
 from .release import CONVERTED_NAME, LICENCE, PROJECT_PAGE
@@ -46,19 +45,17 @@ def read_release_file(path: str | Path, role: str) -> dict[str, torch.Tensor]:
     if not path.is_file():
         raise OfficialImportError(f"{role} file {path} does not exist; download the weights from "
                                   f"{PROJECT_PAGE} and give the path of the unzipped .p file")
-    if not zipfile.is_zipfile(path):
-        raise OfficialImportError(f"{role} file {path} is not a torch zip file (truncated download, or "
-                                  "a file saved by a very old torch); re-download it")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        raise OfficialImportError(
-            f"{role} file {path} holds pickled Python objects (code), not only tensors, and was refused "
-            f"for safety; the released .p files hold only weights, so this file is not one of them "
-            f"({str(exc).splitlines()[0]})") from None
-    except Exception as exc:  # zip or torch errors
-        raise OfficialImportError(f"{role} file {path} cannot be read as a torch file: "
-                                  f"{type(exc).__name__}: {exc}") from None
+        data = load_weights_only(path)
+    except WeightsFileError as exc:
+        raise OfficialImportError({
+            "not_zip": f"{role} file {path} is not a torch zip file (truncated download, or a file saved by "
+                       "a very old torch); re-download it",
+            "pickled": f"{role} file {path} holds pickled Python objects (code), not only tensors, and was "
+                       "refused for safety; the released .p files hold only weights, so this file is not one "
+                       f"of them ({exc.detail})",
+            "unreadable": f"{role} file {path} cannot be read as a torch file: {exc.detail}",
+        }[exc.kind]) from None
     if isinstance(data, dict) and set(data) == {"model_pose"}:
         data = data["model_pose"]
     if not isinstance(data, dict) or not data or not all(
