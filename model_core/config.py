@@ -45,6 +45,10 @@ class ModelConfig:
     # a learned "no actor" memory per stage: single-person training windows and classifier-
     # free guidance on the actor (sampler.reaction_strength)
     null_actor: bool = False
+    # body joints enter the network as offsets from their person's root joint (the root stays
+    # in window space), so the pose is standardized on its own scale instead of being swamped
+    # by where the person stands in the window (std ~0.55 m on every joint); False: the paper's
+    root_relative: bool = False
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:

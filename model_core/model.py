@@ -14,7 +14,7 @@ from .config import RemosConfig
 from .diffusion import NoiseSchedule
 from .losses import stage_losses
 from .networks import StageDenoiser
-from .normalization import Stats
+from .normalization import Stats, from_root_relative, root_relative
 from .skeleton import Skeleton
 
 
@@ -100,15 +100,24 @@ class ReMoS(nn.Module):
             self.hand_std.copy_(torch.as_tensor(hand.std))
 
     # ---- standardization -----------------------------------------------------------------
+    def mixes_joints(self, stage: str) -> bool:
+        """True when one network coordinate depends on several model-space joints (root-relative body)."""
+        return stage == "body" and self.config.model.root_relative
+
+    def network_layout(self, stage: str, x):
+        """Model-space joints (..., J, 3) -> the network's layout before standardization."""
+        return root_relative(x, self.skeleton.body_root) if self.mixes_joints(stage) else x
+
     def standardize(self, stage: str, x: torch.Tensor) -> torch.Tensor:
         """Metres -> standardized network space for 'body' or 'hand'."""
         mean, std = (self.body_mean, self.body_std) if stage == "body" else (self.hand_mean, self.hand_std)
-        return (x - mean) / std
+        return (self.network_layout(stage, x) - mean) / std
 
     def unstandardize(self, stage: str, x: torch.Tensor) -> torch.Tensor:
         """Standardized network space -> metres."""
         mean, std = (self.body_mean, self.body_std) if stage == "body" else (self.hand_mean, self.hand_std)
-        return x * std + mean
+        x = x * std + mean
+        return from_root_relative(x, self.skeleton.body_root) if self.mixes_joints(stage) else x
 
     def stage_network(self, stage: str) -> StageDenoiser:
         """The denoiser of 'body' or 'hand' (error if the skeleton has no hands)."""

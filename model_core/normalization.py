@@ -7,7 +7,9 @@ World positions (Y-up, metres) of both people become:
   (`"first_frame_ground"`): heights stay floor-relative and the actor's root motion over the
   window stays visible to the network;
 - hand joints relative to their own person's wrist, with the same rotation.
-Per-joint mean/std statistics then standardize what the networks see.
+Per-joint mean/std statistics then standardize what the networks see; with
+`model.root_relative` the body joints are first taken relative to their person's root
+(`root_relative`), so the statistics describe the pose and the placement separately.
 """
 from __future__ import annotations
 
@@ -101,6 +103,20 @@ def to_world(body: np.ndarray, hands: np.ndarray, frame: WindowFrame, skeleton: 
     if skeleton.num_hand:
         wrists = body_world[..., skeleton.hand_wrist_in_body, :]
         out[..., skeleton.hand_indices, :] = hands @ rot + wrists
+    return out
+
+
+def root_relative(body, root: int):
+    """(..., J, 3) body joints -> the root joint as it is, every other joint minus the root."""
+    out = body - body[..., root:root + 1, :]
+    out[..., root, :] = body[..., root, :]
+    return out
+
+
+def from_root_relative(layout, root: int):
+    """Exact inverse of `root_relative`."""
+    out = layout + layout[..., root:root + 1, :]
+    out[..., root, :] = layout[..., root, :]
     return out
 
 

@@ -339,7 +339,11 @@ class SamplingRun:
         cached = encode(actor_std) if Wn <= cfg.window_batch else None
         mask_t = torch.as_tensor(mask_win, device=dev)[None, ..., None]
         has_mask = bool(mask_win.any())
-        targets_std = model.standardize(stage, torch.as_tensor(targets_win, dtype=torch.float32, device=dev))
+        targets_m = torch.as_tensor(targets_win, dtype=torch.float32, device=dev)
+        # where a network coordinate mixes joints (a root-relative body), a pinned joint's
+        # coordinate depends on the current root estimate: recomposed after every prediction
+        mixes = getattr(model, "mixes_joints", lambda _: False)(stage)
+        targets_std = None if mixes else model.standardize(stage, targets_m)
         actor_m = actor[None].expand(K, -1, -1, -1, -1)
 
         def predict(x_t, t):
@@ -371,13 +375,14 @@ class SamplingRun:
             return world, fused
         sched = make_scheduler(cfg.method, model.schedule, cfg.steps, cfg.eta)
         x_t = self._clip_noise(gens, joints)
-        if has_mask:
+        if has_mask and targets_std is not None:
             noised = sched.add_noise(targets_std, self._randn(gens, shape), sched.timesteps[0])
             x_t = torch.where(mask_t, noised, x_t)
         world = fused = None
         for t in sched.timesteps:
             world, fused = yield from predict(x_t, t)
-            x0_std = model.standardize(stage, torch.as_tensor(fused, dtype=torch.float32, device=dev))
+            fused_t = torch.as_tensor(fused, dtype=torch.float32, device=dev)
+            x0_std = model.standardize(stage, fused_t)
             x_t = self._step(sched, x0_std, t, x_t, gens)
             if guide and cfg.guidance_kind == "official":  # the release guides the sample, not x0
                 x0_m = torch.as_tensor(fused, dtype=torch.float32, device=dev).flatten(0, 1)
@@ -385,6 +390,8 @@ class SamplingRun:
                                          cfg.guidance).reshape(x_t.shape)
             t_prev = sched.previous(t)
             if has_mask and t_prev >= 0:
+                if mixes:
+                    targets_std = model.standardize(stage, torch.where(mask_t, targets_m, fused_t))
                 noised = sched.add_noise(targets_std, self._randn(gens, shape), t_prev)
                 x_t = torch.where(mask_t, noised, x_t)
         return world, fused

@@ -134,6 +134,11 @@ class Skeleton:
                          [self.body_names.index(n) for n in self.right_arm]], dtype=np.int64)
 
     @cached_property
+    def body_root(self) -> int:
+        """Index of the root joint within the body array."""
+        return self.body_names.index(self.root)
+
+    @cached_property
     def feet_in_body(self) -> np.ndarray:
         """Indices within the body array of the foot joints used for contact."""
         return np.array([self.body_names.index(n) for n in self.feet], dtype=np.int64)

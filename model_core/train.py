@@ -149,7 +149,7 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     else:
         model = ReMoS.from_config(config, skeleton).to(device)
         parts = [train_set.stat_samples()] + ([solo_train.stat_samples()] if solo_train else [])
-        model.set_stats(*stats_from_samples(parts, skeleton))
+        model.set_stats(*stats_from_samples(parts, skeleton, lambda b: model.network_layout("body", b)))
     model.train()
     loader = _loader(train_set, tcfg.batch_size, tcfg.seed, world, rank)
     steps_per_epoch = max(len(loader), 1)

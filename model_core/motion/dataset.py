@@ -426,9 +426,13 @@ class PairDataset(torch.utils.data.Dataset):
 
 
 def stats_from_samples(parts: list[tuple[list[np.ndarray], list[np.ndarray]]],
-                       skeleton: Skeleton) -> tuple[Stats, Stats | None]:
-    """Body (and hand) statistics over the `stat_samples` of one or more training datasets."""
-    body = Stats.fit(np.stack([b for bodies, _ in parts for b in bodies]))
+                       skeleton: Skeleton, body_layout=None) -> tuple[Stats, Stats | None]:
+    """Body (and hand) statistics over the `stat_samples` of one or more training datasets.
+
+    body_layout: the network's layout of model-space bodies (`ReMoS.network_layout`), if not identity.
+    """
+    bodies = np.stack([b for bodies, _ in parts for b in bodies])
+    body = Stats.fit(body_layout(bodies) if body_layout is not None else bodies)
     hand = Stats.fit(np.stack([h for _, hands in parts for h in hands])) if skeleton.num_hand else None
     return body, hand
 

@@ -162,3 +162,42 @@ def test_window_batch_bounds_memory_without_changing_the_result(model, actor):
     whole = sampler(model).run(actor, variations=2, seed=5).run_to_end()
     pieces = sampler(model, window_batch=1).run(actor, variations=2, seed=5).run_to_end()
     np.testing.assert_allclose(pieces, whole, atol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def root_relative_model():
+    torch.manual_seed(0)
+    cfg = load_config("cpu")
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, root_relative=True))
+    m = ReMoS.from_config(cfg, SKEL, window=16)
+    from model_core.normalization import Stats, root_relative
+    rng = np.random.default_rng(2)
+    bodies = np.stack([standing_pose(offset=rng.uniform(-1, 1, 3) * (1, 0, 1))[SKEL.body_indices]
+                       + 0.05 * rng.normal(size=(SKEL.num_body, 3)) for _ in range(64)])
+    m.set_stats(Stats.fit(root_relative(bodies, SKEL.body_root)), None)
+    return m, bodies
+
+
+def test_root_relative_layout_is_an_exact_inverse_and_scales_the_pose_on_its_own(root_relative_model):
+    m, bodies = root_relative_model
+    x = torch.as_tensor(bodies[:8], dtype=torch.float32)
+    std = m.standardize("body", x)
+    assert torch.allclose(m.unstandardize("body", std), x, atol=1e-5)
+    # where the person stands moves only the root's coordinates, not the pose's
+    moved = x + torch.tensor([0.7, 0.0, -0.4])
+    diff = (m.standardize("body", moved) - std).abs().amax(dim=(0, 2))
+    assert diff[SKEL.body_root] > 0.1 and float(diff[1:].max()) < 1e-5
+    # the feet's statistics describe the pose (small), not the placement (~0.6 m)
+    foot = SKEL.body_names.index("LeftFoot")
+    assert float(m.body_std[foot, 0]) < 0.2 < float(m.body_std[SKEL.body_root, 0])
+
+
+def test_root_relative_model_meets_pins_and_keys_exactly(root_relative_model, actor):
+    m, _ = root_relative_model
+    rng = np.random.default_rng(1)
+    targets = standing_pose(offset=(0.0, 0.0, 1.0))[None] + 0.05 * rng.normal(size=(40, SKEL.num_joints, 3))
+    both = Constraints.pins([SKEL.index("LeftHand")], targets).merged(Constraints.keyframes([0, 17, 39], targets))
+    out = sampler(m).run(actor, both, variations=2, seed=3).run_to_end()
+    assert np.linalg.norm(out[:, both.mask] - targets[both.mask], axis=-1).max() < 1e-4
+    free = ~both.mask
+    assert np.linalg.norm(out[:, free] - targets[free], axis=-1).mean() > 1e-2  # the rest is generated

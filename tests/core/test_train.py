@@ -45,3 +45,21 @@ def test_a_few_steps_lower_the_loss_on_real_data_and_resume_takes_the_new_option
     changed = dataclasses.replace(cfg30, model=dataclasses.replace(cfg30.model, d_model=32, heads=2))
     with pytest.raises(ValueError, match=r"\[model\] differs"):
         train(changed, resume=True)
+
+
+def test_root_relative_training_fits_the_statistics_in_the_networks_layout(cmu_pair_dir, tmp_path):
+    torch.set_num_threads(1)
+    cfg = small_config(cmu_pair_dir, tmp_path, steps=2)
+    layouts = {}
+    for flag in (False, True):
+        c = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, root_relative=flag),
+                                train=dataclasses.replace(cfg.train, out_dir=str(tmp_path / str(flag))))
+        layouts[flag] = load_checkpoint(train(c))
+    skel = preset("cmu")
+    foot, root = skel.body_names.index("LeftFoot"), skel.body_root
+    window, relative = layouts[False], layouts[True]
+    assert torch.equal(window.body_std[root], relative.body_std[root])   # the root is the same
+    # the foot's statistics now describe where it is relative to the hips: the pair's walk
+    # across the floor no longer sets its scale
+    assert float(relative.body_std[foot, [0, 2]].max()) < 0.6 * float(window.body_std[foot, [0, 2]].min())
+    assert relative.config.model.root_relative and not window.config.model.root_relative
