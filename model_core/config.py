@@ -249,6 +249,9 @@ class TrainConfig:
     pretrain_steps: int = 0      # per stage, on single-person windows only, before `steps`
     solo_rate: float = 0.0       # share of single-person windows in the batches of `steps`
     actor_dropout: float = 0.0   # share of pair windows whose actor is replaced by "no actor"
+    # fine-tuning: start from this checkpoint's weights and statistics (its [model], [diffusion]
+    # and [data] must equal this config's); "" = random weights
+    init_from: str = ""
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.solo_rate < 1.0 and 0.0 <= self.actor_dropout < 1.0 and self.pretrain_steps >= 0):

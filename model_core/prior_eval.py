@@ -121,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reaction-strength", type=float, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--strips", type=Path, default=None, help="folder for picture strips (PNG)")
+    p.add_argument("--cleanup", action="store_true",
+                   help="also score the same samples after the pipeline's default cleanup (what the add-on bakes)")
     args = p.parse_args(argv)
     data = load_config(args.data).data
     models = []
@@ -149,24 +151,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {name} | real held-out walks (mean) | {ref.foot_sliding:.2f} | {ref.acceleration:.2f} | "
                   f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | | | | |")
         for mname, model in models:
-            out = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
-            stats = [motion_stats(o, skeleton, fps) for o in out]
-            mean = MotionStats(*(float(np.nanmean([getattr(s, f.name) for s in stats]))
-                                 for f in dataclasses.fields(MotionStats)))
-            spread = seed_spread(out, skeleton)
-            ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
-                      mean.knee_range / ref.knee_range)
-            totals.setdefault(mname, []).append(ratios + (spread,))
-            print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
-                  f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {spread:.1f} | {ratios[0]:.2f} | "
-                  f"{ratios[1]:.2f} | {ratios[2]:.2f} |")
+            raw = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
+            versions = [(mname, raw)]
+            if args.cleanup:
+                from .config import CleanupConfig
+                from .rig.contacts import clean_reaction
+                versions.append((f"{mname} + cleanup", clean_reaction(raw, pos, skeleton, CleanupConfig(), fps)))
+            for label, out in versions:
+                _score_row(name, label, out, ref, skeleton, fps, totals)
             if args.strips is not None:
                 from .preview import render_strip
                 args.strips.mkdir(parents=True, exist_ok=True)
                 frames = list(np.linspace(0, len(pos) - 1, 8).astype(int))
                 safe = name.replace(" ", "_")
-                render_strip([(pos, (60, 60, 200)), (out[0], (200, 50, 50))], skeleton, frames,
-                             args.strips / f"{safe}_{mname}.png", panel=200)
+                render_strip([(pos, (60, 60, 200)), (raw[0], (200, 50, 50))], skeleton, frames,
+                             args.strips / f"{safe}_{versions[0][0]}.png", panel=200)
     print()
     for mname, rows in totals.items():
         arr = np.array(rows)
@@ -174,6 +173,21 @@ def main(argv: list[str] | None = None) -> int:
               f"{np.nanmean(arr[:, 1]):.2f}, knee/real {np.nanmean(arr[:, 2]):.2f}, seed spread "
               f"{np.nanmean(arr[:, 3]):.1f} mm")
     return 0
+
+
+def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleton: Skeleton, fps: float,
+               totals: dict) -> None:
+    """Print one reactor row (K samples of one clip) and keep its ratios for the summary."""
+    stats = [motion_stats(o, skeleton, fps) for o in out]
+    mean = MotionStats(*(float(np.nanmean([getattr(s, f.name) for s in stats]))
+                         for f in dataclasses.fields(MotionStats)))
+    spread = seed_spread(out, skeleton)
+    ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
+              mean.knee_range / ref.knee_range)
+    totals.setdefault(mname, []).append(ratios + (spread,))
+    print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
+          f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {spread:.1f} | {ratios[0]:.2f} | "
+          f"{ratios[1]:.2f} | {ratios[2]:.2f} |")
 
 
 def _walking_trials(solo_root: str) -> set[str]:

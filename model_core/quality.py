@@ -83,6 +83,7 @@ def score(positions: np.ndarray, actor: np.ndarray, skeleton: Skeleton) -> M.Mot
 Generator = Callable[[np.ndarray, int], np.ndarray]   # (actor world (N, J, 3), seed) -> (N, J, 3)
 
 COLUMNS = (("root_step_max", "root step max"), ("root_step_p99", "root step p99"),
+           ("root_step_spike", "root step spike"),
            ("joint_step_max", "joint step max"), ("joint_step_p99", "joint step p99"),
            ("acceleration", "mean accel"), ("foot_sliding", "foot slide"),
            ("floor_max_depth", "under floor max"), ("floor_fraction_over_1cm", "frames >1 cm under"),

@@ -102,6 +102,31 @@ def validation_loss(model: ReMoS, stage: str, dataset, device, batch_size: int =
     return total / max(count, 1)
 
 
+def with_lineage(info: dict, source: str, source_train: dict) -> dict:
+    """A fine-tuning run's training record: the source's stages carried over (this run's
+    stages replace theirs as they finish) and the source's own record under fine_tuned_from."""
+    return {**info, "stages": dict(source_train.get("stages", {})),
+            "fine_tuned_from": {"path": str(source), "train": source_train}}
+
+
+def _weights_from(path: Path, config: RemosConfig, device, verb: str) -> ReMoS:
+    """A model of `config` carrying the weights and statistics of checkpoint `path`.
+
+    The checkpoint's [model], [diffusion] and [data] must equal the config's (training,
+    sampler and loss options may change).
+    """
+    if not path.exists():
+        raise ValueError(f"cannot {verb} {path}: no such checkpoint")
+    stored = load_checkpoint(path, device)
+    for section in ("model", "diffusion", "data"):
+        if getattr(stored.config, section) != getattr(config, section):
+            raise ValueError(f"cannot {verb} {path}: its [{section}] differs from the config "
+                             "given now; use the original config's sections or start a new out_dir")
+    model = ReMoS.from_config(config, stored.skeleton).to(device)
+    model.load_state_dict(stored.state_dict())
+    return model
+
+
 def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bool = False,
           steps: int | None = None, out_dir: str | None = None) -> Path:
     """Train the configured stages; returns the path of the final checkpoint."""
@@ -137,15 +162,12 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     if resume and last.exists():
         # weights and position from the checkpoint, options from the config given now: the
         # model, diffusion and data sections must match, training/sampler/loss may change
-        stored = load_checkpoint(last, device)
-        for section in ("model", "diffusion", "data"):
-            if getattr(stored.config, section) != getattr(config, section):
-                raise ValueError(f"cannot resume {last}: its [{section}] differs from the config "
-                                 "given now; resume with the original config or start a new out_dir")
-        model = ReMoS.from_config(config, skeleton).to(device)
-        model.load_state_dict(stored.state_dict())
+        model = _weights_from(last, config, device, "resume")
         state = read_payload(last)["extra"].get("resume", state)
         _log(f"resumed from {last}: stage {stages[state['stage_index']] if state['stage_index'] < len(stages) else 'done'}, step {state['step']}")
+    elif tcfg.init_from:
+        model = _weights_from(Path(tcfg.init_from), config, device, "fine-tune from")
+        _log(f"fine-tuning from {tcfg.init_from}")
     else:
         model = ReMoS.from_config(config, skeleton).to(device)
         parts = [train_set.stat_samples()] + ([solo_train.stat_samples()] if solo_train else [])
@@ -160,6 +182,8 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             "solo_train_windows": len(solo_train) if solo_train else 0,
             "solo_val_windows": len(solo_val) if solo_val else 0,
             "pretrain_steps": tcfg.pretrain_steps}
+    if tcfg.init_from and Path(tcfg.init_from).exists():
+        info = with_lineage(info, tcfg.init_from, read_payload(tcfg.init_from)["extra"].get("train", {}))
     started = time.time()
     for si in range(state["stage_index"], len(stages)):
         stage = stages[si]
@@ -214,7 +238,7 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
                     resume_state = {"stage_index": si + 1, "step": 0}
                 save_checkpoint(last, model, {"resume": resume_state, "train": info})
         info["stages"][stage] = {"steps": total, "seconds": round(time.time() - stage_start, 1),
-                                 "final_validation_loss": val}
+                                 "final_validation_loss": val, "fine_tuned": bool(tcfg.init_from)}
         state = {"stage_index": si + 1, "step": 0}
     info["seconds"] = round(time.time() - started, 1)
     info["device"] = str(device)

@@ -165,3 +165,16 @@ def test_psd_sqrt_squares_back():
     s = a @ a.T
     r = M.psd_sqrt(s)
     assert np.allclose(r @ r, s, atol=1e-9)
+
+
+def test_root_step_spike_flags_a_seam_and_not_smooth_fast_travel():
+    from model_core.metrics import motion_quality
+    n = 60
+    t = np.arange(n)[:, None, None]
+    fast = np.zeros((n, 2, 3)); fast[..., 0] = 0.08 * t[..., 0]          # 2.4 m/s at 30 fps, smooth
+    seam = np.zeros((n, 2, 3)); seam[..., 0] = 0.01 * t[..., 0]
+    seam[30:, :, 0] += 0.3                                                # one 0.3 m jump
+    args = dict(root=0, feet=np.array([1]), bones=np.array([[1, 0]]), floor=np.array([0.0]))
+    assert motion_quality(fast, **args).root_step_spike < 1.0
+    assert motion_quality(seam, **args).root_step_spike == pytest.approx(300.0, abs=1.0)
+    assert motion_quality(fast, **args).root_step_max == pytest.approx(80.0)

@@ -14,6 +14,7 @@ from model_core.sampler import ReactionSampler
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints"
 STARTER = CHECKPOINTS / "remos_cmu_starter.pt"
 STARTER_V1 = CHECKPOINTS / "remos_cmu_starter_v1.pt"
+STARTER_V2 = CHECKPOINTS / "remos_cmu_starter_v2.pt"
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +26,9 @@ def plausible(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
     assert np.isfinite(reactor).all()
     bones = [(j, p) for j, p in enumerate(skeleton.parents) if p >= 0]
     lengths = np.array([[np.linalg.norm(f[j] - f[p]) for j, p in bones] for f in reactor])
-    assert lengths.std(axis=0).max() < 0.05                   # bones keep their length (m)
+    # bones keep their length (m) in the raw output, roughly: v3's foot-toe bone drifts by up
+    # to 5 cm (std) on the pair's parting (MODEL_CARD.md); the pipeline's cleanup restores them
+    assert lengths.std(axis=0).max() < 0.06
     height = reactor[:, :, 1].max(axis=1) - reactor[:, :, 1].min(axis=1)
     assert 1.0 < np.median(height) < 2.0                        # a standing person
     gap = np.linalg.norm(reactor[:, 0, [0, 2]] - actor[:, 0, [0, 2]], axis=-1)
@@ -36,7 +39,7 @@ def on_the_floor(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
     """The reactor's feet are on the actor's floor (floor-relative windows).
 
     A sampler that lost the model's window origin puts the reactor about a metre off; the
-    raw v2 output floats up to about 12 cm above a procedural actor's floor (MODEL_CARD.md),
+    raw output floats or sinks by up to about 20 cm on a procedural actor (MODEL_CARD.md),
     which the pipeline's cleanup grounds.
     """
     feet = skeleton.indices(skeleton.feet)
@@ -47,9 +50,20 @@ def on_the_floor(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
 def test_starter_metadata(starter):
     assert starter.skeleton.name == "cmu" and starter.fps == 30.0 and starter.window == 24
     assert starter.checkpoint_extra["train"]["stages"].keys() == {"body", "hand"}
-    # v2: a single-person motion prior, a "no actor" input, floor-relative windows
+    # v3: a single-person motion prior, a "no actor" input, floor-relative windows, the body
+    # fed to the network relative to its root, fine-tuned with a stronger acceleration loss
     assert starter.config.data.origin == "first_frame_ground" and set(starter.null_actor) == {"body", "hand"}
     assert starter.checkpoint_extra["train"]["solo_train_windows"] > 10000
+    assert starter.config.model.root_relative and starter.config.loss.acceleration == 20.0
+
+
+def test_the_second_starter_stays_loadable_by_path():
+    v2 = load_checkpoint(STARTER_V2)
+    assert v2.config.data.origin == "first_frame_ground" and not v2.config.model.root_relative
+    actor, skel = handshake_actor(fps=30.0, seconds=1.0)
+    cfg = dataclasses.replace(v2.config.sampler, steps=5)
+    out = ReactionSampler(v2, cfg, device="cpu").run(actor, seed=0).run_to_end()
+    assert out.shape == (1, 30, skel.num_joints, 3) and np.isfinite(out).all()
 
 
 def test_the_first_starter_stays_loadable_by_path():

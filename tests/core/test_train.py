@@ -63,3 +63,22 @@ def test_root_relative_training_fits_the_statistics_in_the_networks_layout(cmu_p
     # across the floor no longer sets its scale
     assert float(relative.body_std[foot, [0, 2]].max()) < 0.6 * float(window.body_std[foot, [0, 2]].min())
     assert relative.config.model.root_relative and not window.config.model.root_relative
+
+
+def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pair_dir, tmp_path):
+    torch.set_num_threads(1)
+    cfg = small_config(cmu_pair_dir, tmp_path, steps=3)
+    source = train(cfg)
+    tuned_cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, acceleration=20.0),
+                                    train=dataclasses.replace(cfg.train, steps=1, lr=0.0, init_from=str(source),
+                                                              out_dir=str(tmp_path / "tuned")))
+    before, after = load_checkpoint(source), load_checkpoint(train(tuned_cfg))
+    for (name, a), b in zip(before.state_dict().items(), after.state_dict().values()):
+        assert torch.equal(a, b), name                 # weights and statistics carried over
+    assert after.config.loss.acceleration == 20.0
+    record = after.checkpoint_extra["train"]
+    assert record["fine_tuned_from"]["path"] == str(source) and record["stages"]["body"]["fine_tuned"]
+    assert record["fine_tuned_from"]["train"]["stages"]["body"]["steps"] == 3
+    other = dataclasses.replace(tuned_cfg, model=dataclasses.replace(tuned_cfg.model, d_model=32, heads=2))
+    with pytest.raises(ValueError, match=r"fine-tune from .*\[model\] differs"):
+        train(other)
