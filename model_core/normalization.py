@@ -122,7 +122,8 @@ def from_root_relative(layout, root: int):
 
 @dataclass(frozen=True)
 class Stats:
-    """Per-joint, per-axis mean and std of model-space positions for one stage."""
+    """Per-joint, per-axis mean and std of one stage's positions in the network's layout
+    (model space, or root-relative for a `model.root_relative` body)."""
 
     mean: np.ndarray  # (J, 3)
     std: np.ndarray   # (J, 3)

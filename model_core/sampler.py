@@ -385,7 +385,7 @@ class SamplingRun:
             x0_std = model.standardize(stage, fused_t)
             x_t = self._step(sched, x0_std, t, x_t, gens)
             if guide and cfg.guidance_kind == "official":  # the release guides the sample, not x0
-                x0_m = torch.as_tensor(fused, dtype=torch.float32, device=dev).flatten(0, 1)
+                x0_m = fused_t.flatten(0, 1)
                 x_t = model.guide_sample(x_t.flatten(0, 1), x0_m, actor_m.flatten(0, 1),
                                          cfg.guidance).reshape(x_t.shape)
             t_prev = sched.previous(t)
