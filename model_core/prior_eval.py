@@ -9,7 +9,10 @@ real motion:
   where the person's root moves faster than 0.3 m/s ("during the steps"; all frames when
   fewer than 10 do), mean of both knees;
 - variation spread (mm): with each frame's root subtracted, the mean joint distance between
-  the K seeds' reactors, over all seed pairs.
+  the K seeds' reactors, over all seed pairs;
+- step rate (steps/s while moving): how often the lead foot changes, i.e. the signed distance
+  between the feet along the facing direction crosses +-STEP_LEAD metres. A walker alternates
+  (about 2 steps/s); a body gliding in a held stance scores ~0 even when its knees flex.
 "Real" is the recorded motion of the held-out trials (the actor of that clip); the procedural
 actor is compared with the mean of the held-out walking trials.
 """
@@ -28,6 +31,7 @@ from .skeleton import Skeleton
 
 MOVING_SPEED = 0.3   # m/s of the root: the person is stepping
 FOOT_HEIGHT, FOOT_SPEED = 0.05, 0.01   # as `evaluate`
+STEP_LEAD = 0.05     # metres one foot must lead the other by for a lead change to count
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,7 @@ class MotionStats:
     acceleration: float      # mm/frame^2
     knee_range: float        # degrees
     moving_fraction: float   # frames above MOVING_SPEED
+    step_rate: float         # lead-foot changes per second while moving
 
 
 def knee_angles(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -58,6 +63,22 @@ def moving_frames(positions: np.ndarray, skeleton: Skeleton, fps: float) -> np.n
     return speed > MOVING_SPEED
 
 
+def step_rate(positions: np.ndarray, skeleton: Skeleton, fps: float) -> float:
+    """Lead-foot changes per second over the moving frames (see the module docstring)."""
+    from .normalization import facing_direction
+
+    moving = moving_frames(positions, skeleton, fps)
+    if moving.sum() < 2:
+        return 0.0
+    forward = facing_direction(positions, skeleton)
+    left, right = (positions[:, skeleton.index(f"{side}Foot")] for side in ("Left", "Right"))
+    lead = ((left - right) * forward).sum(-1)[moving]
+    sign = np.where(lead > STEP_LEAD, 1, np.where(lead < -STEP_LEAD, -1, 0))
+    sign = sign[sign != 0]                               # hysteresis: only clear leads count
+    changes = int((sign[1:] != sign[:-1]).sum()) if len(sign) > 1 else 0
+    return changes / (moving.sum() / fps)
+
+
 def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> MotionStats:
     """Foot sliding, jitter and knee range of one world-space motion (F, J, 3), Y up, metres."""
     p = np.asarray(positions, np.float64)
@@ -67,7 +88,8 @@ def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> Motio
     moving = moving_frames(p, skeleton, fps)
     knees = knee_angles(p, skeleton)[moving if moving.sum() >= 10 else slice(None)]
     spread = np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)
-    return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()))
+    return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()),
+                       step_rate(p, skeleton, fps))
 
 
 def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:
@@ -138,18 +160,18 @@ def main(argv: list[str] | None = None) -> int:
     ref_walk = MotionStats(*(float(np.nanmean([getattr(w, f.name) for w in walks]))
                              for f in dataclasses.fields(MotionStats)))
     print("| clip | motion | foot sliding (mm/frame) | mean accel (mm/frame²) | knee range (°) | "
-          "moving | seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "moving | steps/s | seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     totals: dict[str, list] = {}
     for name, pos, is_real in clips:
         ref = real[name] if is_real else ref_walk
         label = "real (the actor)" if is_real else "actor (procedural)"
         r = real[name]
         print(f"| {name} | {label} | {r.foot_sliding:.2f} | {r.acceleration:.2f} | {r.knee_range:.1f} | "
-              f"{r.moving_fraction:.2f} | | | | |")
+              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | | | | |")
         if not is_real:
             print(f"| {name} | real held-out walks (mean) | {ref.foot_sliding:.2f} | {ref.acceleration:.2f} | "
-                  f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | | | | |")
+                  f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | {ref.step_rate:.2f} | | | | |")
         for mname, model in models:
             raw = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
             versions = [(mname, raw)]
@@ -171,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         arr = np.array(rows)
         print(f"{mname}: mean over clips: slide/real {np.nanmean(arr[:, 0]):.2f}, accel/real "
               f"{np.nanmean(arr[:, 1]):.2f}, knee/real {np.nanmean(arr[:, 2]):.2f}, seed spread "
-              f"{np.nanmean(arr[:, 3]):.1f} mm")
+              f"{np.nanmean(arr[:, 3]):.1f} mm, step rate/real {np.nanmean(arr[:, 4]):.2f}")
     return 0
 
 
@@ -184,9 +206,9 @@ def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleto
     spread = seed_spread(out, skeleton)
     ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
               mean.knee_range / ref.knee_range)
-    totals.setdefault(mname, []).append(ratios + (spread,))
+    totals.setdefault(mname, []).append(ratios + (spread, mean.step_rate / ref.step_rate if ref.step_rate else float("nan")))
     print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
-          f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {spread:.1f} | {ratios[0]:.2f} | "
+          f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | {spread:.1f} | {ratios[0]:.2f} | "
           f"{ratios[1]:.2f} | {ratios[2]:.2f} |")
 
 

@@ -205,3 +205,13 @@ def test_both_phases_of_both_stages_train_from_the_shared_single_person_data(cmu
     assert not torch.equal(model.null_actor["body"], fresh.null_actor["body"])   # it trained
     with pytest.raises(ValueError, match="null_actor"):
         train(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, null_actor=False)))
+
+
+def test_step_rate_counts_alternating_feet_and_not_a_gliding_stance():
+    from model_core.choreography import walking_actor
+    from model_core.prior_eval import knee_angles, step_rate
+    walk, skel = walking_actor(30.0)
+    assert 1.0 < step_rate(walk, skel, 30.0) < 4.0               # a walker changes its lead foot
+    # the same body frozen in mid-stride and slid along the walk's root path: knees bent, no steps
+    frozen = walk[40][None] - walk[40, :1][None] + walk[:, :1]
+    assert knee_angles(frozen, skel).min() < 170 and step_rate(frozen, skel, 30.0) == 0.0
