@@ -249,6 +249,10 @@ class TrainConfig:
     pretrain_steps: int = 0      # per stage, on single-person windows only, before `steps`
     solo_rate: float = 0.0       # share of single-person windows in the batches of `steps`
     actor_dropout: float = 0.0   # share of pair windows whose actor is replaced by "no actor"
+    # what the pair steps (after `pretrain_steps`) train: "all" weights, or "actor": only the
+    # part that reads the actor (actor encoder, cross-attention, "no actor" memory), keeping
+    # the motion prior the single-person windows made (PriorMDM/ComMDM's few-shot route)
+    pair_trains: str = "all"
     # fine-tuning: start from this checkpoint's weights and statistics (its [model], [diffusion]
     # and [data] must equal this config's); "" = random weights
     init_from: str = ""
@@ -257,6 +261,8 @@ class TrainConfig:
         if not (0.0 <= self.solo_rate < 1.0 and 0.0 <= self.actor_dropout < 1.0 and self.pretrain_steps >= 0):
             raise ConfigError("train.solo_rate and train.actor_dropout must be in [0, 1), "
                               "train.pretrain_steps >= 0")
+        if self.pair_trains not in ("all", "actor"):
+            raise ConfigError(f"train.pair_trains must be 'all' or 'actor', not {self.pair_trains!r}")
         if self.objective not in ("diffusion", "regression"):
             raise ConfigError(f"train.objective must be 'diffusion' or 'regression', not {self.objective!r}")
         unknown = sorted(set(self.stages) - {"body", "hand"})

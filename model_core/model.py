@@ -127,10 +127,14 @@ class ReMoS(nn.Module):
             return self.hand
         raise ValueError(f"no {stage!r} stage in this model (skeleton {self.skeleton.name!r})")
 
-    def stage_parameters(self, stage: str) -> list[nn.Parameter]:
-        """Everything one stage trains: its denoiser plus its "no actor" memory."""
+    def stage_parameters(self, stage: str, part: str = "all") -> list[nn.Parameter]:
+        """What one stage trains: its denoiser plus its "no actor" memory ("all"), or only the
+        part that reads the actor ("actor": see StageDenoiser.actor_parameters)."""
         extra = [self.null_actor[stage]] if stage in self.null_actor else []
-        return list(self.stage_network(stage).parameters()) + extra
+        net = self.stage_network(stage)
+        if part == "actor":
+            return net.actor_parameters() + extra
+        return list(net.parameters()) + extra
 
     def null_memory(self, stage: str, batch: int, frames: int) -> torch.Tensor:
         """(B, N*J_a, d) the learned "no actor" memory (error if the model has none)."""

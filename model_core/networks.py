@@ -246,6 +246,14 @@ class StageDenoiser(nn.Module):
         self._time_cache: dict = {}
         self._bf16_layers: tuple | None = None     # (weights key, decoder layers with bf16 Linears)
 
+    def actor_parameters(self) -> list[nn.Parameter]:
+        """The parameters that read the actor: its embedding and encoder, and every layer's
+        cross-attention (with its norms). The rest (self-attention, FFN, time, head, the
+        hands' body context) is the motion prior."""
+        parts = [self.actor_in, self.actor_encoder] + [m for layer in self.layers
+                                                     for m in (layer.norm_cross, layer.norm_memory, layer.cross_attn)]
+        return [self.actor_joint_emb] + [p for m in parts for p in m.parameters()]
+
     def _frame_features(self, n: int, device: torch.device) -> torch.Tensor:
         """(N, d) sinusoidal frame identity."""
         return sinusoidal(torch.arange(n, device=device), self.d_model)

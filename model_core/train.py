@@ -197,6 +197,7 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["lr_scheduler"])
         ddp = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else None
+        prior_only = _prior_parameters(model, stage) if tcfg.pair_trains == "actor" else []
         stage_start, window_loss, window_terms, seen = time.time(), 0.0, {}, 0
         if solo_train is not None:
             pretrain = _mixed(None, solo_train, tcfg.batch_size, 1.0, tcfg.seed + rank)
@@ -205,6 +206,12 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             pretrain, batches = None, _forever(loader)
         val = float("nan")
         for step in range(first, total):
+            if prior_only and step == max(first, tcfg.pretrain_steps):
+                # the pair steps keep the single-person prior: only the actor pathway learns
+                for p in prior_only:
+                    p.requires_grad_(False)
+                if world > 1:  # DDP's reducer must see the new set of trained parameters
+                    ddp = torch.nn.parallel.DistributedDataParallel(net)
             _, batch = next(pretrain if step < tcfg.pretrain_steps else batches)
             batch = _drop_actors(batch, tcfg.actor_dropout if step >= tcfg.pretrain_steps else 0.0)
             epoch = (step * tcfg.batch_size * world) // max(seen_windows, 1)
@@ -212,7 +219,7 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tcfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, tcfg.grad_clip)
+                torch.nn.utils.clip_grad_norm_([p for p in params if p.grad is not None], tcfg.grad_clip)
             opt.step()
             sched.step()
             window_loss += float(loss.detach())
@@ -231,14 +238,20 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
                 val = validation_loss(model, stage, val_set, device)
                 solo = f" solo={validation_loss(model, stage, solo_val, device):.4f}" if solo_val else ""
                 _log(f"[{stage}] step {done} validation loss={val:.4f}{solo}")
+            if rank == 0 and solo_train is not None and done == tcfg.pretrain_steps < total:
+                # the single-person prior alone, for evaluation or other pair phases
+                save_checkpoint(out / f"pretrained_{stage}.pt", model, {"train": info})
             if rank == 0 and (done % tcfg.checkpoint_every == 0 or done == total):
                 resume_state = {"stage_index": si, "step": done, "optimizer": opt.state_dict(),
                                 "lr_scheduler": sched.state_dict()}
                 if done == total:
                     resume_state = {"stage_index": si + 1, "step": 0}
                 save_checkpoint(last, model, {"resume": resume_state, "train": info})
+        for p in prior_only:
+            p.requires_grad_(True)
         info["stages"][stage] = {"steps": total, "seconds": round(time.time() - stage_start, 1),
-                                 "final_validation_loss": val, "fine_tuned": bool(tcfg.init_from)}
+                                 "final_validation_loss": val, "fine_tuned": bool(tcfg.init_from),
+                                 "pair_trains": tcfg.pair_trains}
         state = {"stage_index": si + 1, "step": 0}
     info["seconds"] = round(time.time() - started, 1)
     info["device"] = str(device)
@@ -249,6 +262,15 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     if world > 1:
         torch.distributed.destroy_process_group()
     return final
+
+
+def _prior_parameters(model, stage: str) -> list[torch.nn.Parameter]:
+    """The stage's parameters outside its actor pathway (frozen by `pair_trains = "actor"`)."""
+    if not hasattr(model.stage_network(stage), "actor_parameters"):
+        raise ValueError(f"train.pair_trains = 'actor' needs a ReMoS stage network; {stage!r} has "
+                         f"{type(model.stage_network(stage)).__name__}")
+    actor = {id(p) for p in model.stage_parameters(stage, "actor")}
+    return [p for p in model.stage_parameters(stage) if id(p) not in actor and p.requires_grad]
 
 
 def main(argv: list[str]) -> int:

@@ -15,6 +15,7 @@ first. `pingpong` is issue 9's 10 s actor (`a.bvh` forward and back; needs ../sh
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -51,7 +52,7 @@ def describe(motion: np.ndarray, actor: np.ndarray, skeleton, fps: float) -> str
     gap = np.linalg.norm(path[start] - actor[start, skeleton.index(skeleton.root)][[0, 2]])
     return (f"accel all {M.mean_acceleration(motion):5.1f} root {M.mean_acceleration(root):5.1f} "
             f"pose {M.mean_acceleration(body - root):5.1f} hands {M.mean_acceleration(hands):5.1f} | "
-            f"knee range {stats.knee_range:5.1f} deg, {stats.step_rate:4.2f} steps/s | fastest second: "
+            f"slide {stats.foot_sliding:4.2f} mm/frame | knee range {stats.knee_range:5.1f} deg, {stats.step_rate:4.2f} steps/s | fastest second: "
             f"frames {start}-{start + second}, {travel[start]:.2f} m, top {step.max() * fps:.2f} m/s, "
             f"{gap:.2f} m from the actor")
 
@@ -72,17 +73,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--strip", type=Path, default=Path("out/look.png"))
     p.add_argument("--cleanup", action="store_true", help="look at the pipeline's cleaned output instead")
+    p.add_argument("--strength", type=float, default=None,
+                   help="sampler.reaction_strength (default: the checkpoint's sampler config)")
     args = p.parse_args(argv)
     set_threads(0)
     model = load_checkpoint(args.checkpoint)
     skel, fps = model.skeleton, model.fps
     actor = actor_clip(args.actor, skel, fps)
-    out = ReactionSampler(model, model.config.sampler, device="cpu").run(
+    sampler_cfg = model.config.sampler
+    if args.strength is not None:
+        sampler_cfg = dataclasses.replace(sampler_cfg, reaction_strength=args.strength)
+    out = ReactionSampler(model, sampler_cfg, device="cpu").run(
         actor, variations=args.seeds, seed=0).run_to_end()
     if args.cleanup:
         out = clean_reaction(out, actor, skel, CleanupConfig(), fps)
     print(f"{args.checkpoint}, actor {args.actor} ({len(actor)} frames at {fps:g} fps), "
-          f"{model.config.sampler.method} {model.config.sampler.steps}, {'cleaned' if args.cleanup else 'raw'}")
+          f"{sampler_cfg.method} {sampler_cfg.steps}, reaction strength {sampler_cfg.reaction_strength:g}, "
+          f"{'cleaned' if args.cleanup else 'raw'}")
     std = model.body_std.numpy()
     layout = "root-relative" if getattr(model, "mixes_joints", lambda _: False)("body") else "window"
     foot = skel.body_names.index("LeftFoot")

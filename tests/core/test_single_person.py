@@ -207,6 +207,38 @@ def test_both_phases_of_both_stages_train_from_the_shared_single_person_data(cmu
         train(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, null_actor=False)))
 
 
+@pytest.mark.slow
+def test_pair_steps_that_train_the_actor_pathway_keep_the_single_person_prior(cmu_single_dir, cmu_pair_dir, tmp_path):
+    """pair_trains = "actor": after pretraining only the actor encoder, cross-attention and
+    "no actor" memory change; the prior is saved on its own at the phase switch."""
+    torch.set_num_threads(1)
+    cfg = load_config("cmu_starter_v4")
+    cfg = dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, d_model=16, heads=2, ffn=32, decoder_layers=1),
+        data=dataclasses.replace(cfg.data, solo_root=str(cmu_single_dir), root=str(cmu_pair_dir.parent),
+                                 window=8),
+        train=dataclasses.replace(cfg.train, stages=("body",), pretrain_steps=2, steps=3, batch_size=4,
+                                  log_every=1, validate_every=10 ** 6, checkpoint_every=10 ** 6,
+                                  out_dir=str(tmp_path)))
+    assert cfg.train.pair_trains == "actor"
+    final = load_checkpoint(train(cfg))
+    prior = load_checkpoint(tmp_path / "pretrained_body.pt")
+    actor = {id(p) for p in final.stage_parameters("body", "actor")}
+    before = dict(prior.body.named_parameters())
+    kept, trained = [], []
+    for name, p in final.body.named_parameters():
+        (trained if id(p) in actor else kept).append((name, torch.equal(p, before[name])))
+    assert kept and all(same for _, same in kept), [n for n, same in kept if not same]
+    assert trained and not all(same for _, same in trained)       # the actor pathway learned
+    decoder = [n for n, _ in trained if n.startswith("layers.")]
+    assert any("cross_attn" in n for n in decoder) and not any("self_attn" in n or "ffn" in n for n in decoder)
+    assert not torch.equal(final.null_actor["body"], prior.null_actor["body"])
+    assert all(p.requires_grad for p in final.parameters())       # nothing left frozen
+    assert final.checkpoint_extra["train"]["stages"]["body"]["pair_trains"] == "actor"
+    with pytest.raises(ConfigError, match="pair_trains"):
+        dataclasses.replace(cfg.train, pair_trains="cross")
+
+
 def test_step_rate_counts_alternating_feet_and_not_a_gliding_stance():
     from model_core.choreography import walking_actor
     from model_core.prior_eval import knee_angles, step_rate
