@@ -212,7 +212,7 @@ def test_pair_steps_that_train_the_actor_pathway_keep_the_single_person_prior(cm
     """pair_trains = "actor": after pretraining only the actor encoder, cross-attention and
     "no actor" memory change; the prior is saved on its own at the phase switch."""
     torch.set_num_threads(1)
-    cfg = load_config("cmu_starter_v4")
+    cfg = load_config("experiments/cmu_starter_v4_frozen_prior")
     cfg = dataclasses.replace(
         cfg, model=dataclasses.replace(cfg.model, d_model=16, heads=2, ffn=32, decoder_layers=1),
         data=dataclasses.replace(cfg.data, solo_root=str(cmu_single_dir), root=str(cmu_pair_dir.parent),
