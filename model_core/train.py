@@ -5,10 +5,13 @@
 Per stage: `train.pretrain_steps` on single-person windows only (`data.solo_root`, the actor
 "absent"), then `train.steps` on the pairs with `train.solo_rate` of each batch taken from the
 single-person windows and `train.actor_dropout` of the pair windows' actors dropped (so that
-sampling can use classifier-free guidance on the actor).
+sampling can use classifier-free guidance on the actor). `train.pair_trains = "actor"` keeps
+the single-person prior through the pair steps (only the actor pathway trains).
 
 Writes `<out_dir>/last.pt` (resumable: model + optimizer + position) every
-`checkpoint_every` steps and `<out_dir>/final.pt` at the end. Progress lines go to stderr.
+`checkpoint_every` steps, `<out_dir>/pretrained_<stage>.pt` (the prior alone) where a stage
+pretrains and then trains on pairs, and `<out_dir>/final.pt` at the end. Progress lines go
+to stderr.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 jitter and speed come from.
 
     python tools/look_reactor.py CHECKPOINT [--actor walk|demo|pingpong] [--frames 0:120:8]
-                                 [--seeds 2] [--strip out/look.png] [--cleanup]
+                                 [--seeds 2] [--strip out/look.png] [--cleanup] [--strength W]
 
 It first prints the model's standardization std of the root and a foot (how much of the
 loss a step's leg swing gets). The strip draws the reactor (seed 0) side view with every frame centred on its own root, so
@@ -52,7 +52,8 @@ def describe(motion: np.ndarray, actor: np.ndarray, skeleton, fps: float) -> str
     gap = np.linalg.norm(path[start] - actor[start, skeleton.index(skeleton.root)][[0, 2]])
     return (f"accel all {M.mean_acceleration(motion):5.1f} root {M.mean_acceleration(root):5.1f} "
             f"pose {M.mean_acceleration(body - root):5.1f} hands {M.mean_acceleration(hands):5.1f} | "
-            f"slide {stats.foot_sliding:4.2f} mm/frame | knee range {stats.knee_range:5.1f} deg, {stats.step_rate:4.2f} steps/s | fastest second: "
+            f"slide {stats.foot_sliding:4.2f} mm/frame | knee range {stats.knee_range:5.1f} deg, "
+            f"{stats.step_rate:4.2f} steps/s | fastest second: "
             f"frames {start}-{start + second}, {travel[start]:.2f} m, top {step.max() * fps:.2f} m/s, "
             f"{gap:.2f} m from the actor")
 
