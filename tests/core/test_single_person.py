@@ -185,17 +185,23 @@ def test_seed_spread_ignores_the_root():
                        (np.arange(31) > 0)[None, None, :, None], preset("cmu")) > 0
 
 
+def _tiny_run(cfg, cmu_single_dir, cmu_pair_dir, tmp_path, **train_options):
+    """cfg shrunk to a seconds-long run on the shared data: a 16-wide model, 8-frame windows,
+    2 pretraining steps, then train_options (steps, stages) on the pairs."""
+    return dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, d_model=16, heads=2, ffn=32, decoder_layers=1),
+        data=dataclasses.replace(cfg.data, solo_root=str(cmu_single_dir), root=str(cmu_pair_dir.parent),
+                                 window=8),
+        train=dataclasses.replace(cfg.train, pretrain_steps=2, batch_size=4, log_every=1,
+                                  validate_every=10 ** 6, checkpoint_every=10 ** 6, out_dir=str(tmp_path),
+                                  **train_options))
+
+
 @pytest.mark.slow
 def test_both_phases_of_both_stages_train_from_the_shared_single_person_data(cmu_single_dir, cmu_pair_dir, tmp_path):
     """pretrain on single-person windows, then pair + single windows with actor dropout."""
     torch.set_num_threads(1)
-    cfg = load_config("cmu_starter_v2")
-    cfg = dataclasses.replace(
-        cfg, model=dataclasses.replace(cfg.model, d_model=16, heads=2, ffn=32, decoder_layers=1),
-        data=dataclasses.replace(cfg.data, solo_root=str(cmu_single_dir), root=str(cmu_pair_dir.parent),
-                                 window=8),
-        train=dataclasses.replace(cfg.train, pretrain_steps=2, steps=2, batch_size=4, log_every=1,
-                                  validate_every=10 ** 6, checkpoint_every=10 ** 6, out_dir=str(tmp_path)))
+    cfg = _tiny_run(load_config("cmu_starter_v2"), cmu_single_dir, cmu_pair_dir, tmp_path, steps=2)
     model = load_checkpoint(train(cfg))
     info = model.checkpoint_extra["train"]
     assert set(info["stages"]) == {"body", "hand"} and info["stages"]["body"]["steps"] == 4
@@ -212,14 +218,8 @@ def test_pair_steps_that_train_the_actor_pathway_keep_the_single_person_prior(cm
     """pair_trains = "actor": after pretraining only the actor encoder, cross-attention and
     "no actor" memory change; the prior is saved on its own at the phase switch."""
     torch.set_num_threads(1)
-    cfg = load_config("experiments/cmu_starter_v4_frozen_prior")
-    cfg = dataclasses.replace(
-        cfg, model=dataclasses.replace(cfg.model, d_model=16, heads=2, ffn=32, decoder_layers=1),
-        data=dataclasses.replace(cfg.data, solo_root=str(cmu_single_dir), root=str(cmu_pair_dir.parent),
-                                 window=8),
-        train=dataclasses.replace(cfg.train, stages=("body",), pretrain_steps=2, steps=3, batch_size=4,
-                                  log_every=1, validate_every=10 ** 6, checkpoint_every=10 ** 6,
-                                  out_dir=str(tmp_path)))
+    cfg = _tiny_run(load_config("experiments/cmu_starter_v4_frozen_prior"), cmu_single_dir, cmu_pair_dir,
+                    tmp_path, steps=3, stages=("body",))
     assert cfg.train.pair_trains == "actor"
     final = load_checkpoint(train(cfg))
     prior = load_checkpoint(tmp_path / "pretrained_body.pt")
