@@ -350,8 +350,8 @@ class MotionQuality:
 
     root_step_max: float
     root_step_p99: float
-    joint_step_max: float
     root_step_spike: float
+    joint_step_max: float
     joint_step_p99: float
     acceleration: float
     foot_sliding: float
@@ -378,12 +378,14 @@ def motion_quality(positions: np.ndarray, *, root: int, feet: np.ndarray, bones:
     root_steps = steps[..., root]
     # a seam is one step far above both its neighbours; smooth fast travel is not
     around = np.maximum(root_steps[..., :-2], root_steps[..., 2:])
-    spike = float(np.maximum(root_steps[..., 1:-1] - around, 0.0).max() * MM) if root_steps.shape[-1] > 2 else 0.0
+    spike = (float(np.maximum(root_steps[..., 1:-1] - around, 0.0).max() * MM)
+             if root_steps.shape[-1] > 2 else 0.0)
     fs = foot_sliding(positions[..., feet, :], height_threshold=foot_height, speed_threshold=foot_speed)
     fp = floor_penetration(positions[..., feet, :], floor)
     return MotionQuality(
         root_step_max=float(root_steps.max() * MM), root_step_p99=float(np.percentile(root_steps, 99) * MM),
-        joint_step_max=float(steps.max() * MM), root_step_spike=spike, joint_step_p99=float(np.percentile(steps, 99) * MM),
+        root_step_spike=spike,
+        joint_step_max=float(steps.max() * MM), joint_step_p99=float(np.percentile(steps, 99) * MM),
         acceleration=mean_acceleration(positions), foot_sliding=fs.value,
         foot_contact_fraction=fs.contact_fraction, floor_max_depth=fp.max_depth,
         floor_fraction_over_1cm=fp.fraction_over_1cm, bone_std=bone_length_std(positions, bones))

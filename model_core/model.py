@@ -134,6 +134,8 @@ class ReMoS(nn.Module):
         net = self.stage_network(stage)
         if part == "actor":
             return net.actor_parameters() + extra
+        if part != "all":
+            raise ValueError(f"stage_parameters: part must be 'all' or 'actor', not {part!r}")
         return list(net.parameters()) + extra
 
     def null_memory(self, stage: str, batch: int, frames: int) -> torch.Tensor:

@@ -206,10 +206,11 @@ def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleto
     spread = seed_spread(out, skeleton)
     ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
               mean.knee_range / ref.knee_range)
-    totals.setdefault(mname, []).append(ratios + (spread, mean.step_rate / ref.step_rate if ref.step_rate else float("nan")))
+    steps = mean.step_rate / ref.step_rate if ref.step_rate else float("nan")
+    totals.setdefault(mname, []).append(ratios + (spread, steps))
     print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
-          f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | {spread:.1f} | {ratios[0]:.2f} | "
-          f"{ratios[1]:.2f} | {ratios[2]:.2f} |")
+          f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | {spread:.1f} | "
+          f"{ratios[0]:.2f} | {ratios[1]:.2f} | {ratios[2]:.2f} |")
 
 
 def _walking_trials(solo_root: str) -> set[str]:

@@ -1,11 +1,21 @@
 #!/usr/bin/env bash
 # Trains the models behind docs/results.md (after the starter: `python -m model_core train
-# --config cmu_starter`). CPU-sized; each run prints progress lines. Usage: bash tools/train_experiments.sh
+# --config cmu_starter`). CPU-sized; each run prints progress lines.
+#   bash tools/train_experiments.sh            the paper's ablations and 3DPW (Experiments 1-2)
+#   bash tools/train_experiments.sh starter    issue 13's starter experiments, in dependency order
+#                                              (~3 h on one CPU thread; the prior continuation
+#                                              starts from the frozen-prior run's prior)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-for cfg in experiments/cmu_remos_body experiments/cmu_no_diffusion experiments/cmu_no_cost_xa \
-           experiments/cmu_no_reaction_loss somof_body; do
+case "${1:-ablations}" in
+  ablations) configs=(experiments/cmu_remos_body experiments/cmu_no_diffusion experiments/cmu_no_cost_xa
+                      experiments/cmu_no_reaction_loss somof_body) ;;
+  starter) configs=(experiments/cmu_starter_v3_window_layout experiments/cmu_starter_v3_foot_loss
+                    experiments/cmu_starter_v4_frozen_prior experiments/cmu_prior_longer) ;;
+  *) echo "usage: bash tools/train_experiments.sh [ablations|starter]" >&2; exit 2 ;;
+esac
+for cfg in "${configs[@]}"; do
   echo "== training $cfg" >&2
   "$PY" -m model_core train --config "$cfg"
 done
