@@ -159,6 +159,10 @@ class CleanupConfig:
     keep_bones: bool = True        # every bone back to its median length over the clip
     ground: bool = True            # put the reactor on the actor's floor; no foot under it
     lock_feet: bool = True         # planted feet stay put (two-bone leg IK, knee direction kept)
+    steps: bool = True             # with lock_feet: feet step with the travelling body (rig/gait.py)
+    step_start_speed: float = 0.2  # m/s of the pelvis above which the feet walk (they stop at half)
+    step_adjust_distance: float = 0.2  # m a standing foot may be from where the body wants it
+    step_height: float = 0.08      # m the foot swings up on a 0.4 m step
     contact_height: float = 0.05   # a foot joint this close to its floor level may be planted
     release_height: float = 0.09   # ... and is released above this (hysteresis)
     contact_speed: float = 0.6     # m/s horizontal speed below which a low foot is planted
@@ -177,6 +181,8 @@ class CleanupConfig:
             raise ConfigError("cleanup: max_airborne_seconds must be >= 0 (0 = never bring a floating body down)")
         if self.min_contact_seconds < 0 or self.blend_seconds < 0 or self.smooth_seconds < 0:
             raise ConfigError("cleanup: min_contact_seconds, blend_seconds and smooth_seconds must be >= 0")
+        if not (self.step_start_speed > 0 and self.step_adjust_distance > 0 and self.step_height >= 0):
+            raise ConfigError("cleanup: need step_start_speed > 0, step_adjust_distance > 0 and step_height >= 0")
         if not 0.0 <= self.floor_percentile < 50.0:
             raise ConfigError("cleanup.floor_percentile must be in [0, 50)")
 

@@ -413,6 +413,8 @@ def parser() -> argparse.ArgumentParser:
                    help="model frames over which pins and keys ease in and out (default: the checkpoint's)")
     p.add_argument("--no-cleanup", action="store_true",
                    help="skip the cleanup (smoothing, bone lengths, floor, planted feet): the raw sampler output")
+    p.add_argument("--no-steps", action="store_true",
+                   help="cleanup without planned steps: lock only the model's own foot contacts")
     p.add_argument("--variations", type=int, default=1, help="K samples (seeds seed..seed+K-1)")
     p.add_argument("--pin-joints", default="", help="comma-separated joints to pin, e.g. LeftHand,RightHand")
     p.add_argument("--pin-from", type=Path, default=None, help=".bvh/.npz whose joints the pins follow")
@@ -533,7 +535,7 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
                                    ("reaction_strength", args.reaction_strength)) if v is not None}
     try:
         sampler = dataclasses.replace(model.config.sampler, **overrides)
-        cleanup = dataclasses.replace(model.config.cleanup, enabled=not args.no_cleanup)
+        cleanup = dataclasses.replace(model.config.cleanup, enabled=not args.no_cleanup, steps=not args.no_steps)
         pipe = ReactionPipeline(model, sampler, PipelineConfig(variations=args.variations, seed=args.seed,
                                                                device=args.device), limits, cleanup=cleanup)
         # a BVH keeps the actor file's bones: fit to its lengths (a rigid clip's first frame has them)

@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--strips", type=Path, default=None, help="folder for picture strips (PNG)")
     p.add_argument("--cleanup", action="store_true",
-                   help="also score the same samples after the pipeline's default cleanup (what the add-on bakes)")
+                   help="also score the same samples after the pipeline's default cleanup (what the add-on "
+                        "bakes: planted steps) and after the cleanup that locks the model's own contacts")
     args = p.parse_args(argv)
     data = load_config(args.data).data
     models = []
@@ -179,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
                 from .config import CleanupConfig
                 from .rig.contacts import clean_reaction
                 versions.append((f"{mname} + cleanup", clean_reaction(raw, pos, skeleton, CleanupConfig(), fps)))
+                # the cleanup before planned steps: the model's own foot contacts locked
+                locked = clean_reaction(raw, pos, skeleton, CleanupConfig(steps=False), fps)
+                versions.append((f"{mname} + cleanup, own contacts locked", locked))
             for label, out in versions:
                 _score_row(name, label, out, ref, skeleton, fps, totals)
             if args.strips is not None:
@@ -186,8 +190,9 @@ def main(argv: list[str] | None = None) -> int:
                 args.strips.mkdir(parents=True, exist_ok=True)
                 frames = list(np.linspace(0, len(pos) - 1, 8).astype(int))
                 safe = name.replace(" ", "_")
-                render_strip([(pos, (60, 60, 200)), (raw[0], (200, 50, 50))], skeleton, frames,
-                             args.strips / f"{safe}_{versions[0][0]}.png", panel=200)
+                for label, out in versions[:2]:
+                    render_strip([(pos, (60, 60, 200)), (out[0], (200, 50, 50))], skeleton, frames,
+                                 args.strips / f"{safe}_{label.replace(' + ', '_').replace(' ', '_')}.png", panel=200)
     print()
     for mname, rows in totals.items():
         arr = np.array(rows)

@@ -161,6 +161,7 @@ class Request:
     contact_guidance: float = 0.4
     key_falloff: int = 8
     cleanup: bool = True
+    plan_steps: bool = True              # cleanup: the feet walk with the travelling body
     contact_threshold: float = 0.45
     seed: int = 0
     variations: int = 1
@@ -181,6 +182,7 @@ class Request:
             actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
             contact_guidance=s.contact_guidance, key_falloff=s.key_falloff, cleanup=s.cleanup,
+            plan_steps=s.plan_steps,
             reaction_strength=s.reaction_strength,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
             device=s.device, frame_range=s.frame_range, frame_start=f0, frame_end=f1,
@@ -395,7 +397,7 @@ def prepare(context, request: Request) -> Plan:
                                       contact_guidance=request.contact_guidance,
                                       constraint_falloff=request.key_falloff)
         config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
-        cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup)
+        cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup, steps=request.plan_steps)
         pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup=cleanup)
         pipeline.check(inputs)
     except pipeline_mod.HeightError as exc:

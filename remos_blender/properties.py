@@ -126,6 +126,10 @@ class REMOS_PG_settings(PropertyGroup):
     cleanup: BoolProperty(name="Clean up", default=True,
                           description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
                                       "feet; off gives the raw model output")
+    plan_steps: BoolProperty(name="Plan steps", default=True,
+                             description="Clean up: where the body travels the feet take planned steps "
+                                         "(one planted, one swinging); off locks only the model's own "
+                                         "foot contacts, so a gliding model glides")
     reaction_strength: FloatProperty(name="Reaction strength", default=1.0, min=0.0, soft_max=3.0, max=10.0,
                                      description="How strongly the reaction follows the actor (classifier-free "
                                                  "guidance; 1 = plain, more = follows the actor more; models "

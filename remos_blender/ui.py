@@ -140,6 +140,9 @@ class REMOS_PT_model(_Tab, Panel):
         layout.prop(s, "contact_guidance")
         layout.prop(s, "key_falloff")
         layout.prop(s, "cleanup")
+        planned = layout.row()
+        planned.enabled = s.cleanup
+        planned.prop(s, "plan_steps")
         layout.prop(s, "contact_threshold")
         layout.prop(s, "seed")
         layout.prop(s, "variations")

@@ -7,8 +7,11 @@
 2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
    actor's floor (per-foot-joint levels estimated from the actor's feet), then bring down a
    body whose feet stay off the floor longer than a jump (`max_airborne_seconds`, eased);
-3. detect foot contacts on the reactor (low and slow, with hysteresis), lock each planted
-   foot at one spot on the floor, eased in and out over a few frames;
+3. feet: with `steps` (the default) the feet walk with the travelling body, a gait planned
+   from the pelvis path (`gait`: one foot planted, the other swinging to where the body will
+   be), the pelvis lowered where a planted foot is out of reach; without it, foot contacts
+   are detected on the reactor (low and slow, with hysteresis) and each planted foot is
+   locked at one spot on the floor, eased in and out over a few frames;
 4. solve every frame's legs with analytic two-bone IK (hip fixed, knee bend direction kept,
    the clip's median thigh/shin lengths), so feet reach their targets, no foot joint goes
    under the floor and stretched shins (e.g. on frame 0) get their length back;
@@ -20,18 +23,19 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..skeleton import Skeleton
+from .gait import REACH, FootPlan, heel_off, plan_steps, reach_drop
 
 UP = 1
 
 
 def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.ndarray,
-                upper: np.ndarray | float | None = None, lower: np.ndarray | float | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                upper: np.ndarray | float | None = None, lower: np.ndarray | float | None = None,
+                pole: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """New (mid, end) (..., 3) so that end reaches `target` from a fixed root, bones kept.
 
     The bend stays in the plane of root, target and the current mid joint (knee/elbow
-    direction kept). Bone lengths default to the current ones; an unreachable target is
-    approached along the straight limb.
+    direction kept), or bends toward `pole` (..., 3), a direction, where given. Bone lengths
+    default to the current ones; an unreachable target is approached along the straight limb.
     """
     upper = np.linalg.norm(mid - root, axis=-1) if upper is None else np.asarray(upper, np.float64)
     lower = np.linalg.norm(end - mid, axis=-1) if lower is None else np.asarray(lower, np.float64)
@@ -39,7 +43,7 @@ def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.n
     dist = np.linalg.norm(d, axis=-1)
     u = d / np.maximum(dist, 1e-9)[..., None]
     reach = np.clip(dist, np.abs(upper - lower) + 1e-6, upper + lower - 1e-6)
-    bend = mid - root
+    bend = mid - root if pole is None else pole
     pole = bend - (bend * u).sum(-1, keepdims=True) * u
     norm = np.linalg.norm(pole, axis=-1, keepdims=True)
     fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))  # only for a perfectly straight limb
@@ -103,6 +107,10 @@ def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
         length = np.linalg.norm(bone, axis=-1, keepdims=True)
         out[:, j] = out[:, p] + bone / np.maximum(length, 1e-9) * np.median(length)
     return out
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
 
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -191,8 +199,14 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
             x[..., UP] += float(np.median(floor - own))
             x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
-        for hip, knee, ankle, below in _legs(skeleton):
-            _solve_leg(x, hip, knee, ankle, below, level, cfg, fps)
+        legs = _legs(skeleton)
+        plans = [None] * len(legs)
+        if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
+            plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
+                               cfg.step_height)
+            x[..., UP] -= reach_drop(x, legs, plans, fps)[:, None]
+        for (hip, knee, ankle, below), plan in zip(legs, plans):
+            _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
     if mask is not None and mask.any():
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])
@@ -211,16 +225,19 @@ def sustained_lift(heights: np.ndarray, span: int, sigma: float) -> np.ndarray:
 
 
 def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int], level: dict,
-               cfg: CleanupConfig, fps: float) -> None:
-    """Lock, ground and IK one leg of one motion x (N, J, 3) in place."""
-    offsets = x[:, below] - x[:, ankle:ankle + 1]            # the foot below the ankle moves rigidly
-    target = x[:, ankle].copy()
+               cfg: CleanupConfig, fps: float, plan: FootPlan | None = None) -> None:
+    """Lock (or follow the planned gait), ground and IK one leg of one motion x (N, J, 3) in place."""
+    if plan is not None:
+        target, offsets = plan.ankle.copy(), plan.offsets.copy()
+    else:
+        offsets = x[:, below] - x[:, ankle:ankle + 1]        # the foot below the ankle moves rigidly
+        target = x[:, ankle].copy()
     contact_joints = [ankle] + [b for b in below if b in level]
     heights = np.stack([x[:, j, UP] - level.get(j, level[ankle]) for j in contact_joints], -1).min(-1)
     step = np.diff(x[:, ankle], axis=0, prepend=x[:1, ankle])
     step[:, UP] = 0.0
     speed = np.linalg.norm(step, axis=-1) * fps
-    if cfg.lock_feet:
+    if cfg.lock_feet and plan is None:
         planted = detect_contacts(heights, speed, cfg, fps)
         for lo, hi, w in _lock_weights(planted, round(cfg.blend_seconds * fps)):
             core = slice(lo + int(np.argmax(w >= 1.0)), hi - int(np.argmax(w[::-1] >= 1.0)))
@@ -236,7 +253,13 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
         target[:, UP] -= np.minimum(low, 0.0)
     upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))
     lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
-    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower)
+    # a planned step puts the foot where the model's knee did not expect it: bend toward the
+    # body's front (and a little toward the model's own knee), never backwards
+    pole = None
+    if plan is not None:
+        pole = plan.knee_pole + 0.3 * _unit(x[:, knee] - x[:, hip])
+        target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), plan.planted)
+    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole)
     x[:, below] = x[:, ankle:ankle + 1] + offsets
 
 

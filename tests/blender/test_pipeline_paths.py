@@ -16,14 +16,18 @@ from model_core.skeleton import preset
 from remos_blender import model_bridge, rig_mapping, scene_io
 
 
-def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, random_checkpoint, tmp_path):
+@pytest.mark.parametrize("plan_steps", [True, False])
+def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, random_checkpoint, tmp_path,
+                                            plan_steps):
     """The real CMU actor (0.5 s after the calibration pose) as a BVH file through the CLI, and
-    imported by Blender's own BVH importer through the add-on onto a copy of its rig."""
+    imported by Blender's own BVH importer through the add-on onto a copy of its rig; with the
+    cleanup's planned steps (the default) and without (--no-steps / Plan steps off)."""
     full = read_bvh(cmu_pair_dir / "a.bvh")
     clip = tmp_path / "actor.bvh"
     write_bvh(clip, BvhMotion(full.skeleton, full.frame_time, full.motion[1:61]))
-    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint",
-                                         str(random_checkpoint), "--steps", "1", "--seed", "5", "--device", "cpu"])
+    args_list = ["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint", str(random_checkpoint),
+                 "--steps", "1", "--seed", "5", "--device", "cpu"]
+    args = generate.parser().parse_args(args_list + ([] if plan_steps else ["--no-steps"]))
     cli, _actor, _skel = generate.reaction(args)
 
     bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=CMU_UNIT_M, frame_start=1, update_scene_fps=True,
@@ -34,7 +38,10 @@ def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, rando
     settings.sampler, settings.steps, settings.seed = "DDIM", 1, 5
     settings.guidance, settings.contact_threshold = sampler.guidance, sampler.contact_threshold
     settings.frame_range = "ACTOR"   # the default: the imported action's 60 frames
-    plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
+    settings.plan_steps = plan_steps
+    request = model_bridge.Request.from_scene(scene)
+    assert request.plan_steps is plan_steps
+    plan = model_bridge.prepare(bpy.context, request)
     try:
         addon = plan.start().run_to_end()
     finally:
@@ -44,6 +51,8 @@ def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, rando
     gap = np.abs(cli - addon).max()
     print(f"\nCLI vs add-on: {gap:.2e} m at most")
     assert gap <= 1e-5, f"the CLI and the add-on differ by {gap:.2e} m"
+    other = generate.parser().parse_args(list(args_list) + (["--no-steps"] if plan_steps else []))
+    assert np.abs(generate.reaction(other)[0] - cli).max() > 1e-3   # the setting reaches the cleanup
 
 
 def test_every_scene_frame_moves_at_24_fps(settings, scene):

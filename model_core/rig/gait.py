@@ -1,0 +1,244 @@
+"""Footsteps for a travelling body (numpy): a planned gait in place of skating feet.
+
+A generated body can travel with its feet gliding under it: the root moves, the legs hold a
+stance. `plan_steps` gives each foot a new track made from the body's own path. While the
+pelvis travels (or a standing foot has drifted too far from where the body wants it), the
+feet take turns: one stays planted at a fixed spot on the floor while the other swings in a
+low arc to where the pelvis will be at that foot's next mid-stance, so the body passes over
+each planted foot. The cadence grows with speed as a person's does (`cadence`: 1.5 steps/s
+at 0.5 m/s, 2 at 1.3 m/s, 2.6 at 2.4 m/s), and the swing's share of a step grows with it
+(walk to run). Standing, both feet stay where they were put. `reach_drop` then lowers the
+pelvis where a planted foot would be out of the leg's reach, which bends the knees as a
+walker's are bent; the leg IK of `contacts` puts each ankle on its planned target.
+
+Everything is in seconds, metres and m/s, so the plan means the same at any frame rate.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+UP = 1
+CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
+SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)
+REACH = 0.97                 # of thigh + shin: the longest a planted leg is stretched
+MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
+
+
+@dataclass
+class FootPlan:
+    """One foot's planned track over a clip of N frames."""
+
+    ankle: np.ndarray     # (N, 3) ankle target
+    offsets: np.ndarray   # (N, B, 3) the joints below the ankle, relative to it
+    planted: np.ndarray   # (N,) bool: the foot stands still on the floor
+    knee_pole: np.ndarray  # (N, 3) unit: the body's front, where the knee bends to
+    steps: int            # how many steps it took
+
+
+def cadence(speed: np.ndarray | float) -> np.ndarray:
+    """Steps per second at a travelling speed (m/s)."""
+    a, b, top = CADENCE
+    return np.minimum(a + b * np.asarray(speed, np.float64), top)
+
+
+def swing_share(speed: float) -> float:
+    """How much of a step (in steps) the swinging foot is in the air at this speed."""
+    a, b, top = SWING
+    return float(min(a + b * speed, top))
+
+
+def _smooth(track: np.ndarray, sigma: float) -> np.ndarray:
+    from .contacts import smooth_tracks
+
+    return smooth_tracks(track.reshape(len(track), 1, -1), sigma).reshape(track.shape)
+
+
+def _hysteresis(speed: np.ndarray, start: float, stop: float) -> np.ndarray:
+    out, on = np.zeros(len(speed), dtype=bool), False
+    for i, s in enumerate(speed):
+        on = s > stop if on else s > start
+        out[i] = on
+    return out
+
+
+def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor: dict[int, float],
+               fps: float, start_speed: float, adjust_distance: float, step_height: float
+               ) -> list[FootPlan]:
+    """A gait for the two legs (hip, knee, ankle, joints below) of one motion x (N, J, 3).
+
+    floor maps foot joints to their floor level; a planted foot's lowest joint stands on it.
+    start_speed (m/s): the pelvis travels faster than this, so the feet walk (stopping at
+    half of it); adjust_distance (m): a standing foot this far from where the body wants it
+    takes a step; step_height (m): how high the foot swings on a 0.4 m step.
+    """
+    if len(legs) != 2:
+        raise ValueError(f"a gait needs two legs, got {len(legs)}")
+    n = len(x)
+    hips = np.stack([x[:, leg[0]] for leg in legs])                   # (2, N, 3)
+    pelvis = _smooth(hips.mean(0)[:, [0, 2]], 0.1 * fps)               # (N, 2)
+    across = _smooth(hips[1][:, [0, 2]] - hips[0][:, [0, 2]], 0.1 * fps)
+    across /= np.maximum(np.linalg.norm(across, axis=-1, keepdims=True), 1e-9)
+    ahead = np.stack([-across[:, 1], across[:, 0]], -1)               # any fixed turn of `across`
+    half_width = 0.5 * float(np.median(np.linalg.norm(hips[1] - hips[0], axis=-1)))
+    speed = np.linalg.norm(np.gradient(pelvis, axis=0), axis=-1) * fps if n > 1 else np.zeros(n)
+    moving = _hysteresis(speed, start_speed, 0.5 * start_speed)
+    travel = np.clip((speed - 0.5 * start_speed) / start_speed, 0.0, 1.0)
+    travel = travel * travel * (3 - 2 * travel)                        # 0 standing .. 1 travelling
+
+    # where the body wants each foot: under its hip (the model's own stance when standing)
+    feet = []
+    for leg_i, (hip, knee, ankle, below) in enumerate(legs):
+        contact = [ankle] + [b for b in below if b in floor]
+        low = np.stack([x[:, j, UP] - floor.get(j, floor[ankle]) for j in contact], -1).min(-1)
+        rel = x[:, ankle, [0, 2]] - pelvis
+        side = _smooth((rel * across).sum(-1), 0.3 * fps)
+        fore = _smooth((rel * ahead).sum(-1), 0.3 * fps)
+        sign = 1.0 if leg_i == 1 else -1.0                             # across points from leg 0 to leg 1
+        side_travel = sign * np.clip(sign * side, 0.8 * half_width, 1.2 * half_width)
+        side_stand = sign * np.clip(sign * side, 0.6 * half_width, 3.0 * half_width)
+        side = travel * side_travel + (1 - travel) * side_stand
+        want = pelvis + across * side[:, None] + ahead * ((1 - travel) * fore)[:, None]
+        ankle_y = x[:, ankle, UP] - low                                # lowest foot joint on the floor
+        offsets = x[:, below] - x[:, ankle:ankle + 1]
+        feet.append((want, ankle_y, offsets))
+
+    track = [np.zeros((n, 3)) for _ in legs]
+    held = [np.zeros((n,) + f[2].shape[1:]) for f in feet]
+    planted = [np.zeros(n, dtype=bool) for _ in legs]
+    spot = [np.array([x[0, leg[2], 0], f[1][0], x[0, leg[2], 2]]) for leg, f in zip(legs, feet)]
+    shape = [f[2][0].copy() for f in feet]
+    swing: list[dict | None] = [None, None]
+    phase, next_lift, next_leg, was_needed, steps = 0.0, 0.0, 0, False, [0, 0]
+
+    def aim(leg: int, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        frame = min(max(frame, 0), n - 1)
+        want, ankle_y, offsets = feet[leg]
+        return np.array([want[frame, 0], ankle_y[frame], want[frame, 1]]), offsets[frame]
+
+    for t in range(n):
+        error = [np.linalg.norm(spot[k][[0, 2]] - feet[k][0][t]) for k in range(2)]
+        swinging = any(s is not None for s in swing)
+        needed = bool(moving[t]) or swinging or max(error) > adjust_distance
+        if needed and not was_needed and not swinging:
+            # (re)starting from a stand: the foot farther from where it will be wanted goes first
+            ahead_frame = t + int(round(0.5 * fps))
+            next_leg = int(np.argmax([np.linalg.norm(spot[k] - aim(k, ahead_frame)[0]) for k in range(2)]))
+            next_lift = phase + 0.15
+        was_needed = needed
+        rate = float(cadence(speed[t]))
+        if needed:
+            phase += rate / fps
+        if needed and phase >= next_lift and swing[next_leg] is None:
+            share = swing_share(speed[t])
+            stance = max(2.0 - share, 0.5)
+            land = t + int(round(((next_lift + share - phase) / rate + 0.5 * stance / rate) * fps))
+            to, to_shape = aim(next_leg, land)
+            swing[next_leg] = dict(start=next_lift, end=next_lift + share, frm=spot[next_leg].copy(),
+                                   to=to, frm_shape=shape[next_leg].copy(), to_shape=to_shape)
+            next_leg, next_lift = 1 - next_leg, next_lift + 1.0
+        for k in range(2):
+            s = swing[k]
+            if s is None:
+                track[k][t], held[k][t], planted[k][t] = spot[k], shape[k], True
+                continue
+            u = min(max((phase - s["start"]) / (s["end"] - s["start"]), 0.0), 1.0)
+            ease = u * u * (3 - 2 * u)
+            pos = s["frm"] + (s["to"] - s["frm"]) * ease
+            length = np.linalg.norm((s["to"] - s["frm"])[[0, 2]])
+            pos[UP] += step_height * float(np.clip(length / 0.4, 0.3, 1.5)) * np.sin(np.pi * u)
+            track[k][t], held[k][t] = pos, s["frm_shape"] + (s["to_shape"] - s["frm_shape"]) * ease
+            if u >= 1.0:
+                spot[k], shape[k], swing[k] = s["to"], s["to_shape"], None
+                planted[k][t] = True
+                steps[k] += 1
+    front = _front(x, legs, fps)
+    return [FootPlan(track[k], held[k], planted[k], front, steps[k]) for k in range(2)]
+
+
+def _front(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], fps: float) -> np.ndarray:
+    """(N, 3) horizontal unit vector the body faces: where its toes point from the ankles (or,
+    without toe joints, where its knees bend to)."""
+    toes = [leg[3][0] for leg in legs if leg[3]]
+    if toes:
+        front = sum(x[:, t] - x[:, leg[2]] for t, leg in zip(toes, legs))
+    else:  # no toe joints: the knees' bend off the hip-ankle line
+        front = sum(x[:, leg[1]] - 0.5 * (x[:, leg[0]] + x[:, leg[2]]) for leg in legs)
+    front = np.array(front, np.float64)
+    front[:, UP] = 0.0
+    front = _smooth(front, 0.1 * fps)
+    return front / np.maximum(np.linalg.norm(front, axis=-1, keepdims=True), 1e-9)
+
+
+def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan],
+               fps: float) -> np.ndarray:
+    """(N,) how far to lower the body so every planted foot is within its leg's reach, eased."""
+    from .contacts import smooth_tracks
+
+    need = np.zeros(len(x))
+    for (hip, knee, ankle, _), plan in zip(legs, plans):
+        upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))
+        lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
+        reach = REACH * (upper + lower)
+        d = plan.ankle - x[:, hip]
+        horizontal = np.linalg.norm(d[:, [0, 2]], axis=-1)
+        vertical = -d[:, UP]
+        fits = vertical - np.sqrt(np.maximum(reach ** 2 - horizontal ** 2, 0.0))
+        if plan.offsets.shape[1]:   # a foot behind the hip may roll onto its toes instead (heel_off)
+            toe = plan.ankle + plan.offsets[:, 0] - x[:, hip]
+            foot = np.linalg.norm(plan.offsets[:, 0], axis=-1)
+            behind = (d * plan.knee_pole).sum(-1) < 0
+            rolled = -toe[:, UP] - np.sqrt(np.maximum((reach + 0.5 * foot) ** 2
+                                                      - np.linalg.norm(toe[:, [0, 2]], axis=-1) ** 2, 0.0))
+            fits = np.where(behind, np.minimum(fits, rolled), fits)
+        need = np.maximum(need, np.where(plan.planted, fits, 0.0))
+    need = np.clip(need, 0.0, MAX_DROP)
+    span = max(1, int(round(0.1 * fps)))
+    padded = np.pad(need, span, mode="edge")
+    held = np.lib.stride_tricks.sliding_window_view(padded, 2 * span + 1).max(axis=1)
+    return smooth_tracks(held[:, None, None], 0.1 * fps)[:, 0, 0]
+
+
+def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: float,
+             planted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ankle, offsets) where a planted foot out of reach rolls onto its toes (heel raised).
+
+    hip/ankle (N, 3), offsets (N, B, 3) with the toe first. On planted frames whose ankle is
+    farther than `reach` from the hip, the ankle moves to the nearest point `reach` from the
+    hip and the toe's distance from the toe, the foot turning about the toe (which stays on
+    its spot); where even that cannot reach, nothing changes (the IK then straightens the leg).
+    """
+    if not offsets.shape[1]:
+        return ankle, offsets
+    toe = ankle + offsets[:, 0]
+    foot = np.linalg.norm(offsets[:, 0], axis=-1)
+    axis = toe - hip
+    d = np.linalg.norm(axis, axis=-1)
+    n = axis / np.maximum(d, 1e-9)[:, None]
+    a = (d ** 2 + reach ** 2 - foot ** 2) / np.maximum(2 * d, 1e-9)
+    radius2 = reach ** 2 - a ** 2
+    roll = planted & (np.linalg.norm(ankle - hip, axis=-1) > reach) & (radius2 > 0) & (d < reach + foot)
+    if not roll.any():
+        return ankle, offsets
+    centre = hip + a[:, None] * n
+    off_axis = ankle - centre
+    off_axis -= (off_axis * n).sum(-1, keepdims=True) * n
+    new = centre + np.sqrt(np.maximum(radius2, 0.0))[:, None] * off_axis / np.maximum(
+        np.linalg.norm(off_axis, axis=-1, keepdims=True), 1e-9)
+    turned = _rotate_between(offsets[:, 0], toe - new, offsets)
+    ankle = np.where(roll[:, None], new, ankle)
+    offsets = np.where(roll[:, None, None], turned, offsets)
+    return ankle, offsets
+
+
+def _rotate_between(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v (N, B, 3) turned per frame by the rotation taking direction a (N, 3) to b (N, 3)."""
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-9)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-9)
+    k = np.cross(a, b)
+    s = np.linalg.norm(k, axis=-1, keepdims=True)
+    c = (a * b).sum(-1, keepdims=True)
+    k = k / np.maximum(s, 1e-12)
+    k, s, c = k[:, None], s[:, None], c[:, None]
+    return v * c + np.cross(k, v) * s + k * (k * v).sum(-1, keepdims=True) * (1 - c)

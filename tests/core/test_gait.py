@@ -1,0 +1,120 @@
+"""The cleanup's planned steps (model_core/rig/gait.py): a gliding body walks, a standing one stays."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from model_core import metrics as M
+from model_core.choreography import walking_actor
+from model_core.config import CleanupConfig
+from model_core.normalization import facing_direction
+from model_core.prior_eval import knee_angles, step_rate
+from model_core.rig.contacts import _legs, clean_reaction
+from model_core.rig.gait import cadence, heel_off, plan_steps
+
+FPS = 30.0
+ACTOR, SKEL = walking_actor(FPS)          # its frame 0 stands still; its feet give the floor
+FEET = SKEL.indices(SKEL.feet)
+
+
+def glide(speeds: np.ndarray, sideways: bool = False) -> np.ndarray:
+    """The actor's standing pose carried along at speeds (m/s per frame): feet skate, legs still."""
+    pose = ACTOR[0]
+    forward = facing_direction(ACTOR[:1], SKEL)[0]
+    direction = np.cross(forward, [0.0, 1.0, 0.0]) if sideways else forward
+    travel = np.concatenate([[0.0], np.cumsum(speeds[1:] / FPS)])
+    return pose[None] + travel[:, None, None] * direction
+
+
+def foot_sliding(x: np.ndarray) -> float:
+    return M.foot_sliding(x[:, FEET], height_threshold=0.05, speed_threshold=0.01).value
+
+
+def knee_range(x: np.ndarray) -> float:
+    knees = knee_angles(x, SKEL)
+    return float((np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)).mean())
+
+
+def test_a_gliding_body_walks_on_planted_feet():
+    gliding = glide(np.full(120, 1.2))
+    stepped = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(), FPS)
+    locked = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(steps=False), FPS)
+    # the old cleanup leaves the glide: no lead changes, straight legs
+    assert step_rate(locked, SKEL, FPS) == 0.0 and knee_range(locked) < 5.0
+    # planned steps: about two a second at 1.2 m/s, as people walk; knees bend; no skating
+    assert 1.3 <= step_rate(stepped, SKEL, FPS) <= 2.6, step_rate(stepped, SKEL, FPS)
+    assert knee_range(stepped) > 20.0
+    assert foot_sliding(stepped) < 0.5 < foot_sliding(locked)
+    # the body still goes where the model sent it, on the floor, bones kept
+    hips = SKEL.index(SKEL.root)
+    np.testing.assert_allclose(stepped[:, hips, [0, 2]], locked[:, hips, [0, 2]], atol=1e-9)
+    floor = np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0)
+    assert (stepped[:, FEET, 1] - floor).min() > -0.01
+    for hip, knee, ankle, _ in _legs(SKEL):
+        for a, b in ((hip, knee), (knee, ankle)):
+            length = np.linalg.norm(stepped[:, a] - stepped[:, b], axis=-1)
+            assert length.std() < 1e-3
+            assert abs(length.mean() - np.linalg.norm(ACTOR[0, a] - ACTOR[0, b])) < 1e-3
+
+
+def test_planted_feet_stay_put_and_knees_bend_forward():
+    gliding = glide(np.full(120, 1.2))
+    legs = _legs(SKEL)
+    floor = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
+    plans = plan_steps(gliding.copy(), legs, floor, FPS, 0.2, 0.2, 0.08)
+    stepped = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(), FPS)
+    forward = facing_direction(ACTOR[:1], SKEL)[0]
+    for (hip, knee, ankle, below), plan in zip(legs, plans):
+        assert plan.steps >= 3 and plan.planted.mean() > 0.4
+        toe = stepped[:, below[0]]
+        for start, stop in _runs(plan.planted):
+            if stop - start > 2:   # a planted toe does not move (the heel may roll up off it)
+                assert np.ptp(toe[start:stop], axis=0).max() < 0.01
+        # the knee is in front of the hip-ankle line, never bent backwards
+        mid = 0.5 * (stepped[:, hip] + stepped[:, ankle])
+        assert ((stepped[:, knee] - mid) @ forward > -0.01).all()
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
+
+
+def test_a_standing_body_keeps_its_feet_and_a_stopping_one_ends_on_both():
+    still = glide(np.zeros(60))
+    kept = clean_reaction(still, ACTOR, SKEL, CleanupConfig(), FPS)
+    assert np.abs(kept[:, FEET] - still[:, FEET]).max() < 0.01
+    speeds = np.concatenate([np.full(40, 1.0), np.linspace(1.0, 0.0, 10), np.zeros(40)])
+    stopped = clean_reaction(glide(speeds), ACTOR, SKEL, CleanupConfig(), FPS)
+    end = stopped[-25:, FEET]
+    assert np.ptp(end, axis=0).max() < 0.005                      # both feet down, still
+    floor = np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0)
+    assert (end[-1, :, 1] - floor).max() < 0.03
+    assert step_rate(stopped[:50], SKEL, FPS) > 0.5                # it walked before it stopped
+
+
+@pytest.mark.parametrize("sideways", [False, True])
+def test_cadence_grows_with_speed_and_steps_follow_any_direction(sideways):
+    slow = clean_reaction(glide(np.full(120, 0.6), sideways), ACTOR, SKEL, CleanupConfig(), FPS)
+    fast = clean_reaction(glide(np.full(120, 1.8), sideways), ACTOR, SKEL, CleanupConfig(), FPS)
+    assert foot_sliding(slow) < 0.5 and foot_sliding(fast) < 0.5
+    legs = _legs(SKEL)
+    floor = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
+    counts = [sum(p.steps for p in plan_steps(g, legs, floor, FPS, 0.2, 0.2, 0.08))
+              for g in (glide(np.full(120, 0.6), sideways), glide(np.full(120, 1.8), sideways))]
+    assert counts[1] > counts[0] >= 4, counts
+    assert cadence(1.8) > cadence(0.6)
+
+
+def test_heel_off_keeps_the_toe_and_brings_the_ankle_into_reach():
+    hip = np.array([[0.0, 0.9, 0.0]])
+    ankle = np.array([[0.0, 0.08, -0.45]])                          # behind the hip, out of reach
+    offsets = np.array([[[0.0, -0.06, 0.15]]])                      # the toe, ahead of the ankle
+    reach = 0.88
+    assert np.linalg.norm(ankle - hip) > reach
+    new_ankle, new_offsets = heel_off(hip, ankle, offsets, reach, np.array([True]))
+    np.testing.assert_allclose(new_ankle + new_offsets[:, 0], ankle + offsets[:, 0], atol=1e-9)
+    assert abs(np.linalg.norm(new_ankle - hip) - reach) < 1e-9
+    assert new_ankle[0, 1] > ankle[0, 1]                            # the heel came up
+    same = heel_off(hip, ankle, offsets, reach, np.array([False]))  # a swinging foot: untouched
+    np.testing.assert_array_equal(same[0], ankle)
