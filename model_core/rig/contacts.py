@@ -13,7 +13,7 @@
    are detected on the reactor (low and slow, with hysteresis) and each planted foot is
    locked at one spot on the floor, eased in and out over a few frames;
 4. solve every frame's legs with analytic two-bone IK (hip fixed, knee bend direction kept,
-   the clip's median thigh/shin lengths), so feet reach their targets, no foot joint goes
+   or toward the body's front for planned steps, the clip's median thigh/shin lengths), so feet reach their targets, no foot joint goes
    under the floor and stretched shins (e.g. on frame 0) get their length back;
 5. put pins and keys back: their residual eased over `falloff` frames, exact on their frames.
 """
@@ -24,6 +24,7 @@ import numpy as np
 from ..config import CleanupConfig
 from ..skeleton import Skeleton
 from .gait import REACH, FootPlan, heel_off, plan_steps, reach_drop
+from .tracks import smooth_tracks
 
 UP = 1
 
@@ -80,20 +81,6 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
             den[..., dst, :, :] += w * m[src]
         spread = num / den.clip(min=1.0)
         out = out + spread * (1.0 - m)
-    return out
-
-
-def smooth_tracks(x: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian low-pass along frames of (N, J, 3) tracks (ends padded by repeating them)."""
-    if sigma <= 0 or x.shape[0] < 3:
-        return x.copy()
-    radius = int(np.ceil(3 * sigma))
-    taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
-    taps /= taps.sum()
-    padded = np.concatenate([np.repeat(x[:1], radius, 0), x, np.repeat(x[-1:], radius, 0)])
-    out = np.zeros_like(x)
-    for i, w in enumerate(taps):
-        out += w * padded[i:i + x.shape[0]]
     return out
 
 

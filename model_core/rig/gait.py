@@ -9,7 +9,9 @@ each planted foot. The cadence grows with speed as a person's does (`cadence`: 1
 at 0.5 m/s, 2 at 1.3 m/s, 2.6 at 2.4 m/s), and the swing's share of a step grows with it
 (walk to run). Standing, both feet stay where they were put. `reach_drop` then lowers the
 pelvis where a planted foot would be out of the leg's reach, which bends the knees as a
-walker's are bent; the leg IK of `contacts` puts each ankle on its planned target.
+walker's are bent; a planted foot behind the hip rolls up off its toe instead (`heel_off`).
+The leg IK of `contacts` puts each ankle on its planned target, the knee bent toward the
+body's front.
 
 Everything is in seconds, metres and m/s, so the plan means the same at any frame rate.
 """
@@ -18,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .tracks import smooth_tracks
 
 UP = 1
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
@@ -50,8 +54,6 @@ def swing_share(speed: float) -> float:
 
 
 def _smooth(track: np.ndarray, sigma: float) -> np.ndarray:
-    from .contacts import smooth_tracks
-
     return smooth_tracks(track.reshape(len(track), 1, -1), sigma).reshape(track.shape)
 
 
@@ -174,8 +176,6 @@ def _front(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], fps: floa
 def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan],
                fps: float) -> np.ndarray:
     """(N,) how far to lower the body so every planted foot is within its leg's reach, eased."""
-    from .contacts import smooth_tracks
-
     need = np.zeros(len(x))
     for (hip, knee, ankle, _), plan in zip(legs, plans):
         upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))

@@ -1,0 +1,18 @@
+"""Per-frame joint tracks (numpy): the low-pass the cleanup and the gait planner share."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def smooth_tracks(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian low-pass along frames of (N, J, 3) tracks (ends padded by repeating them)."""
+    if sigma <= 0 or x.shape[0] < 3:
+        return x.copy()
+    radius = int(np.ceil(3 * sigma))
+    taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    taps /= taps.sum()
+    padded = np.concatenate([np.repeat(x[:1], radius, 0), x, np.repeat(x[-1:], radius, 0)])
+    out = np.zeros_like(x)
+    for i, w in enumerate(taps):
+        out += w * padded[i:i + x.shape[0]]
+    return out
