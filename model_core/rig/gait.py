@@ -102,8 +102,12 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
         side_stand = sign * np.clip(sign * side, 0.6 * half_width, 3.0 * half_width)
         side = travel * side_travel + (1 - travel) * side_stand
         want = pelvis + across * side[:, None] + ahead * ((1 - travel) * fore)[:, None]
-        ankle_y = x[:, ankle, UP] - low                                # lowest foot joint on the floor
         offsets = x[:, below] - x[:, ankle:ankle + 1]
+        if below and below[0] in floor:   # planted flat: ankle and toe at their floor levels
+            ankle_y = np.full(n, floor[ankle])
+            offsets = flat_foot(offsets, floor[below[0]] - floor[ankle])
+        else:
+            ankle_y = x[:, ankle, UP] - low                            # lowest foot joint on the floor
         feet.append((want, ankle_y, offsets))
 
     track = [np.zeros((n, 3)) for _ in legs]
@@ -242,3 +246,17 @@ def _rotate_between(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
     k = k / np.maximum(s, 1e-12)
     k, s, c = k[:, None], s[:, None], c[:, None]
     return v * c + np.cross(k, v) * s + k * (k * v).sum(-1, keepdims=True) * (1 - c)
+
+
+def flat_foot(offsets: np.ndarray, toe_rise: float) -> np.ndarray:
+    """Foot joints (N, B, 3) relative to the ankle, turned so the toe (first) sits `toe_rise`
+    metres above the ankle (negative: below), pointing where it pointed; bone lengths kept."""
+    toe = offsets[:, 0]
+    length = np.linalg.norm(toe, axis=-1)
+    rise = np.clip(toe_rise, -0.95 * length, 0.95 * length)
+    flat = toe.copy()
+    flat[:, UP] = 0.0
+    flat /= np.maximum(np.linalg.norm(flat, axis=-1, keepdims=True), 1e-9)
+    flat *= np.sqrt(length ** 2 - rise ** 2)[:, None]
+    flat[:, UP] = rise
+    return _rotate_between(toe, flat, offsets)

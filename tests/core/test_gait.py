@@ -74,6 +74,21 @@ def test_planted_feet_stay_put_and_knees_bend_forward():
         mid = 0.5 * (stepped[:, hip] + stepped[:, ankle])
         assert ((stepped[:, knee] - mid) @ forward > -0.01).all()
 
+    # the model's feet often point down (raw toe pitch up to 68 degrees); planted, they stand
+    # flat, as the actor's do: toe on its floor level, ankle on its own (heel raised only to reach)
+    pointed = gliding.copy()
+    for _, _, ankle, below in legs:
+        toe = pointed[:, below[0]] - pointed[:, ankle]
+        length = np.linalg.norm(toe, axis=-1, keepdims=True)
+        ahead = toe * [1.0, 0.0, 1.0]
+        ahead /= np.linalg.norm(ahead, axis=-1, keepdims=True)
+        pointed[:, below[0]] = pointed[:, ankle] + length * (np.cos(1.05) * ahead + [0.0, -np.sin(1.05), 0.0])
+    flat = clean_reaction(pointed, ACTOR, SKEL, CleanupConfig(), FPS)
+    for (_, _, ankle, below), plan in zip(legs, plan_steps(pointed.copy(), legs, floor, FPS, 0.2, 0.2, 0.08)):
+        # (but on the last frame before a lift-off the leg may be out of reach even on its toes)
+        assert np.percentile(np.abs(flat[plan.planted, below[0], 1] - floor[below[0]]), 90) < 0.01
+        assert abs(np.median(flat[plan.planted, ankle, 1]) - floor[ankle]) < 0.01
+
 
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
