@@ -23,7 +23,7 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..skeleton import Skeleton
-from .gait import REACH, FootPlan, heel_off, plan_steps, reach_drop
+from .gait import REACH, FootKeys, FootPlan, heel_off, plan_steps, reach_drop
 from .tracks import smooth_tracks
 
 UP = 1
@@ -31,18 +31,23 @@ UP = 1
 
 def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.ndarray,
                 upper: np.ndarray | float | None = None, lower: np.ndarray | float | None = None,
-                pole: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                pole: np.ndarray | None = None, soft: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """New (mid, end) (..., 3) so that end reaches `target` from a fixed root, bones kept.
 
     The bend stays in the plane of root, target and the current mid joint (knee/elbow
     direction kept), or bends toward `pole` (..., 3), a direction, where given. Bone lengths
     default to the current ones; an unreachable target is approached along the straight limb.
+    soft (metres, "soft IK"): within this of full reach the limb straightens asymptotically
+    and the end stops short of the target, so the knee does not snap straight in a frame.
     """
     upper = np.linalg.norm(mid - root, axis=-1) if upper is None else np.asarray(upper, np.float64)
     lower = np.linalg.norm(end - mid, axis=-1) if lower is None else np.asarray(lower, np.float64)
     d = target - root
     dist = np.linalg.norm(d, axis=-1)
     u = d / np.maximum(dist, 1e-9)[..., None]
+    if soft > 0:
+        start = upper + lower - soft
+        dist = np.where(dist > start, start + soft * (1 - np.exp(-(dist - start) / soft)), dist)
     reach = np.clip(dist, np.abs(upper - lower) + 1e-6, upper + lower - 1e-6)
     bend = mid - root if pole is None else pole
     pole = bend - (bend * u).sum(-1, keepdims=True) * u
@@ -190,13 +195,26 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         plans = [None] * len(legs)
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
-                               cfg.step_height)
+                               cfg.step_height, _foot_keys(x, legs, mask, targets))
             x[..., UP] -= reach_drop(x, legs, plans, fps)[:, None]
         for (hip, knee, ankle, below), plan in zip(legs, plans):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
     if mask is not None and mask.any():
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])
+
+
+def _foot_keys(x: np.ndarray, legs: list, mask: np.ndarray | None, targets: np.ndarray | None
+               ) -> list[FootKeys] | None:
+    """Per leg, the frames its ankle is keyed or pinned on and the keyed foot (for the gait)."""
+    if mask is None or not mask.any():
+        return None
+    out = []
+    for _, _, ankle, below in legs:
+        feet = np.where(mask[:, below, None], targets[:, below], x[:, below])
+        ankle_at = np.where(mask[:, ankle, None], targets[:, ankle], x[:, ankle])
+        out.append(FootKeys(mask[:, ankle].copy(), ankle_at, feet - ankle_at[:, None]))
+    return out
 
 
 def sustained_lift(heights: np.ndarray, span: int, sigma: float) -> np.ndarray:
@@ -244,9 +262,13 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     # body's front (and a little toward the model's own knee), never backwards
     pole = None
     if plan is not None:
-        pole = plan.knee_pole + 0.3 * _unit(x[:, knee] - x[:, hip])
-        target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), plan.planted)
-    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole)
+        # smoothed: the model's knee direction can turn fast, and a turning bend plane
+        # swings the knee about a planted foot
+        pole = smooth_tracks((plan.knee_pole + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
+        behind = ((target - x[:, hip]) * plan.knee_pole).sum(-1) < 0   # planted, or just lifted off
+        target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), behind)
+    soft = 0.0 if plan is None else (1 - REACH) * (upper + lower)
+    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole, soft)
     x[:, below] = x[:, ankle:ankle + 1] + offsets
 
 

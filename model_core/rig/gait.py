@@ -65,15 +65,31 @@ def _hysteresis(speed: np.ndarray, start: float, stop: float) -> np.ndarray:
     return out
 
 
+@dataclass
+class FootKeys:
+    """Where the animator keyed (or pinned) one foot: the plan lands it there."""
+
+    keyed: np.ndarray     # (N,) bool: the ankle is keyed on this frame
+    ankle: np.ndarray     # (N, 3) its keyed position
+    offsets: np.ndarray   # (N, B, 3) the keyed foot below the ankle, relative to it
+
+
+KEY_GROUNDED = 0.09   # m: a keyed ankle this close to its floor level is a planted foot
+KEY_LOOKAHEAD = 0.6   # s: a planted foot this long before its key, away from it, steps to it
+KEY_TOLERANCE = 0.03  # m: ... unless it is already this close
+
+
 def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor: dict[int, float],
-               fps: float, start_speed: float, adjust_distance: float, step_height: float
-               ) -> list[FootPlan]:
+               fps: float, start_speed: float, adjust_distance: float, step_height: float,
+               keys: list[FootKeys] | None = None) -> list[FootPlan]:
     """A gait for the two legs (hip, knee, ankle, joints below) of one motion x (N, J, 3).
 
     floor maps foot joints to their floor level; a planted foot's lowest joint stands on it.
     start_speed (m/s): the pelvis travels faster than this, so the feet walk (stopping at
     half of it); adjust_distance (m): a standing foot this far from where the body wants it
-    takes a step; step_height (m): how high the foot swings on a 0.4 m step.
+    takes a step; step_height (m): how high the foot swings on a 0.4 m step. keys (per leg):
+    a foot keyed on the floor is stepped onto its key in time and stays on it over the key
+    (a key in the air is left to the pins' easing).
     """
     if len(legs) != 2:
         raise ValueError(f"a gait needs two legs, got {len(legs)}")
@@ -118,6 +134,18 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
     swing: list[dict | None] = [None, None]
     phase, next_lift, next_leg, was_needed, steps = 0.0, 0.0, 0, False, [0, 0]
 
+    grounded = [np.zeros(n, dtype=bool) for _ in legs]
+    if keys is not None:
+        for k, (leg, key) in enumerate(zip(legs, keys)):
+            grounded[k] = key.keyed & (key.ankle[:, UP] - floor[leg[2]] < KEY_GROUNDED)
+    key_frames = [np.nonzero(g)[0] for g in grounded]
+    lookahead = max(1, int(round(KEY_LOOKAHEAD * fps)))
+
+    def next_key(leg: int, after: int, until: int) -> int | None:
+        frames = key_frames[leg]
+        i = int(np.searchsorted(frames, after, side="right"))
+        return int(frames[i]) if i < len(frames) and frames[i] <= until else None
+
     def aim(leg: int, frame: int) -> tuple[np.ndarray, np.ndarray]:
         frame = min(max(frame, 0), n - 1)
         want, ankle_y, offsets = feet[leg]
@@ -125,12 +153,18 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
 
     for t in range(n):
         error = [np.linalg.norm(spot[k][[0, 2]] - feet[k][0][t]) for k in range(2)]
+        to_key = []
+        for k in range(2):
+            key = next_key(k, t, t + lookahead) if swing[k] is None else None
+            to_key.append(key is not None and np.linalg.norm((spot[k] - keys[k].ankle[key])[[0, 2]]) > KEY_TOLERANCE)
         swinging = any(s is not None for s in swing)
-        needed = bool(moving[t]) or swinging or max(error) > adjust_distance
+        needed = bool(moving[t]) or swinging or max(error) > adjust_distance or any(to_key)
         if needed and not was_needed and not swinging:
-            # (re)starting from a stand: the foot farther from where it will be wanted goes first
+            # (re)starting from a stand: a foot keyed elsewhere goes first, else the foot
+            # farther from where it will be wanted
             ahead_frame = t + int(round(0.5 * fps))
-            next_leg = int(np.argmax([np.linalg.norm(spot[k] - aim(k, ahead_frame)[0]) for k in range(2)]))
+            far = [np.linalg.norm(spot[k] - aim(k, ahead_frame)[0]) for k in range(2)]
+            next_leg = int(np.argmax(to_key)) if any(to_key) else int(np.argmax(far))
             next_lift = phase + 0.15
         was_needed = needed
         rate = float(cadence(speed[t]))
@@ -139,8 +173,13 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
         if needed and phase >= next_lift and swing[next_leg] is None:
             share = swing_share(speed[t])
             stance = max(2.0 - share, 0.5)
-            land = t + int(round(((next_lift + share - phase) / rate + 0.5 * stance / rate) * fps))
-            to, to_shape = aim(next_leg, land)
+            half_stance = 0.5 * stance / rate * fps
+            mid_stance = t + int(round((next_lift + share - phase) / rate * fps + half_stance))
+            key = next_key(next_leg, t, mid_stance + int(round(half_stance)))
+            if key is not None:   # keyed on the floor during this stance: land on the key
+                to, to_shape = keys[next_leg].ankle[key].copy(), keys[next_leg].offsets[key]
+            else:
+                to, to_shape = aim(next_leg, mid_stance)
             swing[next_leg] = dict(start=next_lift, end=next_lift + share, frm=spot[next_leg].copy(),
                                    to=to, frm_shape=shape[next_leg].copy(), to_shape=to_shape)
             next_leg, next_lift = 1 - next_leg, next_lift + 1.0
@@ -205,11 +244,11 @@ def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans
 
 
 def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: float,
-             planted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(ankle, offsets) where a planted foot out of reach rolls onto its toes (heel raised).
+             allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ankle, offsets) where a foot out of reach rolls onto its toes (heel raised).
 
-    hip/ankle (N, 3), offsets (N, B, 3) with the toe first. On planted frames whose ankle is
-    farther than `reach` from the hip, the ankle moves to the nearest point `reach` from the
+    hip/ankle (N, 3), offsets (N, B, 3) with the toe first. On `allowed` frames (N,) whose
+    ankle is farther than `reach` from the hip, the ankle moves to the nearest point `reach` from the
     hip and the toe's distance from the toe, the foot turning about the toe (which stays on
     its spot); where even that cannot reach, nothing changes (the IK then straightens the leg).
     """
@@ -222,7 +261,7 @@ def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: flo
     n = axis / np.maximum(d, 1e-9)[:, None]
     a = (d ** 2 + reach ** 2 - foot ** 2) / np.maximum(2 * d, 1e-9)
     radius2 = reach ** 2 - a ** 2
-    roll = planted & (np.linalg.norm(ankle - hip, axis=-1) > reach) & (radius2 > 0) & (d < reach + foot)
+    roll = allowed & (np.linalg.norm(ankle - hip, axis=-1) > reach) & (radius2 > 0) & (d < reach + foot)
     if not roll.any():
         return ankle, offsets
     centre = hip + a[:, None] * n

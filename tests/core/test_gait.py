@@ -133,3 +133,26 @@ def test_heel_off_keeps_the_toe_and_brings_the_ankle_into_reach():
     assert new_ankle[0, 1] > ankle[0, 1]                            # the heel came up
     same = heel_off(hip, ankle, offsets, reach, np.array([False]))  # a swinging foot: untouched
     np.testing.assert_array_equal(same[0], ankle)
+
+
+def test_a_foot_keyed_on_the_floor_is_stepped_onto_its_key_in_time():
+    gliding = glide(np.full(120, 1.2))
+    free = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(), FPS)
+    legs = _legs(SKEL)
+    hip, knee, ankle, below = legs[0]
+    floor = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
+    planted = plan_steps(gliding.copy(), legs, floor, FPS, 0.2, 0.2, 0.08)[0].planted
+    runs = [(a, b) for a, b in _runs(planted) if a > 30 and b - a > 6]
+    key_frame, joints = (runs[0][0] + runs[0][1]) // 2, [ankle] + below   # mid-stance, planted
+    mask = np.zeros(gliding.shape[:2], dtype=bool)
+    mask[key_frame, joints] = True
+    targets = free.copy()
+    targets[key_frame, joints] += [0.12, 0.0, 0.15]     # the animator puts the foot elsewhere
+    keyed = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(), FPS, mask, targets, falloff=8)
+    locked = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(steps=False), FPS, mask, targets, falloff=8)
+    np.testing.assert_allclose(keyed[key_frame, joints], targets[key_frame, joints], atol=1e-6)
+    assert keyed[key_frame, ankle, 1] - floor[ankle] < 0.01                  # on the floor
+    around = keyed[key_frame - 3:key_frame + 4, ankle]
+    assert np.linalg.norm(around - targets[key_frame, ankle], axis=-1).max() < 0.01
+    drag = lambda x: np.linalg.norm(np.diff(x[key_frame - 3:key_frame + 4, ankle], axis=0), axis=-1).max()  # noqa: E731
+    assert drag(keyed) < 0.003 < drag(locked)                               # not dragged to it
