@@ -162,7 +162,7 @@ class CleanupConfig:
     steps: bool = True             # with lock_feet: feet step with the travelling body (rig/gait.py)
     step_start_speed: float = 0.2  # m/s of the pelvis above which the feet walk (they stop at half)
     step_adjust_distance: float = 0.2  # m a standing foot may be from where the body wants it
-    step_height: float = 0.08      # m the foot swings up on a 0.4 m step
+    step_height: float = 0.12      # m the ankle swings up on a 0.4 m step (more on longer ones)
     contact_height: float = 0.05   # a foot joint this close to its floor level may be planted
     release_height: float = 0.09   # ... and is released above this (hysteresis)
     contact_speed: float = 0.6     # m/s horizontal speed below which a low foot is planted

@@ -28,6 +28,7 @@ CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people'
 SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)
 REACH = 0.97                 # of thigh + shin: the longest a planted leg is stretched
 MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
+LIFT_SKEW = 0.8              # swing height peaks early (u ** skew = 0.5), as the knee flexes after toe-off
 
 
 @dataclass
@@ -192,7 +193,7 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
             ease = u * u * (3 - 2 * u)
             pos = s["frm"] + (s["to"] - s["frm"]) * ease
             length = np.linalg.norm((s["to"] - s["frm"])[[0, 2]])
-            pos[UP] += step_height * float(np.clip(length / 0.4, 0.3, 1.5)) * np.sin(np.pi * u)
+            pos[UP] += step_height * float(np.clip(length / 0.4, 0.3, 1.5)) * np.sin(np.pi * u ** LIFT_SKEW)
             track[k][t], held[k][t] = pos, s["frm_shape"] + (s["to_shape"] - s["frm_shape"]) * ease
             if u >= 1.0:
                 spot[k], shape[k], swing[k] = s["to"], s["to_shape"], None

@@ -15,6 +15,14 @@ from model_core.rig.gait import cadence, heel_off, plan_steps
 FPS = 30.0
 ACTOR, SKEL = walking_actor(FPS)          # its frame 0 stands still; its feet give the floor
 FEET = SKEL.indices(SKEL.feet)
+LEGS = _legs(SKEL)
+FLOOR = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
+
+
+def planned_gait(x: np.ndarray):
+    """The gait the default cleanup plans for motion x (the same floor as clean_reaction's)."""
+    c = CleanupConfig()
+    return plan_steps(x.copy(), LEGS, FLOOR, FPS, c.step_start_speed, c.step_adjust_distance, c.step_height)
 
 
 def glide(speeds: np.ndarray, sideways: bool = False) -> np.ndarray:
@@ -50,7 +58,7 @@ def test_a_gliding_body_walks_on_planted_feet():
     np.testing.assert_allclose(stepped[:, hips, [0, 2]], locked[:, hips, [0, 2]], atol=1e-9)
     floor = np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0)
     assert (stepped[:, FEET, 1] - floor).min() > -0.01
-    for hip, knee, ankle, _ in _legs(SKEL):
+    for hip, knee, ankle, _ in LEGS:
         for a, b in ((hip, knee), (knee, ankle)):
             length = np.linalg.norm(stepped[:, a] - stepped[:, b], axis=-1)
             assert length.std() < 1e-3
@@ -59,9 +67,8 @@ def test_a_gliding_body_walks_on_planted_feet():
 
 def test_planted_feet_stay_put_and_knees_bend_forward():
     gliding = glide(np.full(120, 1.2))
-    legs = _legs(SKEL)
-    floor = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
-    plans = plan_steps(gliding.copy(), legs, floor, FPS, 0.2, 0.2, 0.08)
+    legs, floor = LEGS, FLOOR
+    plans = planned_gait(gliding)
     stepped = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(), FPS)
     forward = facing_direction(ACTOR[:1], SKEL)[0]
     for (hip, knee, ankle, below), plan in zip(legs, plans):
@@ -84,7 +91,7 @@ def test_planted_feet_stay_put_and_knees_bend_forward():
         ahead /= np.linalg.norm(ahead, axis=-1, keepdims=True)
         pointed[:, below[0]] = pointed[:, ankle] + length * (np.cos(1.05) * ahead + [0.0, -np.sin(1.05), 0.0])
     flat = clean_reaction(pointed, ACTOR, SKEL, CleanupConfig(), FPS)
-    for (_, _, ankle, below), plan in zip(legs, plan_steps(pointed.copy(), legs, floor, FPS, 0.2, 0.2, 0.08)):
+    for (_, _, ankle, below), plan in zip(legs, planned_gait(pointed)):
         # (but on the last frame before a lift-off the leg may be out of reach even on its toes)
         assert np.percentile(np.abs(flat[plan.planted, below[0], 1] - floor[below[0]]), 90) < 0.01
         assert abs(np.median(flat[plan.planted, ankle, 1]) - floor[ankle]) < 0.01
@@ -113,9 +120,7 @@ def test_cadence_grows_with_speed_and_steps_follow_any_direction(sideways):
     slow = clean_reaction(glide(np.full(120, 0.6), sideways), ACTOR, SKEL, CleanupConfig(), FPS)
     fast = clean_reaction(glide(np.full(120, 1.8), sideways), ACTOR, SKEL, CleanupConfig(), FPS)
     assert foot_sliding(slow) < 0.5 and foot_sliding(fast) < 0.5
-    legs = _legs(SKEL)
-    floor = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
-    counts = [sum(p.steps for p in plan_steps(g, legs, floor, FPS, 0.2, 0.2, 0.08))
+    counts = [sum(p.steps for p in planned_gait(g))
               for g in (glide(np.full(120, 0.6), sideways), glide(np.full(120, 1.8), sideways))]
     assert counts[1] > counts[0] >= 4, counts
     assert cadence(1.8) > cadence(0.6)
@@ -138,10 +143,9 @@ def test_heel_off_keeps_the_toe_and_brings_the_ankle_into_reach():
 def test_a_foot_keyed_on_the_floor_is_stepped_onto_its_key_in_time():
     gliding = glide(np.full(120, 1.2))
     free = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(), FPS)
-    legs = _legs(SKEL)
-    hip, knee, ankle, below = legs[0]
-    floor = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
-    planted = plan_steps(gliding.copy(), legs, floor, FPS, 0.2, 0.2, 0.08)[0].planted
+    hip, knee, ankle, below = LEGS[0]
+    floor = FLOOR
+    planted = planned_gait(gliding)[0].planted
     runs = [(a, b) for a, b in _runs(planted) if a > 30 and b - a > 6]
     key_frame, joints = (runs[0][0] + runs[0][1]) // 2, [ankle] + below   # mid-stance, planted
     mask = np.zeros(gliding.shape[:2], dtype=bool)
