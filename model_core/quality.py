@@ -155,6 +155,35 @@ def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, de
     return generate
 
 
+def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE,
+                   cleanup_overrides: dict | None = None) -> list[str]:
+    """Markdown rows: two keys unlike the model's pose (`raised_arm_keys` at N/3 and 2N/3) on each
+    test actor, through the pipeline with cleanup: key error, the largest one-frame joint step
+    within +-5 frames of a key against 1.5x the actor's largest, foot sliding within +-8 frames."""
+    from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+    from .sampler import Constraints
+
+    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}))
+    clean = dataclasses.replace(model.config.cleanup, **(cleanup_overrides or {}))
+    pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=clean)
+    feet = skeleton.indices(skeleton.feet)
+    rows = []
+    for clip in test_actors(skeleton, fps, take):
+        base = pipe(ReactionRequest(clip.actor, fps))[0]
+        frames = [len(clip.actor) // 3, 2 * len(clip.actor) // 3]
+        keys = raised_arm_keys(base, skeleton, frames)
+        out = pipe(ReactionRequest(clip.actor, fps, Constraints.keyframes(frames, keys)))[0]
+        near = np.zeros(len(out), dtype=bool)
+        for f in frames:
+            near[max(0, f - 8):f + 9] = True
+        slide = M.foot_sliding(out[near][:, feet], height_threshold=0.05, speed_threshold=0.01).value
+        error = np.linalg.norm(out[frames] - keys[frames], axis=-1).max() * 1000
+        limit = 1.5 * M.frame_steps(clip.actor).max() * 1000
+        rows.append(f"| {clip.name} | {error:.1f} | {M.key_step(out, frames):.1f} ({limit:.1f}) | "
+                    f"{'–' if not np.isfinite(slide) else f'{slide:.2f}'} |")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m model_core quality`: the table for the starter (or --checkpoint), with and without cleanup."""
     from .checkpoint import load_checkpoint
@@ -179,6 +208,12 @@ def main(argv: list[str] | None = None) -> int:
         if cleanup:
             rows = [r for r in rows if r[1] == "generated"]
         print(f"\n{'with' if cleanup else 'without'} cleanup\n" + markdown(rows), flush=True)
+    head = ("| clip | key error max (mm) | max joint step within ±5 frames of a key (limit) | "
+            "foot sliding within ±8 frames (mm/frame) |\n|---|---:|---:|---:|")
+    for label, over in (("planned steps", {}), ("own contacts locked", {"steps": False})):
+        rows = inbetween_rows(model, args.steps, model.skeleton, model.fps, cleanup_overrides=over)
+        print(f"\nin-between, two raised-arm keys, seed 0, cleanup with {label}\n{head}\n" + "\n".join(rows),
+              flush=True)
     if args.long_minutes > 0:
         long_clip(model, args.long_minutes)
     return 0

@@ -13,8 +13,9 @@
    are detected on the reactor (low and slow, with hysteresis) and each planted foot is
    locked at one spot on the floor, eased in and out over a few frames;
 4. solve every frame's legs with analytic two-bone IK (hip fixed, knee bend direction kept,
-   or toward the body's front for planned steps, the clip's median thigh/shin lengths), so feet reach their targets, no foot joint goes
-   under the floor and stretched shins (e.g. on frame 0) get their length back;
+   or toward the body's front for planned steps, the clip's median thigh/shin lengths), so
+   feet reach their targets, no foot joint goes under the floor and stretched shins (e.g. on
+   frame 0) get their length back;
 5. put pins and keys back: their residual eased over `falloff` frames, exact on their frames.
 """
 from __future__ import annotations
