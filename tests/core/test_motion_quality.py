@@ -166,3 +166,14 @@ def test_contact_guidance_brings_hands_together_and_keeps_bones(starter, actors)
 
     assert hand_distance(runs[default]) <= 0.8 * hand_distance(off)
     assert M.bone_length_std(runs[default], Q.body_bones_full(SKEL)) <= 5.0
+
+
+def test_inbetween_rows_meet_the_keys_on_every_test_actor(starter):
+    """What `python -m model_core quality` prints for the keys (docs/results.md quotes it); 2
+    DDIM steps and the old contact lock here, to keep it quick and cover the cleanup override."""
+    rows = Q.inbetween_rows(starter, 2, SKEL, starter.fps, cleanup_overrides={"steps": False})
+    assert len(rows) == 3
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        error, (step, limit) = float(cells[1]), cells[2].rstrip(")").split(" (")
+        assert error < 10.0 and float(step) > 0 and float(limit) > 0, row
