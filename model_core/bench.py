@@ -132,6 +132,37 @@ def step_flops(model: ReMoS, frames: int, device: str | torch.device = "cpu") ->
     return out
 
 
+@torch.no_grad()
+def attention_floor(model: ReMoS, frames: int, device: str | torch.device = "cpu", repeats: int = 5,
+                    window_steps: int = 50) -> dict:
+    """The body stage's attention kernel alone at this window: ms per attention call (fp32 and
+    bf16, best of `repeats`), calls per denoising step, and the seconds they take in a window
+    of `window_steps` steps: a floor no sampler of that many steps can go under."""
+    import torch.nn.functional as F
+
+    dev = torch.device(device)
+    cfg = model.config.model
+    tokens = frames * model.skeleton.num_body
+    head = cfg.d_model // cfg.heads
+    calls = 2 * cfg.decoder_layers                    # self- and cross-attention per decoder layer
+    out = {"tokens": tokens, "heads": cfg.heads, "head_dim": head, "calls_per_step": calls,
+           "window_steps": window_steps}
+    for dtype, tag in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
+        q, k, v = (torch.randn(1, cfg.heads, tokens, head, device=dev, dtype=dtype) for _ in range(3))
+        F.scaled_dot_product_attention(q, k, v)
+        best = float("inf")
+        for _ in range(repeats):
+            _sync(dev)
+            start = time.perf_counter()
+            F.scaled_dot_product_attention(q, k, v)
+            _sync(dev)
+            best = min(best, time.perf_counter() - start)
+        out[f"{tag}_ms"] = best * 1000
+        out[f"{tag}_gflops"] = 4 * cfg.heads * tokens * tokens * head / best / 1e9
+        out[f"{tag}_window_s"] = best * calls * window_steps
+    return out
+
+
 def time_sampling(model: ReMoS, method: str, steps: int, frames: int, device: str,
                   max_steps: int | None = None, precision: str = "float32", repeats: int = 1,
                   cache: bool = True) -> dict:
@@ -303,6 +334,7 @@ def run_bench(configs: list[str], frames: int, device: str, full: bool,
         counts = model.parameter_counts()
         flops = step_flops(model, frames, dev)
         per_step = (flops["body"] + flops["hand"]) / 1e9
+        result.setdefault("attention", {})[name] = attention_floor(model, frames, dev)
         for spec in samplers:
             cfg = parse_sampler(spec, config.sampler)
             slow = name != "cpu" and cfg.method == "ddpm" and dev.type == "cpu" and not full
@@ -345,6 +377,12 @@ def format_table(result: dict) -> str:
         if "DDPM-500" in rows and "DDIM-50" in rows:
             speedups.append(f"{cfg}: DDIM-50 is {rows['DDPM-500'] / rows['DDIM-50']:.1f}x faster than DDPM-500")
     lines += [""] + speedups
+    for cfg, a in result.get("attention", {}).items():
+        lines.append(f"{cfg}: the body stage's attention kernel alone ({a['tokens']} tokens, {a['heads']} heads "
+                     f"of {a['head_dim']}, {a['calls_per_step']} calls per step) takes {a['fp32_ms']:.2f} ms per "
+                     f"call in fp32 ({a['fp32_gflops']:.0f} GFLOP/s) and {a['bf16_ms']:.2f} ms in bf16 "
+                     f"({a['bf16_gflops']:.0f} GFLOP/s): {a['fp32_window_s']:.2f} s / {a['bf16_window_s']:.2f} s "
+                     f"of any {a['window_steps']}-step window")
     par = result.get("parity")
     if par:
         lines.append("")

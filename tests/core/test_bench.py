@@ -46,3 +46,7 @@ def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
         assert row["gflop_per_step"] > 0 and row["gflops"] > 0
         assert row["peak_fraction"] == pytest.approx(row["gflops"] / result["machine"]["matmul_peak_gflops"])
     assert "| DPMPP2M-2 |" in bench.format_table(result)
+    floor = result["attention"]["cpu"]   # the attention kernel alone, a floor under every row
+    assert floor["tokens"] == 12 * preset("cmu").num_body and floor["calls_per_step"] == 4
+    assert floor["fp32_ms"] > 0 and floor["fp32_window_s"] == pytest.approx(floor["fp32_ms"] * 4 * 50 / 1000)
+    assert "attention kernel alone" in bench.format_table(result)
