@@ -99,33 +99,12 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
     pelvis = _smooth(hips.mean(0)[:, [0, 2]], 0.1 * fps)               # (N, 2)
     across = _smooth(hips[1][:, [0, 2]] - hips[0][:, [0, 2]], 0.1 * fps)
     across /= np.maximum(np.linalg.norm(across, axis=-1, keepdims=True), 1e-9)
-    ahead = np.stack([-across[:, 1], across[:, 0]], -1)               # any fixed turn of `across`
-    half_width = 0.5 * float(np.median(np.linalg.norm(hips[1] - hips[0], axis=-1)))
     speed = np.linalg.norm(np.gradient(pelvis, axis=0), axis=-1) * fps if n > 1 else np.zeros(n)
     moving = _hysteresis(speed, start_speed, 0.5 * start_speed)
     travel = np.clip((speed - 0.5 * start_speed) / start_speed, 0.0, 1.0)
     travel = travel * travel * (3 - 2 * travel)                        # 0 standing .. 1 travelling
 
-    # where the body wants each foot: under its hip (the model's own stance when standing)
-    feet = []
-    for leg_i, (hip, knee, ankle, below) in enumerate(legs):
-        contact = [ankle] + [b for b in below if b in floor]
-        low = np.stack([x[:, j, UP] - floor.get(j, floor[ankle]) for j in contact], -1).min(-1)
-        rel = x[:, ankle, [0, 2]] - pelvis
-        side = _smooth((rel * across).sum(-1), 0.3 * fps)
-        fore = _smooth((rel * ahead).sum(-1), 0.3 * fps)
-        sign = 1.0 if leg_i == 1 else -1.0                             # across points from leg 0 to leg 1
-        side_travel = sign * np.clip(sign * side, 0.8 * half_width, 1.2 * half_width)
-        side_stand = sign * np.clip(sign * side, 0.6 * half_width, 3.0 * half_width)
-        side = travel * side_travel + (1 - travel) * side_stand
-        want = pelvis + across * side[:, None] + ahead * ((1 - travel) * fore)[:, None]
-        offsets = x[:, below] - x[:, ankle:ankle + 1]
-        if below and below[0] in floor:   # planted flat: ankle and toe at their floor levels
-            ankle_y = np.full(n, floor[ankle])
-            offsets = flat_foot(offsets, floor[below[0]] - floor[ankle])
-        else:
-            ankle_y = x[:, ankle, UP] - low                            # lowest foot joint on the floor
-        feet.append((want, ankle_y, offsets))
+    feet = _wanted_feet(x, legs, floor, pelvis, across, travel, fps)
 
     track = [np.zeros((n, 3)) for _ in legs]
     held = [np.zeros((n,) + f[2].shape[1:]) for f in feet]
@@ -215,6 +194,39 @@ def _front(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], fps: floa
     front[:, UP] = 0.0
     front = _smooth(front, 0.1 * fps)
     return front / np.maximum(np.linalg.norm(front, axis=-1, keepdims=True), 1e-9)
+
+
+def _wanted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor: dict[int, float],
+                 pelvis: np.ndarray, across: np.ndarray, travel: np.ndarray, fps: float
+                 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per leg, where the body wants the planted foot on each frame: (xz (N, 2), ankle height
+    (N,), foot joints below the ankle relative to it (N, B, 3)). Under its hip, a little wider
+    or narrower as the model stands, while travelling (`travel` 1); the model's own stance,
+    forward offset included, while standing (`travel` 0)."""
+    n = len(x)
+    hips = np.stack([x[:, leg[0]] for leg in legs])
+    half_width = 0.5 * float(np.median(np.linalg.norm(hips[1] - hips[0], axis=-1)))
+    ahead = np.stack([-across[:, 1], across[:, 0]], -1)               # any fixed turn of `across`
+    feet = []
+    for leg_i, (hip, knee, ankle, below) in enumerate(legs):
+        contact = [ankle] + [b for b in below if b in floor]
+        low = np.stack([x[:, j, UP] - floor.get(j, floor[ankle]) for j in contact], -1).min(-1)
+        rel = x[:, ankle, [0, 2]] - pelvis
+        side = _smooth((rel * across).sum(-1), 0.3 * fps)
+        fore = _smooth((rel * ahead).sum(-1), 0.3 * fps)
+        sign = 1.0 if leg_i == 1 else -1.0                             # across points from leg 0 to leg 1
+        side_travel = sign * np.clip(sign * side, 0.8 * half_width, 1.2 * half_width)
+        side_stand = sign * np.clip(sign * side, 0.6 * half_width, 3.0 * half_width)
+        side = travel * side_travel + (1 - travel) * side_stand
+        want = pelvis + across * side[:, None] + ahead * ((1 - travel) * fore)[:, None]
+        offsets = x[:, below] - x[:, ankle:ankle + 1]
+        if below and below[0] in floor:   # planted flat: ankle and toe at their floor levels
+            ankle_y = np.full(n, floor[ankle])
+            offsets = flat_foot(offsets, floor[below[0]] - floor[ankle])
+        else:
+            ankle_y = x[:, ankle, UP] - low                            # lowest foot joint on the floor
+        feet.append((want, ankle_y, offsets))
+    return feet
 
 
 def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan],

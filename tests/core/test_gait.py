@@ -160,3 +160,23 @@ def test_a_foot_keyed_on_the_floor_is_stepped_onto_its_key_in_time():
     assert np.linalg.norm(around - targets[key_frame, ankle], axis=-1).max() < 0.01
     drag = lambda x: np.linalg.norm(np.diff(x[key_frame - 3:key_frame + 4, ankle], axis=0), axis=-1).max()  # noqa: E731
     assert drag(keyed) < 0.003 < drag(locked)                               # not dragged to it
+
+
+def test_a_skeleton_without_toes_steps_too():
+    """3DPW's 13 joints (feet = ankles): the knees give the body's front, the ankles stand on the floor."""
+    from model_core.skeleton import preset
+
+    somof = preset("somof")
+    names = {"Pelvis": "Hips", "LeftHip": "LeftUpLeg", "RightHip": "RightUpLeg", "LeftKnee": "LeftLeg",
+             "RightKnee": "RightLeg", "LeftAnkle": "LeftFoot", "RightAnkle": "RightFoot", "Neck": "Neck",
+             "LeftShoulder": "LeftArm", "RightShoulder": "RightArm", "LeftElbow": "LeftForeArm",
+             "RightElbow": "RightForeArm", "LeftWrist": "LeftHand", "RightWrist": "RightHand"}
+    pick = [SKEL.index(names[n]) for n in somof.joint_names]
+    gliding, actor = glide(np.full(120, 1.2))[:, pick], ACTOR[:, pick]
+    stepped = clean_reaction(gliding, actor, somof, CleanupConfig(), FPS)
+    locked = clean_reaction(gliding, actor, somof, CleanupConfig(steps=False), FPS)
+    feet = somof.indices(somof.feet)
+    slide = lambda x: M.foot_sliding(x[:, feet], height_threshold=0.05, speed_threshold=0.01).value  # noqa: E731
+    assert slide(stepped) < 0.5 < slide(locked)
+    lead = lambda x: np.ptp(((x[:, feet[0]] - x[:, feet[1]]) * facing_direction(ACTOR[:1], SKEL)[0]).sum(-1))  # noqa: E731
+    assert lead(stepped) > 0.3 > lead(locked)          # the feet pass each other
