@@ -238,12 +238,12 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     else:
         offsets = x[:, below] - x[:, ankle:ankle + 1]        # the foot below the ankle moves rigidly
         target = x[:, ankle].copy()
-    contact_joints = [ankle] + [b for b in below if b in level]
-    heights = np.stack([x[:, j, UP] - level.get(j, level[ankle]) for j in contact_joints], -1).min(-1)
-    step = np.diff(x[:, ankle], axis=0, prepend=x[:1, ankle])
-    step[:, UP] = 0.0
-    speed = np.linalg.norm(step, axis=-1) * fps
     if cfg.lock_feet and plan is None:
+        contact_joints = [ankle] + [b for b in below if b in level]
+        heights = np.stack([x[:, j, UP] - level.get(j, level[ankle]) for j in contact_joints], -1).min(-1)
+        step = np.diff(x[:, ankle], axis=0, prepend=x[:1, ankle])
+        step[:, UP] = 0.0
+        speed = np.linalg.norm(step, axis=-1) * fps
         planted = detect_contacts(heights, speed, cfg, fps)
         for lo, hi, w in _lock_weights(planted, round(cfg.blend_seconds * fps)):
             core = slice(lo + int(np.argmax(w >= 1.0)), hi - int(np.argmax(w[::-1] >= 1.0)))
