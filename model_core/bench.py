@@ -84,21 +84,26 @@ def _bench_actor(model: ReMoS, frames: int) -> np.ndarray:
     return actor + np.random.default_rng(1).normal(scale=0.01, size=actor.shape)
 
 
+def best_seconds(fn, device: torch.device, repeats: int) -> float:
+    """The fastest of `repeats` timed calls of fn() after one warm-up call (device synchronized)."""
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        _sync(device)
+        start = time.perf_counter()
+        fn()
+        _sync(device)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def matmul_peak_gflops(device: str | torch.device = "cpu", size: int = 2048, repeats: int = 5,
                        dtype: torch.dtype = torch.float32) -> float:
     """This machine's matmul throughput now: the best of `repeats` (size x size) @ (size x size)."""
     dev = torch.device(device)
     a = torch.randn(size, size, device=dev).to(dtype)
     b = torch.randn(size, size, device=dev).to(dtype)
-    torch.mm(a, b)
-    best = float("inf")
-    for _ in range(repeats):
-        _sync(dev)
-        start = time.perf_counter()
-        torch.mm(a, b)
-        _sync(dev)
-        best = min(best, time.perf_counter() - start)
-    return 2 * size ** 3 / best / 1e9
+    return 2 * size ** 3 / best_seconds(lambda: torch.mm(a, b), dev, repeats) / 1e9
 
 
 def _flash_cpu_flops(query, key, value, *args, out_shape=None, **kwargs) -> int:
@@ -149,14 +154,7 @@ def attention_floor(model: ReMoS, frames: int, device: str | torch.device = "cpu
            "window_steps": window_steps}
     for dtype, tag in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
         q, k, v = (torch.randn(1, cfg.heads, tokens, head, device=dev, dtype=dtype) for _ in range(3))
-        F.scaled_dot_product_attention(q, k, v)
-        best = float("inf")
-        for _ in range(repeats):
-            _sync(dev)
-            start = time.perf_counter()
-            F.scaled_dot_product_attention(q, k, v)
-            _sync(dev)
-            best = min(best, time.perf_counter() - start)
+        best = best_seconds(lambda: F.scaled_dot_product_attention(q, k, v), dev, repeats)
         out[f"{tag}_ms"] = best * 1000
         out[f"{tag}_gflops"] = 4 * cfg.heads * tokens * tokens * head / best / 1e9
         out[f"{tag}_window_s"] = best * calls * window_steps

@@ -220,17 +220,23 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def long_clip(model, minutes: float) -> None:
-    """Time and peak memory (ru_maxrss) of sampling a long ping-pong clip at DDIM-2 (all windows at once)."""
+    """Time and peak memory (ru_maxrss) of sampling a long ping-pong clip at DDIM-2 (all windows at
+    once), then the time of its cleanup with planned steps and with the old contact lock."""
     import resource
 
+    from .rig.contacts import clean_reaction
     from .sampler import ReactionSampler
 
     actor = ping_pong(cmu_pair(model.skeleton, model.fps)[0], int(round(minutes * 60 * model.fps)))
     sampler = ReactionSampler(model, dataclasses.replace(model.config.sampler, steps=2), device="cpu")
     started = time.perf_counter()
     run = sampler.run(actor, seed=0)
-    run.run_to_end()
+    raw = run.run_to_end()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"\n{minutes:g} min clip ({len(actor)} frames, {len(run.starts)} windows, "
           f"{sampler.config.window_batch} per network call): DDIM-2 in {time.perf_counter() - started:.0f} s, "
           f"peak RSS {peak:.0f} MB", flush=True)
+    for label, steps in (("planned steps", True), ("own contacts locked", False)):
+        started = time.perf_counter()
+        clean_reaction(raw, actor, model.skeleton, dataclasses.replace(model.config.cleanup, steps=steps), model.fps)
+        print(f"cleanup with {label}: {time.perf_counter() - started:.1f} s", flush=True)

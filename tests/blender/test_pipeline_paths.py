@@ -51,7 +51,7 @@ def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, rando
     gap = np.abs(cli - addon).max()
     print(f"\nCLI vs add-on: {gap:.2e} m at most")
     assert gap <= 1e-5, f"the CLI and the add-on differ by {gap:.2e} m"
-    other = generate.parser().parse_args(list(args_list) + (["--no-steps"] if plan_steps else []))
+    other = generate.parser().parse_args(args_list + (["--no-steps"] if plan_steps else []))
     assert np.abs(generate.reaction(other)[0] - cli).max() > 1e-3   # the setting reaches the cleanup
 
 

@@ -9,7 +9,7 @@ from model_core.choreography import walking_actor
 from model_core.config import CleanupConfig
 from model_core.normalization import facing_direction
 from model_core.prior_eval import knee_angles, step_rate
-from model_core.rig.contacts import _legs, clean_reaction
+from model_core.rig.contacts import _legs, _runs, clean_reaction
 from model_core.rig.gait import cadence, heel_off, plan_steps
 
 FPS = 30.0
@@ -95,11 +95,6 @@ def test_planted_feet_stay_put_and_knees_bend_forward():
         # (but on the last frame before a lift-off the leg may be out of reach even on its toes)
         assert np.percentile(np.abs(flat[plan.planted, below[0], 1] - floor[below[0]]), 90) < 0.01
         assert abs(np.median(flat[plan.planted, ankle, 1]) - floor[ankle]) < 0.01
-
-
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
-    return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
 
 
 def test_a_standing_body_keeps_its_feet_and_a_stopping_one_ends_on_both():
