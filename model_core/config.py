@@ -39,6 +39,10 @@ class ModelConfig:
     # "cost": CoST-XA, one (N*J) x (N*J) cross-attention (the paper).
     # "spatial_temporal": spatial then temporal cross-attention (the "w/o CoST-XA" ablation).
     cross_attention: str = "cost"
+    # "full": one (N*J) x (N*J) self-attention over the window (the paper).
+    # "spatial_temporal": the same factorization for self-attention (each token attends over
+    # its frame's joints, then over its joint's frames): N*J*(N+J) scores instead of (N*J)^2.
+    self_attention: str = "full"
     # "remos": our networks (model_core.networks); "official": the authors' released networks
     # (model_core.official), made by `python -m model_core import-official`, inference only.
     family: str = "remos"
@@ -59,6 +63,9 @@ class ModelConfig:
         if self.cross_attention not in ("cost", "spatial_temporal"):
             raise ConfigError("model.cross_attention must be 'cost' or 'spatial_temporal', "
                               f"not {self.cross_attention!r}")
+        if self.self_attention not in ("full", "spatial_temporal"):
+            raise ConfigError("model.self_attention must be 'full' or 'spatial_temporal', "
+                              f"not {self.self_attention!r}")
         for name in ("d_model", "decoder_layers", "heads", "ffn"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"model.{name} must be at least 1")

@@ -144,7 +144,11 @@ class MultiHeadAttention(nn.Module):
 
 
 class SpatialTemporalCrossAttention(nn.Module):
-    """The 'w/o CoST-XA' ablation: per-frame spatial cross-attention, then per-joint temporal."""
+    """Per-frame spatial attention, then per-joint temporal attention over a memory.
+
+    Over the actor memory it is the 'w/o CoST-XA' ablation; over the tokens themselves
+    (`model.self_attention = "spatial_temporal"`) a factorized self-attention.
+    """
 
     def __init__(self, d_model: int, heads: int, dropout: float):
         super().__init__()
@@ -184,7 +188,8 @@ class DecoderLayer(nn.Module):
         super().__init__()
         d = cfg.d_model
         self.norm_self = nn.LayerNorm(d)
-        self.self_attn = MultiHeadAttention(d, cfg.heads, cfg.dropout)
+        self.self_attn = (MultiHeadAttention(d, cfg.heads, cfg.dropout) if cfg.self_attention == "full"
+                          else SpatialTemporalCrossAttention(d, cfg.heads, cfg.dropout))
         self.norm_cross = nn.LayerNorm(d)
         self.norm_memory = nn.LayerNorm(d)
         if cfg.cross_attention == "cost":
@@ -208,7 +213,10 @@ class DecoderLayer(nn.Module):
         time_mod: precomputed (scale, shift) of t_emb for this layer.
         """
         h = self.norm_self(x)
-        x = x + self.drop(self.self_attn(h, h))
+        if isinstance(self.self_attn, SpatialTemporalCrossAttention):
+            x = x + self.drop(self.self_attn(h, h, frames))
+        else:
+            x = x + self.drop(self.self_attn(h, h))
         h = self.norm_cross(x)
         kv = kv if kv is not None else self.memory_kv(memory)
         if isinstance(self.cross_attn, SpatialTemporalCrossAttention):

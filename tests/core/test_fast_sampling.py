@@ -49,11 +49,13 @@ def test_caching_on_and_off_agree(model, actor, targets, method):
     assert np.abs(on[0] - on[1]).mean() > 1e-3          # not a trivially constant output
 
 
-@pytest.mark.parametrize("cross", ["cost", "spatial_temporal"])
-def test_cached_memory_denoises_like_the_bare_tensor(cross):
+@pytest.mark.parametrize("cross,self_attention", [("cost", "full"), ("spatial_temporal", "full"),
+                                                  ("spatial_temporal", "spatial_temporal")])
+def test_cached_memory_denoises_like_the_bare_tensor(cross, self_attention):
     cfg = dataclasses.replace(load_config("cpu"), model=ModelConfig(d_model=32, decoder_layers=2, encoder_layers=1,
                                                                     heads=4, ffn=64, dropout=0.0,
-                                                                    cross_attention=cross))
+                                                                    cross_attention=cross,
+                                                                    self_attention=self_attention))
     torch.manual_seed(0)
     m = ReMoS.from_config(cfg, SKEL, window=6).eval()
     net, s = m.hand, SKEL

@@ -88,6 +88,34 @@ def test_spatial_temporal_ablation_runs_and_differs_in_structure():
     assert out.shape == x.shape and torch.isfinite(out).all()
 
 
+@pytest.mark.parametrize("self_attention", ["full", "spatial_temporal"])
+def test_factorized_self_attention_reaches_only_a_tokens_frame_and_joint(self_attention):
+    """One decoder layer: with factorized self- and cross-attention, token (t, j) reads only
+    tokens of frame t or joint j; full self-attention reads every token."""
+    from model_core.config import ModelConfig
+    from model_core.networks import DecoderLayer
+    torch.manual_seed(0)
+    cfg = ModelConfig(d_model=16, heads=2, ffn=32, dropout=0.0, decoder_layers=1, encoder_layers=0,
+                      self_attention=self_attention, cross_attention="spatial_temporal")
+    layer = DecoderLayer(cfg).eval()
+    frames, joints = 5, 4
+    x = torch.randn(1, frames * joints, 16)
+    memory, t_emb = torch.randn(1, frames * joints, 16), torch.randn(1, 16)
+    def out(inp):
+        with torch.no_grad():
+            return layer(inp, memory, t_emb, frames).reshape(frames, joints, 16)
+    base = out(x)
+    moved = x.clone().reshape(frames, joints, 16)
+    moved[3, 2] += torch.randn(16)                       # perturb frame 3, joint 2 (not by a constant: LayerNorm)
+    delta = (out(moved.reshape(1, -1, 16)) - base).abs().amax(-1)
+    assert delta[3, 0] > 1e-4 and delta[0, 2] > 1e-4     # same frame, same joint: reached
+    other = delta[[0, 1, 2, 4]][:, [0, 1, 3]]            # neither its frame nor its joint
+    if self_attention == "spatial_temporal":
+        assert other.max() < 1e-6
+    else:
+        assert other.min() > 1e-4
+
+
 def test_wrong_joint_count_is_named(model):
     with pytest.raises(ValueError, match="joints"):
         model.body.encode_actor(torch.randn(1, 8, 7, 3))

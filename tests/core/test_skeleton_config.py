@@ -26,6 +26,8 @@ def test_unknown_config_key_is_refused_with_its_name():
         config_from_dict({"model": {"dmodel": 3}})
     with pytest.raises(ConfigError, match="sampler.method"):
         config_from_dict({"sampler": {"method": "euler"}})
+    with pytest.raises(ConfigError, match="model.self_attention"):
+        config_from_dict({"model": {"self_attention": "axial"}})
     with pytest.raises(ConfigError, match="no config named"):
         load_config("nonexistent")
 
@@ -67,7 +69,7 @@ def test_base_inheritance_overrides_only_what_it_names(tmp_path):
     child = tmp_path / "child.toml"
     child.write_text('base = "cmu_starter"\n[model]\ncross_attention = "spatial_temporal"\n')
     cfg, parent = load_config(child), load_config("cmu_starter")
-    assert cfg.model.cross_attention == "spatial_temporal"
+    assert cfg.model.cross_attention == "spatial_temporal" and cfg.model.self_attention == "full"
     assert cfg.model.d_model == parent.model.d_model and cfg.data == parent.data
     loop = tmp_path / "loop.toml"
     loop.write_text(f'base = "{loop}"\n')
