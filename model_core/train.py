@@ -1,6 +1,6 @@
 """Training: one stage at a time (body, then hands), CPU or GPU, torchrun/DDP ready.
 
-    python -m model_core train --config cmu_starter [--stage body] [--steps N] [--resume]
+    python -m model_core train --config cmu_starter [--stage body] [--steps N] [--minutes M] [--resume]
 
 Per stage: `train.pretrain_steps` on single-person windows only (`data.solo_root`, the actor
 "absent"), then `train.steps` on the pairs with `train.solo_rate` of each batch taken from the
@@ -160,6 +160,9 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
         raise ValueError("train.actor_dropout needs model.null_actor = true")
     if skeleton.num_hand == 0:
         stages = tuple(s for s in stages if s == "body")
+    if world > 1 and tcfg.time_budget_minutes:
+        raise ValueError("train.time_budget_minutes is for one process: under torchrun each rank's "
+                         "clock could end a phase on a different step; set a step count instead")
     last = out / "last.pt"
     state = {"stage_index": 0, "step": 0}
     if resume and last.exists():
@@ -208,7 +211,10 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
         else:
             pretrain, batches = None, _forever(loader)
         val = float("nan")
-        for step in range(first, total):
+        clock = PhaseClock(tcfg.time_budget_minutes * 60, tcfg.pretrain_steps, total, len(stages))
+        step = first - 1
+        while step + 1 < total:
+            step = clock.next_step(step + 1)
             if prior_only and step == max(first, tcfg.pretrain_steps):
                 # the pair steps keep the single-person prior: only the actor pathway learns
                 for p in prior_only:
@@ -254,7 +260,8 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             p.requires_grad_(True)
         info["stages"][stage] = {"steps": total, "seconds": round(time.time() - stage_start, 1),
                                  "final_validation_loss": val, "fine_tuned": bool(tcfg.init_from),
-                                 "pair_trains": tcfg.pair_trains}
+                                 "pair_trains": tcfg.pair_trains,
+                                 **({"budget_stops": clock.stops} if clock.stops else {})}
         state = {"stage_index": si + 1, "step": 0}
     info["seconds"] = round(time.time() - started, 1)
     info["device"] = str(device)
@@ -265,6 +272,37 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     if world > 1:
         torch.distributed.destroy_process_group()
     return final
+
+
+class PhaseClock:
+    """Ends a stage's phases early when their share of `train.time_budget_minutes` is spent.
+
+    A stage has up to two phases: single-person pretraining [0, pretrain) and the pair steps
+    [pretrain, total). Each gets budget * its steps / (stages * total). When a phase's share is
+    spent, the next step becomes the phase's last, so the end-of-phase saves run as usual;
+    a phase always runs its first step.
+    """
+
+    def __init__(self, budget_s: float, pretrain: int, total: int, stages: int):
+        self.budget_s, self.pretrain, self.total, self.stages = budget_s, pretrain, total, max(stages, 1)
+        self.phase, self.started, self.first = None, 0.0, 0
+        self.stops: list[dict] = []   # where a phase was cut short: {"phase", "at_step", "of"}
+
+    def next_step(self, step: int) -> int:
+        """The step to run after step - 1: `step`, or its phase's last step once the phase's time is up."""
+        phase = 0 if step < self.pretrain else 1
+        if phase != self.phase:
+            self.phase, self.started, self.first = phase, time.time(), step
+        if self.budget_s <= 0:
+            return step
+        end = self.pretrain if phase == 0 else self.total
+        steps = self.pretrain if phase == 0 else self.total - self.pretrain
+        share = self.budget_s * steps / (self.stages * self.total)
+        if self.first < step < end - 1 and time.time() - self.started > share:
+            self.stops.append({"phase": "single-person" if phase == 0 else "pair", "at_step": step, "of": end})
+            _log(f"time budget: this phase's {share / 60:.1f} min are spent at step {step}; its last step is {end}")
+            return end - 1
+        return step
 
 
 def _prior_parameters(model, stage: str) -> list[torch.nn.Parameter]:
@@ -285,8 +323,11 @@ def main(argv: list[str]) -> int:
     p.add_argument("--steps", type=int, help="override train.steps (per stage)")
     p.add_argument("--out", help="override train.out_dir")
     p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
+    p.add_argument("--minutes", type=float, help="override train.time_budget_minutes (0 = no budget)")
     args = p.parse_args(argv)
     config = load_config(args.config)
+    if args.minutes is not None:
+        config = dataclasses.replace(config, train=dataclasses.replace(config.train, time_budget_minutes=args.minutes))
     train(config, stages=(args.stage,) if args.stage else None, resume=args.resume,
           steps=args.steps, out_dir=args.out)
     return 0

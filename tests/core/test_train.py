@@ -82,3 +82,31 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
     other = dataclasses.replace(tuned_cfg, model=dataclasses.replace(tuned_cfg.model, d_model=32, heads=2))
     with pytest.raises(ValueError, match=r"fine-tune from .*\[model\] differs"):
         train(other)
+
+
+def test_the_phase_clock_cuts_each_phase_to_its_last_step_once_its_share_is_spent(monkeypatch):
+    from model_core import train as train_module
+    now = [0.0]
+    monkeypatch.setattr(train_module.time, "time", lambda: now[0])
+    # 60 s for one stage of 10 pretraining + 30 pair steps: shares 15 s and 45 s
+    clock = train_module.PhaseClock(60.0, pretrain=10, total=40, stages=1)
+    ran, step = [], -1
+    while step + 1 < 40:
+        step = clock.next_step(step + 1)
+        ran.append(step)
+        now[0] += 4.0                                   # every step takes 4 s
+    assert ran[:5] == [0, 1, 2, 3, 9]                  # 16 s > 15 s at step 4: jump to 9
+    assert ran[5:17] == list(range(10, 22)) and ran[17:] == [39]   # 48 s > 45 s at step 22
+    assert [s["phase"] for s in clock.stops] == ["single-person", "pair"]
+    unlimited = train_module.PhaseClock(0.0, pretrain=10, total=40, stages=1)
+    assert [unlimited.next_step(s) for s in range(40)] == list(range(40))
+
+
+def test_a_time_budget_ends_the_run_early_and_saves_it(cmu_pair_dir, tmp_path):
+    torch.set_num_threads(1)
+    cfg = small_config(cmu_pair_dir, tmp_path, steps=100000)
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, time_budget_minutes=0.05))
+    final = load_checkpoint(train(cfg))
+    body = final.checkpoint_extra["train"]["stages"]["body"]
+    assert body["seconds"] < 30 and body["budget_stops"][0]["phase"] == "pair"
+    assert body["budget_stops"][0]["at_step"] < 100000
