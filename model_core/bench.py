@@ -137,27 +137,40 @@ def step_flops(model: ReMoS, frames: int, device: str | torch.device = "cpu") ->
     return out
 
 
+def attention_calls(model: ReMoS, frames: int) -> list[tuple[int, int]]:
+    """(batch, sequence length) of each attention call of one body denoising step: one call
+    over all N*J tokens for full attention, N frames of J joints then J joints of N frames
+    for factorized (spatial-temporal) attention; self-attention, then cross-attention."""
+    cfg, n, j = model.config.model, frames, model.skeleton.num_body
+    calls = {"full": [(1, n * j)], "cost": [(1, n * j)], "spatial_temporal": [(n, j), (j, n)]}
+    return (calls[cfg.self_attention] + calls[cfg.cross_attention]) * cfg.decoder_layers
+
+
 @torch.no_grad()
 def attention_floor(model: ReMoS, frames: int, device: str | torch.device = "cpu", repeats: int = 5,
                     window_steps: int = 50) -> dict:
-    """The body stage's attention kernel alone at this window: ms per attention call (fp32 and
-    bf16, best of `repeats`), calls per denoising step, and the seconds they take in a window
-    of `window_steps` steps: a floor no sampler of that many steps can go under."""
+    """The body stage's attention kernels alone at this window: ms per denoising step (fp32
+    and bf16, each call shape the best of `repeats`), and the seconds they take in a window of
+    `window_steps` steps: a floor no sampler of that many steps can go under."""
     import torch.nn.functional as F
 
     dev = torch.device(device)
     cfg = model.config.model
-    tokens = frames * model.skeleton.num_body
     head = cfg.d_model // cfg.heads
-    calls = 2 * cfg.decoder_layers                    # self- and cross-attention per decoder layer
-    out = {"tokens": tokens, "heads": cfg.heads, "head_dim": head, "calls_per_step": calls,
+    calls = attention_calls(model, frames)
+    out = {"tokens": frames * model.skeleton.num_body, "heads": cfg.heads, "head_dim": head,
+           "calls_per_step": len(calls), "factorized": any(b > 1 for b, _ in calls),
            "window_steps": window_steps}
+    flops = sum(4 * cfg.heads * b * length * length * head for b, length in calls)
     for dtype, tag in ((torch.float32, "fp32"), (torch.bfloat16, "bf16")):
-        q, k, v = (torch.randn(1, cfg.heads, tokens, head, device=dev, dtype=dtype) for _ in range(3))
-        best = best_seconds(lambda: F.scaled_dot_product_attention(q, k, v), dev, repeats)
-        out[f"{tag}_ms"] = best * 1000
-        out[f"{tag}_gflops"] = 4 * cfg.heads * tokens * tokens * head / best / 1e9
-        out[f"{tag}_window_s"] = best * calls * window_steps
+        per_shape = {}
+        for shape in dict.fromkeys(calls):
+            q, k, v = (torch.randn(shape[0], cfg.heads, shape[1], head, device=dev, dtype=dtype) for _ in range(3))
+            per_shape[shape] = best_seconds(lambda: F.scaled_dot_product_attention(q, k, v), dev, repeats)
+        step = sum(per_shape[shape] for shape in calls)
+        out[f"{tag}_step_ms"] = step * 1000
+        out[f"{tag}_gflops"] = flops / step / 1e9
+        out[f"{tag}_window_s"] = step * window_steps
     return out
 
 
@@ -376,11 +389,12 @@ def format_table(result: dict) -> str:
             speedups.append(f"{cfg}: DDIM-50 is {rows['DDPM-500'] / rows['DDIM-50']:.1f}x faster than DDPM-500")
     lines += [""] + speedups
     for cfg, a in result.get("attention", {}).items():
-        lines.append(f"{cfg}: the body stage's attention kernel alone ({a['tokens']} tokens, {a['heads']} heads "
-                     f"of {a['head_dim']}, {a['calls_per_step']} calls per step) takes {a['fp32_ms']:.2f} ms per "
-                     f"call in fp32 ({a['fp32_gflops']:.0f} GFLOP/s) and {a['bf16_ms']:.2f} ms in bf16 "
-                     f"({a['bf16_gflops']:.0f} GFLOP/s): {a['fp32_window_s']:.2f} s / {a['bf16_window_s']:.2f} s "
-                     f"of any {a['window_steps']}-step window")
+        layout = "factorized, per frame and per joint" if a.get("factorized") else "full"
+        lines.append(f"{cfg}: the body stage's attention kernels alone ({a['tokens']} tokens, {layout}, "
+                     f"{a['heads']} heads of {a['head_dim']}, {a['calls_per_step']} calls per step) take "
+                     f"{a['fp32_step_ms']:.2f} ms per step in fp32 ({a['fp32_gflops']:.0f} GFLOP/s) and "
+                     f"{a['bf16_step_ms']:.2f} ms in bf16 ({a['bf16_gflops']:.0f} GFLOP/s): "
+                     f"{a['fp32_window_s']:.2f} s / {a['bf16_window_s']:.2f} s of any {a['window_steps']}-step window")
     par = result.get("parity")
     if par:
         lines.append("")

@@ -46,7 +46,20 @@ def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
         assert row["gflop_per_step"] > 0 and row["gflops"] > 0
         assert row["peak_fraction"] == pytest.approx(row["gflops"] / result["machine"]["matmul_peak_gflops"])
     assert "| DPMPP2M-2 |" in bench.format_table(result)
-    floor = result["attention"]["cpu"]   # the attention kernel alone, a floor under every row
+    floor = result["attention"]["cpu"]   # the attention kernels alone, a floor under every row
     assert floor["tokens"] == 12 * preset("cmu").num_body and floor["calls_per_step"] == 4
-    assert floor["fp32_ms"] > 0 and floor["fp32_window_s"] == pytest.approx(floor["fp32_ms"] * 4 * 50 / 1000)
-    assert "attention kernel alone" in bench.format_table(result)
+    assert not floor["factorized"]
+    assert floor["fp32_step_ms"] > 0 and floor["fp32_window_s"] == pytest.approx(floor["fp32_step_ms"] * 50 / 1000)
+    assert "attention kernels alone" in bench.format_table(result)
+
+
+def test_the_attention_floor_follows_the_models_attention_layout():
+    cfg = load_config("experiments/cpu_factorized")
+    model = ReMoS.from_config(cfg, preset("cmu"), window=10)
+    j = preset("cmu").num_body
+    # per decoder layer: self (frames of joints, joints of frames), then cross (the same)
+    assert bench.attention_calls(model, 10) == [(10, j), (j, 10)] * 2 * cfg.model.decoder_layers
+    floor = bench.attention_floor(model, 10, repeats=1)
+    assert floor["factorized"] and floor["calls_per_step"] == 4 * cfg.model.decoder_layers
+    full = ReMoS.from_config(load_config("cpu"), preset("cmu"), window=10)
+    assert bench.attention_calls(full, 10) == [(1, 10 * j)] * 2 * cfg.model.decoder_layers
