@@ -13,7 +13,7 @@
 # train_body.log / train_hand.log and gpu_prior_wide.pt (experiments/gpu_prior_wide: a wider
 # prior, body 5 min then hands 1.5 min by train.time_budget_minutes). Afterwards, here:
 #   python -m model_core.prior_eval --checkpoint gpu=<files_at>/gpu_prior_wide.pt --cleanup
-set -euo pipefail
+set -uo pipefail
 cd "$(dirname "$0")/.."
 
 unpack_data() {   # the device has no ../shared: unpack the carried copy beside the checkout
@@ -24,19 +24,26 @@ unpack_data() {   # the device has no ../shared: unpack the carried copy beside 
 }
 
 run_steps() {     # $1: python, $2: device, $3: output folder, $4/$5: body/hand minutes, $6: bench samplers
+  # each step runs even when the one before failed (never tried on a GPU before its first
+  # lease): what failed is listed in failures.txt beside the results
   local py=$1 device=$2 out=$3 body_min=$4 hand_min=$5 samplers=$6
   mkdir -p "$out"
+  : > "$out/failures.txt"
   "$py" -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(),
     torch.cuda.get_device_name() if torch.cuda.is_available() else '')" | tee "$out/machine.txt"
-  PYTHONUNBUFFERED=1 "$py" -m model_core bench --device "$device" --configs cpu,paper \
-    --samplers "$samplers" --parity "" --repeats 3 --json > "$out/bench.json"
-  "$py" -c "import json, sys; from model_core.bench import format_table
-print(format_table(json.load(open(sys.argv[1]))))" "$out/bench.json" | tee "$out/bench.md"
+  { PYTHONUNBUFFERED=1 "$py" -m model_core bench --device "$device" --configs cpu,paper \
+      --samplers "$samplers" --parity "" --repeats 3 --json > "$out/bench.json" 2> "$out/bench.log" &&
+    "$py" -c "import json, sys; from model_core.bench import format_table
+print(format_table(json.load(open(sys.argv[1]))))" "$out/bench.json" | tee "$out/bench.md"; } ||
+    echo "bench (see bench.log)" >> "$out/failures.txt"
   PYTHONUNBUFFERED=1 "$py" -m model_core train --config experiments/gpu_prior_wide \
-    --minutes "$body_min" 2>&1 | tee "$out/train_body.log" | grep -E "validation|budget|wrote" || true
+    --minutes "$body_min" > "$out/train_body.log" 2>&1 || echo "body training (see train_body.log)" >> "$out/failures.txt"
   PYTHONUNBUFFERED=1 "$py" -m model_core train --config experiments/gpu_prior_wide_hands \
-    --minutes "$hand_min" 2>&1 | tee "$out/train_hand.log" | grep -E "validation|budget|wrote" || true
-  cp runs/gpu_prior_wide_hands/final.pt "$out/gpu_prior_wide.pt"
+    --minutes "$hand_min" > "$out/train_hand.log" 2>&1 || echo "hand training (see train_hand.log)" >> "$out/failures.txt"
+  grep -hE "validation|budget|wrote|Error" "$out/train_body.log" "$out/train_hand.log" || true
+  cp runs/gpu_prior_wide_hands/final.pt "$out/gpu_prior_wide.pt" 2>/dev/null ||
+    cp runs/gpu_prior_wide/final.pt "$out/gpu_prior_wide_body_only.pt" 2>/dev/null || true
+  echo "failed steps: $(wc -l < "$out/failures.txt")"; cat "$out/failures.txt"
   ls -l "$out"
 }
 
