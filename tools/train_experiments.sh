@@ -3,8 +3,9 @@
 # --config cmu_starter`). CPU-sized; each run prints progress lines.
 #   bash tools/train_experiments.sh            the paper's ablations and 3DPW (Experiments 1-2)
 #   bash tools/train_experiments.sh starter    issue 13's starter experiments, in dependency order
-#                                              (~3 h on one CPU thread; the prior continuation
-#                                              starts from the frozen-prior run's prior)
+#                                              (~4.5 h on one CPU thread; the prior continuation
+#                                              starts from the frozen-prior run's prior, the v5
+#                                              fine-tune from the v5 run)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -12,7 +13,8 @@ case "${1:-ablations}" in
   ablations) configs=(experiments/cmu_remos_body experiments/cmu_no_diffusion experiments/cmu_no_cost_xa
                       experiments/cmu_no_reaction_loss somof_body) ;;
   starter) configs=(experiments/cmu_starter_v3_window_layout experiments/cmu_starter_v3_foot_loss
-                    experiments/cmu_starter_v4_frozen_prior experiments/cmu_prior_longer) ;;
+                    experiments/cmu_starter_v4_frozen_prior experiments/cmu_prior_longer
+                    experiments/cmu_starter_v5_factorized experiments/cmu_starter_v5_factorized_smooth) ;;
   *) echo "usage: bash tools/train_experiments.sh [ablations|starter]" >&2; exit 2 ;;
 esac
 for cfg in "${configs[@]}"; do
