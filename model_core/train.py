@@ -204,7 +204,7 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             sched.load_state_dict(state["lr_scheduler"])
         ddp = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else None
         prior_only = _prior_parameters(model, stage) if tcfg.pair_trains == "actor" else []
-        stage_start, window_loss, window_terms, seen = time.time(), 0.0, {}, 0
+        stage_start, window_loss, window_terms, seen, ran = time.time(), 0.0, {}, 0, 0
         if solo_train is not None:
             pretrain = _mixed(None, solo_train, tcfg.batch_size, 1.0, tcfg.seed + rank)
             batches = _mixed(train_set, solo_train, tcfg.batch_size, tcfg.solo_rate, tcfg.seed + 1 + rank)
@@ -232,12 +232,12 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
             opt.step()
             sched.step()
             window_loss += float(loss.detach())
-            seen += 1
+            seen, ran = seen + 1, ran + 1
             for k, v in terms.items():
                 window_terms[k] = window_terms.get(k, 0.0) + v
             done = step + 1
             if rank == 0 and (done % tcfg.log_every == 0 or done == total):
-                rate = (done - first) / max(time.time() - stage_start, 1e-9)
+                rate = ran / max(time.time() - stage_start, 1e-9)   # steps run (a time budget skips some)
                 eta = (total - done) / max(rate, 1e-9)
                 parts = " ".join(f"{k}={v / seen:.4f}" for k, v in window_terms.items())
                 _log(f"[{stage}] step {done}/{total} loss={window_loss / seen:.4f} {parts} "
@@ -300,7 +300,7 @@ class PhaseClock:
         share = self.budget_s * steps / (self.stages * self.total)
         if self.first < step < end - 1 and time.time() - self.started > share:
             self.stops.append({"phase": "single-person" if phase == 0 else "pair", "at_step": step, "of": end})
-            _log(f"time budget: this phase's {share / 60:.1f} min are spent at step {step}; its last step is {end}")
+            _log(f"time budget: this phase's {share / 60:.1f} min are spent after {step} steps; it ends with step {end}")
             return end - 1
         return step
 
