@@ -181,6 +181,13 @@ class SpatialTemporalCrossAttention(nn.Module):
         return (spatial + temporal).reshape(b, nq, d)
 
 
+def _attend(module: nn.Module, query, memory, frames: int, q_scale=None, k_scale=None, kv=None):
+    """Call full or spatial-temporal attention with the arguments each takes."""
+    if isinstance(module, SpatialTemporalCrossAttention):
+        return module(query, memory, frames, q_scale, k_scale, kv=kv)
+    return module(query, memory, q_scale, k_scale, kv=kv)
+
+
 class DecoderLayer(nn.Module):
     """Self-attention, cross-attention, timestep scale/shift, FFN (pre-norm residuals)."""
 
@@ -213,16 +220,10 @@ class DecoderLayer(nn.Module):
         time_mod: precomputed (scale, shift) of t_emb for this layer.
         """
         h = self.norm_self(x)
-        if isinstance(self.self_attn, SpatialTemporalCrossAttention):
-            x = x + self.drop(self.self_attn(h, h, frames))
-        else:
-            x = x + self.drop(self.self_attn(h, h))
+        x = x + self.drop(_attend(self.self_attn, h, h, frames))
         h = self.norm_cross(x)
         kv = kv if kv is not None else self.memory_kv(memory)
-        if isinstance(self.cross_attn, SpatialTemporalCrossAttention):
-            x = x + self.drop(self.cross_attn(h, None, frames, q_scale, k_scale, kv=kv))
-        else:
-            x = x + self.drop(self.cross_attn(h, None, q_scale, k_scale, kv=kv))
+        x = x + self.drop(_attend(self.cross_attn, h, None, frames, q_scale, k_scale, kv))
         scale, shift = time_mod if time_mod is not None else self.time(t_emb).chunk(2, dim=-1)
         h = self.norm_ffn(x) * (1 + scale[:, None]) + shift[:, None]
         return x + self.drop(self.ffn(h))

@@ -104,9 +104,10 @@ def test_the_phase_clock_cuts_each_phase_to_its_last_step_once_its_share_is_spen
 
 def test_a_time_budget_ends_the_run_early_and_saves_it(cmu_pair_dir, tmp_path):
     torch.set_num_threads(1)
-    cfg = small_config(cmu_pair_dir, tmp_path, steps=100000)
+    # a ceiling that takes minutes to run out, so an ignored budget fails the time bound, not hangs
+    cfg = small_config(cmu_pair_dir, tmp_path, steps=600)
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, time_budget_minutes=0.05))
     final = load_checkpoint(train(cfg))
     body = final.checkpoint_extra["train"]["stages"]["body"]
     assert body["seconds"] < 30 and body["budget_stops"][0]["phase"] == "pair"
-    assert body["budget_stops"][0]["at_step"] < 100000
+    assert body["budget_stops"][0]["at_step"] < 600
