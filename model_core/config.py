@@ -108,6 +108,14 @@ class SamplerConfig:
     # windows denoised together per network call (all windows of a clip are denoised at every
     # step and their x0 estimates averaged in world space; this bounds memory on long clips)
     window_batch: int = 64
+    # long clips: on the floor plane the fused reactor's root moves no faster, on each frame,
+    # than the fastest window covering that frame moves it, or relocation_speed (m/s) if that is
+    # more; where windows disagree on where the reactor stands it walks to their cross-faded
+    # position at that pace. Without it the cross-fade carried the starter's reactor between
+    # the windows' spots at up to 2.4 m/s, faster than any window moved it (docs/results.md,
+    # issue 9). False = the cross-faded positions as they are
+    bound_root_speed: bool = True
+    relocation_speed: float = 0.5    # a slow walk
     # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only
     constraint_falloff: int = 8
     # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
@@ -144,6 +152,8 @@ class SamplerConfig:
             raise ConfigError("sampler.window_overlap must be >= 0")
         if self.window_batch < 1:
             raise ConfigError("sampler.window_batch must be at least 1")
+        if not 0 <= self.relocation_speed < math.inf:
+            raise ConfigError(f"sampler.relocation_speed must be a finite number >= 0 (m/s), not {self.relocation_speed}")
         if self.constraint_falloff < 0:
             raise ConfigError("sampler.constraint_falloff must be >= 0 (frames)")
         if not 0.0 <= self.reaction_strength <= 10.0:

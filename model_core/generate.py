@@ -411,6 +411,12 @@ def parser() -> argparse.ArgumentParser:
                         "contact (0 = off; default: the checkpoint's)")
     p.add_argument("--key-falloff", type=int, default=None,
                    help="model frames over which pins and keys ease in and out (default: the checkpoint's)")
+    p.add_argument("--relocation-speed", type=float, default=None,
+                   help="m/s: on long clips the reactor moves no faster than the model's windows move it, "
+                        "or this if more; where they disagree on where it stands it walks over at that pace "
+                        "(default: the checkpoint's)")
+    p.add_argument("--no-speed-bound", action="store_true",
+                   help="long clips: the windows' positions cross-faded as they are (no speed bound)")
     p.add_argument("--no-cleanup", action="store_true",
                    help="skip the cleanup (smoothing, bone lengths, floor, planted feet): the raw sampler output")
     p.add_argument("--no-steps", action="store_true",
@@ -532,6 +538,8 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance),
                                    ("contact_guidance", args.contact_guidance),
                                    ("constraint_falloff", args.key_falloff),
+                                   ("relocation_speed", args.relocation_speed),
+                                   ("bound_root_speed", False if args.no_speed_bound else None),
                                    ("reaction_strength", args.reaction_strength)) if v is not None}
     try:
         sampler = dataclasses.replace(model.config.sampler, **overrides)

@@ -389,3 +389,15 @@ def motion_quality(positions: np.ndarray, *, root: int, feet: np.ndarray, bones:
         acceleration=mean_acceleration(positions), foot_sliding=fs.value,
         foot_contact_fraction=fs.contact_fraction, floor_max_depth=fp.max_depth,
         floor_fraction_over_1cm=fp.fraction_over_1cm, bone_std=bone_length_std(positions, bones))
+
+
+def closest_approach(positions: np.ndarray, actor: np.ndarray, root: int, wrists: np.ndarray) -> tuple[float, float]:
+    """(root, hands) closest approach to the actor in mm: the smallest floor-plane distance between
+    the two roots, and between any wrist of one and any wrist of the other, over the clip (the mean
+    of those minima over any leading axes of positions (..., N, J, 3); actor (N, J, 3))."""
+    positions = np.asarray(positions, np.float64)
+    actor = np.asarray(actor, np.float64)
+    gap = np.linalg.norm((positions[..., root, :] - actor[:, root])[..., [0, 2]], axis=-1)
+    hands = np.linalg.norm(positions[..., wrists, None, :] - actor[:, None, wrists], axis=-1)
+    return float(gap.min(-1).mean() * MM), float(hands.min(axis=(-1, -2)).min(-1).mean() * MM)
+

@@ -87,7 +87,14 @@ COLUMNS = (("root_step_max", "root step max"), ("root_step_p99", "root step p99"
            ("joint_step_max", "joint step max"), ("joint_step_p99", "joint step p99"),
            ("acceleration", "mean accel"), ("foot_sliding", "foot slide"),
            ("floor_max_depth", "under floor max"), ("floor_fraction_over_1cm", "frames >1 cm under"),
-           ("bone_std", "bone std"))
+           ("bone_std", "bone std"), ("root_gap_min", "closest roots"), ("hand_gap_min", "closest hands"))
+
+
+def closeness(positions: np.ndarray, actor: np.ndarray, skeleton: Skeleton) -> dict:
+    """The reactor's closest approach to the actor (mm): roots on the floor plane, and wrists."""
+    root, hands = M.closest_approach(positions, actor, skeleton.index(skeleton.root),
+                                     skeleton.indices([skeleton.left_wrist, skeleton.right_wrist]))
+    return {"root_gap_min": root, "hand_gap_min": hands}
 
 
 def quality_table(generate: Generator, skeleton: Skeleton, fps: float, seeds: tuple[int, ...] = (0,),
@@ -99,10 +106,11 @@ def quality_table(generate: Generator, skeleton: Skeleton, fps: float, seeds: tu
         rows.append((clip.name, "actor", score(clip.actor, clip.actor, skeleton).as_dict()))
         if clip.reactor is not None:
             real = clip.reactor
-            rows.append((clip.name, "real reactor b.bvh", score(real, clip.actor, skeleton).as_dict()))
+            rows.append((clip.name, "real reactor b.bvh",
+                         score(real, clip.actor, skeleton).as_dict() | closeness(real, clip.actor, skeleton)))
         started = time.perf_counter()
         out = np.stack([generate(clip.actor, s) for s in seeds])
-        row = score(out, clip.actor, skeleton).as_dict()
+        row = score(out, clip.actor, skeleton).as_dict() | closeness(out, clip.actor, skeleton)
         row["seconds"] = (time.perf_counter() - started) / len(seeds)
         rows.append((clip.name, "generated", row))
     return rows
@@ -156,14 +164,15 @@ def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, de
 
 
 def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE,
-                   cleanup_overrides: dict | None = None) -> list[str]:
+                   cleanup_overrides: dict | None = None, sampler_overrides: dict | None = None) -> list[str]:
     """Markdown rows: two keys unlike the model's pose (`raised_arm_keys` at N/3 and 2N/3) on each
     test actor, through the pipeline with cleanup: key error, the largest one-frame joint step
     within +-5 frames of a key against 1.5x the actor's largest, foot sliding within +-8 frames."""
     from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
     from .sampler import Constraints
 
-    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}))
+    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}),
+                                  **(sampler_overrides or {}))
     clean = dataclasses.replace(model.config.cleanup, **(cleanup_overrides or {}))
     pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=clean)
     feet = skeleton.indices(skeleton.feet)
@@ -193,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default=str(STARTER))
     p.add_argument("--steps", type=int, default=20, help="DDIM steps")
     p.add_argument("--seeds", type=int, default=2, help="seeds 0..S-1, pooled")
+    p.add_argument("--no-speed-bound", action="store_true",
+                   help="sample without the root speed bound (sampler.bound_root_speed), as before it")
     p.add_argument("--long-minutes", type=float, default=0.0,
                    help="also time a ping-pong a.bvh clip this long at DDIM-2 and print its peak memory")
     args = p.parse_args(argv)
@@ -200,18 +211,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"quality: the CMU take is not at {CMU_TAKE}; nothing to measure", file=sys.stderr)
         return 2
     model = load_checkpoint(args.checkpoint)
-    print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}; mm, mm/frame, "
-          f"mm/frame² at {model.fps:g} fps")
+    over = {"bound_root_speed": False} if args.no_speed_bound else {}
+    print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}"
+          f"{', no root speed bound' if over else ''}; mm, mm/frame, mm/frame² at {model.fps:g} fps")
     for cleanup in (False, True):
-        rows = quality_table(pipeline_generator(model, args.steps, cleanup), model.skeleton, model.fps,
+        rows = quality_table(pipeline_generator(model, args.steps, cleanup, **over), model.skeleton, model.fps,
                              tuple(range(args.seeds)))
         if cleanup:
             rows = [r for r in rows if r[1] == "generated"]
         print(f"\n{'with' if cleanup else 'without'} cleanup\n" + markdown(rows), flush=True)
     head = ("| clip | key error max (mm) | max joint step within ±5 frames of a key (limit) | "
             "foot sliding within ±8 frames (mm/frame) |\n|---|---:|---:|---:|")
-    for label, over in (("planned steps", {}), ("own contacts locked", {"steps": False})):
-        rows = inbetween_rows(model, args.steps, model.skeleton, model.fps, cleanup_overrides=over)
+    for label, cleanup in (("planned steps", {}), ("own contacts locked", {"steps": False})):
+        rows = inbetween_rows(model, args.steps, model.skeleton, model.fps, cleanup_overrides=cleanup,
+                              sampler_overrides=over)
         print(f"\nin-between, two raised-arm keys, seed 0, cleanup with {label}\n{head}\n" + "\n".join(rows),
               flush=True)
     if args.long_minutes > 0:

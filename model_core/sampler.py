@@ -6,8 +6,11 @@ Clips longer than the model's window are cut into overlapping windows that are d
 together (MultiDiffusion-style): at every step each window's x0 estimate is taken to world
 space (every window has its own normalization frame), the estimates are cross-faded on the
 overlaps into one clip, and every window continues from that shared estimate, so the
-windows agree while they are denoised and no seam is left. The network runs on at most
-`window_batch` windows at a time, which bounds memory on long clips.
+windows agree while they are denoised and no seam is left. Windows can still disagree on
+where the reactor stands (each places it from its own first actor frame); on the floor plane
+the fused root therefore moves no faster than the fastest window covering each frame moves
+it (or a slow walk), instead of being carried between their spots by the cross-fade. The
+network runs on at most `window_batch` windows at a time, which bounds memory on long clips.
 On the shared world estimate each body step then applies contact guidance (the reactor's
 hand pulled toward the actor's nearest hand where the masks mark contact, arm IK keeping
 the bones) and both stages apply the constraints: pins and keys (world model space) replace
@@ -29,6 +32,8 @@ from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
 from .normalization import check_positions, to_model, window_frame
 from .rig.contacts import ease_to_targets, two_bone_ik
+
+FLOOR_PLANE = [0, 2]   # x and z of Y-up world coordinates
 
 
 @dataclass(frozen=True)
@@ -154,8 +159,9 @@ class ClipWindows:
     """
 
     def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int, canonical_yaw: bool = True,
-                 origin: str = "per_frame"):
+                 origin: str = "per_frame", relocation_step: float | None = None):
         self.frames, self.size = actor.shape[0], window
+        self.relocation_step = relocation_step   # None: the root's speed is not bounded
         self.starts = window_starts(self.frames, window, overlap)
         self.lengths = [min(window, self.frames - s) for s in self.starts]
         bodies, hands, rots, origins = [], [], [], []
@@ -186,10 +192,11 @@ class ClipWindows:
                 weight[i] *= _smoothstep((size - local) / trail)
         return weight
 
-    def fuse(self, x: np.ndarray, relative: bool = False) -> np.ndarray:
+    def fuse(self, x: np.ndarray, relative: bool = False, root: int | None = None) -> np.ndarray:
         """Per-window model-space estimates (K, Wn, W, J, 3) -> one world clip (K, N, J, 3).
 
-        relative: hand joints (wrist-relative), which are only rotated."""
+        relative: hand joints (wrist-relative), which are only rotated. root: the joint whose
+        floor-plane speed is bounded (`relocation_step`; the body stage)."""
         out = np.zeros((x.shape[0], self.frames) + x.shape[3:])
         total = np.zeros(self.frames)
         for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
@@ -199,7 +206,31 @@ class ClipWindows:
             w = self.weight[i, :length]
             out[:, s0:s0 + length] += w[None, :, None, None] * world
             total[s0:s0 + length] += w
-        return out / total[None, :, None, None]
+        out /= total[None, :, None, None]
+        if root is not None and not relative and self.relocation_step is not None and len(self.starts) > 1:
+            out = self._bound_root_speed(x, out, root)
+        return out
+
+    def _bound_root_speed(self, x: np.ndarray, fused: np.ndarray, root: int) -> np.ndarray:
+        """The fused clip shifted on the floor plane so that its root moves, on each frame, no
+        faster than the fastest window covering that frame moves it (or `relocation_step` metres
+        per frame if that is more), following the cross-faded root wherever that is faster.
+
+        Two windows can agree on how the reactor moves but not on where it stands (each places
+        it from its own first actor frame); the cross-fade then carries it from one spot to the
+        other within the overlap, faster than either window moves it. Bounded, it walks over
+        at the windows' own pace (at least a walk: windows that stand still cannot hold it
+        back for ever) and catches up with the cross-faded path where that slows."""
+        speed = np.full((x.shape[0], self.frames), float(self.relocation_step))
+        for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
+            path = (x[:, i, :length, root] @ self.rotation[i] + self.origin[i, :length])[..., FLOOR_PLANE]
+            own = np.linalg.norm(np.diff(path, axis=1), axis=-1)
+            speed[:, s0 + 1:s0 + length] = np.maximum(speed[:, s0 + 1:s0 + length], own)
+        faded = fused[:, :, root][..., FLOOR_PLANE]                       # (K, N, 2)
+        bounded = np.stack([follow_at_most(path, limit) for path, limit in zip(faded, speed)])
+        out = fused.copy()
+        out[..., FLOOR_PLANE] += (bounded - faded)[:, :, None]
+        return out
 
     def split(self, world: np.ndarray, own: np.ndarray, relative: bool = False) -> np.ndarray:
         """A world clip (K, N, J, 3) -> each window's model space (K, Wn, W, J, 3); padding keeps `own`."""
@@ -219,6 +250,28 @@ class ClipWindows:
         return out
 
 
+def follow_at_most(path: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """A path (N, D) followed from its first point with steps no longer than limit[t] onto frame
+    t (limit (N,), limit[0] unused): equal to the path until it outruns the limit, then heading
+    straight for it at the limit until it has caught up."""
+    out = np.array(path, np.float64, copy=True)
+    steps = np.linalg.norm(np.diff(out, axis=0), axis=-1)
+    t = 1
+    while t < len(out):
+        ahead = np.nonzero(steps[t - 1:] > limit[t:] + 1e-12)[0]
+        if not len(ahead):
+            break
+        t += int(ahead[0])                       # out[t - 1] is on the path; frame t outruns it
+        while t < len(out):
+            gap = out[t] - out[t - 1]            # out[t] still holds path[t]
+            length = float(np.linalg.norm(gap))
+            t += 1
+            if length <= limit[t - 1]:
+                break                            # caught up: on the path again
+            out[t - 1] = out[t - 2] + gap * (limit[t - 1] / length)
+    return out
+
+
 class SamplingRun:
     """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
 
@@ -234,7 +287,9 @@ class SamplingRun:
         self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
         self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
         self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
-                                   getattr(model, "canonical_yaw", True), model.config.data.origin)
+                                   getattr(model, "canonical_yaw", True), model.config.data.origin,
+                                   sampler.config.relocation_speed / model.fps
+                                   if sampler.config.bound_root_speed else None)
         self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
@@ -365,7 +420,7 @@ class SamplingRun:
             if guide and cfg.guidance_kind == "remos":
                 x0 = spatial_guidance(x0, actor_m.flatten(0, 1), model.skeleton, cfg.guidance, cfg.contact_threshold)
             x0 = x0.reshape(x_t.shape).cpu().numpy().astype(np.float64)
-            world = fix(ws.fuse(x0, relative))
+            world = fix(ws.fuse(x0, relative, None if relative else model.skeleton.body_root))
             fused = ws.split(world, x0, relative)
             return world, fused
 

@@ -160,6 +160,8 @@ class Request:
     reaction_strength: float = 1.0
     contact_guidance: float = 0.4
     key_falloff: int = 8
+    bound_root_speed: bool = True
+    relocation_speed: float = 0.5
     cleanup: bool = True
     plan_steps: bool = True              # cleanup: the feet walk with the travelling body
     contact_threshold: float = 0.45
@@ -182,6 +184,7 @@ class Request:
             actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
             contact_guidance=s.contact_guidance, key_falloff=s.key_falloff, cleanup=s.cleanup,
+            bound_root_speed=s.bound_root_speed, relocation_speed=s.relocation_speed,
             plan_steps=s.plan_steps,
             reaction_strength=s.reaction_strength,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
@@ -395,7 +398,9 @@ def prepare(context, request: Request) -> Plan:
                                       guidance=request.guidance, contact_threshold=request.contact_threshold,
                                       reaction_strength=request.reaction_strength,
                                       contact_guidance=request.contact_guidance,
-                                      constraint_falloff=request.key_falloff)
+                                      constraint_falloff=request.key_falloff,
+                                      bound_root_speed=request.bound_root_speed,
+                                      relocation_speed=request.relocation_speed)
         config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
         cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup, steps=request.plan_steps)
         pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup=cleanup)

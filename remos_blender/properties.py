@@ -123,6 +123,13 @@ class REMOS_PG_settings(PropertyGroup):
                                                 "denoising step where the hands interact (0 = off)")
     key_falloff: IntProperty(name="Key falloff", default=8, min=0, max=60,
                              description="Model frames over which pins and keys ease in and out")
+    bound_root_speed: BoolProperty(name="Bound root speed", default=True,
+                                   description="Long clips: the reactor moves no faster than the model's "
+                                               "windows move it; where they disagree on where it stands it "
+                                               "walks over (off: their positions cross-faded as they are)")
+    relocation_speed: FloatProperty(name="Relocation speed", default=0.5, min=0.0, soft_max=3.0, precision=2,
+                                    description="m/s: the slowest pace at which the reactor walks over to where "
+                                                "the model's windows put it (faster where they move it faster)")
     cleanup: BoolProperty(name="Clean up", default=True,
                           description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
                                       "feet; off gives the raw model output")

@@ -139,6 +139,10 @@ class REMOS_PT_model(_Tab, Panel):
         layout.prop(s, "reaction_strength")
         layout.prop(s, "contact_guidance")
         layout.prop(s, "key_falloff")
+        layout.prop(s, "bound_root_speed")
+        pace = layout.row()
+        pace.enabled = s.bound_root_speed
+        pace.prop(s, "relocation_speed")
         layout.prop(s, "cleanup")
         planned = layout.row()
         planned.enabled = s.cleanup

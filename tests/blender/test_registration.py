@@ -60,6 +60,23 @@ def test_public_surface(scene):
     assert "UNDO" in bpy.types.REMOS_OT_generate_reaction.bl_options
 
 
+def test_panel_sampler_defaults_are_the_model_librarys(scene):
+    """The panel's sampler settings start where model_core's SamplerConfig does, and a request
+    copies them (the root speed bound and its pace included)."""
+    from model_core.config import SamplerConfig
+    from remos_blender import model_bridge
+
+    core, props = SamplerConfig(), scene.remos.bl_rna.properties
+    for panel, field in (("guidance", "guidance"), ("contact_threshold", "contact_threshold"),
+                         ("contact_guidance", "contact_guidance"), ("key_falloff", "constraint_falloff"),
+                         ("reaction_strength", "reaction_strength"), ("bound_root_speed", "bound_root_speed"),
+                         ("relocation_speed", "relocation_speed")):
+        assert props[panel].default == pytest.approx(getattr(core, field)), panel
+    scene.remos.bound_root_speed, scene.remos.relocation_speed = False, 1.25
+    request = model_bridge.Request.from_scene(scene)
+    assert request.bound_root_speed is False and request.relocation_speed == pytest.approx(1.25)
+
+
 def test_actor_picker_takes_armatures_only(scene):
     arm = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
     empty = bpy.data.objects.new("Empty", None)

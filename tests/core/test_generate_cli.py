@@ -328,3 +328,19 @@ def test_studio_and_numbered_bvh_map_without_typing(cmu_pair_dir, tiny_checkpoin
         index = {n: i for i, n in enumerate(motion.skeleton.names)}
         again = joints_from_bones(forward_kinematics(motion, actor.scale), None, index, mapping, SKEL)
         np.testing.assert_allclose(again, own, atol=1e-6)
+
+
+def test_root_speed_bound_flags_reach_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_path):
+    """--no-speed-bound gives the windows' cross-faded positions; a relocation pace no cross-fade
+    reaches gives the same; the default bound shortens the random model's wandering root path."""
+    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.npz"), "--checkpoint",
+              str(tiny_checkpoint), "--steps", "1", "--seed", "5", "--device", "cpu", "--no-cleanup"]
+
+    def root_path(*extra):
+        joints = generate.reaction(generate.parser().parse_args(common + list(extra)))[0][0]
+        return joints[:, SKEL.index(SKEL.root)][:, [0, 2]]
+
+    bounded, free = root_path(), root_path("--no-speed-bound")
+    np.testing.assert_allclose(root_path("--relocation-speed", "1000"), free, atol=1e-6)
+    travelled = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=-1).sum()
+    assert np.abs(bounded - free).max() > 1e-3 and travelled(bounded) < travelled(free)

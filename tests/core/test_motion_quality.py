@@ -41,6 +41,20 @@ def test_step_acceleration_floor_and_key_metrics_by_hand():
     assert M.floor_height(feet[:, :, :], percentile=0)[0] == pytest.approx(0.05)
 
 
+def test_closest_approach_by_hand():
+    """Roots compared on the floor plane only; any wrist against any wrist; minima averaged over seeds."""
+    actor = np.zeros((3, 3, 3))                          # joints: root, left wrist, right wrist
+    actor[:, 1] = [0.3, 1.0, 0.0]
+    actor[:, 2] = [-0.3, 1.0, 0.0]
+    reactor = np.zeros((2, 3, 3, 3))
+    reactor[..., 0, :] = [[[0, 5, 2.0], [0, 0, 1.0], [0, 0, 1.5]], [[0, 0, 3.0], [0, 0, 2.0], [0, 0, 1.0]]]
+    reactor[:, :, 1] = reactor[:, :, 0] + [0.3, 1.0, -0.2]
+    reactor[:, :, 2] = reactor[:, :, 0] + [-0.3, 1.0, -0.4]   # the closer hand
+    root, hands = M.closest_approach(reactor, actor, 0, np.array([1, 2]))
+    assert root == pytest.approx(1000.0)                  # seeds' minima 1.0 m and 1.0 m; height ignored
+    assert hands == pytest.approx(600.0)                  # 1.0 - 0.4 m on both seeds
+
+
 def test_two_bone_ik_reaches_keeps_lengths_and_knee_direction():
     hip, knee, ankle = np.array([0, 1.0, 0]), np.array([0, 0.55, 0.1]), np.array([0, 0.1, 0.0])
     target = np.array([0.05, 0.25, 0.1])
@@ -112,11 +126,10 @@ def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
     # seams: no one-frame root step stands out from both neighbours (the replacement-only
     # sampler's seams were 0.26-0.50 m steps between steps of ~30 mm)
     assert got.root_step_spike <= 0.5 * own.root_step_max, (got, own)
-    if clip == "CMU":
-        # the issue's speed bound: 2x here (1.5x in docs/results.md at the default 50 steps).
-        # Not on the 10 s ping-pong: at each of the actor's reversals the v3 starter circles it
-        # at up to 2.4 m/s, smoothly (docs/results.md, issue 9): the model's choice, not a seam
-        assert got.root_step_max <= 2.0 * own.root_step_max, (got, own)
+    # the issue's speed bound. Before the root's speed was bounded by the windows' own
+    # (sampler.bound_root_speed), their disagreement on where the reactor stands made the
+    # cross-fade carry it round the ping-pong actor at 2.4x the actor's top speed
+    assert got.root_step_max <= 1.5 * own.root_step_max, (got, own)
     assert got.joint_step_p99 <= 1.5 * own.joint_step_p99, (got, own)
     assert got.acceleration <= 1.5 * ref.acceleration, (got, ref)
     assert got.foot_sliding <= ref.foot_sliding, (got, ref)

@@ -201,3 +201,86 @@ def test_root_relative_model_meets_pins_and_keys_exactly(root_relative_model, ac
     assert np.linalg.norm(out[:, both.mask] - targets[both.mask], axis=-1).max() < 1e-4
     free = ~both.mask
     assert np.linalg.norm(out[:, free] - targets[free], axis=-1).mean() > 1e-2  # the rest is generated
+
+
+def _walking_actor(frames=120):
+    """A body that walks along x at 1.3 m/s (30 fps) and turns slowly: every window's frame differs."""
+    t = np.arange(frames) / 30.0
+    clip = np.repeat(standing_pose()[None], frames, axis=0)
+    clip[:, :, 0] += 1.3 * t[:, None]
+    clip[:, :, 2] += 0.3 * np.sin(t)[:, None]
+    return clip
+
+
+def _windows(actor, relocation_step):
+    from model_core.sampler import ClipWindows
+    return ClipWindows(actor, SKEL, 24, 16, origin="first_frame_ground", relocation_step=relocation_step)
+
+
+def test_root_speed_bound_changes_nothing_where_the_windows_agree():
+    """Windows that all predict one world motion fuse to it, bounded or not."""
+    actor = _walking_actor()
+    reactor = actor[None, :, SKEL.body_indices] + np.array([0.0, 0.0, 1.0])
+    reactor[..., 0] += 0.2 * np.sin(np.arange(len(actor)) / 4.0)[None, :, None]   # it sways too
+    plain, bounded = _windows(actor, None), _windows(actor, 0.5 / 30)
+    x = plain.split(reactor, np.zeros((1, len(plain), 24, SKEL.num_body, 3)))
+    np.testing.assert_allclose(plain.fuse(x, root=SKEL.body_root), reactor, atol=1e-9)
+    np.testing.assert_allclose(bounded.fuse(x, root=SKEL.body_root), reactor, atol=1e-9)
+
+
+def test_root_speed_bound_walks_the_reactor_between_disagreeing_windows():
+    """The windows before the middle of the clip put a standing reactor at one spot, those after
+    it 1 m away (as windows placed the starter's reactor before and after the ping-pong actor
+    turned back): the cross-fade carries it across within one overlap at 2.8 m/s, though no
+    window moves it; bounded, it walks over at the relocation pace and then stands where the
+    later windows put it."""
+    actor = _walking_actor(160)
+    pace = 0.5 / 30                                              # m/frame
+    plain, bounded = _windows(actor, None), _windows(actor, pace)
+    x = np.zeros((1, len(plain), 24, SKEL.num_body, 3))
+    for i, s0 in enumerate(plain.starts):
+        spot = standing_pose()[SKEL.body_indices] + [0.0 if s0 + 12 < 80 else 1.0, 0.0, 1.0]
+        x[:, i] = plain.split(np.broadcast_to(spot, (1, len(actor)) + spot.shape), x)[:, i]
+    root = SKEL.body_root
+
+    def root_steps(clip):
+        return np.linalg.norm(np.diff(clip[0, :, root][:, [0, 2]], axis=0), axis=-1)
+
+    faded, walked = plain.fuse(x, root=root), bounded.fuse(x, root=root)
+    assert root_steps(faded).max() > 0.08
+    assert root_steps(walked).max() <= pace + 1e-9
+    # it leaves the first spot no earlier than the cross-fade does and reaches the second
+    for frame in (0, -1):
+        np.testing.assert_allclose(walked[0, frame, root], faded[0, frame, root], atol=1e-9)
+    np.testing.assert_allclose(walked[..., 1], faded[..., 1])    # heights are faded as before
+    # the pose is moved as a whole
+    np.testing.assert_allclose(walked - walked[:, :, root:root + 1], faded - faded[:, :, root:root + 1],
+                               atol=1e-9)
+
+
+def test_root_speed_bound_lets_the_windows_own_pace_through():
+    """Where the windows move the reactor faster than the relocation pace, the bound is their
+    pace: windows that each walk it 1.3 m/s, but from spots 0.3 m apart, still walk it at 1.3 m/s."""
+    actor = _walking_actor(160)
+    plain, bounded = _windows(actor, None), _windows(actor, 0.5 / 30)
+    walk = np.arange(len(actor)) * 1.3 / 30
+    x = np.zeros((1, len(plain), 24, SKEL.num_body, 3))
+    for i, s0 in enumerate(plain.starts):
+        path = standing_pose()[SKEL.body_indices][None] + np.stack([walk + 0.3 * (i % 2), 0 * walk, 1 + 0 * walk], -1)[:, None]
+        x[:, i] = plain.split(path[None], x)[:, i]
+    root = SKEL.body_root
+    steps = np.linalg.norm(np.diff(bounded.fuse(x, root=root)[0, :, root][:, [0, 2]], axis=0), axis=-1)
+    faded = np.linalg.norm(np.diff(plain.fuse(x, root=root)[0, :, root][:, [0, 2]], axis=0), axis=-1)
+    assert faded.max() > 1.5 * 1.3 / 30                          # the fade zigzags between the spots
+    assert steps.max() <= 1.3 / 30 + 1e-9 and np.median(steps) > 0.95 * 1.3 / 30
+
+
+def test_follow_at_most_by_hand():
+    from model_core.sampler import follow_at_most
+    path = np.array([[0.0], [0.0], [1.0], [1.0], [1.0], [1.0], [3.0], [3.0]])
+    limit = np.full(len(path), 0.4)
+    np.testing.assert_allclose(follow_at_most(path, limit)[:, 0], [0, 0, 0.4, 0.8, 1.0, 1.0, 1.4, 1.8])
+    np.testing.assert_allclose(follow_at_most(path, np.full(len(path), 5.0)), path)   # never outrun
+    # a faster allowance on one frame lets it catch up there
+    limit[3] = 1.0
+    np.testing.assert_allclose(follow_at_most(path, limit)[:5, 0], [0, 0, 0.4, 1.0, 1.0])
