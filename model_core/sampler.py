@@ -112,7 +112,8 @@ class ReactionSampler:
             raise ValueError("sampler.guidance_kind 'official' needs a model of the official family")
         # At least two thirds of the window: where two windows' motions differ, the cross-fade is
         # the transition, and a short overlap squeezes it into a visible jump (measured on the
-        # starter: overlap 8 of 24 frames left 0.13 m/frame root steps, 16 left 0.05).
+        # starter without the root speed bound: overlap 8 of 24 frames left 0.13 m/frame root
+        # steps, 16 left 0.05; with it, overlap 8 still doubles the demo actor's jitter).
         self.overlap = min(max(self.config.window_overlap, 2 * model.window // 3), model.window - 1)
 
     def steps_per_stage(self) -> int:
