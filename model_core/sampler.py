@@ -30,6 +30,7 @@ from .config import SamplerConfig
 from .devices import resolve_device
 from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
+from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
 from .rig.contacts import ease_to_targets, two_bone_ik
 
@@ -251,6 +252,32 @@ class ClipWindows:
         return out
 
 
+ACTOR_CACHE_BYTES = 512 * 2 ** 20   # encoded actor windows kept for all steps up to this size
+
+
+class BatchMemories:
+    """The encoded actor of each network batch of a stage: encoded when first needed and kept
+    for every later step, as long as all of them fit ACTOR_CACHE_BYTES (past that, a long
+    clip's batches are encoded again at every step, which bounds memory)."""
+
+    def __init__(self, encode, actor: torch.Tensor, chunks: list[torch.Tensor], windows: int):
+        self.encode, self.actor, self.windows = encode, actor, windows
+        self.items = sum(len(c) for c in chunks)
+        self.kept: list[ActorMemory | None] = [None] * len(chunks)
+        self.keep: bool | None = None             # decided from the first batch's size
+
+    def __call__(self, batch: int, items: torch.Tensor) -> ActorMemory:
+        """The memory of network batch `batch` (its items are variation-major window indices)."""
+        if self.kept[batch] is not None:
+            return self.kept[batch]
+        memory = self.encode(self.actor[items % self.windows])
+        if self.keep is None:
+            self.keep = memory.nbytes() / len(items) * self.items <= ACTOR_CACHE_BYTES
+        if self.keep:
+            self.kept[batch] = memory
+        return memory
+
+
 def follow_at_most(path: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """A path (N, D) followed from its first point with steps no longer than limit[t] onto frame
     t (limit (N,), limit[0] unused): equal to the path until it outruns the limit, then heading
@@ -392,7 +419,7 @@ class SamplingRun:
         chunks = order.split(cfg.window_batch)
         actor_std = model.standardize(stage, actor)
         encode = lambda a: net.encode_actor(a, cache=cfg.cache, precision=cfg.precision)
-        cached = encode(actor_std) if Wn <= cfg.window_batch else None
+        memory_of = BatchMemories(encode, actor_std, chunks, Wn)
         mask_t = torch.as_tensor(mask_win, device=dev)[None, ..., None]
         has_mask = bool(mask_win.any())
         targets_m = torch.as_tensor(targets_win, dtype=torch.float32, device=dev)
@@ -405,9 +432,9 @@ class SamplingRun:
         def predict(x_t, t):
             flat = x_t.flatten(0, 1)
             x0 = torch.empty_like(flat)
-            for items in chunks:
+            for i, items in enumerate(chunks):
                 w = items % Wn
-                memory = cached[w] if cached is not None else encode(actor_std[w])
+                memory = memory_of(i, items)
                 tt = torch.full((len(items),), t, device=dev, dtype=torch.long)
                 args = (flat[items], tt, memory, None if context is None else context[items],
                         None if q_mask is None else q_mask[items], None if k_mask is None else k_mask[items])

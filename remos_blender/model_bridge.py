@@ -60,6 +60,11 @@ def default_checkpoint() -> Path | None:
 _model_cache: dict[tuple, object] = {}
 
 
+# windows per network call on the CPU: a call on all 19 windows of a 10 s clip held a UI tick for
+# 0.6 s; four hold it for about 0.06 s and, each batch's actor encoded once, cost no more in all
+CPU_WINDOW_BATCH = 4
+
+
 def device_name(choice: str) -> str:
     """The torch device ('cpu', 'cuda', 'mps') the panel's AUTO/CPU/CUDA/MPS picks; ValueError if unavailable
     (torch must be importable: check torch_env.torch_status first)."""
@@ -401,6 +406,8 @@ def prepare(context, request: Request) -> Plan:
                                       constraint_falloff=request.key_falloff,
                                       bound_root_speed=request.bound_root_speed,
                                       relocation_speed=request.relocation_speed)
+        if device == "cpu":   # one network call per UI tick stays short (docs/results.md, issue 12)
+            sampler = dataclasses.replace(sampler, window_batch=min(sampler.window_batch, CPU_WINDOW_BATCH))
         config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
         cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup, steps=request.plan_steps)
         pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup=cleanup)

@@ -42,6 +42,8 @@ def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, rando
     request = model_bridge.Request.from_scene(scene)
     assert request.plan_steps is plan_steps
     plan = model_bridge.prepare(bpy.context, request)
+    # on the CPU the add-on runs few windows per network call, so a UI tick stays short
+    assert plan.pipeline.sampler.config.window_batch == model_bridge.CPU_WINDOW_BATCH
     try:
         addon = plan.start().run_to_end()
     finally:

@@ -284,3 +284,24 @@ def test_follow_at_most_by_hand():
     # a faster allowance on one frame lets it catch up there
     limit[3] = 1.0
     np.testing.assert_allclose(follow_at_most(path, limit)[:5, 0], [0, 0, 0.4, 1.0, 1.0])
+
+
+def test_each_batch_encodes_the_actor_once_unless_past_the_memory_budget(model, actor, monkeypatch):
+    """Small network batches (the add-on's 4 windows per call on the CPU) encode each batch's actor
+    once per stage, not at every step; past ACTOR_CACHE_BYTES (a long clip) they are encoded again
+    at every step, with the same result."""
+    from model_core import sampler as S
+
+    calls = []
+    for net in (model.body, model.hand):
+        encode = net.encode_actor
+        monkeypatch.setattr(net, "encode_actor", lambda a, *args, _e=encode, **kw: calls.append(len(a)) or _e(a, *args, **kw))
+    run = sampler(model, window_batch=2).run(actor, variations=2, seed=4)
+    kept = run.run_to_end()
+    batches = -(-2 * len(run.starts) // 2)                 # (variation, window) items, 2 per call
+    assert len(calls) == 2 * batches                       # once per batch, per stage
+    calls.clear()
+    monkeypatch.setattr(S, "ACTOR_CACHE_BYTES", 0)
+    again = sampler(model, window_batch=2).run(actor, variations=2, seed=4).run_to_end()
+    assert len(calls) == 2 * batches * 8                   # every batch at each of the 8 steps
+    np.testing.assert_allclose(again, kept, atol=1e-6)
