@@ -221,4 +221,9 @@ def estimate_sampling_bytes(model, model_frames: int, actor_frames: int, variati
     attention = items * cfg.heads * tokens * tokens * 4   # when SDPA takes its math path
     results = variations * (model_frames + 4 * actor_frames) * skel.num_joints * 3 * 8
     writing = actor_frames * skel.num_joints * 30 * 8 * 3   # one BVH's FK and text at a time
-    return int(activations + attention + results + writing)
+    # each stage keeps its encoded actor windows (tokens and every decoder layer's keys/values)
+    # for all steps, up to the sampler's budget
+    from .sampler import ACTOR_CACHE_BYTES
+    per_item = tokens * cfg.d_model * 4 * (1 + 2 * cfg.decoder_layers)
+    kept = min(ACTOR_CACHE_BYTES, variations * (model_frames // hop + 2) * per_item)
+    return int(activations + attention + results + writing + kept)
