@@ -70,8 +70,9 @@ class ActorMemory:
             tokens, kv = tokens[None], None if kv is None else [tuple(x[None] for x in layer) for layer in kv]
         return ActorMemory(tokens, self.frames, self.cache, self.precision, kv)
 
+    @property
     def nbytes(self) -> int:
-        """Bytes held by the encoded tokens and the cached keys/values."""
+        """Bytes held by the encoded tokens and the cached keys/values (as torch.Tensor.nbytes)."""
         kv = [] if self.cross_kv is None else [x for layer in self.cross_kv for x in layer]
         return sum(x.numel() * x.element_size() for x in [self.tokens, *kv])
 

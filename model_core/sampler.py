@@ -263,16 +263,17 @@ class BatchMemories:
     def __init__(self, encode, actor: torch.Tensor, chunks: list[torch.Tensor], windows: int):
         self.encode, self.actor, self.windows = encode, actor, windows
         self.items = sum(len(c) for c in chunks)
-        self.kept: list[ActorMemory | None] = [None] * len(chunks)
+        self.kept: list[ActorMemory | torch.Tensor | None] = [None] * len(chunks)
         self.keep: bool | None = None             # decided from the first batch's size
 
-    def __call__(self, batch: int, items: torch.Tensor) -> ActorMemory:
+    def __call__(self, batch: int, items: torch.Tensor) -> ActorMemory | torch.Tensor:
         """The memory of network batch `batch` (its items are variation-major window indices)."""
         if self.kept[batch] is not None:
             return self.kept[batch]
         memory = self.encode(self.actor[items % self.windows])
         if self.keep is None:
-            self.keep = memory.nbytes() / len(items) * self.items <= ACTOR_CACHE_BYTES
+            # an ActorMemory, or the official networks' bare token tensor: both have nbytes
+            self.keep = memory.nbytes / len(items) * self.items <= ACTOR_CACHE_BYTES
         if self.keep:
             self.kept[batch] = memory
         return memory
