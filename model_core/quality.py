@@ -3,7 +3,8 @@
 The three actors of issue 9: the CMU pair's actor (`a.bvh`), the procedural demo actor
 (`choreography.handshake_actor`) and a 10 s actor made by playing `a.bvh` forward and back.
 Each reactor is scored with `metrics.motion_quality` next to the actor's own numbers and the
-real reactor's (`b.bvh`), so a seam, jitter or sliding foot shows as a ratio to real motion.
+real reactor's (`b.bvh`), so a seam, jitter or sliding foot shows as a ratio to real motion;
+the closest approach to the actor (roots, wrists) shows whether the interaction still happens.
 `python -m model_core quality` prints the table (also part of `make bench`).
 """
 from __future__ import annotations
@@ -222,8 +223,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{'with' if cleanup else 'without'} cleanup\n" + markdown(rows), flush=True)
     head = ("| clip | key error max (mm) | max joint step within ±5 frames of a key (limit) | "
             "foot sliding within ±8 frames (mm/frame) |\n|---|---:|---:|---:|")
-    for label, cleanup in (("planned steps", {}), ("own contacts locked", {"steps": False})):
-        rows = inbetween_rows(model, args.steps, model.skeleton, model.fps, cleanup_overrides=cleanup,
+    for label, cleanup_over in (("planned steps", {}), ("own contacts locked", {"steps": False})):
+        rows = inbetween_rows(model, args.steps, model.skeleton, model.fps, cleanup_overrides=cleanup_over,
                               sampler_overrides=over)
         print(f"\nin-between, two raised-arm keys, seed 0, cleanup with {label}\n{head}\n" + "\n".join(rows),
               flush=True)
