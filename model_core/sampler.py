@@ -32,7 +32,8 @@ from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
 from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
-from .rig.contacts import ease_to_targets, two_bone_ik
+from .rig.solve import ease_to_targets, two_bone_ik
+from .rig.reach import arm_chains, reach_pins, step_toward_pins
 
 FLOOR_PLANE = [0, 2]   # x and z of Y-up world coordinates
 
@@ -369,12 +370,19 @@ class SamplingRun:
             targets[pad:N - pad] = self.constraints.positions
         bi, hi = skel.body_indices, skel.hand_indices
         actor_body_world = self.padded[:, bi]
+        arms = arm_chains(skel, body_only=True)
 
         def body_fix(world: np.ndarray) -> np.ndarray:
             if cfg.contact_guidance > 0:
                 world = contact_guidance(world, actor_body_world, skel, cfg.contact_guidance, cfg.contact_threshold)
             if mask[:, bi].any():
-                world = ease_to_targets(world, mask[:, bi], targets[:, bi], cfg.constraint_falloff)
+                # pinned wrists are reached by the arm (the body steps toward them), so the pin
+                # does not stretch the forearm; then every constraint is met and eased
+                pins, goals = mask[:, bi], targets[:, bi]
+                falloff = cfg.constraint_falloff
+                world = np.stack([reach_pins(step_toward_pins(w, arms, pins, goals, model.fps, falloff), arms, pins,
+                                             goals, falloff) for w in world])
+                world = ease_to_targets(world, pins, goals, cfg.constraint_falloff)
             return world
 
         a_body = torch.as_tensor(ws.actor_body, device=dev)

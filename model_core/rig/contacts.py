@@ -16,7 +16,9 @@
    or toward the body's front for planned steps, the clip's median thigh/shin lengths), so
    feet reach their targets, no foot joint goes under the floor and stretched shins (e.g. on
    frame 0) get their length back;
-5. put pins and keys back: their residual eased over `falloff` frames, exact on their frames.
+5. put pins and keys back: their residual eased over `falloff` frames, exact on their frames;
+   a pinned wrist is first reached by the arm (`reach`: the body steps toward a wrist pin it
+   cannot reach before the feet are planned, then two-bone arm IK), so the arm keeps its bones.
 """
 from __future__ import annotations
 
@@ -25,69 +27,11 @@ import numpy as np
 from ..config import CleanupConfig
 from ..skeleton import Skeleton
 from .gait import REACH, FootKeys, FootPlan, heel_off, plan_steps, reach_drop
+from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
+from .solve import ease_to_targets, two_bone_ik
 from .tracks import smooth_tracks
 
 UP = 1
-
-
-def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.ndarray,
-                upper: np.ndarray | float | None = None, lower: np.ndarray | float | None = None,
-                pole: np.ndarray | None = None, soft: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """New (mid, end) (..., 3) so that end reaches `target` from a fixed root, bones kept.
-
-    The bend stays in the plane of root, target and the current mid joint (knee/elbow
-    direction kept), or bends toward `pole` (..., 3), a direction, where given. Bone lengths
-    default to the current ones; an unreachable target is approached along the straight limb.
-    soft (metres, "soft IK"): within this of full reach the limb straightens asymptotically
-    and the end stops short of the target, so the knee does not snap straight in a frame.
-    """
-    upper = np.linalg.norm(mid - root, axis=-1) if upper is None else np.asarray(upper, np.float64)
-    lower = np.linalg.norm(end - mid, axis=-1) if lower is None else np.asarray(lower, np.float64)
-    d = target - root
-    dist = np.linalg.norm(d, axis=-1)
-    u = d / np.maximum(dist, 1e-9)[..., None]
-    if soft > 0:
-        start = upper + lower - soft
-        dist = np.where(dist > start, start + soft * (1 - np.exp(-(dist - start) / soft)), dist)
-    reach = np.clip(dist, np.abs(upper - lower) + 1e-6, upper + lower - 1e-6)
-    bend = mid - root if pole is None else pole
-    pole = bend - (bend * u).sum(-1, keepdims=True) * u
-    norm = np.linalg.norm(pole, axis=-1, keepdims=True)
-    fallback = np.cross(u, np.array([1.0, 0.0, 0.0]))  # only for a perfectly straight limb
-    pole = np.where(norm > 1e-6, pole / np.maximum(norm, 1e-9), fallback / np.maximum(
-        np.linalg.norm(fallback, axis=-1, keepdims=True), 1e-9))
-    cos_a = np.clip((upper ** 2 + reach ** 2 - lower ** 2) / (2 * upper * reach), -1.0, 1.0)
-    new_mid = root + upper[..., None] * (cos_a[..., None] * u + np.sqrt(1 - cos_a ** 2)[..., None] * pole)
-    new_end = root + reach[..., None] * u
-    return new_mid, new_end
-
-
-def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
-    """Pins/keys met exactly, their residual eased into the `falloff` frames around them.
-
-    x (..., N, J, 3) numpy or torch, mask (N, J) bool, targets (N, J, 3) broadcast over the
-    leading axes. The residual (target - x) of each constrained joint spreads to the same
-    joint on nearby unconstrained frames with a raised-cosine weight (1 at the key, 0 at
-    `falloff` frames away); overlapping spreads are averaged.
-    """
-    m = mask[..., None] * 1.0
-    if hasattr(x, "new_tensor"):
-        m, targets = x.new_tensor(m), x.new_tensor(targets)
-    resid = (targets - x) * m
-    out = x + resid
-    if falloff > 0:
-        n = mask.shape[0]
-        num, den = resid * 0.0, m * 0.0
-        for d in range(-falloff, falloff + 1):
-            if d == 0 or abs(d) >= n:
-                continue
-            w = 0.5 * (1.0 + np.cos(np.pi * d / (falloff + 1)))
-            src, dst = (slice(0, n - d), slice(d, n)) if d > 0 else (slice(-d, n), slice(0, n + d))
-            num[..., dst, :, :] += w * resid[..., src, :, :]
-            den[..., dst, :, :] += w * m[src]
-        spread = num / den.clip(min=1.0)
-        out = out + spread * (1.0 - m)
-    return out
 
 
 def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
@@ -187,6 +131,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             flat[i][:, hands] = flat[i][:, wrists] + rel
         if cfg.keep_bones:
             flat[i] = keep_bone_lengths(flat[i], skeleton.parents)
+        if mask is not None and mask.any():   # before the feet: they step with the body
+            flat[i] = step_toward_pins(flat[i], arm_chains(skeleton, body_only=False), mask, targets, fps, falloff)
         x = flat[i]
         if cfg.ground:
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
@@ -201,6 +147,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         for (hip, knee, ankle, below), plan in zip(legs, plans):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
     if mask is not None and mask.any():
+        arms, hands = arm_chains(skeleton, body_only=False), hand_joints_by_wrist(skeleton)
+        flat = np.stack([reach_pins(x, arms, mask, targets, falloff, hands) for x in flat])
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])
 

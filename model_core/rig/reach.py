@@ -1,0 +1,137 @@
+"""Pinned wrists reached with the arm's bones kept (numpy): the sampler's and the cleanup's.
+
+A pin (say, the reactor's wrist on the partner's hand) used to be met by moving the wrist
+alone: where the body stood farther away than an arm, the forearm stretched (the arm chain
+measured up to 2.1 m beside the ping-pong actor, docs/results.md). `step_toward_pins` moves
+the whole body on the floor plane toward pinned wrists it cannot reach, walking over in time
+to be there; `reach_pins` then bends each pinned arm onto its pin by two-bone IK, the
+hand's joints carried with the wrist.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..skeleton import Skeleton
+from .solve import ease_to_targets, two_bone_ik
+from .tracks import smooth_tracks
+
+UP = 1
+FLOOR_PLANE = [0, 2]
+ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
+APPROACH_SPEED = 0.5    # m/s: the body walks over to (and back from) a pin it cannot reach at this pace
+EASE_SECONDS = 0.1      # the walk's start and end eased over about this (a Gaussian sigma)
+
+
+def arm_chains(skeleton: Skeleton, body_only: bool) -> list[tuple[int, int, int]]:
+    """(shoulder, elbow, wrist) of both arms, as indices into the body array or the full array."""
+    names = skeleton.body_names if body_only else skeleton.joint_names
+    return [tuple(names.index(n) for n in side[-3:]) for side in (skeleton.left_arm, skeleton.right_arm)]
+
+
+def _held(mask: np.ndarray, shoulder: int, wrist: int) -> np.ndarray:
+    """(N,) frames where the wrist is pinned and its shoulder is free (a keyed pose moves neither)."""
+    return mask[:, wrist] & ~mask[:, shoulder]
+
+
+def _pinned(arms, mask: np.ndarray) -> list[tuple[int, int, int]]:
+    return [arm for arm in arms if _held(mask, arm[0], arm[2]).any()]
+
+
+def _lengths(x: np.ndarray, shoulder: int, elbow: int, wrist: int) -> tuple[float, float]:
+    return (float(np.median(np.linalg.norm(x[:, elbow] - x[:, shoulder], axis=-1))),
+            float(np.median(np.linalg.norm(x[:, wrist] - x[:, elbow], axis=-1))))
+
+
+def _goals(x: np.ndarray, arm: tuple[int, int, int], mask: np.ndarray, targets: np.ndarray,
+           falloff: int) -> tuple[np.ndarray, np.ndarray]:
+    """(goal (N, 3), active (N,)): where the arm's wrist is to be — on its pin, and on the way
+    there over the `falloff` frames around it (the pin's eased residual)."""
+    shoulder, _, wrist = arm
+    held = np.zeros_like(mask)
+    held[:, wrist] = _held(mask, shoulder, wrist)
+    goal = ease_to_targets(x, held, targets, falloff)[:, wrist]
+    return goal, np.linalg.norm(goal - x[:, wrist], axis=-1) > 0
+
+
+def step_toward_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray, targets: np.ndarray,
+                     fps: float, falloff: int) -> np.ndarray:
+    """One motion x (N, J, 3) shifted on the floor plane, all joints alike, so that each pinned
+    wrist (mask (N, J), targets (N, J, 3)) is within reach of its shoulder, on its pin and on
+    the `falloff` frames it is eased there. The shift grows and shrinks at APPROACH_SPEED
+    (`walked_envelope`), so the body walks over instead of jumping. Frames whose shoulder is
+    constrained too (a keyed pose) are the constraint's, not the arm's."""
+    gaps = []                                   # per pinned arm: (frames, floor-plane gap, allowed)
+    need = np.zeros((len(x), 2))
+    for shoulder, elbow, wrist in _pinned(arms, mask):
+        upper, lower = _lengths(x, shoulder, elbow, wrist)
+        goal, held = _goals(x, (shoulder, elbow, wrist), mask, targets, falloff)
+        d = goal - x[:, shoulder]
+        flat = d[:, FLOOR_PLANE]
+        far = np.linalg.norm(flat, axis=-1)
+        within = np.sqrt(np.maximum((ARM_REACH * (upper + lower)) ** 2 - d[:, UP] ** 2, 0.0))
+        gaps.append((held, flat, within))
+        excess = np.where(held, np.maximum(far - within, 0.0), 0.0)
+        step = flat * (excess / np.maximum(far, 1e-9))[:, None]
+        longer = np.linalg.norm(step, axis=-1) > np.linalg.norm(need, axis=-1)
+        need = np.where(longer[:, None], step, need)
+    if not np.abs(need).max(initial=0.0) > 0:
+        return x
+    # one heading, turning slowly; how far along it the body must go for every pinned wrist
+    heading = smooth_tracks(need[:, None], 0.5 * fps)[:, 0]
+    heading /= np.maximum(np.linalg.norm(heading, axis=-1, keepdims=True), 1e-9)
+    size = np.zeros(len(x))
+    for held, flat, within in gaps:
+        along = (flat * heading).sum(-1)
+        rest = (flat ** 2).sum(-1) - within ** 2               # > 0: out of reach where it stands
+        disc = along ** 2 - rest
+        go = np.where(disc >= 0, along - np.sqrt(np.maximum(disc, 0.0)), along)   # else: as near as it gets
+        size = np.maximum(size, np.where(held & (rest > 0), np.maximum(go, 0.0), 0.0))
+    # the walk's start eased; where easing would cut a corner short of the need, the need wins
+    # (both change by at most the pace per frame, so their maximum does too)
+    walk = walked_envelope(size, APPROACH_SPEED / fps)
+    size = np.maximum(smooth_tracks(walk[:, None, None], EASE_SECONDS * fps)[:, 0, 0], walk)
+    out = x.copy()
+    out[..., FLOOR_PLANE] += (size[:, None] * heading)[:, None]
+    return out
+
+
+def walked_envelope(need: np.ndarray, step: float) -> np.ndarray:
+    """The smallest track (N,) that is at least `need` (N,) on every frame and changes by at most
+    `step` per frame: a distance the body covers at a walk, starting early enough to be there."""
+    out = np.array(need, np.float64, copy=True)
+    for t in range(1, len(out)):
+        out[t] = max(out[t], out[t - 1] - step)
+    for t in range(len(out) - 2, -1, -1):
+        out[t] = max(out[t], out[t + 1] - step)
+    return out
+
+
+def reach_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray, targets: np.ndarray,
+               falloff: int, carried: dict[int, np.ndarray] | None = None) -> np.ndarray:
+    """One motion x (N, J, 3) with each pinned wrist put on its pin by two-bone arm IK (shoulder
+    fixed, elbow bend direction and the clip's median bone lengths kept), and on the `falloff`
+    frames around a pin on the way there (the pin's eased residual), so the elbow does not
+    snap; `carried` maps a wrist to the joints that move with it (the hand). A pin out of
+    reach is approached along the straight arm."""
+    out = x.copy()
+    for shoulder, elbow, wrist in _pinned(arms, mask):
+        upper, lower = _lengths(x, shoulder, elbow, wrist)
+        goal, active = _goals(x, (shoulder, elbow, wrist), mask, targets, falloff)
+        pinned = active[:, None]
+        # the elbow bends where the model bent it, smoothed: a constraint's edge often has the
+        # model's elbow on the other side for a frame, and the IK would flip with it
+        bend = smooth_tracks((x[:, elbow] - 0.5 * (x[:, shoulder] + goal))[:, None], max(falloff, 2) / 2)[:, 0]
+        new_elbow, new_wrist = two_bone_ik(x[:, shoulder], x[:, elbow], x[:, wrist], goal, upper, lower, pole=bend)
+        moved = np.where(pinned, new_wrist - x[:, wrist], 0.0)
+        out[:, elbow] = np.where(pinned, new_elbow, x[:, elbow])
+        out[:, wrist] = x[:, wrist] + moved
+        hand = (carried or {}).get(wrist)
+        if hand is not None and len(hand):
+            out[:, hand] += moved[:, None]
+    return out
+
+
+def hand_joints_by_wrist(skeleton: Skeleton) -> dict[int, np.ndarray]:
+    """Full-array wrist index -> the full-array indices of its hand's joints."""
+    wrists = skeleton.body_indices[skeleton.hand_wrist_in_body]
+    return {int(w): skeleton.hand_indices[wrists == w] for w in np.unique(wrists)}

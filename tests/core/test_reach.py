@@ -1,0 +1,94 @@
+"""Pinned wrists reached with the arm's bones kept (model_core.rig.reach), and through the pipeline."""
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from model_core.rig.reach import APPROACH_SPEED, arm_chains, reach_pins, step_toward_pins, walked_envelope
+from model_core.skeleton import preset
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_sampler import standing_pose  # noqa: E402
+
+SKEL = preset("cmu")
+FPS = 30.0
+
+
+def test_walked_envelope_by_hand():
+    need = np.array([0, 0, 0, 0, 0.3, 0.3, 0, 0, 0])
+    np.testing.assert_allclose(walked_envelope(need, 0.1), [0, 0, 0.1, 0.2, 0.3, 0.3, 0.2, 0.1, 0])
+
+
+def _arm_lengths(x, arm):
+    s, e, w = arm
+    return np.linalg.norm(x[:, e] - x[:, s], axis=-1), np.linalg.norm(x[:, w] - x[:, e], axis=-1)
+
+
+def test_a_far_pin_is_reached_by_walking_over_with_the_arm_bones_kept():
+    """The right wrist pinned 1.2 m in front of a standing body on frames 60-90 of 150: the body
+    walks over at the approach pace (0.67 m in 1.3 s), the arm bends onto the pin, its bones keep
+    their lengths."""
+    pose = standing_pose()
+    arms = arm_chains(SKEL, body_only=False)
+    right = arms[1]
+    pose[right[1]] = pose[right[0]] + [-0.05, -0.28, 0.05]              # an arm of human size,
+    pose[right[2]] = pose[right[1]] + [0.0, -0.02, 0.25]                # the elbow bent
+    x = np.repeat(pose[None], 150, axis=0)
+    mask = np.zeros(x.shape[:2], dtype=bool)
+    mask[60:91, right[2]] = True
+    targets = np.zeros_like(x)
+    targets[:, right[2]] = x[:, right[0]] + [0.0, -0.1, 1.2]
+    walked = step_toward_pins(x, arms, mask, targets, FPS, 8)
+    out = reach_pins(walked, arms, mask, targets, falloff=8)
+    np.testing.assert_allclose(out[60:91, right[2]], targets[60:91, right[2]], atol=1e-6)
+    for before, after in zip(_arm_lengths(x, right), _arm_lengths(out, right)):
+        np.testing.assert_allclose(after, before, atol=1e-6)
+    shift = walked[:, SKEL.index(SKEL.root)] - x[:, SKEL.index(SKEL.root)]
+    assert np.abs(shift[:, 1]).max() == 0.0                               # on the floor plane
+    assert np.linalg.norm(np.diff(shift, axis=0), axis=-1).max() <= 1.001 * APPROACH_SPEED / FPS
+    assert np.linalg.norm(shift[:3], axis=-1).max() < 1e-9                # far from the pin: untouched
+    np.testing.assert_allclose(walked - walked[:, :1], x - x[:, :1], atol=1e-12)   # the body moves as a whole
+
+
+def test_keyed_poses_and_unpinned_clips_are_left_alone():
+    """A key holds the shoulder too: the key's, not the arm's, so nothing moves."""
+    x = np.repeat(standing_pose()[None], 30, axis=0)
+    arms = arm_chains(SKEL, body_only=False)
+    mask = np.zeros(x.shape[:2], dtype=bool)
+    targets = x + [0.0, 0.0, 2.0]
+    np.testing.assert_array_equal(step_toward_pins(x, arms, mask, targets, FPS, 8), x)
+    mask[10] = True                                                       # a whole keyed pose
+    np.testing.assert_array_equal(step_toward_pins(x, arms, mask, targets, FPS, 8), x)
+    np.testing.assert_array_equal(reach_pins(x, arms, mask, targets, 8), x)
+
+
+def test_a_handshake_pin_through_the_pipeline_keeps_the_forearm(starter, cmu_pair_dir):
+    """The starter's right wrist pinned on the CMU actor's right wrist over the handshake (frames
+    20-50): met exactly, and the forearm keeps one length (it stretched to 0.38-0.55 m before)."""
+    from model_core import quality as Q
+    from model_core.pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+    from model_core.sampler import Constraints
+
+    actor, _ = Q.cmu_pair(SKEL, starter.fps, cmu_pair_dir)
+    rw = SKEL.index(SKEL.right_wrist)
+    mask = np.zeros(actor.shape[:2], dtype=bool)
+    mask[20:51, rw] = True
+    sampler = dataclasses.replace(starter.config.sampler, steps=8)
+    out = ReactionPipeline(starter, sampler, PipelineConfig(seed=0, device="cpu"))(
+        ReactionRequest(actor, starter.fps, Constraints(mask, actor.copy())))[0]
+    assert np.linalg.norm(out[20:51, rw] - actor[20:51, rw], axis=-1).max() < 1e-4
+    elbow = SKEL.index(SKEL.right_arm[1])
+    forearm = np.linalg.norm(out[:, rw] - out[:, elbow], axis=-1)
+    assert np.ptp(forearm) < 0.005, (forearm.min(), forearm.max())
+    assert forearm.max() < 0.3
+
+
+@pytest.fixture(scope="module")
+def starter():
+    path = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
+    if not path.exists():
+        pytest.skip(f"starter checkpoint {path} is not present")
+    from model_core.checkpoint import load_checkpoint
+    return load_checkpoint(path)
