@@ -34,8 +34,7 @@ from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
 from .rig.solve import ease_to_targets, two_bone_ik
 from .rig.reach import arm_chains, reach_pins, step_toward_pins
-
-FLOOR_PLANE = [0, 2]   # x and z of Y-up world coordinates
+from .rig.tracks import FLOOR_PLANE
 
 
 @dataclass(frozen=True)

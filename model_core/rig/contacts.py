@@ -29,9 +29,7 @@ from ..skeleton import Skeleton
 from .gait import REACH, FootKeys, FootPlan, heel_off, plan_steps, reach_drop
 from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
 from .solve import ease_to_targets, two_bone_ik
-from .tracks import smooth_tracks
-
-UP = 1
+from .tracks import UP, smooth_tracks
 
 
 def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
@@ -122,6 +120,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     feet = skeleton.indices(skeleton.feet)
     floor = np.percentile(np.asarray(actor, np.float64)[:, feet, UP], cfg.floor_percentile, axis=0)
     level = dict(zip(feet.tolist(), floor.tolist()))
+    pinned = mask is not None and bool(mask.any())
+    arms = arm_chains(skeleton, body_only=False)
     for i in range(len(flat)):
         sigma = cfg.smooth_seconds * fps
         flat[i] = smooth_tracks(flat[i], sigma)
@@ -131,8 +131,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             flat[i][:, hands] = flat[i][:, wrists] + rel
         if cfg.keep_bones:
             flat[i] = keep_bone_lengths(flat[i], skeleton.parents)
-        if mask is not None and mask.any():   # before the feet: they step with the body
-            flat[i] = step_toward_pins(flat[i], arm_chains(skeleton, body_only=False), mask, targets, fps, falloff)
+        if pinned:   # before the feet: they step with the body
+            flat[i] = step_toward_pins(flat[i], arms, mask, targets, fps, falloff)
         x = flat[i]
         if cfg.ground:
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
@@ -146,8 +146,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             x[..., UP] -= reach_drop(x, legs, plans, fps)[:, None]
         for (hip, knee, ankle, below), plan in zip(legs, plans):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
-    if mask is not None and mask.any():
-        arms, hands = arm_chains(skeleton, body_only=False), hand_joints_by_wrist(skeleton)
+    if pinned:
+        hands = hand_joints_by_wrist(skeleton)
         flat = np.stack([reach_pins(x, arms, mask, targets, falloff, hands) for x in flat])
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])

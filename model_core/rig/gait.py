@@ -21,9 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tracks import smooth_tracks
+from .tracks import UP, smooth_tracks
 
-UP = 1
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
 SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)
 REACH = 0.97                 # of thigh + shin: the longest a planted leg is stretched

@@ -13,10 +13,8 @@ import numpy as np
 
 from ..skeleton import Skeleton
 from .solve import ease_to_targets, two_bone_ik
-from .tracks import smooth_tracks
+from .tracks import FLOOR_PLANE, UP, smooth_tracks
 
-UP = 1
-FLOOR_PLANE = [0, 2]
 ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
 APPROACH_SPEED = 0.5    # m/s: the body walks over to (and back from) a pin it cannot reach at this pace
 EASE_SECONDS = 0.1      # the walk's start and end eased over about this (a Gaussian sigma)

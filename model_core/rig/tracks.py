@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
+UP = 1                 # world tracks are Y-up metres
+FLOOR_PLANE = [0, 2]   # ... so the floor plane is x and z
+
 
 def smooth_tracks(x: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian low-pass along frames of (N, J, 3) tracks (ends padded by repeating them)."""

@@ -15,7 +15,8 @@ from model_core import metrics as M
 from model_core import quality as Q
 from model_core.config import CleanupConfig
 from model_core.model import interaction_masks
-from model_core.rig.contacts import clean_reaction, ease_to_targets, two_bone_ik
+from model_core.rig.contacts import clean_reaction
+from model_core.rig.solve import ease_to_targets, two_bone_ik
 from model_core.pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
 from model_core.sampler import Constraints
 from model_core.skeleton import preset
