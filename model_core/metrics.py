@@ -391,6 +391,23 @@ def motion_quality(positions: np.ndarray, *, root: int, feet: np.ndarray, bones:
         floor_fraction_over_1cm=fp.fraction_over_1cm, bone_std=bone_length_std(positions, bones))
 
 
+def stance_leg_stretch(positions: np.ndarray, legs: list[tuple[int, int, int]]) -> float:
+    """How straight the standing leg is: per frame, the leg (hip, knee, ankle) whose ankle is
+    lower, its hip-ankle distance over thigh + shin (their median lengths); the median over
+    frames (and any leading axes) of (..., N, J, 3). Real people standing and walking: about
+    0.98 (the CMU pair); a crouch is lower."""
+    positions = np.asarray(positions, np.float64)
+    stretch, height = [], []
+    for hip, knee, ankle in legs:
+        full = (np.median(np.linalg.norm(positions[..., knee, :] - positions[..., hip, :], axis=-1), axis=-1)
+                + np.median(np.linalg.norm(positions[..., ankle, :] - positions[..., knee, :], axis=-1), axis=-1))
+        span = np.linalg.norm(positions[..., ankle, :] - positions[..., hip, :], axis=-1)
+        stretch.append(span / np.asarray(full)[..., None])
+        height.append(positions[..., ankle, 1])
+    lower = np.argmin(np.stack(height), axis=0)
+    return float(np.median(np.take_along_axis(np.stack(stretch), lower[None], axis=0)))
+
+
 def closest_approach(positions: np.ndarray, actor: np.ndarray, root: int, wrists: np.ndarray) -> tuple[float, float]:
     """(root, hands) closest approach to the actor in mm: the smallest floor-plane distance between
     the two roots, and between any wrist of one and any wrist of the other, over the clip (the mean

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as M
+from .rig.contacts import leg_chains
 from .skeleton import Skeleton
 
 MOVING_SPEED = 0.3   # m/s of the root: the person is stepping
@@ -43,6 +44,7 @@ class MotionStats:
     knee_range: float        # degrees
     moving_fraction: float   # frames above MOVING_SPEED
     step_rate: float         # lead-foot changes per second while moving
+    stance_stretch: float    # % of its reach the lower foot's leg spans (metrics.stance_leg_stretch)
 
 
 def knee_angles(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -88,8 +90,9 @@ def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> Motio
     moving = moving_frames(p, skeleton, fps)
     knees = knee_angles(p, skeleton)[moving if moving.sum() >= 10 else slice(None)]
     spread = np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)
+    stretch = 100.0 * M.stance_leg_stretch(p, [leg[:3] for leg in leg_chains(skeleton)])
     return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()),
-                       step_rate(p, skeleton, fps))
+                       step_rate(p, skeleton, fps), stretch)
 
 
 def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:
@@ -161,18 +164,20 @@ def main(argv: list[str] | None = None) -> int:
     ref_walk = MotionStats(*(float(np.nanmean([getattr(w, f.name) for w in walks]))
                              for f in dataclasses.fields(MotionStats)))
     print("| clip | motion | foot sliding (mm/frame) | mean accel (mm/frame²) | knee range (°) | "
-          "moving | steps/s | seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "moving | steps/s | stance leg stretch % | seed spread, root removed (mm) | slide / real | "
+          "accel / real | knee / real |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     totals: dict[str, list] = {}
     for name, pos, is_real in clips:
         ref = real[name] if is_real else ref_walk
         label = "real (the actor)" if is_real else "actor (procedural)"
         r = real[name]
         print(f"| {name} | {label} | {r.foot_sliding:.2f} | {r.acceleration:.2f} | {r.knee_range:.1f} | "
-              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | | | | |")
+              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | {r.stance_stretch:.1f} | | | | |")
         if not is_real:
             print(f"| {name} | real held-out walks (mean) | {ref.foot_sliding:.2f} | {ref.acceleration:.2f} | "
-                  f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | {ref.step_rate:.2f} | | | | |")
+                  f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | {ref.step_rate:.2f} | "
+                  f"{ref.stance_stretch:.1f} | | | | |")
         for mname, model in models:
             raw = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
             versions = [(mname, raw)]
@@ -198,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
         arr = np.array(rows)
         print(f"{mname}: mean over clips: slide/real {np.nanmean(arr[:, 0]):.2f}, accel/real "
               f"{np.nanmean(arr[:, 1]):.2f}, knee/real {np.nanmean(arr[:, 2]):.2f}, seed spread "
-              f"{np.nanmean(arr[:, 3]):.1f} mm, step rate/real {np.nanmean(arr[:, 4]):.2f}")
+              f"{np.nanmean(arr[:, 3]):.1f} mm, step rate/real {np.nanmean(arr[:, 4]):.2f}, stance leg "
+              f"stretch {np.nanmean(arr[:, 5]):.1f} % (real {np.nanmean(arr[:, 6]):.1f} %)")
     return 0
 
 
@@ -212,9 +218,10 @@ def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleto
     ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
               mean.knee_range / ref.knee_range)
     steps = mean.step_rate / ref.step_rate if ref.step_rate else float("nan")
-    totals.setdefault(mname, []).append(ratios + (spread, steps))
+    totals.setdefault(mname, []).append(ratios + (spread, steps, mean.stance_stretch, ref.stance_stretch))
     print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
-          f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | {spread:.1f} | "
+          f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | "
+          f"{mean.stance_stretch:.1f} | {spread:.1f} | "
           f"{ratios[0]:.2f} | {ratios[1]:.2f} | {ratios[2]:.2f} |")
 
 

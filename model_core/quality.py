@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as M
+from .rig.contacts import leg_chains
 from .skeleton import Skeleton
 
 CMU_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu_pairs" / "18_01-19_01"
@@ -88,7 +89,14 @@ COLUMNS = (("root_step_max", "root step max"), ("root_step_p99", "root step p99"
            ("joint_step_max", "joint step max"), ("joint_step_p99", "joint step p99"),
            ("acceleration", "mean accel"), ("foot_sliding", "foot slide"),
            ("floor_max_depth", "under floor max"), ("floor_fraction_over_1cm", "frames >1 cm under"),
-           ("bone_std", "bone std"), ("root_gap_min", "closest roots"), ("hand_gap_min", "closest hands"))
+           ("bone_std", "bone std"), ("stance_leg_pct", "stance leg stretch %"),
+           ("root_gap_min", "closest roots"), ("hand_gap_min", "closest hands"))
+
+
+def posture(positions: np.ndarray, skeleton: Skeleton) -> dict:
+    """The standing leg's stretch in % of its reach (`metrics.stance_leg_stretch`): a crouch is low."""
+    legs = [leg[:3] for leg in leg_chains(skeleton)]
+    return {"stance_leg_pct": 100.0 * M.stance_leg_stretch(positions, legs)}
 
 
 def closeness(positions: np.ndarray, actor: np.ndarray, skeleton: Skeleton) -> dict:
@@ -104,14 +112,16 @@ def quality_table(generate: Generator, skeleton: Skeleton, fps: float, seeds: tu
     rows = []
     real = None
     for clip in test_actors(skeleton, fps, take):
-        rows.append((clip.name, "actor", score(clip.actor, clip.actor, skeleton).as_dict()))
+        rows.append((clip.name, "actor", score(clip.actor, clip.actor, skeleton).as_dict()
+                     | posture(clip.actor, skeleton)))
         if clip.reactor is not None:
             real = clip.reactor
-            rows.append((clip.name, "real reactor b.bvh",
-                         score(real, clip.actor, skeleton).as_dict() | closeness(real, clip.actor, skeleton)))
+            rows.append((clip.name, "real reactor b.bvh", score(real, clip.actor, skeleton).as_dict()
+                         | posture(real, skeleton) | closeness(real, clip.actor, skeleton)))
         started = time.perf_counter()
         out = np.stack([generate(clip.actor, s) for s in seeds])
-        row = score(out, clip.actor, skeleton).as_dict() | closeness(out, clip.actor, skeleton)
+        row = (score(out, clip.actor, skeleton).as_dict() | posture(out, skeleton)
+               | closeness(out, clip.actor, skeleton))
         row["seconds"] = (time.perf_counter() - started) / len(seeds)
         rows.append((clip.name, "generated", row))
     return rows

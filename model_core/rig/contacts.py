@@ -86,7 +86,7 @@ def _lock_weights(planted: np.ndarray, blend: int) -> list[tuple[int, int, np.nd
     return out
 
 
-def _legs(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
+def leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
     """Per leg: (hip, knee, ankle, joints below the ankle), from the skeleton's foot joints."""
     feet = set(skeleton.feet)
     legs = []
@@ -138,7 +138,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
             x[..., UP] += float(np.median(floor - own))
             x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
-        legs = _legs(skeleton)
+        legs = leg_chains(skeleton)
         plans = [None] * len(legs)
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,

@@ -9,13 +9,13 @@ from model_core.choreography import walking_actor
 from model_core.config import CleanupConfig
 from model_core.normalization import facing_direction
 from model_core.prior_eval import knee_angles, step_rate
-from model_core.rig.contacts import _legs, _runs, clean_reaction
+from model_core.rig.contacts import _runs, clean_reaction, leg_chains
 from model_core.rig.gait import cadence, heel_off, plan_steps
 
 FPS = 30.0
 ACTOR, SKEL = walking_actor(FPS)          # its frame 0 stands still; its feet give the floor
 FEET = SKEL.indices(SKEL.feet)
-LEGS = _legs(SKEL)
+LEGS = leg_chains(SKEL)
 FLOOR = dict(zip(FEET.tolist(), np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0).tolist()))
 
 

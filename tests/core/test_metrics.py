@@ -178,3 +178,17 @@ def test_root_step_spike_flags_a_seam_and_not_smooth_fast_travel():
     assert motion_quality(fast, **args).root_step_spike < 1.0
     assert motion_quality(seam, **args).root_step_spike == pytest.approx(300.0, abs=1.0)
     assert motion_quality(fast, **args).root_step_max == pytest.approx(80.0)
+
+
+def test_stance_leg_stretch_reads_the_lower_foots_leg():
+    """Two legs (hip, knee, ankle) of 0.4 m bones: the straight one stands lower, the bent one
+    (knee at 90 degrees) is lifted; then the bent one stands lower."""
+    s = np.sqrt(0.08)                                   # 0.4 m bones at 90 degrees: ankle 0.566 m below
+    straight = [[0, 1.0, 0], [0, 0.6, 0], [0, 0.2, 0]]
+    bent = [[0.3, 1.0, 0], [0.3 + s, 1.0 - s, 0], [0.3, 1.0 - 2 * s, 0]]
+    x = np.array([straight + bent] * 4)                 # (4, 6, 3)
+    legs = [(0, 1, 2), (3, 4, 5)]
+    assert M.stance_leg_stretch(x, legs) == pytest.approx(1.0)
+    x[:, 3:, 1] -= 0.5                                  # the bent leg's ankle now the lower one
+    assert M.stance_leg_stretch(x, legs) == pytest.approx(np.sqrt(2) / 2)
+    assert M.stance_leg_stretch(np.stack([x, x]), legs) == pytest.approx(np.sqrt(2) / 2)  # leading axes
