@@ -2,8 +2,8 @@
 
 `clean_reaction` runs after sampling, on world joint tracks (Y-up metres, any fps):
 1. smooth: a light Gaussian low-pass of every joint track (sampler jitter; the hand joints
-   about their wrist twice as wide), then every bone
-   back to its median length over the clip (parent first, directions kept);
+   about their wrist twice as wide), then every bone back to its median length over the clip,
+   a left bone and its right mirror to the same length (parent first, directions kept);
 2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
    actor's floor (per-foot-joint levels estimated from the actor's feet), then bring down a
    body whose feet stay off the floor longer than a jump (`max_airborne_seconds`, eased);
@@ -32,15 +32,23 @@ from .solve import ease_to_targets, two_bone_ik
 from .tracks import UP, smooth_tracks
 
 
-def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
-    """(N, J, 3) tracks with every bone at its median length, directions kept (parents first)."""
+def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...], mirror: np.ndarray | None = None) -> np.ndarray:
+    """(N, J, 3) tracks with every bone at its median length, directions kept (parents first).
+
+    mirror (J,): the joint on the other side (`Skeleton.mirror_permutation`); a bone and its
+    mirror image then share the mean of their medians (a generated body's shins can differ
+    by 7 cm, and a short leg cannot stand on the floor beside a long one)."""
+    bones = [(j, p) for j, p in enumerate(parents) if p >= 0]
+    median = np.zeros(len(parents))
+    for j, p in bones:
+        median[j] = np.median(np.linalg.norm(x[:, j] - x[:, p], axis=-1))
+    if mirror is not None:
+        median = 0.5 * (median + median[np.asarray(mirror)])
     out = x.copy()
-    for j, p in enumerate(parents):
-        if p < 0:
-            continue
+    for j, p in bones:
         bone = x[:, j] - x[:, p]
         length = np.linalg.norm(bone, axis=-1, keepdims=True)
-        out[:, j] = out[:, p] + bone / np.maximum(length, 1e-9) * np.median(length)
+        out[:, j] = out[:, p] + bone / np.maximum(length, 1e-9) * median[j]
     return out
 
 
@@ -122,6 +130,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     level = dict(zip(feet.tolist(), floor.tolist()))
     pinned = mask is not None and bool(mask.any())
     arms = arm_chains(skeleton, body_only=False)
+    legs = leg_chains(skeleton)
     for i in range(len(flat)):
         sigma = cfg.smooth_seconds * fps
         flat[i] = smooth_tracks(flat[i], sigma)
@@ -130,7 +139,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             rel = smooth_tracks(flat[i][:, hands] - flat[i][:, wrists], 2 * sigma)
             flat[i][:, hands] = flat[i][:, wrists] + rel
         if cfg.keep_bones:
-            flat[i] = keep_bone_lengths(flat[i], skeleton.parents)
+            flat[i] = keep_bone_lengths(flat[i], skeleton.parents, skeleton.mirror_permutation)
         if pinned:   # before the feet: they step with the body
             flat[i] = step_toward_pins(flat[i], arms, mask, targets, fps, falloff)
         x = flat[i]
@@ -138,7 +147,6 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
             x[..., UP] += float(np.median(floor - own))
             x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
-        legs = leg_chains(skeleton)
         plans = [None] * len(legs)
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,

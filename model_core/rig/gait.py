@@ -7,9 +7,11 @@ feet take turns: one stays planted at a fixed spot on the floor while the other 
 low arc to where the pelvis will be at that foot's next mid-stance, so the body passes over
 each planted foot. The cadence grows with speed as a person's does (`cadence`: 1.5 steps/s
 at 0.5 m/s, 2 at 1.3 m/s, 2.6 at 2.4 m/s), and the swing's share of a step grows with it
-(walk to run). Standing, both feet stay where they were put. `reach_drop` then lowers the
-pelvis where a planted foot would be out of the leg's reach, which bends the knees as a
-walker's are bent; a planted foot behind the hip rolls up off its toe instead (`heel_off`).
+(walk to run). Standing, both feet stay where they were put, drawn in toward the hip where
+the model's stance is wider than the legs reach at its height (`STANCE_DROP`). `reach_drop`
+then lowers the pelvis where a planted foot would be out of the leg's reach, which bends the
+knees as a walker's are bent; a planted foot behind the hip rolls up off its toe instead
+(`heel_off`).
 The leg IK of `contacts` puts each ankle on its planned target, the knee bent toward the
 body's front.
 
@@ -25,8 +27,10 @@ from .tracks import UP, smooth_tracks
 
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
 SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)
-REACH = 0.97                 # of thigh + shin: the longest a planted leg is stretched
+REACH = 0.98                 # of thigh + shin: the longest a planted leg is stretched (the CMU pair
+                             # stand and walk on 0.977, `quality`'s stance leg stretch)
 MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
+STANCE_DROP = 0.02           # metres it may be lowered for the model's standing stance (more: narrower)
 LIFT_SKEW = 0.8              # swing height peaks early (u ** skew = 0.5), as the knee flexes after toe-off
 
 
@@ -224,8 +228,23 @@ def _wanted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], flo
             offsets = flat_foot(offsets, floor[below[0]] - floor[ankle])
         else:
             ankle_y = x[:, ankle, UP] - low                            # lowest foot joint on the floor
+        # a stance wider than the legs reach at the body's height (a floating lunge) comes in
+        # toward the hip: the pelvis keeps its height instead of dropping into a crouch
+        within = _horizontal_reach(x, hip, knee, ankle, ankle_y + STANCE_DROP)
+        rel = want - x[:, hip][:, [0, 2]]
+        dist = np.linalg.norm(rel, axis=-1, keepdims=True)
+        want = np.where(dist > within[:, None], x[:, hip][:, [0, 2]] + rel * within[:, None] / np.maximum(dist, 1e-9), want)
         feet.append((want, ankle_y, offsets))
     return feet
+
+
+def _horizontal_reach(x: np.ndarray, hip: int, knee: int, ankle: int, ankle_y: np.ndarray) -> np.ndarray:
+    """(N,) how far from under its hip (on the floor plane) a leg of x reaches an ankle at
+    height ankle_y (N,), stretched to REACH."""
+    upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))
+    lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
+    vertical = x[:, hip, UP] - ankle_y
+    return np.sqrt(np.maximum((REACH * (upper + lower)) ** 2 - vertical ** 2, 0.0))
 
 
 def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan],

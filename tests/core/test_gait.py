@@ -47,22 +47,27 @@ def test_a_gliding_body_walks_on_planted_feet():
     gliding = glide(np.full(120, 1.2))
     stepped = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(), FPS)
     locked = clean_reaction(gliding, ACTOR, SKEL, CleanupConfig(steps=False), FPS)
-    # the old cleanup leaves the glide: no lead changes, straight legs
+    # the old cleanup leaves the glide: no lead changes, straight legs, feet carried along the floor
     assert step_rate(locked, SKEL, FPS) == 0.0 and knee_range(locked) < 5.0
+    foot_speed = np.linalg.norm(np.diff(locked[:, FEET][..., [0, 2]], axis=0), axis=-1) * FPS
+    assert np.median(foot_speed) > 1.1
     # planned steps: about two a second at 1.2 m/s, as people walk; knees bend; no skating
     assert 1.3 <= step_rate(stepped, SKEL, FPS) <= 2.6, step_rate(stepped, SKEL, FPS)
     assert knee_range(stepped) > 20.0
-    assert foot_sliding(stepped) < 0.5 < foot_sliding(locked)
+    assert foot_sliding(stepped) < 0.5
     # the body still goes where the model sent it, on the floor, bones kept
     hips = SKEL.index(SKEL.root)
     np.testing.assert_allclose(stepped[:, hips, [0, 2]], locked[:, hips, [0, 2]], atol=1e-9)
     floor = np.percentile(ACTOR[:, FEET, 1], 2.0, axis=0)
     assert (stepped[:, FEET, 1] - floor).min() > -0.01
+    mirror = SKEL.mirror_permutation
     for hip, knee, ankle, _ in LEGS:
         for a, b in ((hip, knee), (knee, ankle)):
             length = np.linalg.norm(stepped[:, a] - stepped[:, b], axis=-1)
             assert length.std() < 1e-3
-            assert abs(length.mean() - np.linalg.norm(ACTOR[0, a] - ACTOR[0, b])) < 1e-3
+            # both legs at the mean of the model's left and right bone (one person, one leg length)
+            both = 0.5 * (np.linalg.norm(ACTOR[0, a] - ACTOR[0, b]) + np.linalg.norm(ACTOR[0, mirror[a]] - ACTOR[0, mirror[b]]))
+            assert abs(length.mean() - both) < 1e-3
 
 
 def test_planted_feet_stay_put_and_knees_bend_forward():
@@ -95,6 +100,39 @@ def test_planted_feet_stay_put_and_knees_bend_forward():
         # (but on the last frame before a lift-off the leg may be out of reach even on its toes)
         assert np.percentile(np.abs(flat[plan.planted, below[0], 1] - floor[below[0]]), 90) < 0.01
         assert abs(np.median(flat[plan.planted, ankle, 1]) - floor[ankle]) < 0.01
+
+
+def floating_lunge(frames: int = 90) -> np.ndarray:
+    """The actor's standing pose as a raw model may stand: 4 cm above the floor, the left foot
+    0.35 m behind, the right shin 5 cm short."""
+    pose = ACTOR[0].copy()
+    forward = facing_direction(ACTOR[:1], SKEL)[0]
+    for _, knee, ankle, below in LEGS:
+        foot = [ankle] + below
+        if SKEL.joint_names[ankle].startswith("Left"):
+            pose[foot] -= 0.35 * forward
+        else:
+            shin = pose[ankle] - pose[knee]
+            pose[foot] -= 0.05 * shin / np.linalg.norm(shin)
+    pose[:, 1] += 0.04
+    return np.repeat(pose[None], frames, axis=0)
+
+
+def test_a_floating_lunge_on_unequal_legs_stands_up_instead_of_crouching():
+    out = clean_reaction(floating_lunge(), ACTOR, SKEL, CleanupConfig(), FPS)
+    shins = [np.linalg.norm(out[:, ankle] - out[:, knee], axis=-1) for _, knee, ankle, _ in LEGS]
+    np.testing.assert_allclose(shins[0], shins[1], atol=1e-6)      # one person, one shin length
+    floor = np.array([FLOOR[j] for j in FEET.tolist()])
+    assert np.abs((out[:, FEET, 1] - floor).min(axis=1)).max() < 0.01   # standing on the floor
+    # the pelvis stays near its height (the old cleanup: 7 cm lower, the long leg bent to 0.88
+    # of its reach to match the short one and the wide stance)
+    root = SKEL.index(SKEL.root)
+    assert ACTOR[0, root, 1] - out[:, root, 1].mean() < 0.04
+    assert M.stance_leg_stretch(out, [leg[:3] for leg in LEGS]) > 0.93
+    for hip, knee, ankle, _ in LEGS:
+        stretch = np.linalg.norm(out[:, ankle] - out[:, hip], axis=-1) / (
+            np.linalg.norm(out[:, knee] - out[:, hip], axis=-1) + shins[0])
+        assert stretch.min() > 0.93
 
 
 def test_a_standing_body_keeps_its_feet_and_a_stopping_one_ends_on_both():
@@ -171,7 +209,8 @@ def test_a_skeleton_without_toes_steps_too():
     stepped = clean_reaction(gliding, actor, somof, CleanupConfig(), FPS)
     locked = clean_reaction(gliding, actor, somof, CleanupConfig(steps=False), FPS)
     feet = somof.indices(somof.feet)
-    slide = lambda x: M.foot_sliding(x[:, feet], height_threshold=0.05, speed_threshold=0.01).value  # noqa: E731
-    assert slide(stepped) < 0.5 < slide(locked)
+    assert M.foot_sliding(stepped[:, feet], height_threshold=0.05, speed_threshold=0.01).value < 0.5
+    carried = np.linalg.norm(np.diff(locked[:, feet][..., [0, 2]], axis=0), axis=-1) * FPS
+    assert np.median(carried) > 1.1                    # the old cleanup's feet skate with the body
     lead = lambda x: np.ptp(((x[:, feet[0]] - x[:, feet[1]]) * facing_direction(ACTOR[:1], SKEL)[0]).sum(-1))  # noqa: E731
     assert lead(stepped) > 0.3 > lead(locked)          # the feet pass each other
