@@ -50,6 +50,7 @@ class EvalConfig:
     foot_speed: float = 0.01           # m/frame: slower counts as a planted foot
     feature_steps: int = 1500
     device: str = "auto"
+    reaction_strengths: tuple[float, ...] = ()   # one more ReMoS row (DDIM) per classifier-free scale w
 
     def __post_init__(self) -> None:
         if self.samples < 1:
@@ -58,6 +59,8 @@ class EvalConfig:
             raise ConfigError(f"evaluate: ablation sampler must be 'ddpm' or 'ddim', not {self.ablation_method!r}")
         if self.max_windows < 0 or self.ddim_steps < 1 or self.feature_steps < 1:
             raise ConfigError("evaluate: max_windows >= 0, ddim_steps >= 1 and feature_steps >= 1 are required")
+        if any(not 0.0 <= w <= 10.0 for w in self.reaction_strengths):
+            raise ConfigError("evaluate: reaction strengths must be in [0, 10] (1 = plain conditional)")
 
 
 COLUMNS = (  # key, header, format
@@ -429,12 +432,23 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--features", default="runs/eval", help="folder for the feature-encoder checkpoints")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default=d.device)
+    p.add_argument("--reaction-strengths", type=_floats, default=d.reaction_strengths, metavar="W[,W...]",
+                   help="also a ReMoS DDIM row at each of these classifier-free guidance scales on the "
+                        "actor (checkpoints with a 'no actor' memory; 1 = the plain conditional row)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--allow-split-mismatch", action="store_true",
                    help="evaluate even if --data splits differently from the checkpoint's training data")
     p.add_argument("--out", help="write the markdown section to this file")
     p.add_argument("--json", action="store_true", help="print JSON instead of markdown")
     return p.parse_args(argv)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    """'0.5,1' -> (0.5, 1.0) for argparse."""
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, not {text!r}") from None
 
 
 def _ablation(spec: str) -> tuple[str, str]:
@@ -464,7 +478,7 @@ def _main(argv: list[str] | None) -> int:
             "samples": args.samples, "ddim_steps": args.ddim_steps, "ablation_method": args.ablation_sampler,
             "skip_ddpm": args.skip_ddpm, "max_windows": args.max_windows, "seed": args.seed,
             "contact_threshold": args.contact_threshold, "feature_steps": args.feature_steps,
-            "device": args.device}, "evaluate")
+            "device": args.device, "reaction_strengths": args.reaction_strengths}, "evaluate")
         ablations = [_ablation(s) for s in args.checkpoint_ablation]
         if args.threads:
             torch.set_num_threads(args.threads)
@@ -500,6 +514,11 @@ def _main(argv: list[str] | None) -> int:
             predictors.append((f"ReMoS {p.label}", p))
         p = SamplerPredictor(None, ddim, cfg.device, model=model)
         predictors.append((f"ReMoS {p.label}", p))
+        if cfg.reaction_strengths and not getattr(model, "null_actor", None):
+            raise ConfigError(f"{args.checkpoint} has no 'no actor' memory: --reaction-strengths needs one")
+        for w in cfg.reaction_strengths:
+            p = SamplerPredictor(None, replace(ddim, reaction_strength=w), cfg.device, model=model)
+            predictors.append((f"ReMoS {p.label}, reaction strength {w:g}", p))
         predictors.append(("nearest neighbour", NearestNeighbour(arrays=bank)))
         others = []
         for name, path in ablations:

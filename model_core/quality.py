@@ -215,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=2, help="seeds 0..S-1, pooled")
     p.add_argument("--no-speed-bound", action="store_true",
                    help="sample without the root speed bound (sampler.bound_root_speed), as before it")
+    p.add_argument("--reaction-strength", type=float, default=None,
+                   help="classifier-free guidance scale on the actor (default: the checkpoint's)")
     p.add_argument("--long-minutes", type=float, default=0.0,
                    help="also time a ping-pong a.bvh clip this long at DDIM-2 and print its peak memory")
     args = p.parse_args(argv)
@@ -223,8 +225,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     model = load_checkpoint(args.checkpoint)
     over = {"bound_root_speed": False} if args.no_speed_bound else {}
+    if args.reaction_strength is not None:
+        over["reaction_strength"] = args.reaction_strength
     print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}"
-          f"{', no root speed bound' if over else ''}; mm, mm/frame, mm/frame² at {model.fps:g} fps")
+          f"{', no root speed bound' if args.no_speed_bound else ''}"
+          f"{f', reaction strength {args.reaction_strength:g}' if args.reaction_strength is not None else ''}"
+          f"; mm, mm/frame, mm/frame² at {model.fps:g} fps")
     for cleanup in (False, True):
         rows = quality_table(pipeline_generator(model, args.steps, cleanup, **over), model.skeleton, model.fps,
                              tuple(range(args.seeds)))

@@ -1,7 +1,7 @@
 """Generation benchmark (real bpy): UI tick times of the modal job and generate-to-baked seconds.
 
-Usage: .venv/bin/python tools/bench_generate.py [--seconds 10] [--sampler DPMPP2M] [--steps 10]
-       [--checkpoint PATH] [--threads N] [--json]
+Usage: .venv/bin/python tools/bench_generate.py [--seconds 10] [--sampler DPMPP2M] [--steps 5]
+       [--checkpoint PATH] [--threads N] [--reaction-strength W] [--json]
 A keyed CMU-named actor and a reactor made by Create reactor; the job is ticked exactly as the
 modal operator ticks it (budget 0.08 s per tick), then baked. Without --checkpoint it uses the
 bundled starter model, or a random-weight `cpu` config model when none is installed.
@@ -52,13 +52,15 @@ def main(argv=None) -> None:
     """Run the benchmark and print a small table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="clip length at 30 fps")
-    ap.add_argument("--sampler", default="DPMPP2M", choices=["DDIM", "DDPM", "DPMPP2M"],
+    ap.add_argument("--sampler", default=None, choices=["DDIM", "DDPM", "DPMPP2M"],
                     help="default: the add-on's default")
-    ap.add_argument("--steps", type=int, default=10, help="DDIM / DPM-Solver++ steps")
+    ap.add_argument("--steps", type=int, default=None, help="DDIM / DPM-Solver++ steps (default: the add-on's)")
     ap.add_argument("--threads", type=int, default=0, help="CPU threads (0: the add-on's default)")
     ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--device", default="CPU", choices=["AUTO", "CPU", "CUDA", "MPS"])
+    ap.add_argument("--reaction-strength", type=float, default=None,
+                    help="the panel's Reaction strength (default: the model's)")
     args = ap.parse_args(argv)
     json_out = None
     if args.json:  # Blender prints operator reports on fd 1: keep stdout for the JSON alone
@@ -79,7 +81,13 @@ def main(argv=None) -> None:
     s.actor = actor
     bpy.ops.remos.create_reactor()
     ckpt = _checkpoint(args.checkpoint)
-    s.checkpoint, s.sampler, s.steps, s.device = str(ckpt), args.sampler, args.steps, args.device
+    s.checkpoint, s.device = str(ckpt), args.device
+    if args.sampler is not None:
+        s.sampler = args.sampler
+    if args.steps is not None:
+        s.steps = args.steps
+    if args.reaction_strength is not None:
+        s.reaction_from_model, s.reaction_strength = False, args.reaction_strength
     if args.threads:
         bpy.context.preferences.addons["remos_blender"].preferences.cpu_threads = args.threads
 
@@ -104,13 +112,15 @@ def main(argv=None) -> None:
     actions = job.finish(bpy.context)
     t_bake = time.perf_counter() - t0
     ticks = np.array(job.tick_seconds)
-    label = f"{args.sampler}-{job._run.sampling.sampler.steps_per_stage()}"
+    label = f"{s.sampler}-{job._run.sampling.sampler.steps_per_stage()}"
+    strength = job._run.sampling.sampler.config.reaction_strength
     if args.json:
         sys.stdout.flush()
         print(json.dumps({
             "machine": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "load_average": [round(x, 2) for x in os.getloadavg()], "bpy": bpy.app.version_string,
             "checkpoint": ckpt.name, "frames": frames, "sampler": label, "threads": threads,
+            "reaction_strength": strength,
             "windows": len(job._run.sampling.starts), "denoising_steps": job.steps_done,
             "load_s": t_load, "read_s": t_read, "sample_s": t_sample, "bake_s": t_bake,
             "button_to_keys_s": t_read + t_sample + t_bake,
@@ -120,7 +130,8 @@ def main(argv=None) -> None:
 
     print(f"machine: {platform.processor() or platform.machine()}, bpy {bpy.app.version_string}, "
           f"checkpoint {ckpt.name} ({model_bridge.cached_model_info(ckpt)})")
-    print(f"clip: {frames} frames at 30 fps, {label}, {threads} threads, {job.steps_done} denoising steps "
+    print(f"clip: {frames} frames at 30 fps, {label}, reaction strength {strength:g}, {threads} threads, "
+          f"{job.steps_done} denoising steps "
           f"({job._run.total} planned over {len(job._run.sampling.starts)} windows)")
     print("| stage | seconds |\n|---|---|")
     print(f"| load checkpoint (once, cached) | {t_load:.2f} |")

@@ -347,3 +347,31 @@ def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
     assert "holdout_start" in capsys.readouterr().err
     assert main(["--checkpoint", str(tmp_path / "missing.pt")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_evaluate_adds_a_row_per_reaction_strength(cmu_pair_dir, tmp_path, capsys):
+    """--reaction-strengths: one more ReMoS DDIM row per guidance scale, for checkpoints with a
+    "no actor" memory; a checkpoint without one is refused with what to do."""
+    from model_core.checkpoint import save_checkpoint
+    from model_core.config import load_config
+    from model_core.evaluate import main
+
+    data = dataclasses.asdict(load_config("cmu_starter").data) | {"root": str(cmu_pair_dir.parent)}
+    tiny = {"d_model": 16, "decoder_layers": 1, "encoder_layers": 1, "heads": 2, "ffn": 32, "dropout": 0.0}
+    paths = {}
+    for name, null in (("guided", True), ("plain", False)):
+        cfg_path = tmp_path / f"{name}.toml"
+        cfg_path.write_text(_toml({"model": tiny | {"null_actor": null}, "diffusion": {"steps": 8}, "data": data}))
+        torch.manual_seed(0)
+        paths[name] = save_checkpoint(tmp_path / f"{name}.pt", ReMoS.from_config(load_config(cfg_path), SKEL))
+    common = ["--data", str(tmp_path / "guided.toml"), "--samples", "2", "--ddim-steps", "2", "--skip-ddpm",
+              "--feature-steps", "20", "--features", str(tmp_path / "feat"), "--device", "cpu", "--threads", "1"]
+    assert main(["--checkpoint", str(paths["guided"]), "--reaction-strengths", "0,0.5", "--json"] + common) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)["rows"]}
+    plain, half = rows["ReMoS DDIM-2"], rows["ReMoS DDIM-2, reaction strength 0.5"]
+    assert "ReMoS DDIM-2, reaction strength 0" in rows
+    assert half["mpjpe"] != plain["mpjpe"]          # the guidance acts (the same seed otherwise)
+    assert main(["--checkpoint", str(paths["plain"]), "--reaction-strengths", "0.5"] + common) == 2
+    assert "no 'no actor' memory" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="reaction strengths"):
+        EvalConfig(reaction_strengths=(11.0,))
