@@ -1,4 +1,4 @@
-"""Command line: python -m model_core {bench,train,evaluate,generate,import-official,quality} ..."""
+"""Command line: python -m model_core {bench,train,evaluate,generate,import-official,quality,set-defaults} ..."""
 from __future__ import annotations
 
 import argparse
@@ -93,8 +93,14 @@ def _quality(argv: list[str]) -> int:
     return run(argv)
 
 
+def _set_defaults(argv: list[str]) -> int:
+    from .set_defaults import main as run
+    return run(argv)
+
+
 COMMANDS = {"bench": _bench, "train": _train, "evaluate": _evaluate,
-            "generate": _generate, "import-official": _import_official, "quality": _quality}
+            "generate": _generate, "import-official": _import_official, "quality": _quality,
+            "set-defaults": _set_defaults}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -76,3 +76,34 @@ def test_checkpoint_from_another_skeleton_is_refused(saved, tmp_path):
     torch.save(payload, swapped)
     with pytest.raises(CheckpointError, match="another skeleton"):
         load_checkpoint(swapped)
+
+
+def test_set_defaults_stores_sampler_settings_and_keeps_the_weights(saved, tmp_path, capsys):
+    """`python -m model_core set-defaults`: the sampler settings change, the weights and the
+    metadata stay, the change is recorded; bad keys and values are refused with the allowed ones."""
+    from model_core.__main__ import main
+    from model_core.config import ConfigError
+    from model_core.set_defaults import parse_setting, set_sampler_defaults
+
+    _model, path = saved
+    out = tmp_path / "calibrated.pt"
+    assert main(["set-defaults", str(path), "--sampler", "reaction_strength=0.5",
+                 "--sampler", "method=dpmpp2m", "--out", str(out)]) == 0
+    assert "reaction_strength = 0.5" in capsys.readouterr().out
+    before, after = load_checkpoint(path), load_checkpoint(out)
+    assert after.config.sampler.reaction_strength == 0.5 and after.config.sampler.method == "dpmpp2m"
+    assert before.config.sampler.reaction_strength == 1.0               # --out: the original is untouched
+    for a, b in zip(before.state_dict().values(), after.state_dict().values()):
+        assert torch.equal(a, b)
+    history = after.checkpoint_extra["sampler_defaults"]
+    assert history == [{"reaction_strength": [1.0, 0.5], "method": ["ddim", "dpmpp2m"]}]
+    assert {k: v for k, v in after.checkpoint_extra.items() if k != "sampler_defaults"} == before.checkpoint_extra
+    set_sampler_defaults(out, {"steps": 8})                               # in place, history grows
+    assert len(load_checkpoint(out).checkpoint_extra["sampler_defaults"]) == 2
+    assert parse_setting("bound_root_speed=false") == ("bound_root_speed", False)
+    with pytest.raises(ConfigError, match="unknown key"):
+        set_sampler_defaults(out, {"reaction_strenght": 0.5})
+    with pytest.raises(ConfigError, match="reaction_strength"):
+        set_sampler_defaults(out, {"reaction_strength": 20.0})
+    assert main(["set-defaults", str(out), "--sampler", "steps"]) == 2      # not KEY=VALUE: one line, exit 2
+    assert "KEY=VALUE" in capsys.readouterr().err
