@@ -162,7 +162,7 @@ class Request:
     method: str = "ddim"
     steps: int = 50
     guidance: float = 1e-3
-    reaction_strength: float = 1.0
+    reaction_strength: float | None = None   # None: the model's own (its sampler config)
     contact_guidance: float = 0.4
     key_falloff: int = 8
     bound_root_speed: bool = True
@@ -191,7 +191,7 @@ class Request:
             contact_guidance=s.contact_guidance, key_falloff=s.key_falloff, cleanup=s.cleanup,
             bound_root_speed=s.bound_root_speed, relocation_speed=s.relocation_speed,
             plan_steps=s.plan_steps,
-            reaction_strength=s.reaction_strength,
+            reaction_strength=None if s.reaction_from_model else s.reaction_strength,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
             device=s.device, frame_range=s.frame_range, frame_start=f0, frame_end=f1,
             pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
@@ -401,13 +401,17 @@ def prepare(context, request: Request) -> Plan:
     try:
         sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,
                                       guidance=request.guidance, contact_threshold=request.contact_threshold,
-                                      reaction_strength=request.reaction_strength,
+                                      reaction_strength=(model.config.sampler.reaction_strength
+                                                         if request.reaction_strength is None
+                                                         else request.reaction_strength),
                                       contact_guidance=request.contact_guidance,
                                       constraint_falloff=request.key_falloff,
                                       bound_root_speed=request.bound_root_speed,
                                       relocation_speed=request.relocation_speed)
         if device == "cpu":   # one network call per UI tick stays short (docs/results.md, issue 12)
-            sampler = dataclasses.replace(sampler, window_batch=min(sampler.window_batch, CPU_WINDOW_BATCH))
+            # a reaction strength other than 1 runs the network twice per call: half the windows
+            batch = CPU_WINDOW_BATCH if sampler.reaction_strength == 1.0 else max(1, CPU_WINDOW_BATCH // 2)
+            sampler = dataclasses.replace(sampler, window_batch=min(sampler.window_batch, batch))
         config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
         cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup, steps=request.plan_steps)
         pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup=cleanup)

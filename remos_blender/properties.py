@@ -114,7 +114,7 @@ class REMOS_PG_settings(PropertyGroup):
                                        update=_installed_chosen,
                                        description="Checkpoints found in the add-on and user folders")
     sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DPMPP2M")
-    steps: IntProperty(name="Steps", default=10, min=1, max=1000,
+    steps: IntProperty(name="Steps", default=5, min=1, max=1000,
                        description="DDIM / DPM-Solver++ denoising steps (DDPM always runs every diffusion step)")
     guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact")
@@ -137,10 +137,14 @@ class REMOS_PG_settings(PropertyGroup):
                              description="Clean up: where the body travels the feet take planned steps "
                                          "(one planted, one swinging); off locks only the model's own "
                                          "foot contacts, so a gliding model glides")
+    reaction_from_model: BoolProperty(name="Model's reaction strength", default=True,
+                                      description="Use the reaction strength stored with the model (the starter's "
+                                                  "0.5 was measured closest to real reactions); off: the value below")
     reaction_strength: FloatProperty(name="Reaction strength", default=1.0, min=0.0, soft_max=3.0, max=10.0,
                                      description="How strongly the reaction follows the actor (classifier-free "
-                                                 "guidance; 1 = plain, more = follows the actor more; models "
-                                                 "without a 'no actor' input ignore it)")
+                                                 "guidance; 1 = plain, more = follows the actor more, less = more "
+                                                 "like the model's single-person motion; any value but 1 runs the "
+                                                 "network twice per step; models without a 'no actor' input ignore it)")
     contact_threshold: FloatProperty(name="Contact threshold", default=0.45, min=0.01, soft_max=1.0,
                                      unit="LENGTH",
                                      description="Wrist-to-partner distance below which guidance acts")

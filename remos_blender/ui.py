@@ -136,7 +136,10 @@ class REMOS_PT_model(_Tab, Panel):
         steps.enabled = s.sampler != "DDPM"   # DDPM always runs every diffusion step
         steps.prop(s, "steps")
         layout.prop(s, "guidance")
-        layout.prop(s, "reaction_strength")
+        layout.prop(s, "reaction_from_model")
+        strength = layout.row()
+        strength.enabled = not s.reaction_from_model
+        strength.prop(s, "reaction_strength")
         layout.prop(s, "contact_guidance")
         layout.prop(s, "key_falloff")
         layout.prop(s, "bound_root_speed")

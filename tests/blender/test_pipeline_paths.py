@@ -86,3 +86,42 @@ def test_an_actor_imported_at_the_wrong_scale_is_refused(settings, scene, cmu_pa
     with pytest.raises(RuntimeError, match=r"actor 'studio_cm': the actor is 1\d\d m tall.*units.*Scale 0.01"):
         bpy.ops.remos.generate_reaction()
     assert len(bpy.data.actions) == actions and settings.status.startswith("Error")
+
+
+def test_the_reaction_strength_comes_from_the_model_unless_set(settings, scene, tmp_path):
+    """By default the panel takes the reaction strength stored with the checkpoint (the starter
+    stores its calibrated 0.5); unticked, its own value. Guided runs call the network twice, so
+    the CPU plan halves its windows per call."""
+    import dataclasses
+
+    import torch
+
+    from model_core.checkpoint import save_checkpoint
+    from model_core.config import load_config
+    from model_core.model import ReMoS
+
+    config = load_config("cpu")
+    config = dataclasses.replace(config, model=dataclasses.replace(config.model, null_actor=True),
+                                 sampler=dataclasses.replace(config.sampler, reaction_strength=0.5))
+    torch.manual_seed(0)
+    path = save_checkpoint(tmp_path / "guided.pt", ReMoS.from_config(config, preset("cmu"), fps=30.0, window=32))
+    actor = rigs.build_cmu_rig("Actor")
+    rigs.key_actor_motion(actor, range(1, 41))
+    settings.actor, settings.checkpoint, settings.frame_range = actor, str(path), "ACTOR"
+    assert bpy.ops.remos.create_reactor() == {"FINISHED"}
+    assert settings.reaction_from_model
+    request = model_bridge.Request.from_scene(scene)
+    assert request.reaction_strength is None
+    plan = model_bridge.prepare(bpy.context, request)
+    try:
+        assert plan.pipeline.sampler.config.reaction_strength == pytest.approx(0.5)
+        assert plan.pipeline.sampler.config.window_batch == model_bridge.CPU_WINDOW_BATCH // 2
+    finally:
+        plan.release()
+    settings.reaction_from_model, settings.reaction_strength = False, 1.0
+    plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
+    try:
+        assert plan.pipeline.sampler.config.reaction_strength == 1.0
+        assert plan.pipeline.sampler.config.window_batch == model_bridge.CPU_WINDOW_BATCH
+    finally:
+        plan.release()
