@@ -30,7 +30,7 @@ SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most 
 REACH = 0.98                 # of thigh + shin: the longest a planted leg is stretched (the CMU pair
                              # stand and walk on 0.977, `quality`'s stance leg stretch)
 MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
-STANCE_DROP = 0.02           # metres it may be lowered for the model's standing stance (more: narrower)
+STANCE_DROP = 0.02           # metres it may be lowered for the model's standing stance (a wider one is drawn in)
 LIFT_SKEW = 0.8              # swing height peaks early (u ** skew = 0.5), as the knee flexes after toe-off
 
 
