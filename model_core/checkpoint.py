@@ -112,7 +112,11 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
 def describe_checkpoint(path: str | Path) -> dict:
     """Skeleton, fps, window, config name and extra metadata without building the model."""
     payload = read_payload(path)
+    config = payload["config"]
     return {"skeleton": payload["skeleton"]["name"], "fps": payload["fps"],
-            "window": payload["window"], "objective": payload["config"]["train"]["objective"],
-            "family": payload["config"]["model"].get("family", "remos"),
+            "window": payload["window"], "objective": config["train"]["objective"],
+            "family": config["model"].get("family", "remos"),
+            # None: no "no actor" memory, so no classifier-free guidance on the actor
+            "reaction_strength": (float(config.get("sampler", {}).get("reaction_strength", 1.0))
+                                  if config["model"].get("null_actor") else None),
             "extra": payload.get("extra", {})}

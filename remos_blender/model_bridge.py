@@ -106,26 +106,42 @@ def load_model(path: Path, device: str = "cpu"):
     return model
 
 
-_summary_cache: dict[tuple, str] = {}
+_summary_cache: dict[tuple, tuple[str, dict]] = {}
+
+
+def _described(path: Path) -> tuple[str, dict]:
+    """(summary line, describe_checkpoint's dict) of a checkpoint file, read once per mtime;
+    ('', {}) when unknown, ('unusable: ...', {}) when the file cannot be used."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return "", {}
+    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+    if key not in _summary_cache:
+        if not torch_env.torch_status()[0]:
+            return "", {}
+        checkpoint = core_module("checkpoint")
+        try:
+            info = checkpoint.describe_checkpoint(path)
+            _summary_cache[key] = (f"{info['skeleton']}, {info['fps']:g} fps, window {info['window']}", info)
+        except Exception as exc:  # shown instead of the summary: the file is unusable
+            _summary_cache[key] = (f"unusable: {str(exc)[:80]}", {})
+    return _summary_cache[key]
 
 
 def checkpoint_summary(path: Path) -> str:
     """'cmu, 30 fps, window 32' for a checkpoint file (read once per mtime); '' when unknown."""
-    try:
-        stat = path.stat()
-    except OSError:
+    return _described(path)[0]
+
+
+def stored_reaction_strength(path: Path) -> str:
+    """For the panel: '0.5' (the reaction strength stored with the checkpoint), 'not used by
+    this model' (no "no actor" memory, so no guidance on the actor), or '' when unknown."""
+    info = _described(path)[1]
+    if not info:
         return ""
-    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
-    if key not in _summary_cache:
-        if not torch_env.torch_status()[0]:
-            return ""
-        checkpoint = core_module("checkpoint")
-        try:
-            info = checkpoint.describe_checkpoint(path)
-            _summary_cache[key] = f"{info['skeleton']}, {info['fps']:g} fps, window {info['window']}"
-        except Exception as exc:  # shown instead of the summary: the file is unusable
-            _summary_cache[key] = f"unusable: {str(exc)[:80]}"
-    return _summary_cache[key]
+    strength = info.get("reaction_strength")
+    return "not used by this model" if strength is None else f"{strength:g}"
 
 
 def cached_model_info(path: Path) -> str:

@@ -136,7 +136,12 @@ class REMOS_PT_model(_Tab, Panel):
         steps.enabled = s.sampler != "DDPM"   # DDPM always runs every diffusion step
         steps.prop(s, "steps")
         layout.prop(s, "guidance")
-        layout.prop(s, "reaction_from_model")
+        try:
+            stored = model_bridge.stored_reaction_strength(model_bridge.checkpoint_path(s.checkpoint))
+        except model_bridge.GenerationError:
+            stored = ""
+        layout.prop(s, "reaction_from_model",
+                    text="Model's reaction strength" + (f" ({stored})" if stored else ""))
         strength = layout.row()
         strength.enabled = not s.reaction_from_model
         strength.prop(s, "reaction_strength")

@@ -545,6 +545,12 @@ def test_checkpoint_summary_and_load(settings, scene, random_checkpoint, tmp_pat
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not torch")
     assert model_bridge.checkpoint_summary(bad).startswith("unusable")
+    # the panel names the reaction strength a model stores, or that it has none to use
+    assert model_bridge.stored_reaction_strength(random_checkpoint) == "not used by this model"
+    assert model_bridge.stored_reaction_strength(bad) == ""
+    starter = model_bridge.default_checkpoint()
+    if starter is not None and starter.name == "remos_cmu_starter.pt":
+        assert model_bridge.stored_reaction_strength(starter) == "0.5"
     assert bpy.ops.remos.load_checkpoint() == {"FINISHED"}
     assert model_bridge.cached_model_info(random_checkpoint) == "cmu, 31 joints, 30 fps, window 32"
     # loading is cached: the same object comes back until the file changes
