@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as M
-from .rig.contacts import leg_chains
+from .quality import posture
 from .skeleton import Skeleton
 
 MOVING_SPEED = 0.3   # m/s of the root: the person is stepping
@@ -90,9 +90,8 @@ def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> Motio
     moving = moving_frames(p, skeleton, fps)
     knees = knee_angles(p, skeleton)[moving if moving.sum() >= 10 else slice(None)]
     spread = np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)
-    stretch = 100.0 * M.stance_leg_stretch(p, [leg[:3] for leg in leg_chains(skeleton)])
     return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()),
-                       step_rate(p, skeleton, fps), stretch)
+                       step_rate(p, skeleton, fps), posture(p, skeleton)["stance_leg_pct"])
 
 
 def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:

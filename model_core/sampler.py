@@ -381,7 +381,7 @@ class SamplingRun:
                 falloff = cfg.constraint_falloff
                 world = np.stack([reach_pins(step_toward_pins(w, arms, pins, goals, model.fps, falloff), arms, pins,
                                              goals, falloff) for w in world])
-                world = ease_to_targets(world, pins, goals, cfg.constraint_falloff)
+                world = ease_to_targets(world, pins, goals, falloff)
             return world
 
         a_body = torch.as_tensor(ws.actor_body, device=dev)

@@ -126,8 +126,9 @@ class REMOS_PT_model(_Tab, Panel):
             path = model_bridge.checkpoint_path(s.checkpoint)
             info = (model_bridge.cached_model_info(path) or model_bridge.checkpoint_summary(path)
                     or ("file not found" if not path.exists() else ""))
+            stored = model_bridge.stored_reaction_strength(path)
         except model_bridge.GenerationError as exc:
-            info = str(exc)
+            info, stored = str(exc), ""
         row = layout.row()
         row.label(text=info or "not loaded yet")
         row.operator("remos.load_checkpoint", text="", icon="FILE_REFRESH")
@@ -136,10 +137,6 @@ class REMOS_PT_model(_Tab, Panel):
         steps.enabled = s.sampler != "DDPM"   # DDPM always runs every diffusion step
         steps.prop(s, "steps")
         layout.prop(s, "guidance")
-        try:
-            stored = model_bridge.stored_reaction_strength(model_bridge.checkpoint_path(s.checkpoint))
-        except model_bridge.GenerationError:
-            stored = ""
         layout.prop(s, "reaction_from_model",
                     text="Model's reaction strength" + (f" ({stored})" if stored else ""))
         strength = layout.row()

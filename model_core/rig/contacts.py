@@ -28,7 +28,7 @@ from ..config import CleanupConfig
 from ..skeleton import Skeleton
 from .gait import REACH, FootKeys, FootPlan, heel_off, plan_steps, reach_drop
 from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
-from .solve import ease_to_targets, two_bone_ik
+from .solve import chain_lengths, ease_to_targets, two_bone_ik
 from .tracks import UP, smooth_tracks
 
 
@@ -213,8 +213,7 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
         low = np.stack([target[:, UP] + offsets[:, i, UP] - level[j] if j in level else np.full(len(x), np.inf)
                         for i, j in enumerate(below)] + [target[:, UP] - level[ankle]], -1).min(-1)
         target[:, UP] -= np.minimum(low, 0.0)
-    upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))
-    lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
+    upper, lower = chain_lengths(x, hip, knee, ankle)
     # a planned step puts the foot where the model's knee did not expect it: bend toward the
     # body's front (and a little toward the model's own knee), never backwards
     pole = None

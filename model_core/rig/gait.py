@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .solve import chain_lengths
 from .tracks import UP, smooth_tracks
 
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
@@ -241,8 +242,7 @@ def _wanted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], flo
 def _horizontal_reach(x: np.ndarray, hip: int, knee: int, ankle: int, ankle_y: np.ndarray) -> np.ndarray:
     """(N,) how far from under its hip (on the floor plane) a leg of x reaches an ankle at
     height ankle_y (N,), stretched to REACH."""
-    upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))
-    lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
+    upper, lower = chain_lengths(x, hip, knee, ankle)
     vertical = x[:, hip, UP] - ankle_y
     return np.sqrt(np.maximum((REACH * (upper + lower)) ** 2 - vertical ** 2, 0.0))
 
@@ -252,9 +252,7 @@ def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans
     """(N,) how far to lower the body so every planted foot is within its leg's reach, eased."""
     need = np.zeros(len(x))
     for (hip, knee, ankle, _), plan in zip(legs, plans):
-        upper = np.median(np.linalg.norm(x[:, knee] - x[:, hip], axis=-1))
-        lower = np.median(np.linalg.norm(x[:, ankle] - x[:, knee], axis=-1))
-        reach = REACH * (upper + lower)
+        reach = REACH * sum(chain_lengths(x, hip, knee, ankle))
         d = plan.ankle - x[:, hip]
         horizontal = np.linalg.norm(d[:, [0, 2]], axis=-1)
         vertical = -d[:, UP]

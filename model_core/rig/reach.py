@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..skeleton import Skeleton
-from .solve import ease_to_targets, two_bone_ik
+from .solve import chain_lengths, ease_to_targets, two_bone_ik
 from .tracks import FLOOR_PLANE, UP, smooth_tracks
 
 ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
@@ -33,11 +33,6 @@ def _held(mask: np.ndarray, shoulder: int, wrist: int) -> np.ndarray:
 
 def _pinned(arms, mask: np.ndarray) -> list[tuple[int, int, int]]:
     return [arm for arm in arms if _held(mask, arm[0], arm[2]).any()]
-
-
-def _lengths(x: np.ndarray, shoulder: int, elbow: int, wrist: int) -> tuple[float, float]:
-    return (float(np.median(np.linalg.norm(x[:, elbow] - x[:, shoulder], axis=-1))),
-            float(np.median(np.linalg.norm(x[:, wrist] - x[:, elbow], axis=-1))))
 
 
 def _goals(x: np.ndarray, arm: tuple[int, int, int], mask: np.ndarray, targets: np.ndarray,
@@ -61,7 +56,7 @@ def step_toward_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.n
     gaps = []                                   # per pinned arm: (frames, floor-plane gap, allowed)
     need = np.zeros((len(x), 2))
     for shoulder, elbow, wrist in _pinned(arms, mask):
-        upper, lower = _lengths(x, shoulder, elbow, wrist)
+        upper, lower = chain_lengths(x, shoulder, elbow, wrist)
         goal, held = _goals(x, (shoulder, elbow, wrist), mask, targets, falloff)
         d = goal - x[:, shoulder]
         flat = d[:, FLOOR_PLANE]
@@ -113,7 +108,7 @@ def reach_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray
     reach is approached along the straight arm."""
     out = x.copy()
     for shoulder, elbow, wrist in _pinned(arms, mask):
-        upper, lower = _lengths(x, shoulder, elbow, wrist)
+        upper, lower = chain_lengths(x, shoulder, elbow, wrist)
         goal, active = _goals(x, (shoulder, elbow, wrist), mask, targets, falloff)
         pinned = active[:, None]
         # the elbow bends where the model bent it, smoothed: a constraint's edge often has the

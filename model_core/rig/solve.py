@@ -37,6 +37,13 @@ def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.n
     return new_mid, new_end
 
 
+def chain_lengths(x: np.ndarray, root: int, mid: int, end: int) -> tuple[float, float]:
+    """The median lengths over the clip (N, J, 3) of a two-bone chain's bones (thigh and shin,
+    upper arm and forearm): what the IK keeps and what a limb's reach is measured by."""
+    return (float(np.median(np.linalg.norm(x[:, mid] - x[:, root], axis=-1))),
+            float(np.median(np.linalg.norm(x[:, end] - x[:, mid], axis=-1))))
+
+
 def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
     """Pins/keys met exactly, their residual eased into the `falloff` frames around them.
 
