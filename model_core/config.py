@@ -238,6 +238,9 @@ class DataConfig:
     yaw: bool = True
     time_warp: float = 0.1              # +-10 % speed
     yaw_degrees: float = 15.0           # +- random turn of the canonical facing (train only)
+    # share of pair training windows played backwards (both people): one pair take that only
+    # approaches teaches every window to approach whatever the actor does (docs/results.md)
+    time_reverse: float = 0.0
     bvh_scale: float = CMU_UNIT_M       # metres per BVH unit (CMU 0.0564; centimetres 0.01)
     seed: int = 0
     # "per_frame": translate by the actor's root on every frame (the paper);

@@ -112,17 +112,24 @@ def with_lineage(info: dict, source: str, source_train: dict) -> dict:
             "fine_tuned_from": {"path": str(source), "train": source_train}}
 
 
+# [data] fields that only change how training windows are drawn, not what the model sees
+DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp", "time_reverse")
+
+
 def _weights_from(path: Path, config: RemosConfig, device, verb: str) -> ReMoS:
     """A model of `config` carrying the weights and statistics of checkpoint `path`.
 
     The checkpoint's [model], [diffusion] and [data] must equal the config's (training,
-    sampler and loss options may change).
+    sampler and loss options and the data's augmentations may change).
     """
     if not path.exists():
         raise ValueError(f"cannot {verb} {path}: no such checkpoint")
     stored = load_checkpoint(path, device)
     for section in ("model", "diffusion", "data"):
-        if getattr(stored.config, section) != getattr(config, section):
+        mine, theirs = getattr(config, section), getattr(stored.config, section)
+        if section == "data":
+            mine = dataclasses.replace(mine, **{f: getattr(theirs, f) for f in DATA_AUGMENTATIONS})
+        if mine != theirs:
             raise ValueError(f"cannot {verb} {path}: its [{section}] differs from the config "
                              "given now; use the original config's sections or start a new out_dir")
     model = ReMoS.from_config(config, stored.skeleton).to(device)

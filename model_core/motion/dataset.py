@@ -27,7 +27,8 @@ offset (training only), so the prior covers every place and facing a reactor may
 `data.solo_holdout` names whole trials kept for validation.
 
 Augmentation (training only, per draw): mirror (left/right joint swap + X reflection, in
-world space), time warp (speed in 1 +- time_warp, via `sample_at`), and a yaw jitter. World
+world space), time warp (speed in 1 +- time_warp, via `sample_at`), time reversal of pair
+windows (both people played backwards, with probability time_reverse), and a yaw jitter. World
 yaw rotation would be undone by the per-window canonical facing, so the jitter is added to
 the canonical yaw itself (up to +- yaw_degrees): the network sees pairs turned slightly
 away from the exact canonical facing, as it will when the facing estimate is noisy.
@@ -359,6 +360,8 @@ class PairDataset(torch.utils.data.Dataset):
             speed = rng.uniform(1.0 - cfg.time_warp, 1.0) if rng.random() < 0.5 else \
                 rng.uniform(1.0, max(top, 1.0))
         actor, reactor = self.world_window(index, speed)
+        if cfg.time_reverse > 0 and not self.solo and rng.random() < cfg.time_reverse:
+            actor, reactor = actor[::-1].copy(), reactor[::-1].copy()
         if cfg.mirror and rng.random() < 0.5:
             actor, reactor = mirror_positions(actor, self.skeleton), mirror_positions(reactor, self.skeleton)
         if self.solo:  # no partner to face: any facing, anywhere near the origin
@@ -477,6 +480,8 @@ def _check_config(cfg: DataConfig) -> None:
     if not 0.0 <= cfg.time_warp < 0.5 or cfg.yaw_degrees < 0 or cfg.bvh_scale <= 0:
         raise ConfigError("data.time_warp must be in [0, 0.5), data.yaw_degrees >= 0, "
                           "data.bvh_scale > 0")
+    if not 0.0 <= cfg.time_reverse <= 1.0:
+        raise ConfigError(f"data.time_reverse must be a share in [0, 1], not {cfg.time_reverse}")
 
 
 def build_datasets(data_config: DataConfig, skeleton: Skeleton) -> tuple[PairDataset, PairDataset]:

@@ -298,3 +298,22 @@ def test_somof_bad_file(tmp_path):
     bad.write_text(json.dumps([[[[0.0] * 10]]]))
     with pytest.raises(ValueError, match=r"expected shape \(windows, 2 people, frames, 39\)"):
         load_somof_raw(bad)
+
+
+def test_time_reverse_plays_both_people_backwards_and_only_when_asked(cmu_pair_dir):
+    plain = dict(mirror=False, yaw=False, time_warp=0.0)
+    for share, backwards in ((1.0, True), (0.0, False)):
+        train, _ = build_datasets(_cmu_cfg(cmu_pair_dir, time_reverse=share, **plain), CMU)
+        actor, reactor = train.world_window(7)
+        if backwards:
+            actor, reactor = actor[::-1].copy(), reactor[::-1].copy()
+        want = train._normalize(actor, reactor, 0.0)
+        got = train[7]
+        for key in ("actor_body", "reactor_body", "reactor_hands", "actor_root"):
+            np.testing.assert_allclose(got[key].numpy(), want[key].numpy(), atol=1e-6, err_msg=key)
+    # and the reversal shows: the actor's path in its window frame is another one
+    forward = build_datasets(_cmu_cfg(cmu_pair_dir, time_reverse=0.0, **plain), CMU)[0][7]["actor_root"]
+    reverse = build_datasets(_cmu_cfg(cmu_pair_dir, time_reverse=1.0, **plain), CMU)[0][7]["actor_root"]
+    assert not torch.allclose(forward, reverse, atol=1e-3)
+    with pytest.raises(ConfigError, match="time_reverse"):
+        build_datasets(_cmu_cfg(cmu_pair_dir, time_reverse=1.5), CMU)

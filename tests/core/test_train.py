@@ -69,7 +69,9 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
     torch.set_num_threads(1)
     cfg = small_config(cmu_pair_dir, tmp_path, steps=3)
     source = train(cfg)
+    # a fine-tune may change the loss and how windows are drawn (augmentations), not the data
     tuned_cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, acceleration=20.0),
+                                    data=dataclasses.replace(cfg.data, time_reverse=0.5, time_warp=0.0),
                                     train=dataclasses.replace(cfg.train, steps=1, lr=0.0, init_from=str(source),
                                                               out_dir=str(tmp_path / "tuned")))
     before, after = load_checkpoint(source), load_checkpoint(train(tuned_cfg))
@@ -82,6 +84,9 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
     other = dataclasses.replace(tuned_cfg, model=dataclasses.replace(tuned_cfg.model, d_model=32, heads=2))
     with pytest.raises(ValueError, match=r"fine-tune from .*\[model\] differs"):
         train(other)
+    shorter = dataclasses.replace(tuned_cfg, data=dataclasses.replace(tuned_cfg.data, window=16))
+    with pytest.raises(ValueError, match=r"fine-tune from .*\[data\] differs"):
+        train(shorter)
 
 
 def test_the_phase_clock_cuts_each_phase_to_its_last_step_once_its_share_is_spent(monkeypatch):
