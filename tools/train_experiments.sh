@@ -5,7 +5,8 @@
 #   bash tools/train_experiments.sh starter    issue 13's starter experiments, in dependency order
 #                                              (~4.5 h on one CPU thread; the prior continuation
 #                                              starts from the frozen-prior run's prior, the v5
-#                                              fine-tune from the v5 run)
+#                                              fine-tune from the v5 run; the v3.1 control
+#                                              from the shipped v3 file)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -14,7 +15,8 @@ case "${1:-ablations}" in
                       experiments/cmu_no_reaction_loss somof_body) ;;
   starter) configs=(experiments/cmu_starter_v3_window_layout experiments/cmu_starter_v3_foot_loss
                     experiments/cmu_starter_v4_frozen_prior experiments/cmu_prior_longer
-                    experiments/cmu_starter_v5_factorized experiments/cmu_starter_v5_factorized_smooth) ;;
+                    experiments/cmu_starter_v5_factorized experiments/cmu_starter_v5_factorized_smooth
+                    experiments/cmu_starter_v3_continued) ;;
   *) echo "usage: bash tools/train_experiments.sh [ablations|starter]" >&2; exit 2 ;;
 esac
 for cfg in "${configs[@]}"; do

@@ -142,11 +142,13 @@ def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
 
 
 def test_demo_actor_has_no_seams_and_no_crouch(starter, actors):
-    c = actors["demo"]
+    c, real = actors["demo"], actors["CMU"].reactor
     out = Q.pipeline_generator(starter, STEPS)(c.actor, 0)
     got, own = Q.score(out, c.actor, SKEL), Q.score(c.actor, c.actor, SKEL)
     assert got.joint_step_p99 <= 1.5 * own.joint_step_p99, (got, own)
-    assert got.floor_max_depth <= 10.0 and got.foot_sliding < 1.0
+    # the bound: the real partner's sliding (2.1 mm/frame; the uncleaned sampler 6-22)
+    ref = Q.score(real, actors["CMU"].actor, SKEL)
+    assert got.floor_max_depth <= 10.0 and got.foot_sliding <= ref.foot_sliding, (got, ref)
     # the raw reactor floats 5 cm in a wide stance on shins 7 cm unequal; the cleanup used to
     # lower it into a crouch to plant both feet (stance leg 94.7 %, pelvis 9 cm down)
     assert Q.posture(out, SKEL)["stance_leg_pct"] >= 96.0

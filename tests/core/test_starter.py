@@ -15,6 +15,7 @@ CHECKPOINTS = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints"
 STARTER = CHECKPOINTS / "remos_cmu_starter.pt"
 STARTER_V1 = CHECKPOINTS / "remos_cmu_starter_v1.pt"
 STARTER_V2 = CHECKPOINTS / "remos_cmu_starter_v2.pt"
+STARTER_V3 = CHECKPOINTS / "remos_cmu_starter_v3.pt"
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +56,31 @@ def test_starter_metadata(starter):
     assert starter.config.data.origin == "first_frame_ground" and set(starter.null_actor) == {"body", "hand"}
     assert starter.checkpoint_extra["train"]["solo_train_windows"] > 10000
     assert starter.config.model.root_relative and starter.config.loss.acceleration == 20.0
+    # v3.1: v3's body stage continued with half the pair windows played backwards
+    assert starter.config.data.time_reverse == 0.5
+    assert starter.checkpoint_extra["train"]["fine_tuned_from"]["path"].endswith("remos_cmu_starter_v3.pt")
+
+
+def _moves_in(model, actor: np.ndarray) -> float:
+    """Metres the reactor's root walks toward the actor's first-frame root in one raw window (2 seeds)."""
+    cfg = dataclasses.replace(model.config.sampler, steps=20)
+    out = ReactionSampler(model, cfg, device="cpu").run(actor, variations=2, seed=0).run_to_end()
+    root = model.skeleton.index(model.skeleton.root)
+    gap = lambda r: np.linalg.norm((r - actor[0, root])[:, [0, 2]], axis=-1)   # noqa: E731
+    return float(np.mean(gap(out[:, 0, root]) - gap(out[:, -1, root])))
+
+
+def test_the_starter_no_longer_walks_in_on_an_actor_who_stands(starter):
+    """v3 learned from one take that only approaches: it walked in 0.3 m in any window, here
+    beside the demo actor standing with its hand out (so overlapping windows averaged to a
+    reactor that kept its distance and backed away from an actor who walks up). v3.1 walks
+    in less than half as far; v3 stays loadable by path."""
+    actor, _ = handshake_actor(fps=30.0, seconds=6.0)
+    still = actor[60:84]
+    v3 = load_checkpoint(STARTER_V3)
+    assert not v3.config.data.time_reverse
+    before, now = _moves_in(v3, still), _moves_in(starter, still)
+    assert before > 0.25 and now < 0.5 * before, (before, now)
 
 
 def test_the_second_starter_stays_loadable_by_path():
