@@ -119,4 +119,7 @@ def describe_checkpoint(path: str | Path) -> dict:
             # None: no "no actor" memory, so no classifier-free guidance on the actor
             "reaction_strength": (float(config.get("sampler", {}).get("reaction_strength", 1.0))
                                   if config["model"].get("null_actor") else None),
+            # the hand stage's own scale where it has one (None: the same)
+            "hand_reaction_strength": (config.get("sampler", {}).get("hand_reaction_strength")
+                                       if config["model"].get("null_actor") else None),
             "extra": payload.get("extra", {})}

@@ -124,6 +124,8 @@ class SamplerConfig:
     # classifier-free guidance on the actor (models with model.null_actor): 1 = plain
     # conditional sampling, > 1 follows the actor more, 0 ignores it
     reaction_strength: float = 1.0
+    # the hand stage's own scale; None: reaction_strength. A stage at 1 runs the network once
+    hand_reaction_strength: float | None = None
     # compute per-window invariants (cross-attention keys/values, embeddings) once, not per step
     cache: bool = True
     precision: str = "float32"       # float32 | bfloat16 (autocast of the denoiser)
@@ -158,6 +160,21 @@ class SamplerConfig:
             raise ConfigError("sampler.constraint_falloff must be >= 0 (frames)")
         if not 0.0 <= self.reaction_strength <= 10.0:
             raise ConfigError("sampler.reaction_strength must be in [0, 10] (1 = plain conditional)")
+        hand = self.hand_reaction_strength
+        if hand is not None and (isinstance(hand, bool) or not isinstance(hand, (int, float))
+                                 or not 0.0 <= hand <= 10.0):
+            raise ConfigError("sampler.hand_reaction_strength must be in [0, 10] or left out "
+                              f"(= reaction_strength), not {hand!r}")
+
+    def at_strength(self, strength: float) -> "SamplerConfig":
+        """This config with one reaction strength for both stages (a user's explicit choice)."""
+        return dataclasses.replace(self, reaction_strength=float(strength), hand_reaction_strength=None)
+
+    def stage_reaction_strength(self, stage: str) -> float:
+        """The classifier-free scale on the actor for stage 'body' or 'hand'."""
+        if stage == "hand" and self.hand_reaction_strength is not None:
+            return float(self.hand_reaction_strength)
+        return self.reaction_strength
         if not 0.0 <= self.contact_guidance <= 1.0:
             raise ConfigError("sampler.contact_guidance must be in [0, 1] (share of the hand gap closed per step)")
 

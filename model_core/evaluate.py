@@ -517,7 +517,7 @@ def _main(argv: list[str] | None) -> int:
         if cfg.reaction_strengths and not getattr(model, "null_actor", None):
             raise ConfigError(f"{args.checkpoint} has no 'no actor' memory: --reaction-strengths needs one")
         for w in cfg.reaction_strengths:
-            p = SamplerPredictor(None, replace(ddim, reaction_strength=w), cfg.device, model=model)
+            p = SamplerPredictor(None, ddim.at_strength(w), cfg.device, model=model)
             predictors.append((f"ReMoS {p.label}, reaction strength {w:g}", p))
         predictors.append(("nearest neighbour", NearestNeighbour(arrays=bank)))
         others = []

@@ -543,6 +543,8 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
                                    ("reaction_strength", args.reaction_strength)) if v is not None}
     try:
         sampler = dataclasses.replace(model.config.sampler, **overrides)
+        if args.reaction_strength is not None:   # the user's strength is the whole reaction's
+            sampler = sampler.at_strength(args.reaction_strength)
         cleanup = dataclasses.replace(model.config.cleanup, enabled=not args.no_cleanup, steps=not args.no_steps)
         pipe = ReactionPipeline(model, sampler, PipelineConfig(variations=args.variations, seed=args.seed,
                                                                device=args.device), limits, cleanup=cleanup)

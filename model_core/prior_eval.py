@@ -127,7 +127,7 @@ def _generate(model, actor: np.ndarray, samples: int, seed: int, strength: float
 
     config = model.config.sampler
     if strength is not None:
-        config = dataclasses.replace(config, reaction_strength=strength)
+        config = config.at_strength(strength)
     return ReactionSampler(model, config, device="cpu").run(actor, variations=samples, seed=seed).run_to_end()
 
 

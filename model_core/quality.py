@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     model = load_checkpoint(args.checkpoint)
     over = {"bound_root_speed": False} if args.no_speed_bound else {}
     if args.reaction_strength is not None:
-        over["reaction_strength"] = args.reaction_strength
+        over.update(reaction_strength=args.reaction_strength, hand_reaction_strength=None)   # both stages
     print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}"
           f"{', no root speed bound' if args.no_speed_bound else ''}"
           f"{f', reaction strength {args.reaction_strength:g}' if args.reaction_strength is not None else ''}"

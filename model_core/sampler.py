@@ -447,7 +447,7 @@ class SamplingRun:
                 args = (flat[items], tt, memory, None if context is None else context[items],
                         None if q_mask is None else q_mask[items], None if k_mask is None else k_mask[items])
                 # classifier-free guidance on the actor for models with a "no actor" memory
-                x0[items] = (model.guided_denoise(stage, *args, strength=cfg.reaction_strength)
+                x0[items] = (model.guided_denoise(stage, *args, strength=cfg.stage_reaction_strength(stage))
                              if hasattr(model, "guided_denoise") else net.denoise(*args))
                 for done in w[items // Wn == K - 1].tolist():
                     self._counter += 1

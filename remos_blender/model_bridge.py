@@ -135,13 +135,16 @@ def checkpoint_summary(path: Path) -> str:
 
 
 def stored_reaction_strength(path: Path) -> str:
-    """For the panel: '0.5' (the reaction strength stored with the checkpoint), 'not used by
+    """For the panel: '0.5' (the reaction strength stored with the checkpoint; '0.5, hands 1'
+    where the hand stage stores its own), 'not used by
     this model' (no "no actor" memory, so no guidance on the actor), or '' when unknown."""
     info = _described(path)[1]
     if not info:
         return ""
-    strength = info.get("reaction_strength")
-    return "not used by this model" if strength is None else f"{strength:g}"
+    strength, hands = info.get("reaction_strength"), info.get("hand_reaction_strength")
+    if strength is None:
+        return "not used by this model"
+    return f"{strength:g}" if hands is None or hands == strength else f"{strength:g}, hands {hands:g}"
 
 
 def cached_model_info(path: Path) -> str:
@@ -417,13 +420,12 @@ def prepare(context, request: Request) -> Plan:
     try:
         sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,
                                       guidance=request.guidance, contact_threshold=request.contact_threshold,
-                                      reaction_strength=(model.config.sampler.reaction_strength
-                                                         if request.reaction_strength is None
-                                                         else request.reaction_strength),
                                       contact_guidance=request.contact_guidance,
                                       constraint_falloff=request.key_falloff,
                                       bound_root_speed=request.bound_root_speed,
                                       relocation_speed=request.relocation_speed)
+        if request.reaction_strength is not None:   # the panel's own strength: the whole reaction's
+            sampler = sampler.at_strength(request.reaction_strength)
         if device == "cpu":   # one network call per UI tick stays short (docs/results.md, issue 12)
             # a reaction strength other than 1 runs the network twice per call: half the windows
             batch = CPU_WINDOW_BATCH if sampler.reaction_strength == 1.0 else max(1, CPU_WINDOW_BATCH // 2)

@@ -15,7 +15,6 @@ first. `pingpong` is issue 9's 10 s actor (`a.bvh` forward and back; needs ../sh
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -83,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     actor = actor_clip(args.actor, skel, fps)
     sampler_cfg = model.config.sampler
     if args.strength is not None:
-        sampler_cfg = dataclasses.replace(sampler_cfg, reaction_strength=args.strength)
+        sampler_cfg = sampler_cfg.at_strength(args.strength)
     out = ReactionSampler(model, sampler_cfg, device="cpu").run(
         actor, variations=args.seeds, seed=0).run_to_end()
     if args.cleanup:

@@ -550,7 +550,7 @@ def test_checkpoint_summary_and_load(settings, scene, random_checkpoint, tmp_pat
     assert model_bridge.stored_reaction_strength(bad) == ""
     starter = model_bridge.default_checkpoint()
     if starter is not None and starter.name == "remos_cmu_starter.pt":
-        assert model_bridge.stored_reaction_strength(starter) == "0.5"
+        assert model_bridge.stored_reaction_strength(starter) == "0.5, hands 1"
     assert bpy.ops.remos.load_checkpoint() == {"FINISHED"}
     assert model_bridge.cached_model_info(random_checkpoint) == "cmu, 31 joints, 30 fps, window 32"
     # loading is cached: the same object comes back until the file changes

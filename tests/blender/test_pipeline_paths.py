@@ -89,8 +89,8 @@ def test_an_actor_imported_at_the_wrong_scale_is_refused(settings, scene, cmu_pa
 
 
 def test_the_reaction_strength_comes_from_the_model_unless_set(settings, scene, tmp_path):
-    """By default the panel takes the reaction strength stored with the checkpoint (the starter
-    stores its calibrated 0.5); unticked, its own value. Guided runs call the network twice, so
+    """By default the panel takes the reaction strengths stored with the checkpoint (the starter
+    stores its calibrated 0.5, the hands 1); unticked, its own value for both stages. Guided runs call the network twice, so
     the CPU plan halves its windows per call."""
     import dataclasses
 
@@ -102,7 +102,8 @@ def test_the_reaction_strength_comes_from_the_model_unless_set(settings, scene, 
 
     config = load_config("cpu")
     config = dataclasses.replace(config, model=dataclasses.replace(config.model, null_actor=True),
-                                 sampler=dataclasses.replace(config.sampler, reaction_strength=0.5))
+                                 sampler=dataclasses.replace(config.sampler, reaction_strength=0.5,
+                                                             hand_reaction_strength=1.0))
     torch.manual_seed(0)
     path = save_checkpoint(tmp_path / "guided.pt", ReMoS.from_config(config, preset("cmu"), fps=30.0, window=32))
     actor = rigs.build_cmu_rig("Actor")
@@ -114,11 +115,19 @@ def test_the_reaction_strength_comes_from_the_model_unless_set(settings, scene, 
     assert request.reaction_strength is None
     plan = model_bridge.prepare(bpy.context, request)
     try:
-        assert plan.pipeline.sampler.config.reaction_strength == pytest.approx(0.5)
-        assert plan.pipeline.sampler.config.window_batch == model_bridge.CPU_WINDOW_BATCH // 2
+        cfg = plan.pipeline.sampler.config
+        assert cfg.reaction_strength == pytest.approx(0.5) and cfg.stage_reaction_strength("hand") == 1.0
+        assert cfg.window_batch == model_bridge.CPU_WINDOW_BATCH // 2
     finally:
         plan.release()
-    settings.reaction_from_model, settings.reaction_strength = False, 1.0
+    # unticked, the panel's value is the whole reaction's: the hands' stored 1.0 gives way too
+    settings.reaction_from_model, settings.reaction_strength = False, 0.75
+    plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
+    try:
+        assert plan.pipeline.sampler.config.stage_reaction_strength("hand") == pytest.approx(0.75)
+    finally:
+        plan.release()
+    settings.reaction_strength = 1.0
     plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
     try:
         assert plan.pipeline.sampler.config.reaction_strength == 1.0

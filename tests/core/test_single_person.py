@@ -172,6 +172,15 @@ def test_no_actor_memory_and_classifier_free_guidance():
             for w in (1.0, 3.0)]
     one, three = (ReactionSampler(model, c, "cpu").run(world, seed=1).run_to_end() for c in cfgs)
     assert np.abs(one - three).max() > 1e-4
+    # the hand stage's own strength moves the hands only, and a user's strength is both stages'
+    hands3 = dataclasses.replace(cfgs[0], hand_reaction_strength=3.0)
+    out = ReactionSampler(model, hands3, "cpu").run(world, seed=1).run_to_end()
+    np.testing.assert_array_equal(out[:, :, sk.body_indices], one[:, :, sk.body_indices])
+    assert np.abs(out[:, :, sk.hand_indices] - one[:, :, sk.hand_indices]).max() > 1e-4
+    assert hands3.at_strength(0.5).stage_reaction_strength("hand") == 0.5
+    for bad in (11.0, "1", True):
+        with pytest.raises(ConfigError, match="hand_reaction_strength"):
+            dataclasses.replace(cfgs[0], hand_reaction_strength=bad)
     plain_model = _null_model(null_actor=False)
     one, three = (ReactionSampler(plain_model, c, "cpu").run(world, seed=1).run_to_end() for c in cfgs)
     np.testing.assert_array_equal(one, three)
