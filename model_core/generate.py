@@ -405,7 +405,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=float, default=None, help="spatial guidance strength (paper: 1e-3)")
     p.add_argument("--reaction-strength", type=float, default=None,
                    help="classifier-free guidance on the actor (models with a 'no actor' input): "
-                        "1 = plain conditional (default: the checkpoint's), >1 follows the actor more")
+                        "1 = plain conditional (default: the checkpoint's, which may give the hands their "
+                        "own), >1 follows the actor more; given, it is both stages'")
     p.add_argument("--contact-guidance", type=float, default=None,
                    help="share of the gap to the actor's nearest hand closed per step where the masks mark "
                         "contact (0 = off; default: the checkpoint's)")
