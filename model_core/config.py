@@ -165,6 +165,8 @@ class SamplerConfig:
                                  or not 0.0 <= hand <= 10.0):
             raise ConfigError("sampler.hand_reaction_strength must be in [0, 10] or left out "
                               f"(= reaction_strength), not {hand!r}")
+        if not 0.0 <= self.contact_guidance <= 1.0:
+            raise ConfigError("sampler.contact_guidance must be in [0, 1] (share of the hand gap closed per step)")
 
     def at_strength(self, strength: float) -> "SamplerConfig":
         """This config with one reaction strength for both stages (a user's explicit choice)."""
@@ -175,8 +177,6 @@ class SamplerConfig:
         if stage == "hand" and self.hand_reaction_strength is not None:
             return float(self.hand_reaction_strength)
         return self.reaction_strength
-        if not 0.0 <= self.contact_guidance <= 1.0:
-            raise ConfigError("sampler.contact_guidance must be in [0, 1] (share of the hand gap closed per step)")
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,14 @@ def test_unknown_config_key_is_refused_with_its_name():
         load_config("nonexistent")
 
 
+@pytest.mark.parametrize("key, value", [("contact_guidance", 1.5), ("reaction_strength", 11.0),
+                                        ("hand_reaction_strength", -1.0), ("relocation_speed", -1.0),
+                                        ("constraint_falloff", -1), ("window_batch", 0)])
+def test_every_sampler_range_is_checked(key, value):
+    with pytest.raises(ConfigError, match=f"sampler.{key}"):
+        config_from_dict({"sampler": {key: value}})
+
+
 def test_paper_config_values():
     cfg = load_config("paper")
     assert (cfg.model.d_model, cfg.model.decoder_layers, cfg.model.heads) == (256, 6, 4)
