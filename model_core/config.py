@@ -269,6 +269,11 @@ class DataConfig:
     solo_offset: float = 1.0            # metres: random ground-plane placement of solo windows
 
 
+# [data] fields that only change how training windows are drawn, not what the model sees: a
+# fine-tune may change them (train.py)
+DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp", "time_reverse")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Optimisation; the paper: Adam 1e-5, batch 64, StepLR(5 epochs, 0.99)."""

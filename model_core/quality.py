@@ -159,12 +159,15 @@ def raised_arm_keys(reactor: np.ndarray, skeleton: Skeleton, frames: list[int], 
 
 
 def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, device: str = "cpu",
-                       **sampler_overrides) -> Generator:
-    """Generate through `ReactionPipeline` (the CLI's and the add-on's path) at the model's fps."""
+                       strength: float | None = None, **sampler_overrides) -> Generator:
+    """Generate through `ReactionPipeline` (the CLI's and the add-on's path) at the model's fps;
+    strength: one reaction strength for both stages (default: the model's)."""
     from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
 
     over = dict(sampler_overrides, **({"steps": steps} if steps else {}))
     sampler = dataclasses.replace(model.config.sampler, **over)
+    if strength is not None:
+        sampler = sampler.at_strength(strength)
     clean = dataclasses.replace(model.config.cleanup, enabled=cleanup)
 
     def generate(actor: np.ndarray, seed: int) -> np.ndarray:
@@ -225,14 +228,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     model = load_checkpoint(args.checkpoint)
     over = {"bound_root_speed": False} if args.no_speed_bound else {}
-    if args.reaction_strength is not None:
-        over.update(reaction_strength=args.reaction_strength, hand_reaction_strength=None)   # both stages
     print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}"
           f"{', no root speed bound' if args.no_speed_bound else ''}"
           f"{f', reaction strength {args.reaction_strength:g}' if args.reaction_strength is not None else ''}"
           f"; mm, mm/frame, mm/frame² at {model.fps:g} fps")
     for cleanup in (False, True):
-        rows = quality_table(pipeline_generator(model, args.steps, cleanup, **over), model.skeleton, model.fps,
+        rows = quality_table(pipeline_generator(model, args.steps, cleanup, strength=args.reaction_strength, **over),
+                             model.skeleton, model.fps,
                              tuple(range(args.seeds)))
         if cleanup:
             rows = [r for r in rows if r[1] == "generated"]

@@ -26,7 +26,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from .checkpoint import load_checkpoint, read_payload, save_checkpoint
-from .config import RemosConfig, load_config
+from .config import DATA_AUGMENTATIONS, RemosConfig, load_config
 from .model import ReMoS
 from .devices import resolve_device
 from .skeleton import preset
@@ -110,10 +110,6 @@ def with_lineage(info: dict, source: str, source_train: dict) -> dict:
     stages replace theirs as they finish) and the source's own record under fine_tuned_from."""
     return {**info, "stages": dict(source_train.get("stages", {})),
             "fine_tuned_from": {"path": str(source), "train": source_train}}
-
-
-# [data] fields that only change how training windows are drawn, not what the model sees
-DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp", "time_reverse")
 
 
 def _weights_from(path: Path, config: RemosConfig, device, verb: str) -> ReMoS:

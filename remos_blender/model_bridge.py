@@ -136,8 +136,8 @@ def checkpoint_summary(path: Path) -> str:
 
 def stored_reaction_strength(path: Path) -> str:
     """For the panel: '0.5' (the reaction strength stored with the checkpoint; '0.5, hands 1'
-    where the hand stage stores its own), 'not used by
-    this model' (no "no actor" memory, so no guidance on the actor), or '' when unknown."""
+    where the hand stage stores its own), 'not used by this model' (no "no actor" memory, so
+    no guidance on the actor), or '' when unknown."""
     info = _described(path)[1]
     if not info:
         return ""

@@ -138,8 +138,9 @@ class REMOS_PG_settings(PropertyGroup):
                                          "(one planted, one swinging); off locks only the model's own "
                                          "foot contacts, so a gliding model glides")
     reaction_from_model: BoolProperty(name="Model's reaction strength", default=True,
-                                      description="Use the reaction strength stored with the model (the starter's "
-                                                  "0.5 was measured closest to real reactions); off: the value below")
+                                      description="Use the reaction strengths stored with the model (the starter's "
+                                                  "body 0.5, measured closest to real reactions, and hands 1); off: "
+                                                  "the value below, for the whole reaction")
     reaction_strength: FloatProperty(name="Reaction strength", default=1.0, min=0.0, soft_max=3.0, max=10.0,
                                      description="How strongly the reaction follows the actor (classifier-free "
                                                  "guidance; 1 = plain, more = follows the actor more, less = more "

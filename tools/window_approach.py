@@ -43,15 +43,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=20, help="DDIM steps")
     args = p.parse_args(argv)
     set_threads(0)
-    over = {} if args.strength is None else {"reaction_strength": args.strength}
     for path in args.checkpoints:
         model = load_checkpoint(path)
         skel, fps, window = model.skeleton, model.fps, model.config.data.window
         root = skel.index(skel.root)
         actor = handshake_actor(fps=fps, seconds=6.0)[0]
-        strength = over.get("reaction_strength", model.config.sampler.reaction_strength)
-        print(f"{path} (reaction strength {strength:g}, DDIM-{args.steps}, {args.seeds} seeds)")
-        raw = Q.pipeline_generator(model, args.steps, False, **over)
+        sampler = model.config.sampler if args.strength is None else model.config.sampler.at_strength(args.strength)
+        print(f"{path} (reaction strength {sampler.reaction_strength:g}, hands "
+              f"{sampler.stage_reaction_strength('hand'):g}, DDIM-{args.steps}, {args.seeds} seeds)")
+        raw = Q.pipeline_generator(model, args.steps, False, strength=args.strength)
         for start, what in PHASES:
             a = actor[start:start + window, root]
             r = np.stack([raw(actor[start:start + window], s)[:, root] for s in range(args.seeds)])
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  one window at frame {start:3d} (actor {what}): actor moves in {actor_in.mean():+.2f} m, "
                   f"reactor moves in {reactor_in.mean():+.2f} m, gap {floor_gap(a[0], r[:, 0]).mean():.2f} "
                   f"-> {floor_gap(a[-1], r[:, -1]).mean():.2f} m")
-        clean = Q.pipeline_generator(model, args.steps, True, **over)
+        clean = Q.pipeline_generator(model, args.steps, True, strength=args.strength)
         out = np.stack([clean(actor, s)[:, root] for s in range(args.seeds)])
         half = max(1, int(round(fps / 2)))
         gaps = floor_gap(actor[None, :, root], out).mean(0)
