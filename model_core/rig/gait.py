@@ -176,7 +176,10 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
             ease = u * u * (3 - 2 * u)
             pos = s["frm"] + (s["to"] - s["frm"]) * ease
             length = np.linalg.norm((s["to"] - s["frm"])[[0, 2]])
-            pos[UP] += step_height * float(np.clip(length / 0.4, 0.3, 1.5)) * np.sin(np.pi * u ** LIFT_SKEW)
+            # sin squared: the foot leaves and meets the floor without vertical speed (a plain
+            # sine of u ** skew has an infinite slope at u = 0 and lifted the ankle 4-6 cm in a
+            # swing's first frame, which popped the knee)
+            pos[UP] += step_height * float(np.clip(length / 0.4, 0.3, 1.5)) * np.sin(np.pi * u ** LIFT_SKEW) ** 2
             track[k][t], held[k][t] = pos, s["frm_shape"] + (s["to_shape"] - s["frm_shape"]) * ease
             if u >= 1.0:
                 spot[k], shape[k], swing[k] = s["to"], s["to_shape"], None

@@ -70,6 +70,17 @@ def test_a_gliding_body_walks_on_planted_feet():
             assert abs(length.mean() - both) < 1e-3
 
 
+@pytest.mark.parametrize("speed", [0.5, 1.2])
+def test_a_swing_leaves_and_meets_the_floor_smoothly(speed):
+    # the planned ankle's height has no kick at lift-off or touchdown: its largest one-frame
+    # change of vertical speed stays under 35 mm/frame^2 (the sine profile it replaced lifted
+    # the ankle 37-62 mm in a swing's first frame: 48-66 mm/frame^2, a knee pop)
+    for plan in planned_gait(glide(np.full(120, speed))):
+        assert plan.steps >= 2
+        height = plan.ankle[:, 1]
+        assert np.abs(np.diff(height, 2)).max() < 0.035
+
+
 def test_planted_feet_stay_put_and_knees_bend_forward():
     gliding = glide(np.full(120, 1.2))
     legs, floor = LEGS, FLOOR
