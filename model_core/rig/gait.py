@@ -23,13 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .solve import chain_lengths
+from .solve import chain_lengths, soft_limit
 from .tracks import UP, smooth_tracks
 
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
 SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)
 REACH = 0.98                 # of thigh + shin: the longest a planted leg is stretched (the CMU pair
                              # stand and walk on 0.977, `quality`'s stance leg stretch)
+HEEL_OFF_SOFT = 0.035        # of thigh + shin: the heel starts to rise this far short of REACH ...
+HEEL_OFF_BEHIND = 0.06       # ... on a foot this far behind the hip (blended in from under it)
 MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
 STANCE_DROP = 0.02           # metres it may be lowered for the model's standing stance (a wider one is drawn in)
 LIFT_SKEW = 0.8              # swing height peaks early (u ** skew = 0.5), as the knee flexes after toe-off
@@ -276,13 +278,16 @@ def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans
 
 
 def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: float,
-             allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             allowed: np.ndarray, soft: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(ankle, offsets) where a foot out of reach rolls onto its toes (heel raised).
 
     hip/ankle (N, 3), offsets (N, B, 3) with the toe first. On `allowed` frames (N,) whose
     ankle is farther than `reach` from the hip, the ankle moves to the nearest point `reach` from the
     hip and the toe's distance from the toe, the foot turning about the toe (which stays on
     its spot); where even that cannot reach, nothing changes (the IK then straightens the leg).
+    allowed may be a weight in [0, 1] (the roll blended in; the toe stays on its spot either
+    way). soft (metres): the heel starts to rise `soft` short of `reach` and the ankle's
+    distance eases onto it (`soft_limit`), so the knee does not stop dead when it comes up.
     """
     if not offsets.shape[1]:
         return ankle, offsets
@@ -291,9 +296,12 @@ def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: flo
     axis = toe - hip
     d = np.linalg.norm(axis, axis=-1)
     n = axis / np.maximum(d, 1e-9)[:, None]
+    wanted = np.linalg.norm(ankle - hip, axis=-1)
+    reach = np.minimum(soft_limit(wanted, reach, soft), reach)      # (N,)
     a = (d ** 2 + reach ** 2 - foot ** 2) / np.maximum(2 * d, 1e-9)
     radius2 = reach ** 2 - a ** 2
-    roll = allowed & (np.linalg.norm(ankle - hip, axis=-1) > reach) & (radius2 > 0) & (d < reach + foot)
+    weight = np.asarray(allowed, np.float64)
+    roll = (weight > 0) & (wanted > reach + 1e-9) & (radius2 > 0) & (d < reach + foot)
     if not roll.any():
         return ankle, offsets
     centre = hip + a[:, None] * n
@@ -302,8 +310,9 @@ def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: flo
     new = centre + np.sqrt(np.maximum(radius2, 0.0))[:, None] * off_axis / np.maximum(
         np.linalg.norm(off_axis, axis=-1, keepdims=True), 1e-9)
     turned = _rotate_between(offsets[:, 0], toe - new, offsets)
-    ankle = np.where(roll[:, None], new, ankle)
-    offsets = np.where(roll[:, None, None], turned, offsets)
+    w = np.where(roll, weight, 0.0)
+    ankle = ankle + w[:, None] * (new - ankle)
+    offsets = offsets + w[:, None, None] * (turned - offsets)
     return ankle, offsets
 
 

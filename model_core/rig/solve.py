@@ -21,9 +21,7 @@ def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.n
     d = target - root
     dist = np.linalg.norm(d, axis=-1)
     u = d / np.maximum(dist, 1e-9)[..., None]
-    if soft > 0:
-        start = upper + lower - soft
-        dist = np.where(dist > start, start + soft * (1 - np.exp(-(dist - start) / soft)), dist)
+    dist = soft_limit(dist, upper + lower, soft)
     reach = np.clip(dist, np.abs(upper - lower) + 1e-6, upper + lower - 1e-6)
     bend = mid - root if pole is None else pole
     pole = bend - (bend * u).sum(-1, keepdims=True) * u
@@ -35,6 +33,16 @@ def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.n
     new_mid = root + upper[..., None] * (cos_a[..., None] * u + np.sqrt(1 - cos_a ** 2)[..., None] * pole)
     new_end = root + reach[..., None] * u
     return new_mid, new_end
+
+
+def soft_limit(dist: np.ndarray, limit: np.ndarray | float, soft: float) -> np.ndarray:
+    """Distances eased onto `limit` ("soft IK"): unchanged below limit - soft, then approaching
+    limit asymptotically, so a limb running out of reach slows to a stop over about `soft`
+    metres instead of in one frame; soft <= 0: unchanged."""
+    if soft <= 0:
+        return dist
+    start = limit - soft
+    return np.where(dist > start, start + soft * (1 - np.exp(-(dist - start) / soft)), dist)
 
 
 def chain_lengths(x: np.ndarray, root: int, mid: int, end: int) -> tuple[float, float]:

@@ -81,6 +81,15 @@ def test_a_swing_leaves_and_meets_the_floor_smoothly(speed):
         assert np.abs(np.diff(height, 2)).max() < 0.035
 
 
+def test_the_knee_does_not_stop_dead_when_the_heel_comes_up():
+    # the rear foot's heel rises as the leg runs out of reach, eased in (heel_off's soft
+    # zone, blended in behind the hip): at 0.8 m/s the knee's largest one-frame change of
+    # velocity is 66 mm/frame^2 (the hard roll that switched on in a frame: 102)
+    stepped = clean_reaction(glide(np.full(120, 0.8)), ACTOR, SKEL, CleanupConfig(), FPS)
+    knees = [knee for _, knee, _, _ in LEGS]
+    assert np.linalg.norm(np.diff(stepped[:, knees], 2, axis=0), axis=-1).max() < 0.08
+
+
 def test_planted_feet_stay_put_and_knees_bend_forward():
     gliding = glide(np.full(120, 1.2))
     legs, floor = LEGS, FLOOR
