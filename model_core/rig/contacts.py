@@ -26,7 +26,7 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..skeleton import Skeleton
-from .gait import HEEL_OFF_BEHIND, HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, plan_steps, reach_drop
+from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
 from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
 from .solve import chain_lengths, ease_to_targets, two_bone_ik
 from .tracks import UP, smooth_tracks
@@ -221,11 +221,10 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
         # smoothed: the model's knee direction can turn fast, and a turning bend plane
         # swings the knee about a planted foot
         pole = smooth_tracks((plan.knee_pole + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
-        # a foot behind the hip (planted, or just lifted off) may roll up off its toe: blended in
-        # over HEEL_OFF_BEHIND, so the roll does not switch on in one frame as it passes under the hip
-        behind = np.clip(-((target - x[:, hip]) * plan.knee_pole).sum(-1) / (HEEL_OFF_BEHIND * (upper + lower)), 0, 1)
-        target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower),
-                                  behind * behind * (3 - 2 * behind), HEEL_OFF_SOFT * (upper + lower))
+        # a foot behind the hip (planted, or just lifted off) may roll up off its toe
+        behind = heel_roll_weight(x[:, hip], target, plan.knee_pole, upper + lower)
+        target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), behind,
+                                  HEEL_OFF_SOFT * (upper + lower))
     soft = 0.0 if plan is None else (1 - REACH) * (upper + lower)
     x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole, soft)
     x[:, below] = x[:, ankle:ankle + 1] + offsets

@@ -277,6 +277,14 @@ def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans
     return smooth_tracks(held[:, None, None], 0.1 * fps)[:, 0, 0]
 
 
+def heel_roll_weight(hip: np.ndarray, ankle: np.ndarray, front: np.ndarray, leg: float) -> np.ndarray:
+    """(N,) how much a foot may roll up off its toe (`heel_off`'s allowed): 0 in front of or
+    under the hip (front (N, 3): the body's facing), eased up to 1 at HEEL_OFF_BEHIND * leg
+    behind it, so the roll does not switch on in one frame as the foot passes under the hip."""
+    behind = np.clip(-((ankle - hip) * front).sum(-1) / (HEEL_OFF_BEHIND * leg), 0.0, 1.0)
+    return behind * behind * (3 - 2 * behind)
+
+
 def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: float,
              allowed: np.ndarray, soft: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(ankle, offsets) where a foot out of reach rolls onto its toes (heel raised).
@@ -297,11 +305,11 @@ def heel_off(hip: np.ndarray, ankle: np.ndarray, offsets: np.ndarray, reach: flo
     d = np.linalg.norm(axis, axis=-1)
     n = axis / np.maximum(d, 1e-9)[:, None]
     wanted = np.linalg.norm(ankle - hip, axis=-1)
-    reach = np.minimum(soft_limit(wanted, reach, soft), reach)      # (N,)
-    a = (d ** 2 + reach ** 2 - foot ** 2) / np.maximum(2 * d, 1e-9)
-    radius2 = reach ** 2 - a ** 2
+    limit = np.minimum(soft_limit(wanted, reach, soft), reach)      # (N,) where the ankle may be
+    a = (d ** 2 + limit ** 2 - foot ** 2) / np.maximum(2 * d, 1e-9)
+    radius2 = limit ** 2 - a ** 2
     weight = np.asarray(allowed, np.float64)
-    roll = (weight > 0) & (wanted > reach + 1e-9) & (radius2 > 0) & (d < reach + foot)
+    roll = (weight > 0) & (wanted > limit + 1e-9) & (radius2 > 0) & (d < limit + foot)
     if not roll.any():
         return ankle, offsets
     centre = hip + a[:, None] * n
