@@ -53,6 +53,13 @@ class ModelConfig:
     # in window space), so the pose is standardized on its own scale instead of being swamped
     # by where the person stands in the window (std ~0.55 m on every joint); False: the paper's
     root_relative: bool = False
+    # > 0: EDM's preconditioning (Karras et al. 2022) with this data std s: the denoiser's x0
+    # is c_skip x_t / sqrt(abar_t) + c_out F, sigma_t^2 = (1 - abar_t) / abar_t,
+    # c_skip = s^2 / (sigma_t^2 + s^2), c_out = sigma_t s / sqrt(sigma_t^2 + s^2). At low noise
+    # the input passes through and the network F predicts the (unit-scale) noise; a plain x0
+    # network has to rebuild every coordinate through its tokens, and the starter's does so with
+    # an error floor (tools/copy_test.py). 0: the paper's plain x0 prediction.
+    skip_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -60,6 +67,8 @@ class ModelConfig:
         if self.d_model % self.heads:
             raise ConfigError(f"model.d_model={self.d_model} must be divisible by "
                               f"model.heads={self.heads}")
+        if not self.skip_sigma >= 0:
+            raise ConfigError(f"model.skip_sigma must be >= 0, not {self.skip_sigma}")
         if self.cross_attention not in ("cost", "spatial_temporal"):
             raise ConfigError("model.cross_attention must be 'cost' or 'spatial_temporal', "
                               f"not {self.cross_attention!r}")
@@ -272,6 +281,8 @@ class DataConfig:
 # [data] fields that only change how training windows are drawn, not what the model sees: a
 # fine-tune may change them (train.py)
 DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp", "time_reverse")
+# [model] fields a fine-tune may change: how the weights' output is used, not their shapes
+MODEL_REPARAMETRIZATIONS = ("skip_sigma",)
 
 
 @dataclass(frozen=True)

@@ -60,8 +60,10 @@ class ReMoS(nn.Module):
         self.schedule = NoiseSchedule(config.diffusion)
         jb, jh = skeleton.num_body, skeleton.num_hand
         T = config.diffusion.steps
-        self.body = StageDenoiser(config.model, jb, jb, T)
-        self.hand = StageDenoiser(config.model, jh, jh, T, context_features=jb * 3) if jh else None
+        alpha_bar = self.schedule.alphas_cumprod
+        self.body = StageDenoiser(config.model, jb, jb, T, alpha_bar=alpha_bar)
+        self.hand = StageDenoiser(config.model, jh, jh, T, context_features=jb * 3,
+                                  alpha_bar=alpha_bar) if jh else None
         body_stats = body_stats or Stats.identity(jb)
         self.register_buffer("body_mean", torch.as_tensor(body_stats.mean, dtype=torch.float32))
         self.register_buffer("body_std", torch.as_tensor(body_stats.std, dtype=torch.float32))

@@ -235,11 +235,26 @@ class DecoderLayer(nn.Module):
         return x + self.drop(self.ffn(h))
 
 
+def skip_weights(sigma_data: float, alpha_bar: torch.Tensor | None, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(skip_in, skip_out) per timestep for model.skip_sigma = s (EDM's preconditioning, Karras
+    et al. 2022): x0 = c_skip x_t / sqrt(abar) + c_out F with sigma^2 = (1 - abar) / abar,
+    c_skip = s^2 / (sigma^2 + s^2), c_out = sigma s / sqrt(sigma^2 + s^2); (0, 1) when s = 0."""
+    if sigma_data <= 0:
+        return torch.zeros(steps), torch.ones(steps)
+    if alpha_bar is None or alpha_bar.shape != (steps,):
+        raise ValueError("model.skip_sigma needs the schedule's alpha_bar for every timestep")
+    ab = alpha_bar.double()
+    sigma2 = (1 - ab) / ab
+    c_skip = sigma_data ** 2 / (sigma2 + sigma_data ** 2)
+    c_out = sigma2.sqrt() * sigma_data / (sigma2 + sigma_data ** 2).sqrt()
+    return (c_skip / ab.sqrt()).float(), c_out.float()
+
+
 class StageDenoiser(nn.Module):
     """x0-predicting denoiser for one stage of the cascade (body or hands)."""
 
     def __init__(self, cfg: ModelConfig, joints: int, actor_joints: int, diffusion_steps: int,
-                 context_features: int = 0):
+                 context_features: int = 0, alpha_bar: torch.Tensor | None = None):
         super().__init__()
         d = cfg.d_model
         self.cfg, self.joints, self.actor_joints = cfg, joints, actor_joints
@@ -258,6 +273,11 @@ class StageDenoiser(nn.Module):
         self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.decoder_layers))
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.SiLU(), nn.Linear(d, 3))
         self.diffusion_steps = diffusion_steps
+        # model.skip_sigma: x0 = skip_in[t] * x_t + skip_out[t] * network (derived from the
+        # config and the schedule, so not stored in checkpoints)
+        skip_in, skip_out = skip_weights(cfg.skip_sigma, alpha_bar, diffusion_steps)
+        self.register_buffer("skip_in", skip_in, persistent=False)
+        self.register_buffer("skip_out", skip_out, persistent=False)
         self._time_cache: dict = {}
         self._bf16_layers: tuple | None = None     # (weights key, decoder layers with bf16 Linears)
 
@@ -335,7 +355,10 @@ class StageDenoiser(nn.Module):
             raise ValueError("this stage needs a context (the stage-one reactor body)")
         with _autocast(x_t.device, memory.precision):
             out = self._denoise(x_t, t, memory, context, q_mask, k_mask)
-        return out.float()
+        out = out.float()
+        if self.cfg.skip_sigma > 0:
+            out = self.skip_in[t][:, None, None, None] * x_t + self.skip_out[t][:, None, None, None] * out
+        return out
 
     def _weights_key(self, params: list[torch.Tensor]) -> tuple:
         return tuple(p._version for p in params), tuple(p.data_ptr() for p in params)

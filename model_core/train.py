@@ -26,7 +26,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from .checkpoint import load_checkpoint, read_payload, save_checkpoint
-from .config import DATA_AUGMENTATIONS, RemosConfig, load_config
+from .config import DATA_AUGMENTATIONS, MODEL_REPARAMETRIZATIONS, RemosConfig, load_config
 from .model import ReMoS
 from .devices import resolve_device
 from .skeleton import preset
@@ -116,7 +116,8 @@ def _weights_from(path: Path, config: RemosConfig, device, verb: str) -> ReMoS:
     """A model of `config` carrying the weights and statistics of checkpoint `path`.
 
     The checkpoint's [model], [diffusion] and [data] must equal the config's (training,
-    sampler and loss options and the data's augmentations may change).
+    sampler and loss options, the data's augmentations and, for a fine-tune, the model's
+    output parametrization may change).
     """
     if not path.exists():
         raise ValueError(f"cannot {verb} {path}: no such checkpoint")
@@ -125,6 +126,8 @@ def _weights_from(path: Path, config: RemosConfig, device, verb: str) -> ReMoS:
         mine, theirs = getattr(config, section), getattr(stored.config, section)
         if section == "data":
             mine = dataclasses.replace(mine, **{f: getattr(theirs, f) for f in DATA_AUGMENTATIONS})
+        if section == "model" and verb != "resume":
+            mine = dataclasses.replace(mine, **{f: getattr(theirs, f) for f in MODEL_REPARAMETRIZATIONS})
         if mine != theirs:
             raise ValueError(f"cannot {verb} {path}: its [{section}] differs from the config "
                              "given now; use the original config's sections or start a new out_dir")

@@ -119,3 +119,36 @@ def test_factorized_self_attention_reaches_only_a_tokens_frame_and_joint(self_at
 def test_wrong_joint_count_is_named(model):
     with pytest.raises(ValueError, match="joints"):
         model.body.encode_actor(torch.randn(1, 8, 7, 3))
+
+
+def test_skip_parametrization_passes_the_input_at_low_noise_and_the_network_at_high():
+    """model.skip_sigma: x0 = c_skip x_t / sqrt(abar) + c_out F (EDM); plain x0 when 0."""
+    config = load_config("cpu")
+    plain_cfg = dataclasses.replace(config, model=dataclasses.replace(config.model, skip_sigma=0.0))
+    skip_cfg = dataclasses.replace(config, model=dataclasses.replace(config.model, skip_sigma=0.5))
+    torch.manual_seed(0)
+    plain = ReMoS.from_config(plain_cfg, preset("cmu"), window=8).eval()
+    skip = ReMoS.from_config(skip_cfg, preset("cmu"), window=8).eval()
+    skip.load_state_dict(plain.state_dict())           # same weights: the skip is not stored
+    j = plain.skeleton.num_body
+    x, actor = torch.randn(2, 8, j, 3), torch.randn(2, 8, j, 3)
+    ab = plain.schedule.alphas_cumprod
+    with torch.no_grad():
+        for t in (0, 100, plain.schedule.num_steps - 1):
+            tt = torch.full((2,), t)
+            f, d = plain.body(x, tt, actor), skip.body(x, tt, actor)
+            sigma2 = (1 - ab[t]) / ab[t]
+            c = float(0.25 / (sigma2 + 0.25))
+            c_out = float(sigma2 ** 0.5 * 0.5 / (sigma2 + 0.25) ** 0.5)
+            expected = c * x / float(ab[t]) ** 0.5 + c_out * f
+            assert torch.allclose(d, expected, atol=1e-5), t
+        # at t = 0 the noisy input passes through; at T - 1 the network's prediction does
+        assert (skip.body(x, torch.zeros(2, dtype=torch.long), actor) - x).abs().max() < 0.01
+    assert skip.body.skip_out[-1] > 0.49 and skip.body.skip_in[-1] < 0.03   # c_out -> s
+    assert not any("skip" in k for k in skip.state_dict())
+
+
+def test_skip_sigma_must_not_be_negative():
+    from model_core.config import ConfigError, ModelConfig
+    with pytest.raises(ConfigError, match="skip_sigma"):
+        ModelConfig(skip_sigma=-1.0)

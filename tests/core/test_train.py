@@ -69,15 +69,17 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
     torch.set_num_threads(1)
     cfg = small_config(cmu_pair_dir, tmp_path, steps=3)
     source = train(cfg)
-    # a fine-tune may change the loss and how windows are drawn (augmentations), not the data
+    # a fine-tune may change the loss, how windows are drawn (augmentations) and how the
+    # network's output is used (model.skip_sigma), not the data or the network's shapes
     tuned_cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, acceleration=20.0),
+                                    model=dataclasses.replace(cfg.model, skip_sigma=1.0),
                                     data=dataclasses.replace(cfg.data, time_reverse=0.5, time_warp=0.0),
                                     train=dataclasses.replace(cfg.train, steps=1, lr=0.0, init_from=str(source),
                                                               out_dir=str(tmp_path / "tuned")))
     before, after = load_checkpoint(source), load_checkpoint(train(tuned_cfg))
     for (name, a), b in zip(before.state_dict().items(), after.state_dict().values()):
         assert torch.equal(a, b), name                 # weights and statistics carried over
-    assert after.config.loss.acceleration == 20.0
+    assert after.config.loss.acceleration == 20.0 and after.config.model.skip_sigma == 1.0
     record = after.checkpoint_extra["train"]
     assert record["fine_tuned_from"]["path"] == str(source) and record["stages"]["body"]["fine_tuned"]
     assert record["fine_tuned_from"]["train"]["stages"]["body"]["steps"] == 3
