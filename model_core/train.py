@@ -112,7 +112,7 @@ def with_lineage(info: dict, source: str, source_train: dict) -> dict:
             "fine_tuned_from": {"path": str(source), "train": source_train}}
 
 
-def _weights_from(path: Path, config: RemosConfig, device, verb: str) -> ReMoS:
+def _weights_from(path: Path, config: RemosConfig, device, verb: str, fine_tune: bool = False) -> ReMoS:
     """A model of `config` carrying the weights and statistics of checkpoint `path`.
 
     The checkpoint's [model], [diffusion] and [data] must equal the config's (training,
@@ -126,7 +126,7 @@ def _weights_from(path: Path, config: RemosConfig, device, verb: str) -> ReMoS:
         mine, theirs = getattr(config, section), getattr(stored.config, section)
         if section == "data":
             mine = dataclasses.replace(mine, **{f: getattr(theirs, f) for f in DATA_AUGMENTATIONS})
-        if section == "model" and verb != "resume":
+        if section == "model" and fine_tune:
             mine = dataclasses.replace(mine, **{f: getattr(theirs, f) for f in MODEL_REPARAMETRIZATIONS})
         if mine != theirs:
             raise ValueError(f"cannot {verb} {path}: its [{section}] differs from the config "
@@ -178,7 +178,7 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
         state = read_payload(last)["extra"].get("resume", state)
         _log(f"resumed from {last}: stage {stages[state['stage_index']] if state['stage_index'] < len(stages) else 'done'}, step {state['step']}")
     elif tcfg.init_from:
-        model = _weights_from(Path(tcfg.init_from), config, device, "fine-tune from")
+        model = _weights_from(Path(tcfg.init_from), config, device, "fine-tune from", fine_tune=True)
         _log(f"fine-tuning from {tcfg.init_from}")
     else:
         model = ReMoS.from_config(config, skeleton).to(device)
