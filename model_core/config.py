@@ -58,7 +58,9 @@ class ModelConfig:
     # c_skip = s^2 / (sigma_t^2 + s^2), c_out = sigma_t s / sqrt(sigma_t^2 + s^2). At low noise
     # the input passes through and the network F predicts the (unit-scale) noise; a plain x0
     # network has to rebuild every coordinate through its tokens, and the starter's does so with
-    # an error floor (tools/copy_test.py). 0: the paper's plain x0 prediction.
+    # an error floor (tools/copy_test.py). Training then weights each window's reconstruction
+    # term by 1 / c_out^2 (EDM's lambda), the network's own target at unit weight on every step.
+    # 0: the paper's plain x0 prediction.
     skip_sigma: float = 0.0
 
     def __post_init__(self) -> None:

@@ -9,9 +9,13 @@ import torch
 from .config import LossConfig
 
 
-def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """L_c: mean squared error between predicted and true x0."""
-    return ((pred - target) ** 2).mean()
+def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
+                        weight: torch.Tensor | None = None) -> torch.Tensor:
+    """L_c: mean squared error between predicted and true x0; weight (B,) per window."""
+    err = (pred - target) ** 2
+    if weight is None:
+        return err.mean()
+    return (weight.reshape(-1, *([1] * (err.dim() - 1))) * err).mean()
 
 
 def reaction_loss(pred: torch.Tensor, target: torch.Tensor, actor: torch.Tensor,
@@ -76,7 +80,8 @@ def foot_loss(pred_world: torch.Tensor, contact: torch.Tensor, feet: torch.Tenso
 
 def stage_losses(pred_std, target_std, pred, target, actor, cfg: LossConfig, *, bones,
                  wrist_rooted=None, feet=None, root_motion=None, contact_speed=0.01,
-                 use_foot=False, bone_space=None, present=None) -> tuple[torch.Tensor, dict[str, float]]:
+                 use_foot=False, bone_space=None, present=None,
+                 recon_weight=None) -> tuple[torch.Tensor, dict[str, float]]:
     """Total weighted loss of one stage and its terms.
 
     pred_std/target_std: standardized x0 (reconstruction); pred/target/actor: metres in one
@@ -84,10 +89,11 @@ def stage_losses(pred_std, target_std, pred, target, actor, cfg: LossConfig, *, 
     displacement in the window frame, added back so foot velocities are world velocities.
     bone_space: (pred, target) to measure bone lengths on instead (wrist-relative hands).
     present: (B,) 1 where the window has an actor (the reaction term skips the others).
+    recon_weight: (B,) weight of each window's reconstruction term (EDM's lambda(sigma)).
     """
     bp, bt = bone_space if bone_space is not None else (pred, target)
     terms = {
-        "recon": reconstruction_loss(pred_std, target_std),
+        "recon": reconstruction_loss(pred_std, target_std, recon_weight),
         "reaction": reaction_loss(pred, target, actor, present),
         "vel": velocity_loss(pred, target),
         "acc": acceleration_loss(pred, target),

@@ -74,3 +74,36 @@ def test_foot_terms_use_world_velocity_when_the_actor_root_moves():
     _, no_root = losses.stage_losses(slid, target, slid, target, target, cfg, bones=bones,
                                      feet=torch.tensor([0]), root_motion=None, use_foot=True)
     assert with_root["foot"] == 0.0 and sliding["foot"] > 0.0 and no_root["foot"] == 0.0
+
+
+def test_reconstruction_weight_scales_each_window():
+    a, b = torch.zeros(2, 3, 4, 3), torch.ones(2, 3, 4, 3)
+    b[1] *= 2.0                                   # squared errors 1 and 4 per coordinate
+    assert math.isclose(float(losses.reconstruction_loss(a, b, torch.tensor([1.0, 1.0]))), 2.5)
+    assert math.isclose(float(losses.reconstruction_loss(a, b, torch.tensor([4.0, 0.0]))), 2.0)
+
+
+def test_with_the_skip_each_steps_reconstruction_is_weighted_by_one_over_c_out_squared(monkeypatch):
+    """model.skip_sigma: the recon term is EDM's, the network's own target at unit weight."""
+    import dataclasses
+
+    from model_core.config import load_config
+    from model_core.model import ReMoS
+    from model_core.skeleton import preset
+    config = load_config("cpu")
+    config = dataclasses.replace(config, model=dataclasses.replace(config.model, skip_sigma=1.0))
+    torch.manual_seed(0)
+    model = ReMoS.from_config(config, preset("cmu"), window=8)
+    j = model.skeleton.num_body
+    batch = {"actor_body": torch.randn(4, 8, j, 3), "reactor_body": torch.randn(4, 8, j, 3)}
+    seen, real = {}, losses.reconstruction_loss
+
+    def recording(pred, target, weight=None):
+        seen["w"] = weight
+        return real(pred, target, weight)
+    monkeypatch.setattr(losses, "reconstruction_loss", recording)
+    model.stage_loss("body", batch, generator=torch.Generator().manual_seed(3))
+    # stage_loss draws the steps first from its generator
+    t = torch.randint(0, model.schedule.num_steps, (4,), generator=torch.Generator().manual_seed(3))
+    assert torch.allclose(seen["w"], model.body.skip_out[t] ** -2)
+    assert float(seen["w"].min()) >= 1.0 - 1e-6            # c_out <= s = 1
