@@ -12,7 +12,7 @@ Takes held-out single-person windows (the checkpoint's `data.solo_holdout` trial
   the input IS the clean window);
 - DDIM from t down to 0 (about one step per 10 t, SDEdit-style): the result's mean joint
   distance from the clean window, its root speed and its foot sliding against the real
-  window's. A denoiser that can hold a gait keeps the real root speed and the real sliding at
+  window's (`prior_eval`'s contact rule). A denoiser that can hold a gait keeps the real root speed and the real sliding at
   small t.
 """
 from __future__ import annotations
@@ -27,14 +27,16 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from model_core import metrics as M  # noqa: E402
+from model_core import prior_eval as P  # noqa: E402
 from model_core.checkpoint import load_checkpoint  # noqa: E402
+from model_core.diffusion import DDIMScheduler  # noqa: E402
 from model_core.motion.dataset import solo_datasets  # noqa: E402
 
 
 def foot_slide(model, body: torch.Tensor) -> float:
-    """Foot sliding (mm/frame) of (B, N, J, 3) windows, the quality table's contact rule."""
+    """Foot sliding (mm/frame) of (B, N, J, 3) windows, prior_eval's contact rule."""
     feet = body[:, :, [int(f) for f in model.feet]].numpy()
-    return M.foot_sliding(feet, height_threshold=0.05, speed_threshold=0.02).value
+    return M.foot_sliding(feet, height_threshold=P.FOOT_HEIGHT, speed_threshold=P.FOOT_SPEED).value
 
 
 def root_speed(model, body: torch.Tensor) -> float:
@@ -45,18 +47,14 @@ def root_speed(model, body: torch.Tensor) -> float:
 
 @torch.no_grad()
 def ddim_from(model, x_t: torch.Tensor, t0: int, memory) -> torch.Tensor:
-    """Standardized x0 after deterministic DDIM from step t0 to 0."""
-    net, ab = model.stage_network("body"), model.schedule.alpha_bar
-    ts = sorted({int(round(v)) for v in np.linspace(t0, 0, max(2, t0 // 10 + 1))}, reverse=True)
+    """Standardized x0 after the sampler's deterministic DDIM from step t0 to 0 (one step per ~10 t)."""
+    net, sched = model.stage_network("body"), DDIMScheduler(model.schedule)
+    sched.timesteps = sorted({int(round(v)) for v in np.linspace(t0, 0, max(2, t0 // 10 + 1))}, reverse=True)
     x = x_t
-    for i, t in enumerate(ts):
+    for t in sched.timesteps:
         pred = net.denoise(x, torch.full((x.shape[0],), t, dtype=torch.long), memory)
-        if i + 1 == len(ts):
-            return pred
-        eps = (x - ab(t) ** 0.5 * pred) / (1 - ab(t)) ** 0.5
-        nxt = ts[i + 1]
-        x = ab(nxt) ** 0.5 * pred + (1 - ab(nxt)) ** 0.5 * eps
-    return x
+        x, x0 = sched.step(pred, t, x)
+    return x0
 
 
 def main(argv: list[str] | None = None) -> int:
