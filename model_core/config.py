@@ -245,6 +245,14 @@ class LossConfig:
     foot: float = 20.0
     foot_start_epoch: int = 100
     foot_contact_speed: float = 0.01  # m/frame below which a foot counts as in contact
+    # with model.skip_sigma, the terms weighted by 1 / c_out^2 (EDM's lambda): "reconstruction"
+    # only, or "squared": also velocity, acceleration, bone and foot, whose x0 errors shrink
+    # with c_out in the same way (unweighted they only act at high noise)
+    noise_weighted: str = "reconstruction"
+
+    def __post_init__(self) -> None:
+        if self.noise_weighted not in ("reconstruction", "squared"):
+            raise ConfigError(f"loss.noise_weighted must be 'reconstruction' or 'squared', not {self.noise_weighted!r}")
 
 
 @dataclass(frozen=True)

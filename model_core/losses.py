@@ -9,13 +9,17 @@ import torch
 from .config import LossConfig
 
 
-def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
-                        weight: torch.Tensor | None = None) -> torch.Tensor:
-    """L_c: mean squared error between predicted and true x0; weight (B,) per window."""
-    err = (pred - target) ** 2
+def window_mean(err: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean of per-element errors (B, ...), each window's scaled by weight (B,) when given."""
     if weight is None:
         return err.mean()
     return (weight.reshape(-1, *([1] * (err.dim() - 1))) * err).mean()
+
+
+def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
+                        weight: torch.Tensor | None = None) -> torch.Tensor:
+    """L_c: mean squared error between predicted and true x0; weight (B,) per window."""
+    return window_mean((pred - target) ** 2, weight)
 
 
 def reaction_loss(pred: torch.Tensor, target: torch.Tensor, actor: torch.Tensor,
@@ -34,17 +38,19 @@ def reaction_loss(pred: torch.Tensor, target: torch.Tensor, actor: torch.Tensor,
     return (per * present).sum() / present.sum().clamp(min=1.0)
 
 
-def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def velocity_loss(pred: torch.Tensor, target: torch.Tensor,
+                  weight: torch.Tensor | None = None) -> torch.Tensor:
     """L_vel: squared error of frame-to-frame displacements (summed over xyz)."""
     dv = (target[:, 1:] - target[:, :-1]) - (pred[:, 1:] - pred[:, :-1])
-    return (dv ** 2).sum(-1).mean()
+    return window_mean((dv ** 2).sum(-1), weight)
 
 
-def acceleration_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def acceleration_loss(pred: torch.Tensor, target: torch.Tensor,
+                      weight: torch.Tensor | None = None) -> torch.Tensor:
     """L_acc: squared error of second differences (summed over xyz)."""
     def acc(x):
         return x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
-    return ((acc(target) - acc(pred)) ** 2).sum(-1).mean()
+    return window_mean(((acc(target) - acc(pred)) ** 2).sum(-1), weight)
 
 
 def bone_lengths(x: torch.Tensor, bones: torch.Tensor, wrist_rooted: torch.Tensor | None = None) -> torch.Tensor:
@@ -58,12 +64,12 @@ def bone_lengths(x: torch.Tensor, bones: torch.Tensor, wrist_rooted: torch.Tenso
     return torch.cat(parts, dim=-1) if parts else x.new_zeros(x.shape[:-2] + (0,))
 
 
-def bone_loss(pred, target, bones, wrist_rooted=None) -> torch.Tensor:
+def bone_loss(pred, target, bones, wrist_rooted=None, weight: torch.Tensor | None = None) -> torch.Tensor:
     """L_bone: squared error of bone lengths."""
     lp, lt = bone_lengths(pred, bones, wrist_rooted), bone_lengths(target, bones, wrist_rooted)
     if lp.shape[-1] == 0:
         return pred.new_zeros(())
-    return ((lp - lt) ** 2).mean()
+    return window_mean((lp - lt) ** 2, weight)
 
 
 def foot_contact(target_world: torch.Tensor, feet: torch.Tensor, speed: float) -> torch.Tensor:
@@ -72,16 +78,17 @@ def foot_contact(target_world: torch.Tensor, feet: torch.Tensor, speed: float) -
     return (v < speed).to(target_world.dtype)
 
 
-def foot_loss(pred_world: torch.Tensor, contact: torch.Tensor, feet: torch.Tensor) -> torch.Tensor:
+def foot_loss(pred_world: torch.Tensor, contact: torch.Tensor, feet: torch.Tensor,
+              weight: torch.Tensor | None = None) -> torch.Tensor:
     """L_foot: squared velocity of the predicted feet on frames with contact."""
     v = pred_world[:, 1:, feet] - pred_world[:, :-1, feet]
-    return ((v ** 2).sum(-1) * contact).mean()
+    return window_mean((v ** 2).sum(-1) * contact, weight)
 
 
 def stage_losses(pred_std, target_std, pred, target, actor, cfg: LossConfig, *, bones,
                  wrist_rooted=None, feet=None, root_motion=None, contact_speed=0.01,
                  use_foot=False, bone_space=None, present=None,
-                 recon_weight=None) -> tuple[torch.Tensor, dict[str, float]]:
+                 recon_weight=None, kinematic_weight=None) -> tuple[torch.Tensor, dict[str, float]]:
     """Total weighted loss of one stage and its terms.
 
     pred_std/target_std: standardized x0 (reconstruction); pred/target/actor: metres in one
@@ -89,21 +96,24 @@ def stage_losses(pred_std, target_std, pred, target, actor, cfg: LossConfig, *, 
     displacement in the window frame, added back so foot velocities are world velocities.
     bone_space: (pred, target) to measure bone lengths on instead (wrist-relative hands).
     present: (B,) 1 where the window has an actor (the reaction term skips the others).
-    recon_weight: (B,) weight of each window's reconstruction term (EDM's lambda(sigma)).
+    recon_weight: (B,) weight of each window's reconstruction term (EDM's lambda(sigma));
+    kinematic_weight: (B,) the same for the squared kinematic terms (velocity, acceleration,
+    bone, foot). The reaction term (an absolute error) is never weighted.
     """
     bp, bt = bone_space if bone_space is not None else (pred, target)
+    kw = kinematic_weight
     terms = {
         "recon": reconstruction_loss(pred_std, target_std, recon_weight),
         "reaction": reaction_loss(pred, target, actor, present),
-        "vel": velocity_loss(pred, target),
-        "acc": acceleration_loss(pred, target),
-        "bone": bone_loss(bp, bt, bones, wrist_rooted),
+        "vel": velocity_loss(pred, target, kw),
+        "acc": acceleration_loss(pred, target, kw),
+        "bone": bone_loss(bp, bt, bones, wrist_rooted, kw),
     }
     kin = cfg.velocity * terms["vel"] + cfg.acceleration * terms["acc"] + cfg.bone * terms["bone"]
     if feet is not None and feet.numel():
         shift = 0 if root_motion is None else root_motion[:, :, None, :]
         contact = foot_contact(target + shift, feet, contact_speed)
-        terms["foot"] = foot_loss(pred + shift, contact, feet)
+        terms["foot"] = foot_loss(pred + shift, contact, feet, kw)
         if use_foot:
             kin = kin + cfg.foot * terms["foot"]
     total = cfg.reconstruction * terms["recon"] + cfg.reaction * terms["reaction"] + cfg.kinematic * kin

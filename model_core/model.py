@@ -227,21 +227,23 @@ class ReMoS(nn.Module):
         # model.skip_sigma: x0 - x0_true = c_out (F - F_target), so each window's
         # reconstruction is weighted by 1 / c_out^2 (EDM's lambda) to give the network's own
         # target the same weight at every step
-        weight = None
+        weight = kin_weight = None
         if self.config.model.skip_sigma > 0 and self.objective != "regression":
             weight = self.stage_network(stage).skip_out[t] ** -2
+            kin_weight = weight if cfg.noise_weighted == "squared" else None
         if stage == "body":
             return stage_losses(pred_std, x0, pred, target, actor, cfg, bones=self.bones_body,
                                 feet=self.feet, root_motion=batch.get("actor_root"),
                                 contact_speed=cfg.foot_contact_speed,
                                 use_foot=epoch >= cfg.foot_start_epoch, present=present,
-                                recon_weight=weight)
+                                recon_weight=weight, kinematic_weight=kin_weight)
         # hands: reaction distances need both hands in the shared body frame
         wr = torch.as_tensor(self.skeleton.hand_wrist_in_body, device=device)
         shift_r, shift_a = reactor_body[:, :, wr], actor_body[:, :, wr]
         return stage_losses(pred_std, x0, pred + shift_r, target + shift_r, actor + shift_a, cfg,
                             bones=self.bones_hand, wrist_rooted=self.hand_wrist_rooted,
-                            bone_space=(pred, target), present=present, recon_weight=weight)
+                            bone_space=(pred, target), present=present, recon_weight=weight,
+                            kinematic_weight=kin_weight)
 
     def parameter_counts(self) -> dict[str, int]:
         """Trainable parameters per stage."""

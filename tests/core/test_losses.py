@@ -107,3 +107,58 @@ def test_with_the_skip_each_steps_reconstruction_is_weighted_by_one_over_c_out_s
     t = torch.randint(0, model.schedule.num_steps, (4,), generator=torch.Generator().manual_seed(3))
     assert torch.allclose(seen["w"], model.body.skip_out[t] ** -2)
     assert float(seen["w"].min()) >= 1.0 - 1e-6            # c_out <= s = 1
+
+
+def test_kinematic_weight_scales_each_windows_squared_terms_but_not_the_reaction():
+    """kinematic_weight (B,) weighs velocity, acceleration, bone and foot per window."""
+    torch.manual_seed(0)
+    pred, target, actor = torch.randn(2, 6, 3, 3), torch.randn(2, 6, 3, 3), torch.randn(2, 6, 3, 3)
+    pred_std, target_std = torch.randn(2, 6, 3, 3), torch.randn(2, 6, 3, 3)
+    bones, feet = torch.tensor([[1, 0], [2, 1]]), torch.tensor([2])
+    kw = dict(bones=bones, feet=feet, use_foot=True, contact_speed=10.0)  # every frame in contact
+    _, both = losses.stage_losses(pred_std, target_std, pred, target, actor, LossConfig(), **kw)
+    _, first = losses.stage_losses(pred_std[:1], target_std[:1], pred[:1], target[:1], actor[:1],
+                                   LossConfig(), **kw)
+    _, weighted = losses.stage_losses(pred_std, target_std, pred, target, actor, LossConfig(),
+                                      kinematic_weight=torch.tensor([2.0, 0.0]), **kw)
+    for term in ("vel", "acc", "bone", "foot"):
+        assert math.isclose(weighted[term], first[term], rel_tol=1e-5), term
+        assert not math.isclose(weighted[term], both[term], rel_tol=1e-3), term
+    assert weighted["reaction"] == both["reaction"] and weighted["recon"] == both["recon"]
+
+
+def test_noise_weighted_squared_gives_the_kinematic_terms_edms_weight(monkeypatch):
+    """loss.noise_weighted = "squared": the same 1 / c_out^2 as the reconstruction; default none."""
+    import dataclasses
+
+    from model_core.config import load_config
+    from model_core.model import ReMoS
+    from model_core.skeleton import preset
+    base = load_config("cpu")
+    seen, real = {}, losses.acceleration_loss
+
+    def recording(pred, target, weight=None):
+        seen["w"] = weight
+        return real(pred, target, weight)
+    monkeypatch.setattr(losses, "acceleration_loss", recording)
+    for mode in ("reconstruction", "squared"):
+        config = dataclasses.replace(base, model=dataclasses.replace(base.model, skip_sigma=1.0),
+                                     loss=dataclasses.replace(base.loss, noise_weighted=mode))
+        torch.manual_seed(0)
+        model = ReMoS.from_config(config, preset("cmu"), window=8)
+        j = model.skeleton.num_body
+        batch = {"actor_body": torch.randn(4, 8, j, 3), "reactor_body": torch.randn(4, 8, j, 3)}
+        model.stage_loss("body", batch, generator=torch.Generator().manual_seed(3))
+        t = torch.randint(0, model.schedule.num_steps, (4,), generator=torch.Generator().manual_seed(3))
+        if mode == "reconstruction":
+            assert seen["w"] is None
+        else:
+            assert torch.allclose(seen["w"], model.body.skip_out[t] ** -2)
+
+
+def test_noise_weighted_names_its_choices():
+    import pytest
+
+    from model_core.config import ConfigError
+    with pytest.raises(ConfigError, match="noise_weighted"):
+        LossConfig(noise_weighted="all")
