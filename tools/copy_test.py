@@ -14,6 +14,10 @@ Takes held-out single-person windows (the checkpoint's `data.solo_holdout` trial
   distance from the clean window, its root speed and its foot sliding against the real
   window's (`prior_eval`'s contact rule). A denoiser that can hold a gait keeps the real root speed and the real sliding at
   small t.
+
+The "input slide" column is the foot sliding of x_t / sqrt(abar_t) itself: the real walk with
+step t's noise still in it. At t = 0 (the schedule's smallest noise) it is the floor a sampler
+reaches if its last estimate removes none of that noise.
 """
 from __future__ import annotations
 
@@ -73,8 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     net = model.stage_network("body")
     print(f"{args.checkpoint}: {len(pick)} held-out single-person windows; real root speed "
           f"{root_speed(model, real):.1f} mm/frame, foot sliding {foot_slide(model, real):.2f} mm/frame")
-    print("| t | input mse | one-call x0 mse | DDIM to 0: joint error (mm) | root speed (mm/frame) | foot sliding (mm/frame) |")
-    print("|---:|---:|---:|---:|---:|---:|")
+    print("| t | input mse | input slide (mm/frame) | one-call x0 mse | DDIM to 0: joint error (mm) | root speed (mm/frame) | "
+          "foot sliding (mm/frame) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
     gen = torch.Generator().manual_seed(args.seed + 1)
     noise = torch.randn(x0.shape, generator=gen)
     with torch.no_grad():
@@ -83,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
             scale = model.schedule.alpha_bar(t) ** 0.5
             one = net.denoise(x_t, torch.full((x0.shape[0],), t, dtype=torch.long), memory)
             out = model.unstandardize("body", ddim_from(model, x_t, t, memory))
-            print(f"| {t} | {float(((x_t / scale - x0) ** 2).mean()):.4f} | {float(((one - x0) ** 2).mean()):.4f} | "
+            noisy = model.unstandardize("body", x_t / scale)
+            print(f"| {t} | {float(((x_t / scale - x0) ** 2).mean()):.4f} | {foot_slide(model, noisy):.2f} | "
+                  f"{float(((one - x0) ** 2).mean()):.4f} | "
                   f"{float((out - real).norm(dim=-1).mean() * 1000):.0f} | {root_speed(model, out):.1f} | "
                   f"{foot_slide(model, out):.2f} |")
     return 0
