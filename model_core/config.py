@@ -252,7 +252,8 @@ class LossConfig:
 
     def __post_init__(self) -> None:
         if self.noise_weighted not in ("reconstruction", "squared"):
-            raise ConfigError(f"loss.noise_weighted must be 'reconstruction' or 'squared', not {self.noise_weighted!r}")
+            raise ConfigError("loss.noise_weighted must be 'reconstruction' or 'squared', "
+                              f"not {self.noise_weighted!r}")
 
 
 @dataclass(frozen=True)

@@ -210,9 +210,12 @@ class OfficialDenoiser(nn.Module):
             DecoderBlock(d, spec.ff_size, spec.num_heads, spec.dropout) for _ in range(spec.num_layers))
         self.out = nn.Linear(d, 3)
         half = d // 2
-        # float32 frequencies, not saved; .double() widens them exactly (the f64 reference does too)
-        self.register_buffer("freqs", torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half),
-                             persistent=False)
+        # float32 frequencies, not saved; .double() widens them exactly (the f64 reference does too).
+        # The release takes a float32 exp, whose last bit depends on the CPU's vector kernel (one
+        # of 32 differs on an AMD EPYC from the Xeon the test vectors came from: 5e-10 in the f64
+        # output); a float64 exp rounded to float32 is the correctly rounded value everywhere.
+        arg = -math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half
+        self.register_buffer("freqs", torch.exp(arg.double()).float(), persistent=False)
 
     # ---- pieces ------------------------------------------------------------------------------
     def time_embedding(self, t: torch.Tensor) -> torch.Tensor:

@@ -32,10 +32,32 @@ def states() -> dict:
     return {k: torch.load(_need(f"{k}_state_dict_reduced.pt"), weights_only=True) for k in KINDS}
 
 
+def _reference_freqs(net: OfficialDenoiser) -> torch.Tensor:
+    """The time-embedding frequencies of the machine that made the vectors: the release takes a
+    float32 exp, and that machine's kernel rounded frequency 11 of 32 one unit in the last place
+    above the correctly rounded value (the vectors' f64 time embedding matches to 1e-17 with it,
+    7e-9 without). Other CPUs round other frequencies (an AMD EPYC: frequency 3), so the strict
+    f64 checks use this table and `test_time_frequencies_are_correctly_rounded` checks ours."""
+    freqs = net.freqs.clone()
+    freqs[11] = torch.nextafter(freqs[11], torch.tensor(float("inf")))
+    return freqs
+
+
 def _net(states, kind, dtype=torch.float32) -> OfficialDenoiser:
     net = OfficialDenoiser(OfficialNetSpec(kind, latent_dim=64, ff_size=128, num_layers=2, num_heads=4))
     net.load_state_dict(states[kind], strict=True)
+    if dtype == torch.float64:
+        net.freqs = _reference_freqs(net)
     return net.to(dtype).eval()
+
+
+def test_time_frequencies_are_correctly_rounded():
+    """exp(-ln(1e4) i / half) in float32, the same bits on every CPU."""
+    import math
+    net = OfficialDenoiser(OfficialNetSpec("body", latent_dim=64, ff_size=128, num_layers=2, num_heads=4))
+    arg = -math.log(10000.0) * torch.arange(32, dtype=torch.float32) / 32   # the release's argument
+    assert net.freqs.dtype == torch.float32
+    assert torch.equal(net.freqs, torch.tensor([math.exp(a) for a in arg.tolist()], dtype=torch.float32))
 
 
 def _inputs(vectors, kind, dtype=torch.float32):
