@@ -85,11 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     with torch.no_grad():
         for t in [int(s) for s in args.steps.split(",")]:
             x_t = model.schedule.add_noise(x0, noise, t)
-            scale = model.schedule.alpha_bar(t) ** 0.5
+            noisy_std = x_t / model.schedule.alpha_bar(t) ** 0.5
             one = net.denoise(x_t, torch.full((x0.shape[0],), t, dtype=torch.long), memory)
             out = model.unstandardize("body", ddim_from(model, x_t, t, memory))
-            noisy = model.unstandardize("body", x_t / scale)
-            print(f"| {t} | {float(((x_t / scale - x0) ** 2).mean()):.4f} | {foot_slide(model, noisy):.2f} | "
+            noisy = model.unstandardize("body", noisy_std)
+            print(f"| {t} | {float(((noisy_std - x0) ** 2).mean()):.4f} | {foot_slide(model, noisy):.2f} | "
                   f"{float(((one - x0) ** 2).mean()):.4f} | "
                   f"{float((out - real).norm(dim=-1).mean() * 1000):.0f} | {root_speed(model, out):.1f} | "
                   f"{foot_slide(model, out):.2f} |")
