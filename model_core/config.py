@@ -120,8 +120,8 @@ class SamplerConfig:
     # step and their x0 estimates averaged in world space; this bounds memory on long clips)
     window_batch: int = 64
     # long clips: on the floor plane the fused reactor's root moves no faster, on each frame,
-    # than the fastest window covering that frame moves it, or relocation_speed (m/s) if that is
-    # more; where windows disagree on where the reactor stands it walks to their cross-faded
+    # than the windows covering that frame move it on average (weighted as in the cross-fade),
+    # or relocation_speed (m/s) if that is more; where windows disagree on where the reactor stands it walks to their cross-faded
     # position at that pace. Without it the cross-fade carried the starter's reactor between
     # the windows' spots at up to 2.4 m/s, faster than any window moved it (docs/results.md,
     # issue 9). False = the cross-faded positions as they are

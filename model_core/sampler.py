@@ -8,8 +8,8 @@ space (every window has its own normalization frame), the estimates are cross-fa
 overlaps into one clip, and every window continues from that shared estimate, so the
 windows agree while they are denoised and no seam is left. Windows can still disagree on
 where the reactor stands (each places it from its own first actor frame); on the floor plane
-the fused root therefore moves no faster than the fastest window covering each frame moves
-it (or a slow walk), instead of being carried between their spots by the cross-fade. The
+the fused root therefore moves no faster than the windows covering each frame move it on
+average, weighted as in the cross-fade (or a slow walk), instead of being carried between their spots by the cross-fade. The
 network runs on at most `window_batch` windows at a time, which bounds memory on long clips.
 On the shared world estimate each body step then applies contact guidance (the reactor's
 hand pulled toward the actor's nearest hand where the masks mark contact, arm IK keeping
@@ -215,19 +215,27 @@ class ClipWindows:
 
     def _bound_root_speed(self, x: np.ndarray, fused: np.ndarray, root: int) -> np.ndarray:
         """The fused clip shifted on the floor plane so that its root moves, on each frame, no
-        faster than the fastest window covering that frame moves it (or `relocation_step` metres
-        per frame if that is more), following the cross-faded root wherever that is faster.
+        faster than the windows covering that frame move it on average (weighted like their
+        positions in the cross-fade), or `relocation_step` metres per frame if that is more,
+        following the cross-faded root wherever that is slower.
 
         Two windows can agree on how the reactor moves but not on where it stands (each places
         it from its own first actor frame); the cross-fade then carries it from one spot to the
         other within the overlap, faster than either window moves it. Bounded, it walks over
-        at the windows' own pace (at least a walk: windows that stand still cannot hold it
-        back for ever) and catches up with the cross-faded path where that slows."""
-        speed = np.full((x.shape[0], self.frames), float(self.relocation_step))
+        at the windows' pace (at least a walk: windows that stand still cannot hold it back for
+        ever) and catches up with the cross-faded path where that slows. The pace is the same
+        weighted mean as the position, not the fastest window: one window striding where the
+        others stand still is an outlier, and under the fastest-window bound the starter's
+        reactor swept sideways at its stride (docs/results.md, "One pace for the fused root")."""
+        moved = np.zeros((x.shape[0], self.frames))
+        total = np.zeros(self.frames)
         for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
             path = (x[:, i, :length, root] @ self.rotation[i] + self.origin[i, :length])[..., FLOOR_PLANE]
-            own = np.linalg.norm(np.diff(path, axis=1), axis=-1)
-            speed[:, s0 + 1:s0 + length] = np.maximum(speed[:, s0 + 1:s0 + length], own)
+            own = np.linalg.norm(np.diff(path, axis=1), axis=-1)      # onto frames s0+1 .. s0+length-1
+            w = self.weight[i, 1:length]
+            moved[:, s0 + 1:s0 + length] += w * own
+            total[s0 + 1:s0 + length] += w
+        speed = np.maximum(moved / np.maximum(total, 1e-12), float(self.relocation_step))
         faded = fused[:, :, root][..., FLOOR_PLANE]                       # (K, N, 2)
         bounded = np.stack([follow_at_most(path, limit) for path, limit in zip(faded, speed)])
         out = fused.copy()

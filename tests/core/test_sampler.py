@@ -275,6 +275,35 @@ def test_root_speed_bound_lets_the_windows_own_pace_through():
     assert steps.max() <= 1.3 / 30 + 1e-9 and np.median(steps) > 0.95 * 1.3 / 30
 
 
+def test_root_speed_bound_takes_the_windows_mean_pace_not_one_striding_window():
+    """The windows before frame 80 stand the reactor at one spot, those after it 1 m away, and
+    the one window in between strides across at 1.3 m/s. The fused reactor walks over at the
+    pace the windows covering each frame move it on average (weighted as in the cross-fade),
+    not at the lone window's stride, which a fastest-window bound let the cross-fade reach."""
+    actor = _walking_actor(160)
+    pace = 0.5 / 30
+    plain, bounded = _windows(actor, None), _windows(actor, pace)
+    x = np.zeros((1, len(plain), 24, SKEL.num_body, 3))
+    middle = min(range(len(plain)), key=lambda i: abs(plain.starts[i] + 12 - 80))
+    for i, s0 in enumerate(plain.starts):
+        frames = np.arange(len(actor))
+        if i == middle:
+            side = np.clip((frames - s0) * 1.3 / 30, 0.0, 1.0)     # across within the window
+        else:
+            side = np.full(len(actor), 0.0 if i < middle else 1.0)
+        path = standing_pose()[SKEL.body_indices][None] + np.stack([side, 0 * side, 1 + 0 * side], -1)[:, None]
+        x[:, i] = plain.split(path[None], x)[:, i]
+    root = SKEL.body_root
+    steps = np.linalg.norm(np.diff(bounded.fuse(x, root=root)[0, :, root][:, [0, 2]], axis=0), axis=-1)
+    faded = np.linalg.norm(np.diff(plain.fuse(x, root=root)[0, :, root][:, [0, 2]], axis=0), axis=-1)
+    assert faded.max() > 1.3 / 30                                # the cross-fade outruns even the stride
+    # the weighted mean of one striding and two standing windows: well under the stride
+    assert pace - 1e-9 <= steps.max() < 0.8 * 1.3 / 30
+    assert steps.max() > pace + 1e-3                             # the striding window still counts
+    walked = bounded.fuse(x, root=root)[0, -1, root]
+    np.testing.assert_allclose(walked, plain.fuse(x, root=root)[0, -1, root], atol=1e-9)   # it gets there
+
+
 def test_follow_at_most_by_hand():
     from model_core.sampler import follow_at_most
     path = np.array([[0.0], [0.0], [1.0], [1.0], [1.0], [1.0], [3.0], [3.0]])
