@@ -121,10 +121,10 @@ class SamplerConfig:
     window_batch: int = 64
     # long clips: on the floor plane the fused reactor's root moves no faster, on each frame,
     # than the windows covering that frame move it on average (weighted as in the cross-fade),
-    # or relocation_speed (m/s) if that is more; where windows disagree on where the reactor stands it walks to their cross-faded
-    # position at that pace. Without it the cross-fade carried the starter's reactor between
-    # the windows' spots at up to 2.4 m/s, faster than any window moved it (docs/results.md,
-    # issue 9). False = the cross-faded positions as they are
+    # or relocation_speed (m/s) if that is more; where windows disagree on where the reactor
+    # stands it walks to their cross-faded position at that pace. Without it the cross-fade
+    # carried the starter's reactor between the windows' spots at up to 2.4 m/s, faster than
+    # any window moved it (docs/results.md, issue 9). False = the cross-faded positions as they are
     bound_root_speed: bool = True
     relocation_speed: float = 0.5    # a slow walk
     # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only

@@ -9,8 +9,9 @@ overlaps into one clip, and every window continues from that shared estimate, so
 windows agree while they are denoised and no seam is left. Windows can still disagree on
 where the reactor stands (each places it from its own first actor frame); on the floor plane
 the fused root therefore moves no faster than the windows covering each frame move it on
-average, weighted as in the cross-fade (or a slow walk), instead of being carried between their spots by the cross-fade. The
-network runs on at most `window_batch` windows at a time, which bounds memory on long clips.
+average, weighted as in the cross-fade (or a slow walk), instead of being carried between
+their spots by the cross-fade. The network runs on at most `window_batch` windows at a time,
+which bounds memory on long clips.
 On the shared world estimate each body step then applies contact guidance (the reactor's
 hand pulled toward the actor's nearest hand where the masks mark contact, arm IK keeping
 the bones) and both stages apply the constraints: pins and keys (world model space) replace
