@@ -178,15 +178,19 @@ def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, de
 
 
 def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE,
-                   cleanup_overrides: dict | None = None, sampler_overrides: dict | None = None) -> list[str]:
+                   cleanup_overrides: dict | None = None, sampler_overrides: dict | None = None,
+                   strength: float | None = None) -> list[str]:
     """Markdown rows: two keys unlike the model's pose (`raised_arm_keys` at N/3 and 2N/3) on each
     test actor, through the pipeline with cleanup: key error, the largest one-frame joint step
-    within +-5 frames of a key against 1.5x the actor's largest, foot sliding within +-8 frames."""
+    within +-5 frames of a key against 1.5x the actor's largest, foot sliding within +-8 frames.
+    strength: one reaction strength for both stages (default: the model's)."""
     from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
     from .sampler import Constraints
 
     sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}),
                                   **(sampler_overrides or {}))
+    if strength is not None:
+        sampler = sampler.at_strength(strength)
     clean = dataclasses.replace(model.config.cleanup, **(cleanup_overrides or {}))
     pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=clean)
     feet = skeleton.indices(skeleton.feet)
@@ -243,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             "foot sliding within ±8 frames (mm/frame) |\n|---|---:|---:|---:|")
     for label, cleanup_over in (("planned steps", {}), ("own contacts locked", {"steps": False})):
         rows = inbetween_rows(model, args.steps, model.skeleton, model.fps, cleanup_overrides=cleanup_over,
-                              sampler_overrides=over)
+                              sampler_overrides=over, strength=args.reaction_strength)
         print(f"\nin-between, two raised-arm keys, seed 0, cleanup with {label}\n{head}\n" + "\n".join(rows),
               flush=True)
     if args.long_minutes > 0:

@@ -201,3 +201,6 @@ def test_inbetween_rows_meet_the_keys_on_every_test_actor(starter):
         cells = [c.strip() for c in row.strip("|").split("|")]
         error, (step, limit) = float(cells[1]), cells[2].rstrip(")").split(" (")
         assert error < 10.0 and float(step) > 0 and float(limit) > 0, row
+    # `quality --reaction-strength` reaches these rows too (the starter stores 0.5)
+    other = Q.inbetween_rows(starter, 2, SKEL, starter.fps, cleanup_overrides={"steps": False}, strength=1.0)
+    assert other != rows
