@@ -285,8 +285,8 @@ def test_root_speed_bound_takes_the_windows_mean_pace_not_one_striding_window():
     plain, bounded = _windows(actor, None), _windows(actor, pace)
     x = np.zeros((1, len(plain), 24, SKEL.num_body, 3))
     middle = min(range(len(plain)), key=lambda i: abs(plain.starts[i] + 12 - 80))
+    frames = np.arange(len(actor))
     for i, s0 in enumerate(plain.starts):
-        frames = np.arange(len(actor))
         if i == middle:
             side = np.clip((frames - s0) * 1.3 / 30, 0.0, 1.0)     # across within the window
         else:
@@ -294,14 +294,14 @@ def test_root_speed_bound_takes_the_windows_mean_pace_not_one_striding_window():
         path = standing_pose()[SKEL.body_indices][None] + np.stack([side, 0 * side, 1 + 0 * side], -1)[:, None]
         x[:, i] = plain.split(path[None], x)[:, i]
     root = SKEL.body_root
-    steps = np.linalg.norm(np.diff(bounded.fuse(x, root=root)[0, :, root][:, [0, 2]], axis=0), axis=-1)
-    faded = np.linalg.norm(np.diff(plain.fuse(x, root=root)[0, :, root][:, [0, 2]], axis=0), axis=-1)
-    assert faded.max() > 1.3 / 30                                # the cross-fade outruns even the stride
+    walked, faded = bounded.fuse(x, root=root)[0, :, root], plain.fuse(x, root=root)[0, :, root]
+    steps = np.linalg.norm(np.diff(walked[:, [0, 2]], axis=0), axis=-1)
+    fade_steps = np.linalg.norm(np.diff(faded[:, [0, 2]], axis=0), axis=-1)
+    assert fade_steps.max() > 1.3 / 30                           # the cross-fade outruns even the stride
     # the weighted mean of one striding and two standing windows: well under the stride
     assert pace - 1e-9 <= steps.max() < 0.8 * 1.3 / 30
     assert steps.max() > pace + 1e-3                             # the striding window still counts
-    walked = bounded.fuse(x, root=root)[0, -1, root]
-    np.testing.assert_allclose(walked, plain.fuse(x, root=root)[0, -1, root], atol=1e-9)   # it gets there
+    np.testing.assert_allclose(walked[-1], faded[-1], atol=1e-9)   # it gets there
 
 
 def test_follow_at_most_by_hand():
