@@ -164,14 +164,20 @@ class ReMoS(nn.Module):
         """Standardized x0 with classifier-free guidance on the actor: u + w (c - u).
 
         memory: `encode_actor`'s result. Strength 1 (or a model without "no actor") is plain
-        conditional denoising; the unconditional pass sees the "no actor" memory (uncached) and
-        no hand-interaction masks.
+        conditional denoising; the unconditional pass sees the "no actor" memory and no
+        hand-interaction masks. Where `memory` caches its invariants, the "no actor" memory's
+        cross-attention keys/values are kept beside them (made once per window, not per step).
         """
         net = self.stage_network(stage)
         cond = net.denoise(x_t, t, memory, context, q_mask, k_mask)
         if strength == 1.0 or stage not in self.null_actor:
             return cond
-        null = self.null_memory(stage, x_t.shape[0], x_t.shape[1])
+        b, n = x_t.shape[:2]
+        if isinstance(memory, torch.Tensor):
+            null = self.null_memory(stage, b, n)
+        else:
+            null = memory.reuse(f"null actor {b}x{n}", None, lambda: net.memory_from_tokens(
+                self.null_memory(stage, b, n), n, memory.cache, memory.precision))
         zero_q = None if q_mask is None else torch.zeros_like(q_mask)
         zero_k = None if k_mask is None else torch.zeros_like(k_mask)
         uncond = net.denoise(x_t, t, null, context, zero_q, zero_k)

@@ -218,7 +218,11 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m model_core quality", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(STARTER))
-    p.add_argument("--steps", type=int, default=20, help="DDIM steps")
+    p.add_argument("--steps", type=int, default=20, help="DDIM / DPM-Solver++ steps")
+    p.add_argument("--sampler", choices=("ddim", "dpmpp2m", "ddpm"), default="ddim",
+                   help="sampling method (the add-on's default is dpmpp2m with 5 steps, the CLI's the "
+                        "checkpoint's own)")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: physical cores but one)")
     p.add_argument("--seeds", type=int, default=2, help="seeds 0..S-1, pooled")
     p.add_argument("--no-speed-bound", action="store_true",
                    help="sample without the root speed bound (sampler.bound_root_speed), as before it")
@@ -230,9 +234,12 @@ def main(argv: list[str] | None = None) -> int:
     if not (CMU_TAKE / "a.bvh").exists():
         print(f"quality: the CMU take is not at {CMU_TAKE}; nothing to measure", file=sys.stderr)
         return 2
+    from .threads import set_threads
+    set_threads(args.threads)
     model = load_checkpoint(args.checkpoint)
-    over = {"bound_root_speed": False} if args.no_speed_bound else {}
-    print(f"motion quality: {args.checkpoint}, DDIM-{args.steps}, seeds 0..{args.seeds - 1}"
+    over = {"method": args.sampler} | ({"bound_root_speed": False} if args.no_speed_bound else {})
+    name = {"ddim": f"DDIM-{args.steps}", "dpmpp2m": f"DPM-Solver++-{args.steps}", "ddpm": "DDPM"}[args.sampler]
+    print(f"motion quality: {args.checkpoint}, {name}, seeds 0..{args.seeds - 1}"
           f"{', no root speed bound' if args.no_speed_bound else ''}"
           f"{f', reaction strength {args.reaction_strength:g}' if args.reaction_strength is not None else ''}"
           f"; mm, mm/frame, mm/frame² at {model.fps:g} fps")

@@ -9,7 +9,7 @@ import torch
 from model_core.bench import rest_pose
 from model_core.config import ModelConfig, load_config
 from model_core.model import ReMoS
-from model_core.networks import ActorMemory
+from model_core.networks import ActorMemory, DecoderLayer
 from model_core.sampler import Constraints, ReactionSampler
 from model_core.skeleton import preset
 
@@ -47,6 +47,44 @@ def test_caching_on_and_off_agree(model, actor, targets, method):
     off = run(model, actor, pins, method=method, cache=False, guidance=0.05, contact_threshold=50.0)
     assert np.abs(on - off).max() <= 1e-5
     assert np.abs(on[0] - on[1]).mean() > 1e-3          # not a trivially constant output
+
+
+@pytest.fixture(scope="module")
+def guided():
+    """A `cpu` model with a learned "no actor" memory (classifier-free guidance on the actor)."""
+    cfg = load_config("cpu")
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, null_actor=True))
+    torch.manual_seed(0)
+    m = ReMoS.from_config(cfg, SKEL, window=16)
+    with torch.no_grad():
+        for null in m.null_actor.values():           # far from its small initial values
+            null.normal_(0.0, 0.5)
+    return m
+
+
+def test_caching_on_and_off_agree_under_reaction_strength(guided, actor, targets):
+    """Classifier-free guidance on the actor: the "no actor" pass is cached beside the actor's."""
+    pins = Constraints.pins([SKEL.index("LeftHand")], targets)
+    over = dict(method="dpmpp2m", reaction_strength=0.5, hand_reaction_strength=0.7, contact_threshold=50.0)
+    on = run(guided, actor, pins, cache=True, **over)
+    off = run(guided, actor, pins, cache=False, **over)
+    assert np.abs(on - off).max() <= 1e-5
+    plain = run(guided, actor, pins, cache=True, **dict(over, reaction_strength=1.0, hand_reaction_strength=1.0))
+    assert np.abs(on - plain).mean() > 1e-3           # the guidance acts: the test reaches the null pass
+
+
+def test_the_no_actor_keys_and_values_are_made_once_per_window_not_per_step(guided, actor, monkeypatch):
+    calls = []
+    original = DecoderLayer.memory_kv
+    monkeypatch.setattr(DecoderLayer, "memory_kv", lambda self, m: calls.append(1) or original(self, m))
+
+    def count(steps, cache):
+        calls.clear()
+        run(guided, actor, steps=steps, cache=cache, method="ddim", reaction_strength=0.5)
+        return len(calls)
+    # two stages x two decoder layers x (the actor's memory + the "no actor" memory), per batch
+    assert count(2, True) == count(6, True) == 8
+    assert count(6, False) > count(2, False) > 8      # uncached: every step projects them again
 
 
 @pytest.mark.parametrize("cross,self_attention", [("cost", "full"), ("spatial_temporal", "full"),
