@@ -228,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="sample without the root speed bound (sampler.bound_root_speed), as before it")
     p.add_argument("--reaction-strength", type=float, default=None,
                    help="classifier-free guidance scale on the actor (default: the checkpoint's)")
+    p.add_argument("--relocation-speed", type=float, default=None,
+                   help="m/s: the root speed bound's floor (sampler.relocation_speed; default: the checkpoint's)")
     p.add_argument("--long-minutes", type=float, default=0.0,
                    help="also time a ping-pong a.bvh clip this long at DDIM-2 and print its peak memory")
     args = p.parse_args(argv)
@@ -237,10 +239,12 @@ def main(argv: list[str] | None = None) -> int:
     from .threads import set_threads
     set_threads(args.threads)
     model = load_checkpoint(args.checkpoint)
-    over = {"method": args.sampler} | ({"bound_root_speed": False} if args.no_speed_bound else {})
+    over = {"method": args.sampler} | ({"bound_root_speed": False} if args.no_speed_bound else {}) | \
+        ({"relocation_speed": args.relocation_speed} if args.relocation_speed is not None else {})
     name = {"ddim": f"DDIM-{args.steps}", "dpmpp2m": f"DPM-Solver++-{args.steps}", "ddpm": "DDPM"}[args.sampler]
     print(f"motion quality: {args.checkpoint}, {name}, seeds 0..{args.seeds - 1}"
           f"{', no root speed bound' if args.no_speed_bound else ''}"
+          f"{f', relocation speed {args.relocation_speed:g} m/s' if args.relocation_speed is not None else ''}"
           f"{f', reaction strength {args.reaction_strength:g}' if args.reaction_strength is not None else ''}"
           f"; mm, mm/frame, mm/frame² at {model.fps:g} fps")
     for cleanup in (False, True):
