@@ -292,8 +292,9 @@ class DataConfig:
 # [data] fields that only change how training windows are drawn, not what the model sees: a
 # fine-tune may change them (train.py)
 DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp", "time_reverse")
-# [model] fields a fine-tune may change: how the weights' output is used, not their shapes
-MODEL_REPARAMETRIZATIONS = ("skip_sigma",)
+# [model] fields a fine-tune may change: how the weights are used, not their shapes (heads:
+# the same attention projections split into another number of heads)
+MODEL_REPARAMETRIZATIONS = ("skip_sigma", "heads")
 
 
 @dataclass(frozen=True)

@@ -70,9 +70,10 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
     cfg = small_config(cmu_pair_dir, tmp_path, steps=3)
     source = train(cfg)
     # a fine-tune may change the loss, how windows are drawn (augmentations) and how the
-    # network's output is used (model.skip_sigma), not the data or the network's shapes
+    # network's weights are used (model.skip_sigma, model.heads), not the data or the shapes
+    heads = 2 if cfg.model.heads != 2 else 4
     tuned_cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, acceleration=20.0),
-                                    model=dataclasses.replace(cfg.model, skip_sigma=1.0),
+                                    model=dataclasses.replace(cfg.model, skip_sigma=1.0, heads=heads),
                                     data=dataclasses.replace(cfg.data, time_reverse=0.5, time_warp=0.0),
                                     train=dataclasses.replace(cfg.train, steps=1, lr=0.0, init_from=str(source),
                                                               out_dir=str(tmp_path / "tuned")))
@@ -80,6 +81,7 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
     for (name, a), b in zip(before.state_dict().items(), after.state_dict().values()):
         assert torch.equal(a, b), name                 # weights and statistics carried over
     assert after.config.loss.acceleration == 20.0 and after.config.model.skip_sigma == 1.0
+    assert after.config.model.heads == heads and after.body.layers[0].self_attn.heads == heads
     record = after.checkpoint_extra["train"]
     assert record["fine_tuned_from"]["path"] == str(source) and record["stages"]["body"]["fine_tuned"]
     assert record["fine_tuned_from"]["train"]["stages"]["body"]["steps"] == 3
