@@ -162,9 +162,10 @@ class ClipWindows:
     """
 
     def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int, canonical_yaw: bool = True,
-                 origin: str = "per_frame", relocation_step: float | None = None):
+                 origin: str = "per_frame", relocation_step: float | None = None, pace_span: int = 0):
         self.frames, self.size = actor.shape[0], window
         self.relocation_step = relocation_step   # None: the root's speed is not bounded
+        self.pace_span = pace_span               # frames each side over which a window's pace is measured
         self.starts = window_starts(self.frames, window, overlap)
         self.lengths = [min(window, self.frames - s) for s in self.starts]
         bodies, hands, rots, origins = [], [], [], []
@@ -227,12 +228,14 @@ class ClipWindows:
         ever) and catches up with the cross-faded path where that slows. The pace is the same
         weighted mean as the position, not the fastest window: one window striding where the
         others stand still is an outlier, and under the fastest-window bound the starter's
-        reactor swept sideways at its stride (docs/results.md, "One pace for the fused root")."""
+        reactor swept sideways at its stride (docs/results.md, "One pace for the fused root").
+        A window's pace onto each frame is its displacement over `pace_span` frames each side
+        (per frame): a root that jitters in place does not license a fast relocation."""
         moved = np.zeros((x.shape[0], self.frames))
         total = np.zeros(self.frames)
         for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
             path = (x[:, i, :length, root] @ self.rotation[i] + self.origin[i, :length])[..., FLOOR_PLANE]
-            own = np.linalg.norm(np.diff(path, axis=1), axis=-1)      # onto frames s0+1 .. s0+length-1
+            own = _pace(path, self.pace_span)                          # onto frames s0+1 .. s0+length-1
             w = self.weight[i, 1:length]
             moved[:, s0 + 1:s0 + length] += w * own
             total[s0 + 1:s0 + length] += w
@@ -261,6 +264,10 @@ class ClipWindows:
         return out
 
 
+# the windows' pace for the root speed bound is measured over this long each side of a frame
+# (0.1 s: 3 frames at 30 fps); one-frame steps let a root's jitter pass for speed (docs/results.md)
+PACE_SECONDS = 0.1
+
 ACTOR_CACHE_BYTES = 512 * 2 ** 20   # encoded actor windows kept for all steps up to this size
 
 
@@ -286,6 +293,15 @@ class BatchMemories:
         if self.keep:
             self.kept[batch] = memory
         return memory
+
+
+def _pace(path: np.ndarray, span: int) -> np.ndarray:
+    """(K, L, D) paths -> (K, L - 1) speed onto frames 1..L-1: the displacement from frame
+    t - 1 - span to t + span (clipped to the path) per frame; span 0 = the one-frame step."""
+    length = path.shape[1]
+    onto = np.arange(1, length)
+    start, end = np.maximum(onto - 1 - span, 0), np.minimum(onto + span, length - 1)
+    return np.linalg.norm(path[:, end] - path[:, start], axis=-1) / (end - start)
 
 
 def follow_at_most(path: np.ndarray, limit: np.ndarray) -> np.ndarray:
@@ -327,7 +343,8 @@ class SamplingRun:
         self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
                                    getattr(model, "canonical_yaw", True), model.config.data.origin,
                                    sampler.config.relocation_speed / model.fps
-                                   if sampler.config.bound_root_speed else None)
+                                   if sampler.config.bound_root_speed else None,
+                                   pace_span=max(1, round(PACE_SECONDS * model.fps)))
         self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()

@@ -212,9 +212,10 @@ def _walking_actor(frames=120):
     return clip
 
 
-def _windows(actor, relocation_step):
+def _windows(actor, relocation_step, pace_span=0):
     from model_core.sampler import ClipWindows
-    return ClipWindows(actor, SKEL, 24, 16, origin="first_frame_ground", relocation_step=relocation_step)
+    return ClipWindows(actor, SKEL, 24, 16, origin="first_frame_ground", relocation_step=relocation_step,
+                       pace_span=pace_span)
 
 
 def test_root_speed_bound_changes_nothing_where_the_windows_agree():
@@ -273,6 +274,30 @@ def test_root_speed_bound_lets_the_windows_own_pace_through():
     faded = np.linalg.norm(np.diff(plain.fuse(x, root=root)[0, :, root][:, [0, 2]], axis=0), axis=-1)
     assert faded.max() > 1.5 * 1.3 / 30                          # the fade zigzags between the spots
     assert steps.max() <= 1.3 / 30 + 1e-9 and np.median(steps) > 0.95 * 1.3 / 30
+
+
+def test_root_speed_bound_does_not_take_a_jittering_root_for_a_walking_one():
+    """Windows that stand the reactor still, shaking 3 cm from frame to frame in place, and
+    disagree on its spot (1 m apart before and after frame 80): measured over one frame their
+    pace is 0.9 m/s and the cross-fade relocates it that fast; measured over 3 frames each side
+    (what the sampler uses at 30 fps) they hardly move it, and it walks over at the relocation pace."""
+    actor = _walking_actor(160)
+    pace = 0.5 / 30
+    plain = _windows(actor, None)
+    shake = 0.015 * (-1.0) ** np.arange(len(actor))
+    x = np.zeros((1, len(plain), 24, SKEL.num_body, 3))
+    for i, s0 in enumerate(plain.starts):
+        side = np.full(len(actor), 0.0 if s0 + 12 < 80 else 1.0) + shake
+        path = standing_pose()[SKEL.body_indices][None] + np.stack([side, 0 * side, 1 + 0 * side], -1)[:, None]
+        x[:, i] = plain.split(path[None], x)[:, i]
+    root = SKEL.body_root
+
+    def fastest(span):
+        fused = _windows(actor, pace, span).fuse(x, root=root)[0, :, root]
+        return np.linalg.norm(np.diff(fused[:, [0, 2]], axis=0), axis=-1).max()
+
+    assert fastest(0) > 1.5 * pace
+    assert fastest(3) <= pace + 1e-9
 
 
 def test_root_speed_bound_takes_the_windows_mean_pace_not_one_striding_window():
