@@ -216,6 +216,9 @@ class CleanupConfig:
     blend_seconds: float = 0.13    # the lock eases in and out over this long
     floor_percentile: float = 2.0  # of the actor's foot heights that counts as its floor
     max_airborne_seconds: float = 0.25  # both feet off the floor longer than +-this: brought down
+    # m/s: the fastest the pelvis is lowered (and raised again) to keep planted feet within the
+    # legs' reach; added to the body's own bob (the real partner's pelvis: up to 0.26 m/s)
+    reach_drop_speed: float = 0.15
 
     def __post_init__(self) -> None:
         if not 0 < self.contact_height <= self.release_height:
@@ -228,6 +231,8 @@ class CleanupConfig:
             raise ConfigError("cleanup: min_contact_seconds, blend_seconds and smooth_seconds must be >= 0")
         if not (self.step_start_speed > 0 and self.step_adjust_distance > 0 and self.step_height >= 0):
             raise ConfigError("cleanup: need step_start_speed > 0, step_adjust_distance > 0 and step_height >= 0")
+        if not self.reach_drop_speed > 0:
+            raise ConfigError("cleanup.reach_drop_speed must be > 0 (m/s; inf = no limit)")
         if not 0.0 <= self.floor_percentile < 50.0:
             raise ConfigError("cleanup.floor_percentile must be in [0, 50)")
 

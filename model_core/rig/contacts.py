@@ -151,7 +151,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
                                cfg.step_height, _foot_keys(x, legs, mask, targets))
-            x[..., UP] -= reach_drop(x, legs, plans, fps)[:, None]
+            x[..., UP] -= reach_drop(x, legs, plans, fps, cfg.reach_drop_speed)[:, None]
         for (hip, knee, ankle, below), plan in zip(legs, plans):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
     if pinned:

@@ -19,12 +19,13 @@ Everything is in seconds, metres and m/s, so the plan means the same at any fram
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .solve import chain_lengths, soft_limit
-from .tracks import UP, smooth_tracks
+from .tracks import UP, rate_limited_above, smooth_tracks
 
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
 SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)
@@ -253,8 +254,9 @@ def _horizontal_reach(x: np.ndarray, hip: int, knee: int, ankle: int, ankle_y: n
 
 
 def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan],
-               fps: float) -> np.ndarray:
-    """(N,) how far to lower the body so every planted foot is within its leg's reach, eased."""
+               fps: float, max_speed: float = math.inf) -> np.ndarray:
+    """(N,) how far to lower the body so every planted foot is within its leg's reach, eased in
+    and out at no more than `max_speed` m/s (the drop starts early enough to be there in time)."""
     need = np.zeros(len(x))
     for (hip, knee, ankle, _), plan in zip(legs, plans):
         reach = REACH * sum(chain_lengths(x, hip, knee, ankle))
@@ -274,6 +276,7 @@ def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans
     span = max(1, int(round(0.1 * fps)))
     padded = np.pad(need, span, mode="edge")
     held = np.lib.stride_tricks.sliding_window_view(padded, 2 * span + 1).max(axis=1)
+    held = rate_limited_above(held, max_speed / fps)   # the Gaussian below keeps the rate
     return smooth_tracks(held[:, None, None], 0.1 * fps)[:, 0, 0]
 
 

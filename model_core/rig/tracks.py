@@ -19,3 +19,16 @@ def smooth_tracks(x: np.ndarray, sigma: float) -> np.ndarray:
     for i, w in enumerate(taps):
         out += w * padded[i:i + x.shape[0]]
     return out
+
+
+def rate_limited_above(values: np.ndarray, max_step: float) -> np.ndarray:
+    """The lowest (N,) track that is >= `values` everywhere and changes by at most `max_step` per
+    frame: each peak widened into a ramp (max over s of values[s] - max_step * |t - s|)."""
+    v = np.asarray(values, np.float64)
+    if len(v) < 2 or not np.isfinite(max_step):
+        return v.copy()
+    t = np.arange(len(v)) * float(max_step)
+    rising = np.maximum.accumulate(v + t) - t                      # ramps down after each peak
+    falling = (np.maximum.accumulate((v - t)[::-1]) + t[::-1])[::-1]   # ramps up before it
+    return np.maximum(rising, falling)
+

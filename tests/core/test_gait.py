@@ -10,7 +10,8 @@ from model_core.config import CleanupConfig
 from model_core.normalization import facing_direction
 from model_core.prior_eval import knee_angles, step_rate
 from model_core.rig.contacts import _runs, clean_reaction, leg_chains
-from model_core.rig.gait import cadence, heel_off, plan_steps
+from model_core.rig.gait import FootPlan, cadence, heel_off, plan_steps, reach_drop
+from model_core.rig.tracks import rate_limited_above
 
 FPS = 30.0
 ACTOR, SKEL = walking_actor(FPS)          # its frame 0 stands still; its feet give the floor
@@ -234,3 +235,37 @@ def test_a_skeleton_without_toes_steps_too():
     assert np.median(carried) > 1.1                    # the old cleanup's feet skate with the body
     lead = lambda x: np.ptp(((x[:, feet[0]] - x[:, feet[1]]) * facing_direction(ACTOR[:1], SKEL)[0]).sum(-1))  # noqa: E731
     assert lead(stepped) > 0.3 > lead(locked)          # the feet pass each other
+
+
+def test_rate_limited_above_keeps_the_peaks_and_the_rate():
+    rng = np.random.default_rng(0)
+    values = np.abs(rng.normal(size=300)) * (rng.random(300) < 0.05)   # sparse spikes
+    above = rate_limited_above(values, 0.01)
+    assert (above >= values - 1e-12).all() and np.abs(np.diff(above)).max() <= 0.01 + 1e-12
+    assert above.max() == values.max()                       # the peak itself, not smoothed away
+    ramp = np.linspace(0.0, 1.0, 200)                         # already within the rate: unchanged
+    np.testing.assert_allclose(rate_limited_above(ramp, 0.01), ramp)
+    np.testing.assert_array_equal(rate_limited_above(values, np.inf), values)
+
+
+def test_the_pelvis_drops_for_reach_in_time_and_no_faster_than_its_setting():
+    # both feet planted where they stand, except that for frames 40-79 the left one is planted
+    # 0.4 m further out to its side: out of the straight leg's reach, so the pelvis comes down
+    x = glide(np.zeros(120))
+    forward = facing_direction(ACTOR[:1], SKEL)[0]
+    plans = []
+    for hip, knee, ankle, below in LEGS:
+        target = x[:, ankle].copy()
+        if SKEL.joint_names[ankle].startswith("Left"):
+            outward = x[0, ankle] - x[0, hip]
+            outward[1] = 0.0
+            target[40:80] += 0.4 * outward / np.linalg.norm(outward)
+        plans.append(FootPlan(target, x[:, below] - x[:, ankle, None], np.ones(len(x), bool),
+                              np.repeat(forward[None], len(x), 0), 0))
+    speed = CleanupConfig().reach_drop_speed
+    drop, unlimited = reach_drop(x, LEGS, plans, FPS, speed), reach_drop(x, LEGS, plans, FPS)
+    assert np.abs(np.diff(drop)).max() <= speed / FPS + 1e-9
+    assert np.abs(np.diff(unlimited)).max() > 2 * speed / FPS        # 0.5 m/s
+    assert unlimited[60] > 0.1
+    # in time: never less than the unlimited drop, which puts the feet within reach when planted
+    assert (drop >= unlimited - 1e-9).all()

@@ -154,6 +154,18 @@ def test_demo_actor_has_no_seams_and_no_crouch(starter, actors):
     assert Q.posture(out, SKEL)["stance_leg_pct"] >= 96.0
 
 
+def test_demo_reactor_moves_no_faster_than_the_issue_bound_in_any_seed(starter, actors):
+    """The add-on's sampler (DPM-Solver++, 5 steps), seeds 0-3: the demo actor is slow (12 mm/frame),
+    and the windows that each place the reactor farther away as it approaches used to walk it off
+    at 21 mm/frame (6 seeds), a one-frame pace letting a root's jitter pass for speed and the
+    cleanup raising the pelvis at 0.4 m/s (docs/results.md, session 15)."""
+    c = actors["demo"]
+    limit = 1.5 * Q.score(c.actor, c.actor, SKEL).root_step_max
+    generate = Q.pipeline_generator(starter, 5, method="dpmpp2m")
+    fastest = max(Q.score(generate(c.actor, seed), c.actor, SKEL).root_step_max for seed in range(4))
+    assert fastest <= limit, (fastest, limit)
+
+
 def _pipeline(starter, seed=0, variations=1, **over):
     sampler = dataclasses.replace(starter.config.sampler, steps=STEPS, **over)
     return ReactionPipeline(starter, sampler, PipelineConfig(variations=variations, seed=seed, device="cpu"))
