@@ -140,13 +140,13 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             flat[i][:, hands] = flat[i][:, wrists] + rel
         if cfg.keep_bones:
             flat[i] = keep_bone_lengths(flat[i], skeleton.parents, skeleton.mirror_permutation)
-        if pinned:   # before the feet: they step with the body
-            flat[i] = step_toward_pins(flat[i], arms, mask, targets, fps, falloff)
         x = flat[i]
-        if cfg.ground:
+        if cfg.ground:   # first: a pin's reach depends on the shoulder's height
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
             x[..., UP] += float(np.median(floor - own))
             x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
+        if pinned:   # before the feet: they step with the body
+            x[:] = step_toward_pins(x, arms, mask, targets, fps, falloff)
         plans = [None] * len(legs)
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
