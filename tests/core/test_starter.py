@@ -16,6 +16,7 @@ STARTER = CHECKPOINTS / "remos_cmu_starter.pt"
 STARTER_V1 = CHECKPOINTS / "remos_cmu_starter_v1.pt"
 STARTER_V2 = CHECKPOINTS / "remos_cmu_starter_v2.pt"
 STARTER_V3 = CHECKPOINTS / "remos_cmu_starter_v3.pt"
+STARTER_V31 = CHECKPOINTS / "remos_cmu_starter_v31.pt"
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +59,19 @@ def test_starter_metadata(starter):
     assert starter.config.model.root_relative and starter.config.loss.acceleration == 20.0
     # v3.1: v3's body stage continued with half the pair windows played backwards
     assert starter.config.data.time_reverse == 0.5
-    assert starter.checkpoint_extra["train"]["fine_tuned_from"]["path"].endswith("remos_cmu_starter_v3.pt")
+    # v3.2: v3.1 split into 2 heads of 32, retrained, then its body given a single-person phase again
+    assert starter.config.model.heads == 2
+    record = starter.checkpoint_extra["train"]
+    assert record["pretrain_steps"] == 1500 and record["stages"]["body"]["steps"] == 2500
+    # the 2-head run started from the v3.1 file, shipped as remos_cmu_starter.pt then
+    assert record["fine_tuned_from"]["train"]["fine_tuned_from"]["path"].endswith("remos_cmu_starter.pt")
+    assert starter.config.sampler.relocation_speed == 0.45
+
+
+def test_the_previous_starter_stays_loadable_by_path():
+    v31 = load_checkpoint(STARTER_V31)
+    assert v31.config.model.heads == 4 and v31.config.data.time_reverse == 0.5
+    assert v31.checkpoint_extra["train"]["fine_tuned_from"]["path"].endswith("remos_cmu_starter_v3.pt")
 
 
 def _moves_in(model, actor: np.ndarray) -> float:
