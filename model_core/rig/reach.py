@@ -13,7 +13,7 @@ import numpy as np
 
 from ..skeleton import Skeleton
 from .solve import chain_lengths, ease_to_targets, two_bone_ik
-from .tracks import FLOOR_PLANE, UP, smooth_tracks
+from .tracks import FLOOR_PLANE, UP, rate_limited_above, smooth_tracks
 
 ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
 APPROACH_SPEED = 0.5    # m/s: the body walks over to (and back from) a pin it cannot reach at this pace
@@ -51,7 +51,7 @@ def step_toward_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.n
     """One motion x (N, J, 3) shifted on the floor plane, all joints alike, so that each pinned
     wrist (mask (N, J), targets (N, J, 3)) is within reach of its shoulder, on its pin and on
     the `falloff` frames it is eased there. The shift grows and shrinks at APPROACH_SPEED
-    (`walked_envelope`), so the body walks over instead of jumping. Frames whose shoulder is
+    (`tracks.rate_limited_above`), so the body walks over instead of jumping. Frames whose shoulder is
     constrained too (a keyed pose) are the constraint's, not the arm's."""
     gaps = []                                   # per pinned arm: (frames, floor-plane gap, allowed)
     need = np.zeros((len(x), 2))
@@ -81,21 +81,10 @@ def step_toward_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.n
         size = np.maximum(size, np.where(held & (rest > 0), np.maximum(go, 0.0), 0.0))
     # the walk's start eased; where easing would cut a corner short of the need, the need wins
     # (both change by at most the pace per frame, so their maximum does too)
-    walk = walked_envelope(size, APPROACH_SPEED / fps)
+    walk = rate_limited_above(size, APPROACH_SPEED / fps)
     size = np.maximum(smooth_tracks(walk[:, None, None], EASE_SECONDS * fps)[:, 0, 0], walk)
     out = x.copy()
     out[..., FLOOR_PLANE] += (size[:, None] * heading)[:, None]
-    return out
-
-
-def walked_envelope(need: np.ndarray, step: float) -> np.ndarray:
-    """The smallest track (N,) that is at least `need` (N,) on every frame and changes by at most
-    `step` per frame: a distance the body covers at a walk, starting early enough to be there."""
-    out = np.array(need, np.float64, copy=True)
-    for t in range(1, len(out)):
-        out[t] = max(out[t], out[t - 1] - step)
-    for t in range(len(out) - 2, -1, -1):
-        out[t] = max(out[t], out[t + 1] - step)
     return out
 
 

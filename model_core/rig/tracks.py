@@ -31,4 +31,3 @@ def rate_limited_above(values: np.ndarray, max_step: float) -> np.ndarray:
     rising = np.maximum.accumulate(v + t) - t                      # ramps down after each peak
     falling = (np.maximum.accumulate((v - t)[::-1]) + t[::-1])[::-1]   # ramps up before it
     return np.maximum(rising, falling)
-

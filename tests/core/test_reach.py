@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model_core.rig.reach import APPROACH_SPEED, arm_chains, reach_pins, step_toward_pins, walked_envelope
+from model_core.rig.reach import APPROACH_SPEED, arm_chains, reach_pins, step_toward_pins
+from model_core.rig.tracks import rate_limited_above
 from model_core.skeleton import preset
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -16,9 +17,9 @@ SKEL = preset("cmu")
 FPS = 30.0
 
 
-def test_walked_envelope_by_hand():
+def test_the_walked_envelope_by_hand():
     need = np.array([0, 0, 0, 0, 0.3, 0.3, 0, 0, 0])
-    np.testing.assert_allclose(walked_envelope(need, 0.1), [0, 0, 0.1, 0.2, 0.3, 0.3, 0.2, 0.1, 0])
+    np.testing.assert_allclose(rate_limited_above(need, 0.1), [0, 0, 0.1, 0.2, 0.3, 0.3, 0.2, 0.1, 0])
 
 
 def _arm_lengths(x, arm):
