@@ -162,7 +162,7 @@ class ClipWindows:
     """
 
     def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int, canonical_yaw: bool = True,
-                 origin: str = "per_frame", relocation_step: float | None = None, pace_span: int = 0):
+                 origin: str = "per_frame", relocation_step: float | None = None, *, pace_span: int):
         self.frames, self.size = actor.shape[0], window
         self.relocation_step = relocation_step   # None: the root's speed is not bounded
         self.pace_span = pace_span               # frames each side over which a window's pace is measured

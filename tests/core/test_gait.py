@@ -238,6 +238,8 @@ def test_a_skeleton_without_toes_steps_too():
 
 
 def test_rate_limited_above_keeps_the_peaks_and_the_rate():
+    need = np.array([0, 0, 0, 0, 0.3, 0.3, 0, 0, 0])                # by hand (the pin walk's envelope)
+    np.testing.assert_allclose(rate_limited_above(need, 0.1), [0, 0, 0.1, 0.2, 0.3, 0.3, 0.2, 0.1, 0])
     rng = np.random.default_rng(0)
     values = np.abs(rng.normal(size=300)) * (rng.random(300) < 0.05)   # sparse spikes
     above = rate_limited_above(values, 0.01)

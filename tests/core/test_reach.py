@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from model_core.rig.reach import APPROACH_SPEED, arm_chains, reach_pins, step_toward_pins
-from model_core.rig.tracks import rate_limited_above
 from model_core.skeleton import preset
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -15,11 +14,6 @@ from test_sampler import standing_pose  # noqa: E402
 
 SKEL = preset("cmu")
 FPS = 30.0
-
-
-def test_the_walked_envelope_by_hand():
-    need = np.array([0, 0, 0, 0, 0.3, 0.3, 0, 0, 0])
-    np.testing.assert_allclose(rate_limited_above(need, 0.1), [0, 0, 0.1, 0.2, 0.3, 0.3, 0.2, 0.1, 0])
 
 
 def _arm_lengths(x, arm):
