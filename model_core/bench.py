@@ -4,7 +4,9 @@ For random-weight models (speed does not depend on the weights) it prints, per c
 sampler: seconds per window (body + hands; the minimum of --repeats runs), milliseconds per
 denoising step of each stage, the model's FLOPs per step (counted with
 torch.utils.flop_counter), the achieved GFLOP/s and its fraction of this machine's fp32
-matmul peak (a large torch.mm timed in the same run), and peak memory. The paper config's
+matmul peak (a large torch.mm timed in the same run), the seconds the window's FLOPs take at
+that peak (bf16 rows: the bf16 peak; no implementation of the row runs faster here), and peak
+memory. The paper config's
 DDPM-500 on a CPU takes minutes, so by default it is timed over its first steps and
 extrapolated (marked so); `--full` runs it to the end. Then sampler parity on the starter:
 each fast sampler's body MPJPE, one-frame step, jitter and seam jitter on the CMU validation
@@ -98,12 +100,23 @@ def best_seconds(fn, device: torch.device, repeats: int) -> float:
 
 
 def matmul_peak_gflops(device: str | torch.device = "cpu", size: int = 2048, repeats: int = 5,
-                       dtype: torch.dtype = torch.float32) -> float:
-    """This machine's matmul throughput now: the best of `repeats` (size x size) @ (size x size)."""
+                       dtype: torch.dtype = torch.float32, budget_s: float = 0.5) -> float:
+    """This machine's matmul throughput now: the best of `repeats` square products, as the
+    Linear layers run them (`F.linear`), at `size` or less where one product would take more
+    than `budget_s` (bf16 on a CPU without bf16 units runs 10-100x slower than fp32: a 2048
+    product there takes seconds, `torch.mm` minutes)."""
+    import torch.nn.functional as F
+
     dev = torch.device(device)
-    a = torch.randn(size, size, device=dev).to(dtype)
-    b = torch.randn(size, size, device=dev).to(dtype)
-    return 2 * size ** 3 / best_seconds(lambda: torch.mm(a, b), dev, repeats) / 1e9
+
+    def rate(n: int, runs: int) -> float:
+        a = torch.randn(n, n, device=dev).to(dtype)
+        b = torch.randn(n, n, device=dev).to(dtype)
+        return 2 * n ** 3 / best_seconds(lambda: F.linear(a, b), dev, runs) / 1e9
+
+    probe = 512
+    affordable = int((rate(probe, 2) * 1e9 * budget_s / 2) ** (1 / 3))
+    return rate(max(probe, min(size, affordable)), repeats)
 
 
 def _flash_cpu_flops(query, key, value, *args, out_shape=None, **kwargs) -> int:
@@ -135,6 +148,17 @@ def step_flops(model: ReMoS, frames: int, device: str | torch.device = "cpu") ->
             net.denoise(x_t, t, memory, context, mask, mask)
         out[stage] = int(counter.get_total_flops())
     return out
+
+
+def window_flops(model: ReMoS, cfg: SamplerConfig, flops: dict[str, int]) -> float:
+    """FLOPs of one window's denoising network calls: steps x per-stage calls (a stage under
+    guidance runs its network twice per step, with the actor and the "no actor" memory)."""
+    steps = ReactionSampler(model, cfg, "cpu").steps_per_stage()
+    total = 0.0
+    for stage in ("body", "hand"):
+        guided = cfg.stage_reaction_strength(stage) != 1.0 and stage in model.null_actor
+        total += flops[stage] * steps * (2 if guided else 1)
+    return total
 
 
 def attention_calls(model: ReMoS, frames: int) -> list[tuple[int, int]]:
@@ -330,12 +354,13 @@ def run_bench(configs: list[str], frames: int, device: str, full: bool,
     dev = resolve_device(device)
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     peak = matmul_peak_gflops(dev)
+    peak_bf16 = matmul_peak_gflops(dev, dtype=torch.bfloat16)
     result = {"machine": {"python": platform.python_version(), "torch": torch.__version__,
                           "device": str(dev), "threads": torch.get_num_threads(),
                           "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                           "gpu": torch.cuda.get_device_name() if dev.type == "cuda" else None,
                           "matmul_peak_gflops": peak,
-                          "matmul_peak_bf16_gflops": matmul_peak_gflops(dev, dtype=torch.bfloat16),
+                          "matmul_peak_bf16_gflops": peak_bf16,
                           "load_average_start": _load()},
               "frames": frames, "repeats": repeats, "rows": []}
     for name in configs:
@@ -353,10 +378,13 @@ def run_bench(configs: list[str], frames: int, device: str, full: bool,
                               precision=cfg.precision, repeats=1 if slow else repeats)
             step_s = (m["body_ms_per_step"] + m["hand_ms_per_step"]) / 1000
             gflops = per_step / step_s if step_s > 0 else 0.0
+            window_gflop = window_flops(model, cfg, flops) / 1e9
             result["rows"].append({"config": name, "skeleton": skel.name, "body_params": counts["body"],
                                    "hand_params": counts["hand"], "sampler": sampler_label(cfg), **m,
                                    "precision": cfg.precision, "gflop_per_step": per_step,
-                                   "gflops": gflops, "peak_fraction": gflops / peak})
+                                   "gflops": gflops, "peak_fraction": gflops / peak,
+                                   "window_gflop": window_gflop,
+                                   "at_peak_s": window_gflop / (peak_bf16 if cfg.precision == "bfloat16" else peak)})
             log(f"  {name:6s} {sampler_label(cfg):18s} {m['seconds']:8.2f} s  body {m['body_ms_per_step']:6.1f} "
                 f"hand {m['hand_ms_per_step']:6.1f} ms/step  {gflops:6.1f} GFLOP/s ({gflops / peak:.0%} of peak)")
     result["machine"]["load_average_end"] = _load()
@@ -374,20 +402,22 @@ def format_table(result: dict) -> str:
              f"(bf16 {mach['matmul_peak_bf16_gflops']:.0f}); load average {mach['load_average_start']} -> "
              f"{mach['load_average_end']}.", "",
              "| config | skeleton | body params | hand params | sampler | s / window | body ms/step | "
-             "hand ms/step | GFLOP/step | GFLOP/s | of fp32 peak | peak MiB |",
-             "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "hand ms/step | GFLOP/step | GFLOP/s | of fp32 peak | s at peak | peak MiB |",
+             "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in result["rows"]:
         mark = " (extrapolated)" if r["extrapolated"] else ""
         lines.append(f"| {r['config']} | {r['skeleton']} | {r['body_params'] / 1e6:.2f}M | "
                      f"{r['hand_params'] / 1e6:.2f}M | {r['sampler']} | {r['seconds']:.2f}{mark} | "
                      f"{r['body_ms_per_step']:.1f} | {r['hand_ms_per_step']:.1f} | {r['gflop_per_step']:.2f} | "
-                     f"{r['gflops']:.0f} | {r['peak_fraction']:.0%} | {r['peak_mib']:.0f} |")
+                     f"{r['gflops']:.0f} | {r['peak_fraction']:.0%} | {r['at_peak_s']:.2f} | {r['peak_mib']:.0f} |")
     speedups = []
     for cfg in dict.fromkeys(r["config"] for r in result["rows"]):
         rows = {r["sampler"]: r["seconds"] for r in result["rows"] if r["config"] == cfg}
         if "DDPM-500" in rows and "DDIM-50" in rows:
             speedups.append(f"{cfg}: DDIM-50 is {rows['DDPM-500'] / rows['DDIM-50']:.1f}x faster than DDPM-500")
-    lines += [""] + speedups
+    lines += ["", "'s at peak': the window's counted FLOPs at this machine's measured matmul peak (bf16 rows: "
+              "the bf16 peak), the least time any implementation of that model and sampler can take here."]
+    lines += speedups
     for cfg, a in result.get("attention", {}).items():
         layout = "factorized, per frame and per joint" if a.get("factorized") else "full"
         lines.append(f"{cfg}: the body stage's attention kernels alone ({a['tokens']} tokens, {layout}, "

@@ -45,12 +45,30 @@ def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
         assert row["body_ms_per_step"] > 0 and row["hand_ms_per_step"] > 0
         assert row["gflop_per_step"] > 0 and row["gflops"] > 0
         assert row["peak_fraction"] == pytest.approx(row["gflops"] / result["machine"]["matmul_peak_gflops"])
+        # two steps, one network call per stage each: the window's FLOPs at the row's own peak
+        assert row["window_gflop"] == pytest.approx(2 * row["gflop_per_step"])
+        peak = result["machine"]["matmul_peak_bf16_gflops" if "bf16" in row["sampler"] else "matmul_peak_gflops"]
+        assert row["at_peak_s"] == pytest.approx(row["window_gflop"] / peak)
     assert "| DPMPP2M-2 |" in bench.format_table(result)
     floor = result["attention"]["cpu"]   # the attention kernels alone, a floor under every row
     assert floor["tokens"] == 12 * preset("cmu").num_body and floor["calls_per_step"] == 4
     assert not floor["factorized"]
     assert floor["fp32_step_ms"] > 0 and floor["fp32_window_s"] == pytest.approx(floor["fp32_step_ms"] * 50 / 1000)
     assert "attention kernels alone" in bench.format_table(result)
+
+
+def test_window_flops_count_the_no_actor_pass_of_a_guided_stage():
+    cfg = load_config("cpu")
+    cfg = type(cfg)(**{**cfg.__dict__, "model": ModelConfig(**{**cfg.model.__dict__, "null_actor": True})})
+    model = ReMoS.from_config(cfg, preset("cmu"), window=8)
+    flops = {"body": 1000, "hand": 10}
+    plain = SamplerConfig(method="ddim", steps=5)
+    assert bench.window_flops(model, plain, flops) == 5 * 1010
+    guided = SamplerConfig(method="ddim", steps=5, reaction_strength=0.5, hand_reaction_strength=1.0)
+    assert bench.window_flops(model, guided, flops) == 5 * (2 * 1000 + 10)
+    assert bench.window_flops(model, plain.at_strength(2.0), flops) == 5 * 2 * 1010
+    no_null = ReMoS.from_config(load_config("cpu"), preset("cmu"), window=8)   # guidance needs "no actor"
+    assert bench.window_flops(no_null, guided, flops) == 5 * 1010
 
 
 def test_the_attention_floor_follows_the_models_attention_layout():
