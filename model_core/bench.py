@@ -5,8 +5,8 @@ sampler: seconds per window (body + hands; the minimum of --repeats runs), milli
 denoising step of each stage, the model's FLOPs per step (counted with
 torch.utils.flop_counter), the achieved GFLOP/s and its fraction of this machine's fp32
 matmul peak (a large torch.mm timed in the same run), the seconds the window's FLOPs take at
-that peak (bf16 rows: the bf16 peak; no implementation of the row runs faster here), and peak
-memory. The paper config's
+that peak (bf16 rows: the faster of the fp32 and bf16 peaks; no implementation of the row
+runs faster here), and peak memory. The paper config's
 DDPM-500 on a CPU takes minutes, so by default it is timed over its first steps and
 extrapolated (marked so); `--full` runs it to the end. Then sampler parity on the starter:
 each fast sampler's body MPJPE, one-frame step, jitter and seam jitter on the CMU validation
@@ -148,6 +148,12 @@ def step_flops(model: ReMoS, frames: int, device: str | torch.device = "cpu") ->
             net.denoise(x_t, t, memory, context, mask, mask)
         out[stage] = int(counter.get_total_flops())
     return out
+
+
+def row_peak(cfg: SamplerConfig, peak: float, peak_bf16: float) -> float:
+    """GFLOP/s a row can reach at most: the fp32 peak, or for bf16 rows the faster of both (a CPU
+    without bf16 units runs bf16 kernels in fp32 arithmetic, some faster than its bf16 matmul)."""
+    return max(peak, peak_bf16) if cfg.precision == "bfloat16" else peak
 
 
 def window_flops(model: ReMoS, cfg: SamplerConfig, flops: dict[str, int]) -> float:
@@ -384,7 +390,7 @@ def run_bench(configs: list[str], frames: int, device: str, full: bool,
                                    "precision": cfg.precision, "gflop_per_step": per_step,
                                    "gflops": gflops, "peak_fraction": gflops / peak,
                                    "window_gflop": window_gflop,
-                                   "at_peak_s": window_gflop / (peak_bf16 if cfg.precision == "bfloat16" else peak)})
+                                   "at_peak_s": window_gflop / row_peak(cfg, peak, peak_bf16)})
             log(f"  {name:6s} {sampler_label(cfg):18s} {m['seconds']:8.2f} s  body {m['body_ms_per_step']:6.1f} "
                 f"hand {m['hand_ms_per_step']:6.1f} ms/step  {gflops:6.1f} GFLOP/s ({gflops / peak:.0%} of peak)")
     result["machine"]["load_average_end"] = _load()
@@ -416,7 +422,8 @@ def format_table(result: dict) -> str:
         if "DDPM-500" in rows and "DDIM-50" in rows:
             speedups.append(f"{cfg}: DDIM-50 is {rows['DDPM-500'] / rows['DDIM-50']:.1f}x faster than DDPM-500")
     lines += ["", "'s at peak': the window's counted FLOPs at this machine's measured matmul peak (bf16 rows: "
-              "the bf16 peak), the least time any implementation of that model and sampler can take here."]
+              "the faster of the fp32 and bf16 peaks), the least time any implementation of that model and "
+              "sampler can take here."]
     lines += speedups
     for cfg, a in result.get("attention", {}).items():
         layout = "factorized, per frame and per joint" if a.get("factorized") else "full"

@@ -47,7 +47,9 @@ def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
         assert row["peak_fraction"] == pytest.approx(row["gflops"] / result["machine"]["matmul_peak_gflops"])
         # two steps, one network call per stage each: the window's FLOPs at the row's own peak
         assert row["window_gflop"] == pytest.approx(2 * row["gflop_per_step"])
-        peak = result["machine"]["matmul_peak_bf16_gflops" if "bf16" in row["sampler"] else "matmul_peak_gflops"]
+        peak = result["machine"]["matmul_peak_gflops"]
+        if "bf16" in row["sampler"]:
+            peak = max(peak, result["machine"]["matmul_peak_bf16_gflops"])
         assert row["at_peak_s"] == pytest.approx(row["window_gflop"] / peak)
     assert "| DPMPP2M-2 |" in bench.format_table(result)
     floor = result["attention"]["cpu"]   # the attention kernels alone, a floor under every row
