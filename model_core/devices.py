@@ -21,3 +21,15 @@ def resolve_device(device: str) -> torch.device:
         seen = "no CUDA GPU" if name == "cuda" else "no MPS backend"
         raise ValueError(f"device {name.upper()} is not available (torch sees {seen}); choose Auto or CPU")
     return torch.device(name)
+
+
+def native_bfloat16(device: torch.device) -> bool:
+    """Whether bfloat16 math runs in hardware here (else autocast to it is several times slower)."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type != "cpu":
+        return True
+    try:   # oneDNN's own check (AVX-512 BF16 or AMX); private, so fall back to the ISA name
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return "AVX512" in torch.backends.cpu.get_cpu_capability()

@@ -21,6 +21,7 @@ forward-noised targets (appendix A.4). Pins and keys are met exactly.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 from typing import Iterator
 
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 
 from .config import SamplerConfig
-from .devices import resolve_device
+from .devices import native_bfloat16, resolve_device
 from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
 from .networks import ActorMemory
@@ -112,6 +113,11 @@ class ReactionSampler:
         self.model = model.to(self.device).eval()
         if self.config.guidance_kind == "official" and not hasattr(model, "guide_sample"):
             raise ValueError("sampler.guidance_kind 'official' needs a model of the official family")
+        if self.config.precision == "bfloat16" and not native_bfloat16(self.device):
+            # measured on an AVX2 CPU: the `cpu` config 2.6x, the `paper` config 4.6x slower than float32
+            warnings.warn(f"sampler.precision = 'bfloat16' on a {self.device.type.upper()} without bfloat16 "
+                          "units: sampling runs several times slower than float32; set precision = 'float32'",
+                          RuntimeWarning, stacklevel=2)
         # At least two thirds of the window: where two windows' motions differ, the cross-fade is
         # the transition, and a short overlap squeezes it into a visible jump (measured on the
         # starter without the root speed bound: overlap 8 of 24 frames left 0.13 m/frame root

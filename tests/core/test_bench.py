@@ -33,6 +33,7 @@ def test_counted_flops_match_the_closed_form():
     assert bench.step_flops(model, n)["body"] == linear + attention
 
 
+@pytest.mark.filterwarnings("ignore:sampler.precision = 'bfloat16'")
 def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
     before = torch.get_num_threads()
     result = bench.run_bench(["cpu"], 12, "cpu", False, samplers=["dpmpp2m-2", "ddim-2:bfloat16"],

@@ -1,6 +1,7 @@
 """Fast sampling: per-window caching is exact, DPM-Solver++ works through the whole sampler,
 bfloat16 autocast stays close to float32."""
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -171,6 +172,7 @@ def test_dpm_solver_variations_are_reusable_seeds_and_cancel_is_clean(model, act
     np.testing.assert_array_equal(again, batch)
 
 
+@pytest.mark.filterwarnings("ignore:sampler.precision = 'bfloat16'")
 def test_bfloat16_stays_close_to_float32_and_keeps_pins(model, actor, targets):
     pins = Constraints.pins([SKEL.index("LeftHand")], targets[:16])
     f32 = run(model, actor[:16], pins, method="dpmpp2m")
@@ -180,3 +182,18 @@ def test_bfloat16_stays_close_to_float32_and_keeps_pins(model, actor, targets):
     assert err.max() < 1e-4
     spread = np.linalg.norm(f32 - f32.mean(axis=(0, 1, 2)), axis=-1).mean()
     assert np.linalg.norm(bf16 - f32, axis=-1).mean() < 0.05 * spread
+
+
+def test_bfloat16_without_bfloat16_units_warns_that_it_is_slower(model, monkeypatch):
+    """On an AVX2 CPU bf16 autocast ran the `cpu` config 2.6x and `paper` 4.6x slower than fp32."""
+    import model_core.sampler as sampler_module
+
+    bf16 = dataclasses.replace(model.config.sampler, precision="bfloat16")
+    monkeypatch.setattr(sampler_module, "native_bfloat16", lambda device: False)
+    with pytest.warns(RuntimeWarning, match="set precision = 'float32'"):
+        ReactionSampler(model, bf16, device="cpu")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ReactionSampler(model, model.config.sampler, device="cpu")      # float32: nothing to say
+        monkeypatch.setattr(sampler_module, "native_bfloat16", lambda device: True)
+        ReactionSampler(model, bf16, device="cpu")
