@@ -127,6 +127,12 @@ class SamplerConfig:
     # any window moved it (docs/results.md, issue 9). False = the cross-faded positions as they are
     bound_root_speed: bool = True
     relocation_speed: float = 0.5    # a slow walk
+    # ... and, above relocation_speed, no faster than this times the actor's fastest pace within
+    # half a second (between keyed root positions: as fast as they need). Windows inpainting a pin
+    # move the body fast: after a wrist pin released, the starter's reactor dashed 1 m back to
+    # where the model wanted it at 2.4 m/s beside an actor walking at 0.34 (docs/results.md,
+    # session 16). 0 = the windows' pace alone
+    actor_pace_factor: float = 1.5
     # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only
     constraint_falloff: int = 8
     # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
@@ -167,6 +173,8 @@ class SamplerConfig:
             raise ConfigError("sampler.window_batch must be at least 1")
         if not 0 <= self.relocation_speed < math.inf:
             raise ConfigError(f"sampler.relocation_speed must be a finite number >= 0 (m/s), not {self.relocation_speed}")
+        if not 0 <= self.actor_pace_factor < math.inf:
+            raise ConfigError(f"sampler.actor_pace_factor must be a finite number >= 0 (0 = off), not {self.actor_pace_factor}")
         if self.constraint_falloff < 0:
             raise ConfigError("sampler.constraint_falloff must be >= 0 (frames)")
         if not 0.0 <= self.reaction_strength <= 10.0:

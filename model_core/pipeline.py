@@ -113,7 +113,9 @@ class ReactionPipeline:
         cleanup = model.config.cleanup if cleanup is None else cleanup
         if cleanup.enabled:  # smoothing, bones, floor, planted feet, eased pins/keys
             falloff = self.sampler.config.constraint_falloff / self.fps
-            self.cleanup_stages.append(contact_cleanup(cleanup, falloff))
+            bound = self.sampler.config
+            pace = (bound.actor_pace_factor, bound.relocation_speed) if bound.bound_root_speed else None
+            self.cleanup_stages.append(contact_cleanup(cleanup, falloff, pace))
 
     @property
     def skeleton(self) -> Skeleton:

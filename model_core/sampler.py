@@ -36,7 +36,7 @@ from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
 from .rig.solve import ease_to_targets, two_bone_ik
 from .rig.reach import arm_chains, reach_pins, step_toward_pins
-from .rig.tracks import FLOOR_PLANE
+from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, actor_pace_cap, follow_at_most, pace
 
 
 @dataclass(frozen=True)
@@ -168,10 +168,12 @@ class ClipWindows:
     """
 
     def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int, canonical_yaw: bool = True,
-                 origin: str = "per_frame", relocation_step: float | None = None, *, pace_span: int):
+                 origin: str = "per_frame", relocation_step: float | None = None, *, pace_span: int,
+                 pace_cap: np.ndarray | None = None):
         self.frames, self.size = actor.shape[0], window
         self.relocation_step = relocation_step   # None: the root's speed is not bounded
         self.pace_span = pace_span               # frames each side over which a window's pace is measured
+        self.pace_cap = pace_cap                 # (N,) m/frame the bound never allows more than (or None)
         self.starts = window_starts(self.frames, window, overlap)
         self.lengths = [min(window, self.frames - s) for s in self.starts]
         bodies, hands, rots, origins = [], [], [], []
@@ -236,16 +238,20 @@ class ClipWindows:
         others stand still is an outlier, and under the fastest-window bound the starter's
         reactor swept sideways at its stride (docs/results.md, "One pace for the fused root").
         A window's pace onto each frame is its displacement over `pace_span` frames each side
-        (per frame): a root that jitters in place does not license a fast relocation."""
+        (per frame): a root that jitters in place does not license a fast relocation. Where
+        `pace_cap` is lower than that pace (windows that inpaint a pin can move the body at a
+        run) the cap bounds it (`tracks.actor_pace_cap`: never below `relocation_step`)."""
         moved = np.zeros((x.shape[0], self.frames))
         total = np.zeros(self.frames)
         for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
             path = (x[:, i, :length, root] @ self.rotation[i] + self.origin[i, :length])[..., FLOOR_PLANE]
-            own = _pace(path, self.pace_span)                          # onto frames s0+1 .. s0+length-1
+            own = pace(path, self.pace_span)                          # onto frames s0+1 .. s0+length-1
             w = self.weight[i, 1:length]
             moved[:, s0 + 1:s0 + length] += w * own
             total[s0 + 1:s0 + length] += w
         speed = np.maximum(moved / np.maximum(total, 1e-12), float(self.relocation_step))
+        if self.pace_cap is not None:
+            speed = np.minimum(speed, self.pace_cap)
         faded = fused[:, :, root][..., FLOOR_PLANE]                       # (K, N, 2)
         bounded = np.stack([follow_at_most(path, limit) for path, limit in zip(faded, speed)])
         out = fused.copy()
@@ -269,10 +275,6 @@ class ClipWindows:
             out[i, :length] = mask[s0:s0 + length]
         return out
 
-
-# the windows' pace for the root speed bound is measured over this long each side of a frame
-# (0.1 s: 3 frames at 30 fps); one-frame steps let a root's jitter pass for speed (docs/results.md)
-PACE_SECONDS = 0.1
 
 ACTOR_CACHE_BYTES = 512 * 2 ** 20   # encoded actor windows kept for all steps up to this size
 
@@ -301,37 +303,6 @@ class BatchMemories:
         return memory
 
 
-def _pace(path: np.ndarray, span: int) -> np.ndarray:
-    """(K, L, D) paths -> (K, L - 1) speed onto frames 1..L-1: the displacement from frame
-    t - 1 - span to t + span (clipped to the path) per frame; span 0 = the one-frame step."""
-    length = path.shape[1]
-    onto = np.arange(1, length)
-    start, end = np.maximum(onto - 1 - span, 0), np.minimum(onto + span, length - 1)
-    return np.linalg.norm(path[:, end] - path[:, start], axis=-1) / (end - start)
-
-
-def follow_at_most(path: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """A path (N, D) followed from its first point with steps no longer than limit[t] onto frame
-    t (limit (N,), limit[0] unused): equal to the path until it outruns the limit, then heading
-    straight for it at the limit until it has caught up."""
-    out = np.array(path, np.float64, copy=True)
-    steps = np.linalg.norm(np.diff(out, axis=0), axis=-1)
-    t = 1
-    while t < len(out):
-        ahead = np.nonzero(steps[t - 1:] > limit[t:] + 1e-12)[0]
-        if not len(ahead):
-            break
-        t += int(ahead[0])                       # out[t - 1] is on the path; frame t outruns it
-        while t < len(out):
-            gap = out[t] - out[t - 1]            # out[t] still holds path[t]
-            length = float(np.linalg.norm(gap))
-            t += 1
-            if length <= limit[t - 1]:
-                break                            # caught up: on the path again
-            out[t - 1] = out[t - 2] + gap * (limit[t - 1] / length)
-    return out
-
-
 class SamplingRun:
     """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
 
@@ -350,7 +321,8 @@ class SamplingRun:
                                    getattr(model, "canonical_yaw", True), model.config.data.origin,
                                    sampler.config.relocation_speed / model.fps
                                    if sampler.config.bound_root_speed else None,
-                                   pace_span=max(1, round(PACE_SECONDS * model.fps)))
+                                   pace_span=max(1, round(PACE_SECONDS * model.fps)),
+                                   pace_cap=self._pace_cap())
         self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
@@ -375,6 +347,21 @@ class SamplingRun:
         return self.result
 
     # ---- internals -----------------------------------------------------------------------
+    def _pace_cap(self) -> np.ndarray | None:
+        """The root speed bound's cap per padded frame (`tracks.actor_pace_cap`), or None when off."""
+        cfg, model = self.sampler.config, self.sampler.model
+        if not cfg.bound_root_speed or cfg.actor_pace_factor <= 0:
+            return None
+        root = model.skeleton.index(model.skeleton.root)
+        keyed = keys = None
+        if self.constraints is not None:
+            frames = slice(self.pad, self.pad + len(self.actor))
+            keyed, keys = np.zeros(len(self.padded), dtype=bool), np.zeros((len(self.padded), 2))
+            keyed[frames] = self.constraints.mask[:, root]
+            keys[frames] = self.constraints.positions[:, root][:, FLOOR_PLANE]
+        return actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
+                              cfg.relocation_speed / model.fps, keyed, keys)
+
     def _generators(self) -> list[torch.Generator]:
         dev = self.sampler.device
         return [torch.Generator(device=dev).manual_seed(self.seed + k) for k in range(self.variations)]
@@ -402,6 +389,7 @@ class SamplingRun:
         bi, hi = skel.body_indices, skel.hand_indices
         actor_body_world = self.padded[:, bi]
         arms = arm_chains(skel, body_only=True)
+        cap = self.windows.pace_cap
 
         def body_fix(world: np.ndarray) -> np.ndarray:
             if cfg.contact_guidance > 0:
@@ -411,8 +399,9 @@ class SamplingRun:
                 # does not stretch the forearm; then every constraint is met and eased
                 pins, goals = mask[:, bi], targets[:, bi]
                 falloff = cfg.constraint_falloff
-                world = np.stack([reach_pins(step_toward_pins(w, arms, pins, goals, model.fps, falloff), arms, pins,
-                                             goals, falloff) for w in world])
+                release = None if cap is None else (skel.body_root, cap)
+                world = np.stack([reach_pins(step_toward_pins(w, arms, pins, goals, model.fps, falloff, release),
+                                             arms, pins, goals, falloff) for w in world])
                 world = ease_to_targets(world, pins, goals, falloff)
             return world
 

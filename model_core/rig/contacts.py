@@ -29,7 +29,7 @@ from ..skeleton import Skeleton
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
 from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
 from .solve import chain_lengths, ease_to_targets, two_bone_ik
-from .tracks import UP, smooth_tracks
+from .tracks import FLOOR_PLANE, UP, actor_pace_cap, smooth_tracks
 
 
 def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...], mirror: np.ndarray | None = None) -> np.ndarray:
@@ -114,11 +114,13 @@ def leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
 
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
                    fps: float, mask: np.ndarray | None = None, targets: np.ndarray | None = None,
-                   falloff: int = 0) -> np.ndarray:
+                   falloff: int = 0, pace: tuple[float, float] | None = None) -> np.ndarray:
     """The cleaned reactor (..., N, J, 3) at `fps` (see the module docstring); the input is not changed.
 
     actor (N, J, 3) gives the floor; mask/targets (N, J)/(N, J, 3) are the pins and keys,
-    met exactly after cleanup with their residual eased over `falloff` frames.
+    met exactly after cleanup with their residual eased over `falloff` frames. pace (the
+    sampler's actor_pace_factor, relocation_speed m/s): the body walks away from a released pin
+    no faster than the sampler's root speed bound allows (`tracks.actor_pace_cap`).
     """
     reactor = np.asarray(reactor, np.float64)
     if not cfg.enabled:
@@ -129,6 +131,12 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     floor = np.percentile(np.asarray(actor, np.float64)[:, feet, UP], cfg.floor_percentile, axis=0)
     level = dict(zip(feet.tolist(), floor.tolist()))
     pinned = mask is not None and bool(mask.any())
+    release = None
+    if pinned and pace is not None and pace[0] > 0:
+        root = skeleton.index(skeleton.root)
+        walk = np.asarray(actor, np.float64)[:, root][:, FLOOR_PLANE]
+        release = (root, actor_pace_cap(walk, pace[0], fps, pace[1] / fps, mask[:, root],
+                                        np.asarray(targets, np.float64)[:, root][:, FLOOR_PLANE]))
     arms = arm_chains(skeleton, body_only=False)
     legs = leg_chains(skeleton)
     for i in range(len(flat)):
@@ -146,7 +154,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             x[..., UP] += float(np.median(floor - own))
             x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
         if pinned:   # before the feet: they step with the body
-            x[:] = step_toward_pins(x, arms, mask, targets, fps, falloff)
+            x[:] = step_toward_pins(x, arms, mask, targets, fps, falloff, release)
         plans = [None] * len(legs)
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
@@ -230,14 +238,15 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     x[:, below] = x[:, ankle:ankle + 1] + offsets
 
 
-def contact_cleanup(cfg: CleanupConfig, falloff_seconds: float):
-    """A ReactionPipeline cleanup stage running `clean_reaction` at the request's fps, with its pins/keys."""
+def contact_cleanup(cfg: CleanupConfig, falloff_seconds: float, pace: tuple[float, float] | None = None):
+    """A ReactionPipeline cleanup stage running `clean_reaction` at the request's fps, with its
+    pins/keys (and `pace`, the sampler's root speed bound for walking away from a pin)."""
 
     def stage(joints: np.ndarray, request, skeleton: Skeleton) -> np.ndarray:
         targets = request.targets
         mask = None if targets is None else np.asarray(targets.mask)
         positions = None if targets is None else np.asarray(targets.positions, np.float64)
         return clean_reaction(joints, request.actor, skeleton, cfg, request.fps, mask, positions,
-                              int(round(falloff_seconds * request.fps)))
+                              int(round(falloff_seconds * request.fps)), pace)
 
     return stage

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..skeleton import Skeleton
 from .solve import chain_lengths, ease_to_targets, two_bone_ik
-from .tracks import FLOOR_PLANE, UP, rate_limited_above, smooth_tracks
+from .tracks import FLOOR_PLANE, UP, follow_at_most, rate_limited_above, smooth_tracks
 
 ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
 APPROACH_SPEED = 0.5    # m/s: the body walks over to (and back from) a pin it cannot reach at this pace
@@ -47,12 +47,47 @@ def _goals(x: np.ndarray, arm: tuple[int, int, int], mask: np.ndarray, targets: 
 
 
 def step_toward_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray, targets: np.ndarray,
-                     fps: float, falloff: int) -> np.ndarray:
+                     fps: float, falloff: int, release: tuple[int, np.ndarray] | None = None) -> np.ndarray:
     """One motion x (N, J, 3) shifted on the floor plane, all joints alike, so that each pinned
     wrist (mask (N, J), targets (N, J, 3)) is within reach of its shoulder, on its pin and on
     the `falloff` frames it is eased there. The shift grows and shrinks at APPROACH_SPEED
     (`tracks.rate_limited_above`), so the body walks over instead of jumping. Frames whose shoulder is
-    constrained too (a keyed pose) are the constraint's, not the arm's."""
+    constrained too (a keyed pose) are the constraint's, not the arm's. release (root joint,
+    cap (N,) m/frame): after each pin the root moves no faster than the cap (`release_at_most`):
+    the shift shrinking adds to the body's own pace, and together they turned the walk back
+    into a run."""
+    pinned = _pinned(arms, mask)
+    if release is not None and pinned:
+        held = np.any([_held(mask, s, w) for s, _, w in pinned], axis=0)
+        return release_at_most(_step_toward(x, arms, mask, targets, fps, falloff), held, falloff, *release)
+    return _step_toward(x, arms, mask, targets, fps, falloff)
+
+
+def release_at_most(x: np.ndarray, held: np.ndarray, falloff: int, root: int, cap: np.ndarray) -> np.ndarray:
+    """One motion x (N, J, 3) whose root, after each span of `held` frames (and `falloff` more),
+    moves on the floor plane at most cap[t] onto frame t until it is back on its own path (all
+    joints alike; `tracks.follow_at_most`), up to the next span."""
+    near = np.convolve(held.astype(float), np.ones(2 * falloff + 1), mode="same") > 0
+    out = x.copy()
+    n, t = len(x), 0
+    while t < n:
+        if not near[t]:
+            t += 1
+            continue
+        end = t
+        while end < n and near[end]:
+            end += 1
+        stop = end
+        while stop < n and not near[stop]:
+            stop += 1
+        if end < n:   # from the span's last frame to the next span (or the clip's end)
+            path = out[end - 1:stop, root][:, FLOOR_PLANE]
+            out[end - 1:stop][..., FLOOR_PLANE] += (follow_at_most(path, cap[end - 1:stop]) - path)[:, None]
+        t = stop
+    return out
+
+
+def _step_toward(x: np.ndarray, arms, mask: np.ndarray, targets: np.ndarray, fps: float, falloff: int) -> np.ndarray:
     gaps = []                                   # per pinned arm: (frames, floor-plane gap, allowed)
     need = np.zeros((len(x), 2))
     for shoulder, elbow, wrist in _pinned(arms, mask):

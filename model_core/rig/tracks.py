@@ -31,3 +31,62 @@ def rate_limited_above(values: np.ndarray, max_step: float) -> np.ndarray:
     rising = np.maximum.accumulate(v + t) - t                      # ramps down after each peak
     falling = (np.maximum.accumulate((v - t)[::-1]) + t[::-1])[::-1]   # ramps up before it
     return np.maximum(rising, falling)
+
+
+# a root's pace is measured over this long each side of a frame (0.1 s: 3 frames at 30 fps);
+# one-frame steps let a root's jitter pass for speed (docs/results.md, session 15)
+PACE_SECONDS = 0.1
+# the actor's pace that licenses the reactor's is its fastest within this long each side
+ACTOR_PACE_SECONDS = 0.5
+# between two keyed root positions the reactor may move this times the mean pace between them
+# (an eased move from one to the other peaks at 1.5x its mean)
+KEY_PACE_MARGIN = 2.0
+
+
+def pace(path: np.ndarray, span: int) -> np.ndarray:
+    """(K, L, D) paths -> (K, L - 1) speed onto frames 1..L-1: the displacement from frame
+    t - 1 - span to t + span (clipped to the path) per frame; span 0 = the one-frame step."""
+    length = path.shape[1]
+    onto = np.arange(1, length)
+    start, end = np.maximum(onto - 1 - span, 0), np.minimum(onto + span, length - 1)
+    return np.linalg.norm(path[:, end] - path[:, start], axis=-1) / (end - start)
+
+
+def follow_at_most(path: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """A path (N, D) followed from its first point with steps no longer than limit[t] onto frame
+    t (limit (N,), limit[0] unused): equal to the path until it outruns the limit, then heading
+    straight for it at the limit until it has caught up."""
+    out = np.array(path, np.float64, copy=True)
+    steps = np.linalg.norm(np.diff(out, axis=0), axis=-1)
+    t = 1
+    while t < len(out):
+        ahead = np.nonzero(steps[t - 1:] > limit[t:] + 1e-12)[0]
+        if not len(ahead):
+            break
+        t += int(ahead[0])                       # out[t - 1] is on the path; frame t outruns it
+        while t < len(out):
+            gap = out[t] - out[t - 1]            # out[t] still holds path[t]
+            length = float(np.linalg.norm(gap))
+            t += 1
+            if length <= limit[t - 1]:
+                break                            # caught up: on the path again
+            out[t - 1] = out[t - 2] + gap * (limit[t - 1] / length)
+    return out
+
+
+def actor_pace_cap(actor_root: np.ndarray, factor: float, fps: float, floor_step: float,
+                   keyed: np.ndarray | None = None, keys: np.ndarray | None = None) -> np.ndarray:
+    """(N,) m/frame a reactor's root may move onto each frame: `factor` x the fastest pace of
+    the actor's root (N, 2 floor-plane points) within ACTOR_PACE_SECONDS, at least `floor_step`
+    m/frame; between two keyed root positions (keyed (N,) bool, keys (N, 2)) also KEY_PACE_MARGIN
+    x the pace that gets from one to the next in time. Frame 0's entry is unused."""
+    span, reach = max(1, round(PACE_SECONDS * fps)), round(ACTOR_PACE_SECONDS * fps)
+    own = np.concatenate([[0.0], pace(np.asarray(actor_root, np.float64)[None], span)[0]])
+    fastest = np.array([own[max(0, t - reach):t + reach + 1].max() for t in range(len(own))])
+    cap = np.maximum(factor * fastest, floor_step)
+    if keyed is not None and keyed.any():
+        frames = np.flatnonzero(keyed)
+        for a, b in zip(frames[:-1], frames[1:]):
+            need = np.linalg.norm(keys[b] - keys[a]) / (b - a)
+            cap[a + 1:b + 1] = np.maximum(cap[a + 1:b + 1], KEY_PACE_MARGIN * need)
+    return cap

@@ -47,6 +47,29 @@ def test_a_far_pin_is_reached_by_walking_over_with_the_arm_bones_kept():
     np.testing.assert_allclose(walked - walked[:, :1], x - x[:, :1], atol=1e-12)   # the body moves as a whole
 
 
+def test_the_body_walks_back_from_a_released_pin_no_faster_than_its_cap():
+    """The same far pin: without a cap the body walks back at the approach pace; with one (the
+    sampler's root speed bound) it walks back at the cap, and nothing changes up to the end of
+    the pin's eased frames."""
+    pose = standing_pose()
+    arms = arm_chains(SKEL, body_only=False)
+    right, root = arms[1], SKEL.index(SKEL.root)
+    x = np.repeat(pose[None], 300, axis=0)
+    mask = np.zeros(x.shape[:2], dtype=bool)
+    mask[60:91, right[2]] = True
+    targets = np.zeros_like(x)
+    targets[:, right[2]] = x[:, right[0]] + [0.0, -0.1, 1.2]
+    free = step_toward_pins(x, arms, mask, targets, FPS, 8)
+    cap = np.full(len(x), 0.008)                                              # 0.24 m/s
+    capped = step_toward_pins(x, arms, mask, targets, FPS, 8, release=(root, cap))
+    step = lambda m: np.linalg.norm(np.diff(m[:, root], axis=0), axis=-1)  # noqa: E731
+    assert step(free)[98:].max() > 0.9 * APPROACH_SPEED / FPS               # the walk back, uncapped
+    np.testing.assert_array_equal(capped[:99], free[:99])                   # the pin and its easing
+    assert step(capped)[98:].max() <= 0.008 + 1e-9
+    assert np.linalg.norm(capped[-1] - x[-1], axis=-1).max() < 1e-9        # back where it stood
+    np.testing.assert_allclose(capped - capped[:, :1], x - x[:, :1], atol=1e-12)   # as a whole
+
+
 def test_keyed_poses_and_unpinned_clips_are_left_alone():
     """A key holds the shoulder too: the key's, not the arm's, so nothing moves."""
     x = np.repeat(standing_pose()[None], 30, axis=0)
@@ -78,6 +101,30 @@ def test_a_handshake_pin_through_the_pipeline_keeps_the_forearm(starter, cmu_pai
     forearm = np.linalg.norm(out[:, rw] - out[:, elbow], axis=-1)
     assert np.ptp(forearm) < 0.005, (forearm.min(), forearm.max())
     assert forearm.max() < 0.3
+
+
+def test_the_reactor_does_not_dash_away_from_a_released_handshake_pin(starter):
+    """The right wrist pinned on the demo actor's right hand over frames 90-140 (the hand then
+    goes back to the actor's side): after the pin and its easing, the raw and the cleaned
+    reactor's root moves no faster than 1.5x the actor's fastest (0.34 m/s); before the cap
+    the raw one dashed 1 m back at 2.4 m/s (81 mm/frame)."""
+    from model_core.choreography import handshake_actor
+    from model_core.config import CleanupConfig
+    from model_core.pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+    from model_core.sampler import Constraints
+
+    actor, _ = handshake_actor(starter.fps, 6.0)
+    rw, root = SKEL.index(SKEL.right_wrist), SKEL.index(SKEL.root)
+    mask = np.zeros(actor.shape[:2], dtype=bool)
+    mask[90:141, rw] = True
+    request = ReactionRequest(actor, starter.fps, Constraints(mask, actor.copy()))
+    sampler = dataclasses.replace(starter.config.sampler, method="dpmpp2m", steps=5)
+    floor_step = lambda x: np.linalg.norm(np.diff(x[:, root][:, [0, 2]], axis=0), axis=-1)  # noqa: E731
+    limit = max(1.5 * floor_step(actor).max(), sampler.relocation_speed / starter.fps) + 1e-3
+    for cleanup in (CleanupConfig(enabled=False), None):
+        out = ReactionPipeline(starter, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=cleanup)(request)[0]
+        assert np.linalg.norm(out[90:141, rw] - actor[90:141, rw], axis=-1).max() < 1e-4
+        assert floor_step(out)[149:].max() <= limit, (cleanup, floor_step(out)[149:].max(), limit)
 
 
 @pytest.fixture(scope="module")

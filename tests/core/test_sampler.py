@@ -329,8 +329,27 @@ def test_root_speed_bound_takes_the_windows_mean_pace_not_one_striding_window():
     np.testing.assert_allclose(walked[-1], faded[-1], atol=1e-9)   # it gets there
 
 
+def test_the_actor_pace_cap_follows_the_actor_and_lets_keys_be_reached():
+    from model_core.rig.tracks import KEY_PACE_MARGIN, actor_pace_cap
+
+    walk = np.zeros((120, 2))
+    walk[30:61, 0] = np.arange(31) * 0.02                # 0.6 m/s over frames 30-60, then stands
+    walk[61:, 0] = walk[60, 0]
+    cap = actor_pace_cap(walk, 1.5, 30.0, 0.01)
+    np.testing.assert_allclose(cap[45], 1.5 * 0.02)
+    np.testing.assert_allclose(cap[[5, 110]], 0.01)      # standing: the relocation floor
+    assert cap[20:72].min() == pytest.approx(0.03)      # within half a second of its full pace
+    keyed = np.zeros(120, dtype=bool)
+    keyed[[90, 100]] = True
+    keys = np.zeros((120, 2))
+    keys[100] = [1.0, 0.0]                               # 1 m in 10 frames
+    keyed_cap = actor_pace_cap(walk, 1.5, 30.0, 0.01, keyed, keys)
+    np.testing.assert_allclose(keyed_cap[91:101], KEY_PACE_MARGIN * 0.1)
+    np.testing.assert_array_equal(keyed_cap[:91], cap[:91])
+
+
 def test_follow_at_most_by_hand():
-    from model_core.sampler import follow_at_most
+    from model_core.rig.tracks import follow_at_most
     path = np.array([[0.0], [0.0], [1.0], [1.0], [1.0], [1.0], [3.0], [3.0]])
     limit = np.full(len(path), 0.4)
     np.testing.assert_allclose(follow_at_most(path, limit)[:, 0], [0, 0, 0.4, 0.8, 1.0, 1.0, 1.4, 1.8])

@@ -34,6 +34,7 @@ def test_unknown_config_key_is_refused_with_its_name():
 
 @pytest.mark.parametrize("key, value", [("contact_guidance", 1.5), ("reaction_strength", 11.0),
                                         ("hand_reaction_strength", -1.0), ("relocation_speed", -1.0),
+                                        ("actor_pace_factor", -0.5), ("actor_pace_factor", float("nan")),
                                         ("constraint_falloff", -1), ("window_batch", 0)])
 def test_every_sampler_range_is_checked(key, value):
     with pytest.raises(ConfigError, match=f"sampler.{key}"):
