@@ -128,10 +128,10 @@ class SamplerConfig:
     bound_root_speed: bool = True
     relocation_speed: float = 0.5    # a slow walk
     # ... and, above relocation_speed, no faster than this times the actor's fastest pace within
-    # half a second (between keyed root positions: as fast as they need). Windows inpainting a pin
-    # move the body fast: after a wrist pin released, the starter's reactor dashed 1 m back to
-    # where the model wanted it at 2.4 m/s beside an actor walking at 0.34 (docs/results.md,
-    # session 16). 0 = the windows' pace alone
+    # half a second (on a pin or key and its easing: the windows' pace; between keyed root
+    # positions: as fast as they need). Windows inpainting a pin move the body fast: after a wrist
+    # pin released, the starter's reactor dashed 1 m back to where the model wanted it at 2.4 m/s
+    # beside an actor walking at 0.34 (docs/results.md, session 16). 0 = the windows' pace alone
     actor_pace_factor: float = 1.5
     # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only
     constraint_falloff: int = 8

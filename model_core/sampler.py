@@ -359,8 +359,15 @@ class SamplingRun:
             keyed, keys = np.zeros(len(self.padded), dtype=bool), np.zeros((len(self.padded), 2))
             keyed[frames] = self.constraints.mask[:, root]
             keys[frames] = self.constraints.positions[:, root][:, FLOOR_PLANE]
-        return actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
-                              cfg.relocation_speed / model.fps, keyed, keys)
+        cap = actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
+                             cfg.relocation_speed / model.fps, keyed, keys)
+        if self.constraints is not None:   # on a pin or key and its easing the constraint sets the pace
+            near = np.zeros(len(self.padded), dtype=bool)
+            near[frames] = self.constraints.mask.any(-1)
+            reach = cfg.constraint_falloff
+            near = np.convolve(near.astype(float), np.ones(2 * reach + 1), mode="same") > 0
+            cap[near] = np.inf
+        return cap
 
     def _generators(self) -> list[torch.Generator]:
         dev = self.sampler.device

@@ -121,10 +121,15 @@ def test_the_reactor_does_not_dash_away_from_a_released_handshake_pin(starter):
     sampler = dataclasses.replace(starter.config.sampler, method="dpmpp2m", steps=5)
     floor_step = lambda x: np.linalg.norm(np.diff(x[:, root][:, [0, 2]], axis=0), axis=-1)  # noqa: E731
     limit = max(1.5 * floor_step(actor).max(), sampler.relocation_speed / starter.fps) + 1e-3
+    elbow = SKEL.index(SKEL.right_arm[1])
     for cleanup in (CleanupConfig(enabled=False), None):
         out = ReactionPipeline(starter, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=cleanup)(request)[0]
         assert np.linalg.norm(out[90:141, rw] - actor[90:141, rw], axis=-1).max() < 1e-4
         assert floor_step(out)[149:].max() <= limit, (cleanup, floor_step(out)[149:].max(), limit)
+    # cleaned (bones kept), while the pin holds its pace is the pin's: the hand withdraws faster
+    # than a body walks over and the forearm stretches 27 mm (60 with the actor's pace capping it there)
+    forearm = np.linalg.norm(out[:, rw] - out[:, elbow], axis=-1)
+    assert np.ptp(forearm) < 0.03, (forearm.min(), forearm.max())
 
 
 @pytest.fixture(scope="module")
