@@ -211,6 +211,40 @@ def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, tak
     return rows
 
 
+def pin_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE,
+             sampler_overrides: dict | None = None, strength: float | None = None) -> list[str]:
+    """Markdown rows: the reactor's right wrist pinned on the actor's right wrist over the middle
+    third of each test actor, through the pipeline with cleanup: pin error, the root's largest
+    floor-plane step once the pin and its easing are over against max(1.5x the actor's largest,
+    the relocation speed), and how much the forearm's length varies (bones are kept: 0 where every
+    pin is within reach)."""
+    from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+    from .sampler import Constraints
+
+    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}),
+                                  **(sampler_overrides or {}))
+    if strength is not None:
+        sampler = sampler.at_strength(strength)
+    pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"))
+    wrist, root = skeleton.index(skeleton.right_wrist), skeleton.index(skeleton.root)
+    elbow = skeleton.index(skeleton.right_arm[1])
+    rows = []
+    for clip in test_actors(skeleton, fps, take):
+        n = len(clip.actor)
+        first, last = n // 3, 2 * n // 3
+        mask = np.zeros(clip.actor.shape[:2], dtype=bool)
+        mask[first:last + 1, wrist] = True
+        out = pipe(ReactionRequest(clip.actor, fps, Constraints(mask, clip.actor)))[0]
+        error = np.linalg.norm(out[mask] - clip.actor[mask], axis=-1).max() * 1000
+        after = last + sampler.constraint_falloff + 1
+        step = lambda x: np.linalg.norm(np.diff(x[:, root][:, [0, 2]], axis=0), axis=-1) * 1000  # noqa: E731
+        limit = max(1.5 * step(clip.actor).max(), 1000 * sampler.relocation_speed / fps)
+        forearm = np.linalg.norm(out[:, wrist] - out[:, elbow], axis=-1) * 1000
+        rows.append(f"| {clip.name} | {first}-{last} | {error:.1f} | {step(out)[after:].max(initial=0):.1f} "
+                    f"({limit:.1f}) | {np.ptp(forearm):.1f} |")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m model_core quality`: the table for the starter (or --checkpoint), with and without cleanup."""
     from .checkpoint import load_checkpoint
@@ -261,6 +295,11 @@ def main(argv: list[str] | None = None) -> int:
                               sampler_overrides=over, strength=args.reaction_strength)
         print(f"\nin-between, two raised-arm keys, seed 0, cleanup with {label}\n{head}\n" + "\n".join(rows),
               flush=True)
+    rows = pin_rows(model, args.steps, model.skeleton, model.fps, sampler_overrides=over,
+                    strength=args.reaction_strength)
+    print("\nright wrist pinned on the actor's right wrist over the middle third, seed 0, with cleanup\n"
+          "| clip | pinned frames | pin error max (mm) | root step max after the pin (limit) | "
+          "forearm length range (mm) |\n|---|---|---:|---:|---:|\n" + "\n".join(rows), flush=True)
     if args.long_minutes > 0:
         long_clip(model, args.long_minutes)
     return 0

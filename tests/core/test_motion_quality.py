@@ -216,3 +216,14 @@ def test_inbetween_rows_meet_the_keys_on_every_test_actor(starter):
     # `quality --reaction-strength` reaches these rows too (the starter stores 0.5)
     other = Q.inbetween_rows(starter, 2, SKEL, starter.fps, cleanup_overrides={"steps": False}, strength=1.0)
     assert other != rows
+
+
+def test_pin_rows_meet_the_pin_and_walk_back_within_the_bound(starter):
+    """What `quality` prints for a right wrist pinned on the actor's over the middle third (the
+    add-on's sampler): the pin met, the root within its bound once the pin is over, the forearm kept."""
+    rows = Q.pin_rows(starter, 5, SKEL, starter.fps, sampler_overrides={"method": "dpmpp2m"})
+    assert len(rows) == 3
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        (step, limit), forearm = cells[3].rstrip(")").split(" ("), float(cells[4])
+        assert float(cells[2]) < 0.1 and float(step) <= float(limit) and forearm < 5.0, row
