@@ -21,20 +21,27 @@ def _arm_lengths(x, arm):
     return np.linalg.norm(x[:, e] - x[:, s], axis=-1), np.linalg.norm(x[:, w] - x[:, e], axis=-1)
 
 
-def test_a_far_pin_is_reached_by_walking_over_with_the_arm_bones_kept():
-    """The right wrist pinned 1.2 m in front of a standing body on frames 60-90 of 150: the body
-    walks over at the approach pace (0.67 m in 1.3 s), the arm bends onto the pin, its bones keep
-    their lengths."""
+def _far_pin(frames: int):
+    """A standing body with a human-size right arm, its wrist pinned 1.2 m ahead on frames 60-90."""
     pose = standing_pose()
     arms = arm_chains(SKEL, body_only=False)
     right = arms[1]
     pose[right[1]] = pose[right[0]] + [-0.05, -0.28, 0.05]              # an arm of human size,
     pose[right[2]] = pose[right[1]] + [0.0, -0.02, 0.25]                # the elbow bent
-    x = np.repeat(pose[None], 150, axis=0)
+    x = np.repeat(pose[None], frames, axis=0)
     mask = np.zeros(x.shape[:2], dtype=bool)
     mask[60:91, right[2]] = True
     targets = np.zeros_like(x)
     targets[:, right[2]] = x[:, right[0]] + [0.0, -0.1, 1.2]
+    return x, arms, mask, targets
+
+
+def test_a_far_pin_is_reached_by_walking_over_with_the_arm_bones_kept():
+    """The right wrist pinned 1.2 m in front of a standing body on frames 60-90 of 150: the body
+    walks over at the approach pace (0.67 m in 1.3 s), the arm bends onto the pin, its bones keep
+    their lengths."""
+    x, arms, mask, targets = _far_pin(150)
+    right = arms[1]
     walked = step_toward_pins(x, arms, mask, targets, FPS, 8)
     out = reach_pins(walked, arms, mask, targets, falloff=8)
     np.testing.assert_allclose(out[60:91, right[2]], targets[60:91, right[2]], atol=1e-6)
@@ -51,14 +58,8 @@ def test_the_body_walks_back_from_a_released_pin_no_faster_than_its_cap():
     """The same far pin: without a cap the body walks back at the approach pace; with one (the
     sampler's root speed bound) it walks back at the cap, and nothing changes up to the end of
     the pin's eased frames."""
-    pose = standing_pose()
-    arms = arm_chains(SKEL, body_only=False)
-    right, root = arms[1], SKEL.index(SKEL.root)
-    x = np.repeat(pose[None], 300, axis=0)
-    mask = np.zeros(x.shape[:2], dtype=bool)
-    mask[60:91, right[2]] = True
-    targets = np.zeros_like(x)
-    targets[:, right[2]] = x[:, right[0]] + [0.0, -0.1, 1.2]
+    x, arms, mask, targets = _far_pin(300)
+    root = SKEL.index(SKEL.root)
     free = step_toward_pins(x, arms, mask, targets, FPS, 8)
     cap = np.full(len(x), 0.008)                                              # 0.24 m/s
     capped = step_toward_pins(x, arms, mask, targets, FPS, 8, release=(root, cap))
