@@ -36,7 +36,7 @@ from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
 from .rig.solve import ease_to_targets, two_bone_ik
 from .rig.reach import arm_chains, reach_pins, step_toward_pins
-from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, actor_pace_cap, follow_at_most, pace
+from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, actor_pace_cap, dilated, follow_at_most, pace
 
 
 @dataclass(frozen=True)
@@ -362,11 +362,9 @@ class SamplingRun:
         cap = actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
                              cfg.relocation_speed / model.fps, keyed, keys)
         if self.constraints is not None:   # on a pin or key and its easing the constraint sets the pace
-            near = np.zeros(len(self.padded), dtype=bool)
-            near[frames] = self.constraints.mask.any(-1)
-            reach = cfg.constraint_falloff
-            near = np.convolve(near.astype(float), np.ones(2 * reach + 1), mode="same") > 0
-            cap[near] = np.inf
+            held = np.zeros(len(self.padded), dtype=bool)
+            held[frames] = self.constraints.mask.any(-1)
+            cap[dilated(held, cfg.constraint_falloff)] = np.inf
         return cap
 
     def _generators(self) -> list[torch.Generator]:

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..skeleton import Skeleton
 from .solve import chain_lengths, ease_to_targets, two_bone_ik
-from .tracks import FLOOR_PLANE, UP, follow_at_most, rate_limited_above, smooth_tracks
+from .tracks import FLOOR_PLANE, UP, dilated, follow_at_most, rate_limited_above, smooth_tracks
 
 ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
 APPROACH_SPEED = 0.5    # m/s: the body walks over to (and back from) a pin it cannot reach at this pace
@@ -67,7 +67,7 @@ def release_at_most(x: np.ndarray, held: np.ndarray, falloff: int, root: int, ca
     """One motion x (N, J, 3) whose root, after each span of `held` frames (and `falloff` more),
     moves on the floor plane at most cap[t] onto frame t until it is back on its own path (all
     joints alike; `tracks.follow_at_most`), up to the next span."""
-    near = np.convolve(held.astype(float), np.ones(2 * falloff + 1), mode="same") > 0
+    near = dilated(held, falloff)
     out = x.copy()
     n, t = len(x), 0
     while t < n:

@@ -90,3 +90,15 @@ def actor_pace_cap(actor_root: np.ndarray, factor: float, fps: float, floor_step
             need = np.linalg.norm(keys[b] - keys[a]) / (b - a)
             cap[a + 1:b + 1] = np.maximum(cap[a + 1:b + 1], KEY_PACE_MARGIN * need)
     return cap
+
+
+def dilated(frames: np.ndarray, radius: int) -> np.ndarray:
+    """(N,) bool: True within `radius` frames of any True in `frames` (any N, any radius)."""
+    on = np.flatnonzero(frames)
+    out = np.zeros(len(frames), dtype=bool)
+    if len(on) and radius >= 0:
+        counts = np.zeros(len(frames) + 1, dtype=int)
+        np.add.at(counts, np.maximum(on - radius, 0), 1)
+        np.add.at(counts, np.minimum(on + radius + 1, len(frames)), -1)
+        out = np.cumsum(counts[:-1]) > 0
+    return out

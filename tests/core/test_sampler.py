@@ -348,6 +348,26 @@ def test_the_actor_pace_cap_follows_the_actor_and_lets_keys_be_reached():
     np.testing.assert_array_equal(keyed_cap[:91], cap[:91])
 
 
+def test_dilated_frames_on_clips_shorter_than_the_radius():
+    from model_core.rig.tracks import dilated
+
+    frames = np.zeros(10, dtype=bool)
+    frames[[2, 8]] = True
+    np.testing.assert_array_equal(dilated(frames, 1), [0, 1, 1, 1, 0, 0, 0, 1, 1, 1])
+    assert dilated(frames, 8).all() and dilated(frames, 8).shape == (10,)   # np.convolve "same" gave 17
+    assert not dilated(np.zeros(4, dtype=bool), 3).any()
+
+
+def test_short_pinned_clip_samples_with_the_pace_cap():
+    """16 frames pinned, falloff 8: the cap's pinned frames once made a 17-long mask (IndexError)."""
+    model = ReMoS.from_config(load_config("cpu"), preset("cmu"), window=16)
+    actor = np.repeat(standing_pose()[None], 16, axis=0)
+    pins = Constraints.pins([preset("cmu").index("LeftHand")], actor + [0.0, 0.0, 0.5])
+    cfg = dataclasses.replace(model.config.sampler, steps=2)
+    out = ReactionSampler(model, cfg, device="cpu").run(actor, pins).run_to_end()
+    assert out.shape[1] == 16 and np.isfinite(out).all()
+
+
 def test_follow_at_most_by_hand():
     from model_core.rig.tracks import follow_at_most
     path = np.array([[0.0], [0.0], [1.0], [1.0], [1.0], [1.0], [3.0], [3.0]])
