@@ -1,4 +1,4 @@
-"""Per-frame joint tracks (numpy): the low-pass, rate limits and paces the sampler, the cleanup and the gait planner share."""
+"""Per-frame joint tracks (numpy): low-pass, rate limits and paces shared by the sampler and the rig."""
 from __future__ import annotations
 
 import numpy as np
