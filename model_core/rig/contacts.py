@@ -233,7 +233,9 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
         behind = heel_roll_weight(x[:, hip], target, plan.knee_pole, upper + lower)
         target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), behind,
                                   HEEL_OFF_SOFT * (upper + lower))
-    soft = 0.0 if plan is None else (1 - REACH) * (upper + lower)
+    # soft IK for a locked foot too: where the eased body of a key pulls the hip away from it,
+    # hard IK snapped the knee straight in a frame (101 mm/frame on the demo, 4 frames after a key)
+    soft = (1 - REACH) * (upper + lower)
     x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole, soft)
     x[:, below] = x[:, ankle:ankle + 1] + offsets
 

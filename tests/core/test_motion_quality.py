@@ -218,6 +218,18 @@ def test_inbetween_rows_meet_the_keys_on_every_test_actor(starter):
     assert other != rows
 
 
+def test_keys_with_locked_contacts_keep_the_knee_from_snapping(starter):
+    """`quality`'s in-between rows with "Plan steps" off, at the add-on's sampler: every joint's
+    step near a key within 1.5x the actor's largest (the demo's knee snapped straight at 100.8
+    against 90.8 with hard IK on the locked foot)."""
+    rows = Q.inbetween_rows(starter, 5, SKEL, starter.fps, cleanup_overrides={"steps": False},
+                            sampler_overrides={"method": "dpmpp2m"})
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        step, limit = cells[2].rstrip(")").split(" (")
+        assert float(cells[1]) < 0.1 and float(step) <= float(limit), row
+
+
 def test_pin_rows_meet_the_pin_and_walk_back_within_the_bound(starter):
     """What `quality` prints for a right wrist pinned on the actor's over the middle third (the
     add-on's sampler): the pin met, the root within its bound once the pin is over, the forearm kept."""
