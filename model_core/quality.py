@@ -177,6 +177,20 @@ def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, de
     return generate
 
 
+def _seed0_pipeline(model, steps: int | None, sampler_overrides: dict | None, strength: float | None,
+                    cleanup_overrides: dict | None = None):
+    """The seed-0 CPU pipeline of the key and pin tables: the model's sampler with `steps` and the
+    overrides, one reaction strength for both stages where given, its cleanup with overrides."""
+    from .pipeline import PipelineConfig, ReactionPipeline
+
+    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}),
+                                  **(sampler_overrides or {}))
+    if strength is not None:
+        sampler = sampler.at_strength(strength)
+    clean = dataclasses.replace(model.config.cleanup, **(cleanup_overrides or {}))
+    return ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=clean)
+
+
 def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE,
                    cleanup_overrides: dict | None = None, sampler_overrides: dict | None = None,
                    strength: float | None = None) -> list[str]:
@@ -184,15 +198,10 @@ def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, tak
     test actor, through the pipeline with cleanup: key error, the largest one-frame joint step
     within +-5 frames of a key against 1.5x the actor's largest, foot sliding within +-8 frames.
     strength: one reaction strength for both stages (default: the model's)."""
-    from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+    from .pipeline import ReactionRequest
     from .sampler import Constraints
 
-    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}),
-                                  **(sampler_overrides or {}))
-    if strength is not None:
-        sampler = sampler.at_strength(strength)
-    clean = dataclasses.replace(model.config.cleanup, **(cleanup_overrides or {}))
-    pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=clean)
+    pipe = _seed0_pipeline(model, steps, sampler_overrides, strength, cleanup_overrides)
     feet = skeleton.indices(skeleton.feet)
     rows = []
     for clip in test_actors(skeleton, fps, take):
@@ -218,14 +227,11 @@ def pin_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Pat
     floor-plane step once the pin and its easing are over against max(1.5x the actor's largest,
     the relocation speed), and how much the forearm's length varies (bones are kept: 0 where every
     pin is within reach)."""
-    from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+    from .pipeline import ReactionRequest
     from .sampler import Constraints
 
-    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}),
-                                  **(sampler_overrides or {}))
-    if strength is not None:
-        sampler = sampler.at_strength(strength)
-    pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"))
+    pipe = _seed0_pipeline(model, steps, sampler_overrides, strength)
+    sampler = pipe.sampler.config
     wrist, root = skeleton.index(skeleton.right_wrist), skeleton.index(skeleton.root)
     elbow = skeleton.index(skeleton.right_arm[1])
     rows = []

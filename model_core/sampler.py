@@ -347,24 +347,26 @@ class SamplingRun:
         return self.result
 
     # ---- internals -----------------------------------------------------------------------
+    def _padded_constraints(self) -> tuple[np.ndarray, np.ndarray]:
+        """(mask (N, J), targets (N, J, 3)) of the pins/keys on the padded clip's frames."""
+        n, joints = len(self.padded), self.padded.shape[1]
+        mask, targets = np.zeros((n, joints), dtype=bool), np.zeros((n, joints, 3))
+        if self.constraints is not None:
+            frames = slice(self.pad, self.pad + len(self.actor))
+            mask[frames], targets[frames] = self.constraints.mask, self.constraints.positions
+        return mask, targets
+
     def _pace_cap(self) -> np.ndarray | None:
-        """The root speed bound's cap per padded frame (`tracks.actor_pace_cap`), or None when off."""
+        """The root speed bound's cap per padded frame (`tracks.actor_pace_cap`), or None when off;
+        on a pin or key and its easing the constraint sets the pace (no cap)."""
         cfg, model = self.sampler.config, self.sampler.model
         if not cfg.bound_root_speed or cfg.actor_pace_factor <= 0:
             return None
         root = model.skeleton.index(model.skeleton.root)
-        keyed = keys = None
-        if self.constraints is not None:
-            frames = slice(self.pad, self.pad + len(self.actor))
-            keyed, keys = np.zeros(len(self.padded), dtype=bool), np.zeros((len(self.padded), 2))
-            keyed[frames] = self.constraints.mask[:, root]
-            keys[frames] = self.constraints.positions[:, root][:, FLOOR_PLANE]
+        mask, targets = self._padded_constraints()
         cap = actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
-                             cfg.relocation_speed / model.fps, keyed, keys)
-        if self.constraints is not None:   # on a pin or key and its easing the constraint sets the pace
-            held = np.zeros(len(self.padded), dtype=bool)
-            held[frames] = self.constraints.mask.any(-1)
-            cap[dilated(held, cfg.constraint_falloff)] = np.inf
+                             cfg.relocation_speed / model.fps, mask[:, root], targets[:, root][:, FLOOR_PLANE])
+        cap[dilated(mask.any(-1), cfg.constraint_falloff)] = np.inf
         return cap
 
     def _generators(self) -> list[torch.Generator]:
@@ -386,11 +388,7 @@ class SamplingRun:
         skel, K, ws = model.skeleton, self.variations, self.windows
         N, dev, pad = ws.frames, self.sampler.device, self.pad
         gens = self._generators()
-        mask = np.zeros((N, skel.num_joints), dtype=bool)
-        targets = np.zeros((N, skel.num_joints, 3))
-        if self.constraints is not None:
-            mask[pad:N - pad] = self.constraints.mask
-            targets[pad:N - pad] = self.constraints.positions
+        mask, targets = self._padded_constraints()
         bi, hi = skel.body_indices, skel.hand_indices
         actor_body_world = self.padded[:, bi]
         arms = arm_chains(skel, body_only=True)
