@@ -3,7 +3,9 @@
 For each actor clip (held-out single-person CMU trials, the procedural walking actor) and each
 checkpoint, the reactor is generated with K seeds over the whole clip, and compared with the
 real motion:
-- foot sliding (mm/frame) on contact frames (`metrics.foot_sliding`, the evaluate thresholds);
+- foot sliding (mm/frame) on contact frames (`metrics.foot_sliding`, the evaluate thresholds),
+  and the contact share: how many foot-joint frame steps count as contact at all (a foot that
+  never stops is never scored, so sliding alone reads a gliding body off its few slow frames);
 - mean joint acceleration (mm/frame^2): |p[n+1] - 2 p[n] + p[n-1]| over joints and frames;
 - knee flexion range (degrees): 5th..95th percentile of the hip-knee-ankle angle on the frames
   where the person's root moves faster than 0.3 m/s ("during the steps"; all frames when
@@ -45,6 +47,7 @@ class MotionStats:
     moving_fraction: float   # frames above MOVING_SPEED
     step_rate: float         # lead-foot changes per second while moving
     stance_stretch: float    # % of its reach the lower foot's leg spans (metrics.stance_leg_stretch)
+    contact_share: float     # share of foot-joint frame steps in contact (the sliding's denominator)
 
 
 def knee_angles(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -91,7 +94,8 @@ def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> Motio
     knees = knee_angles(p, skeleton)[moving if moving.sum() >= 10 else slice(None)]
     spread = np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)
     return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()),
-                       step_rate(p, skeleton, fps), posture(p, skeleton)["stance_leg_pct"])
+                       step_rate(p, skeleton, fps), posture(p, skeleton)["stance_leg_pct"],
+                       fs.contact_fraction)
 
 
 def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:
@@ -163,20 +167,20 @@ def main(argv: list[str] | None = None) -> int:
     ref_walk = MotionStats(*(float(np.nanmean([getattr(w, f.name) for w in walks]))
                              for f in dataclasses.fields(MotionStats)))
     print("| clip | motion | foot sliding (mm/frame) | mean accel (mm/frame²) | knee range (°) | "
-          "moving | steps/s | stance leg stretch % | seed spread, root removed (mm) | slide / real | "
-          "accel / real | knee / real |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "moving | steps/s | stance leg stretch % | contact share | seed spread, root removed (mm) | "
+          "slide / real | accel / real | knee / real |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     totals: dict[str, list] = {}
     for name, pos, is_real in clips:
         ref = real[name] if is_real else ref_walk
         label = "real (the actor)" if is_real else "actor (procedural)"
         r = real[name]
         print(f"| {name} | {label} | {r.foot_sliding:.2f} | {r.acceleration:.2f} | {r.knee_range:.1f} | "
-              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | {r.stance_stretch:.1f} | | | | |")
+              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | {r.stance_stretch:.1f} | {r.contact_share:.2f} | | | | |")
         if not is_real:
             print(f"| {name} | real held-out walks (mean) | {ref.foot_sliding:.2f} | {ref.acceleration:.2f} | "
                   f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | {ref.step_rate:.2f} | "
-                  f"{ref.stance_stretch:.1f} | | | | |")
+                  f"{ref.stance_stretch:.1f} | {ref.contact_share:.2f} | | | | |")
         for mname, model in models:
             raw = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
             versions = [(mname, raw)]
@@ -203,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{mname}: mean over clips: slide/real {np.nanmean(arr[:, 0]):.2f}, accel/real "
               f"{np.nanmean(arr[:, 1]):.2f}, knee/real {np.nanmean(arr[:, 2]):.2f}, seed spread "
               f"{np.nanmean(arr[:, 3]):.1f} mm, step rate/real {np.nanmean(arr[:, 4]):.2f}, stance leg "
-              f"stretch {np.nanmean(arr[:, 5]):.1f} % (real {np.nanmean(arr[:, 6]):.1f} %)")
+              f"stretch {np.nanmean(arr[:, 5]):.1f} % (real {np.nanmean(arr[:, 6]):.1f} %), contact share/real "
+              f"{np.nanmean(arr[:, 7]):.2f}")
     return 0
 
 
@@ -217,10 +222,11 @@ def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleto
     ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
               mean.knee_range / ref.knee_range)
     steps = mean.step_rate / ref.step_rate if ref.step_rate else float("nan")
-    totals.setdefault(mname, []).append(ratios + (spread, steps, mean.stance_stretch, ref.stance_stretch))
+    contacts = mean.contact_share / ref.contact_share if ref.contact_share else float("nan")
+    totals.setdefault(mname, []).append(ratios + (spread, steps, mean.stance_stretch, ref.stance_stretch, contacts))
     print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
           f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | "
-          f"{mean.stance_stretch:.1f} | {spread:.1f} | "
+          f"{mean.stance_stretch:.1f} | {mean.contact_share:.2f} | {spread:.1f} | "
           f"{ratios[0]:.2f} | {ratios[1]:.2f} | {ratios[2]:.2f} |")
 
 

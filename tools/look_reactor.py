@@ -51,7 +51,7 @@ def describe(motion: np.ndarray, actor: np.ndarray, skeleton, fps: float) -> str
     gap = np.linalg.norm(path[start] - actor[start, skeleton.index(skeleton.root)][[0, 2]])
     return (f"accel all {M.mean_acceleration(motion):5.1f} root {M.mean_acceleration(root):5.1f} "
             f"pose {M.mean_acceleration(body - root):5.1f} hands {M.mean_acceleration(hands):5.1f} | "
-            f"slide {stats.foot_sliding:4.2f} mm/frame | knee range {stats.knee_range:5.1f} deg, "
+            f"slide {stats.foot_sliding:4.2f} mm/frame on {stats.contact_share:.0%} contacts | knee range {stats.knee_range:5.1f} deg, "
             f"{stats.step_rate:4.2f} steps/s | fastest second: "
             f"frames {start}-{start + second}, {travel[start]:.2f} m, top {step.max() * fps:.2f} m/s, "
             f"{gap:.2f} m from the actor")

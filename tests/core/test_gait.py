@@ -271,3 +271,16 @@ def test_the_pelvis_drops_for_reach_in_time_and_no_faster_than_its_setting():
     assert unlimited[60] > 0.1
     # in time: never less than the unlimited drop, which puts the feet within reach when planted
     assert (drop >= unlimited - 1e-9).all()
+
+
+def test_prior_eval_counts_how_often_feet_stop_not_only_how_the_stopped_ones_slide():
+    """A glide faster than the contact rule's speed is never scored by foot sliding; the contact
+    share says so (its feet never stop), and a slow glide is all contact, sliding at its speed."""
+    from model_core.prior_eval import motion_stats
+
+    fast, slow = glide(np.full(120, 0.5)), glide(np.full(120, 0.25))
+    stepped = clean_reaction(fast, ACTOR, SKEL, CleanupConfig(), FPS)
+    f, s, w = (motion_stats(x, SKEL, FPS) for x in (fast, slow, stepped))
+    assert f.contact_share == 0.0 and np.isnan(f.foot_sliding)
+    assert s.contact_share > 0.95 and abs(s.foot_sliding - 250.0 / FPS) < 0.1
+    assert w.contact_share > 0.2 and w.foot_sliding < 1.0
