@@ -53,6 +53,12 @@ class ModelConfig:
     # in window space), so the pose is standardized on its own scale instead of being swamped
     # by where the person stands in the window (std ~0.55 m on every joint); False: the paper's
     root_relative: bool = False
+    # with root_relative: the foot joints (skeleton.feet) enter in window space instead, minus
+    # the window's mean root on the floor plane (heights stay floor-relative), so a planted foot
+    # is one constant track. Root-relative, a planted foot is the root's track reversed, and any
+    # error in either moves the foot: the starters' feet glide with the root (docs/results.md,
+    # session 17)
+    window_feet: bool = False
     # > 0: EDM's preconditioning (Karras et al. 2022) with this data std s: the denoiser's x0
     # is c_skip x_t / sqrt(abar_t) + c_out F, sigma_t^2 = (1 - abar_t) / abar_t,
     # c_skip = s^2 / (sigma_t^2 + s^2), c_out = sigma_t s / sqrt(sigma_t^2 + s^2). At low noise
@@ -69,6 +75,9 @@ class ModelConfig:
         if self.d_model % self.heads:
             raise ConfigError(f"model.d_model={self.d_model} must be divisible by "
                               f"model.heads={self.heads}")
+        if self.window_feet and not self.root_relative:
+            raise ConfigError("model.window_feet needs model.root_relative = true (without it every "
+                              "joint, the feet included, is already in window space)")
         if not self.skip_sigma >= 0:
             raise ConfigError(f"model.skip_sigma must be >= 0, not {self.skip_sigma}")
         if self.cross_attention not in ("cost", "spatial_temporal"):
@@ -306,8 +315,9 @@ class DataConfig:
 # fine-tune may change them (train.py)
 DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp", "time_reverse")
 # [model] fields a fine-tune may change: how the weights are used, not their shapes (heads:
-# the same attention projections split into another number of heads)
-MODEL_REPARAMETRIZATIONS = ("skip_sigma", "heads")
+# the same attention projections split into another number of heads; window_feet: the body
+# layout, whose statistics the fine-tune then refits)
+MODEL_REPARAMETRIZATIONS = ("skip_sigma", "heads", "window_feet")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from .config import RemosConfig
 from .diffusion import NoiseSchedule
 from .losses import stage_losses
 from .networks import StageDenoiser
-from .normalization import Stats, from_root_relative, root_relative
+from .normalization import Stats, from_root_relative, from_window_feet, root_relative, window_feet
 from .skeleton import Skeleton
 
 
@@ -108,7 +108,12 @@ class ReMoS(nn.Module):
 
     def network_layout(self, stage: str, x):
         """Model-space joints (..., J, 3) -> the network's layout before standardization."""
-        return root_relative(x, self.skeleton.body_root) if self.mixes_joints(stage) else x
+        if not self.mixes_joints(stage):
+            return x
+        layout = root_relative(x, self.skeleton.body_root)
+        if self.config.model.window_feet:
+            layout = window_feet(layout, self.skeleton.body_root, self.skeleton.feet_in_body.tolist())
+        return layout
 
     def standardize(self, stage: str, x: torch.Tensor) -> torch.Tensor:
         """Metres -> standardized network space for 'body' or 'hand'."""
@@ -119,7 +124,11 @@ class ReMoS(nn.Module):
         """Standardized network space -> metres."""
         mean, std = (self.body_mean, self.body_std) if stage == "body" else (self.hand_mean, self.hand_std)
         x = x * std + mean
-        return from_root_relative(x, self.skeleton.body_root) if self.mixes_joints(stage) else x
+        if not self.mixes_joints(stage):
+            return x
+        if self.config.model.window_feet:
+            x = from_window_feet(x, self.skeleton.body_root, self.skeleton.feet_in_body.tolist())
+        return from_root_relative(x, self.skeleton.body_root)
 
     def stage_network(self, stage: str) -> StageDenoiser:
         """The denoiser of 'body' or 'hand' (error if the skeleton has no hands)."""

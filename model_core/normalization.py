@@ -106,6 +106,32 @@ def to_world(body: np.ndarray, hands: np.ndarray, frame: WindowFrame, skeleton: 
     return out
 
 
+def _frame_mean(x):
+    """Mean over the frame axis (-3) of a numpy array or torch tensor, kept as a size-1 axis."""
+    return x.mean(axis=-3, keepdims=True) if isinstance(x, np.ndarray) else x.mean(dim=-3, keepdim=True)
+
+
+def window_feet(layout, root: int, feet):
+    """Root-relative layout (..., N, J, 3) -> the `feet` joints put back in window space, minus the
+    window's mean root on the floor plane (x, z); their heights stay floor-relative."""
+    out = layout.copy() if isinstance(layout, np.ndarray) else layout.clone()
+    centre = _frame_mean(layout[..., root:root + 1, :])
+    centre = centre * (UP == 0).astype(np.float32) if isinstance(layout, np.ndarray) else \
+        centre * layout.new_tensor(UP == 0)
+    out[..., feet, :] = layout[..., feet, :] + layout[..., root:root + 1, :] - centre
+    return out
+
+
+def from_window_feet(layout, root: int, feet):
+    """Exact inverse of `window_feet` (the root is the same in both layouts)."""
+    out = layout.copy() if isinstance(layout, np.ndarray) else layout.clone()
+    centre = _frame_mean(layout[..., root:root + 1, :])
+    centre = centre * (UP == 0).astype(np.float32) if isinstance(layout, np.ndarray) else \
+        centre * layout.new_tensor(UP == 0)
+    out[..., feet, :] = layout[..., feet, :] - layout[..., root:root + 1, :] + centre
+    return out
+
+
 def root_relative(body, root: int):
     """(..., J, 3) body joints -> the root joint as it is, every other joint minus the root."""
     out = body - body[..., root:root + 1, :]

@@ -136,10 +136,18 @@ def _weights_from(path: Path, config: RemosConfig, device, verb: str, fine_tune:
     return model
 
 
+def _fitted_stats(model: ReMoS, train_set, solo_train, skeleton) -> tuple:
+    """Body and hand statistics over the training windows (pair and single-person), in the model's layout."""
+    from .motion.dataset import stats_from_samples
+
+    parts = [train_set.stat_samples()] + ([solo_train.stat_samples()] if solo_train else [])
+    return stats_from_samples(parts, skeleton, lambda b: model.network_layout("body", b))
+
+
 def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bool = False,
           steps: int | None = None, out_dir: str | None = None) -> Path:
     """Train the configured stages; returns the path of the final checkpoint."""
-    from .motion.dataset import build_datasets, solo_datasets, stats_from_samples
+    from .motion.dataset import build_datasets, solo_datasets
 
     tcfg = config.train
     stages = tuple(stages or tcfg.stages)
@@ -180,10 +188,14 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     elif tcfg.init_from:
         model = _weights_from(Path(tcfg.init_from), config, device, "fine-tune from", fine_tune=True)
         _log(f"fine-tuning from {tcfg.init_from}")
+        if load_checkpoint(tcfg.init_from).config.model.window_feet != config.model.window_feet:
+            # the body's layout changed: its statistics are refitted in the new one (hands keep theirs)
+            body_stats, _ = _fitted_stats(model, train_set, solo_train, skeleton)
+            model.set_stats(body_stats, None)
+            _log("body statistics refitted for model.window_feet")
     else:
         model = ReMoS.from_config(config, skeleton).to(device)
-        parts = [train_set.stat_samples()] + ([solo_train.stat_samples()] if solo_train else [])
-        model.set_stats(*stats_from_samples(parts, skeleton, lambda b: model.network_layout("body", b)))
+        model.set_stats(*_fitted_stats(model, train_set, solo_train, skeleton))
     model.train()
     loader = _loader(train_set, tcfg.batch_size, tcfg.seed, world, rank)
     steps_per_epoch = max(len(loader), 1)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from model_core.config import load_config
+from model_core.config import ConfigError, load_config
 from model_core.model import ReMoS
 from model_core.sampler import Constraints, ReactionSampler, spatial_guidance, window_starts
 from model_core.skeleton import preset
@@ -190,6 +190,38 @@ def test_root_relative_layout_is_an_exact_inverse_and_scales_the_pose_on_its_own
     # the feet's statistics describe the pose (small), not the placement (~0.6 m)
     foot = SKEL.body_names.index("LeftFoot")
     assert float(m.body_std[foot, 0]) < 0.2 < float(m.body_std[SKEL.body_root, 0])
+
+
+def test_window_feet_layout_is_an_exact_inverse_and_holds_a_planted_foot_constant():
+    """model.window_feet: a foot planted while the root walks is one constant track in the
+    network's layout (root-relative it is the root's track reversed); nothing is lost."""
+    torch.manual_seed(0)
+    cfg = load_config("cpu")
+    layouts = {}
+    for feet in (False, True):
+        c = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, root_relative=True, window_feet=feet))
+        layouts[feet] = ReMoS.from_config(c, SKEL, window=16)
+    walk = np.repeat(standing_pose()[SKEL.body_indices][None], 16, axis=0)
+    walk[:, :, 0] += np.linspace(0.0, 0.6, 16)[:, None]         # the body moves 0.6 m along x ...
+    foot = SKEL.body_names.index("LeftFoot")
+    walk[:, foot] = walk[0, foot]                                # ... over a planted left foot
+    x = torch.as_tensor(walk[None], dtype=torch.float32)
+    for m in layouts.values():
+        assert torch.allclose(m.unstandardize("body", m.standardize("body", x)), x, atol=1e-5)
+    track = {feet: m.network_layout("body", x)[0, :, foot] for feet, m in layouts.items()}
+    assert float(track[True].std(dim=0).max()) < 1e-6
+    assert float(track[False][:, 0].max() - track[False][:, 0].min()) > 0.55
+    # heights stay floor-relative; the other joints keep their offsets from the root
+    assert torch.allclose(track[True][:, 1], x[0, :, foot, 1])
+    hand = SKEL.body_names.index("LeftHand")
+    assert torch.equal(layouts[True].network_layout("body", x)[..., hand, :],
+                       layouts[False].network_layout("body", x)[..., hand, :])
+
+
+def test_window_feet_needs_the_root_relative_layout():
+    cfg = load_config("cpu")
+    with pytest.raises(ConfigError, match="window_feet needs model.root_relative"):
+        dataclasses.replace(cfg.model, root_relative=False, window_feet=True)
 
 
 def test_root_relative_model_meets_pins_and_keys_exactly(root_relative_model, actor):

@@ -93,6 +93,31 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
         train(shorter)
 
 
+def test_a_fine_tune_into_window_feet_refits_the_body_statistics_and_keeps_the_weights(cmu_pair_dir, tmp_path):
+    torch.set_num_threads(1)
+    cfg = small_config(cmu_pair_dir, tmp_path, steps=2)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, root_relative=True))
+    source = load_checkpoint(train(cfg))
+    tuned_cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, window_feet=True),
+                                    train=dataclasses.replace(cfg.train, steps=1, lr=0.0,
+                                                              init_from=str(tmp_path / "run" / "final.pt"),
+                                                              out_dir=str(tmp_path / "tuned")))
+    tuned = load_checkpoint(train(tuned_cfg))
+    assert tuned.config.model.window_feet
+    skel = preset("cmu")
+    feet, root = skel.feet_in_body, skel.body_root
+    others = [j for j in range(skel.num_body) if j not in set(feet.tolist())]
+    # the feet now carry how far the person walks within the window (+Z, the actor's facing):
+    # their scale grows along it; the rest is as it was
+    assert bool((tuned.body_std[feet, 2] > 1.15 * source.body_std[feet, 2]).all())
+    assert torch.allclose(tuned.body_std[others], source.body_std[others], rtol=0.05)
+    assert torch.equal(tuned.body_std[root], source.body_std[root]) or \
+        torch.allclose(tuned.body_std[root], source.body_std[root], rtol=0.05)
+    assert torch.equal(tuned.hand_std, source.hand_std) and torch.equal(tuned.hand_mean, source.hand_mean)
+    for name, weight in source.body.state_dict().items():
+        assert torch.equal(weight, tuned.body.state_dict()[name]), name
+
+
 def test_the_phase_clock_cuts_each_phase_to_its_last_step_once_its_share_is_spent(monkeypatch):
     from model_core import train as train_module
     now = [0.0]
