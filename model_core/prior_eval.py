@@ -12,6 +12,8 @@ real motion:
   fewer than 10 do), mean of both knees;
 - variation spread (mm): with each frame's root subtracted, the mean joint distance between
   the K seeds' reactors, over all seed pairs;
+- leg bone wobble (mm): how much the leg bones' lengths change within the motion (mean
+  |length - its median| over thigh, shin and foot of both legs); a rigid skeleton scores 0;
 - step rate (steps/s while moving): how often the lead foot changes, i.e. the signed distance
   between the feet along the facing direction crosses +-STEP_LEAD metres. A walker alternates
   (about 2 steps/s); a body gliding in a held stance scores ~0 even when its knees flex.
@@ -48,6 +50,7 @@ class MotionStats:
     step_rate: float         # lead-foot changes per second while moving
     stance_stretch: float    # % of its reach the lower foot's leg spans (metrics.stance_leg_stretch)
     contact_share: float     # share of foot-joint frame steps in contact (the sliding's denominator)
+    leg_bone_wobble: float   # mm: mean |leg bone length - its median| over frames
 
 
 def knee_angles(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -95,7 +98,18 @@ def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> Motio
     spread = np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)
     return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()),
                        step_rate(p, skeleton, fps), posture(p, skeleton)["stance_leg_pct"],
-                       fs.contact_fraction)
+                       fs.contact_fraction, leg_bone_wobble(p, skeleton))
+
+
+def leg_bone_wobble(positions: np.ndarray, skeleton: Skeleton) -> float:
+    """Mean |length - median length| (mm) of the thigh, shin and foot bones of both legs."""
+    out = []
+    for side in ("Left", "Right"):
+        chain = [skeleton.index(f"{side}{n}") for n in ("UpLeg", "Leg", "Foot", "ToeBase")]
+        for a, b in zip(chain[:-1], chain[1:]):
+            length = np.linalg.norm(positions[:, a] - positions[:, b], axis=-1)
+            out.append(np.abs(length - np.median(length)).mean())
+    return float(np.mean(out) * 1000.0)
 
 
 def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:
@@ -167,20 +181,20 @@ def main(argv: list[str] | None = None) -> int:
     ref_walk = MotionStats(*(float(np.nanmean([getattr(w, f.name) for w in walks]))
                              for f in dataclasses.fields(MotionStats)))
     print("| clip | motion | foot sliding (mm/frame) | mean accel (mm/frame²) | knee range (°) | "
-          "moving | steps/s | stance leg stretch % | contact share | seed spread, root removed (mm) | "
-          "slide / real | accel / real | knee / real |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "moving | steps/s | stance leg stretch % | contact share | leg bone wobble (mm) | "
+          "seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     totals: dict[str, list] = {}
     for name, pos, is_real in clips:
         ref = real[name] if is_real else ref_walk
         label = "real (the actor)" if is_real else "actor (procedural)"
         r = real[name]
         print(f"| {name} | {label} | {r.foot_sliding:.2f} | {r.acceleration:.2f} | {r.knee_range:.1f} | "
-              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | {r.stance_stretch:.1f} | {r.contact_share:.2f} | | | | |")
+              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | {r.stance_stretch:.1f} | {r.contact_share:.2f} | {r.leg_bone_wobble:.1f} | | | | |")
         if not is_real:
             print(f"| {name} | real held-out walks (mean) | {ref.foot_sliding:.2f} | {ref.acceleration:.2f} | "
                   f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | {ref.step_rate:.2f} | "
-                  f"{ref.stance_stretch:.1f} | {ref.contact_share:.2f} | | | | |")
+                  f"{ref.stance_stretch:.1f} | {ref.contact_share:.2f} | {ref.leg_bone_wobble:.1f} | | | | |")
         for mname, model in models:
             raw = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
             versions = [(mname, raw)]
@@ -208,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{np.nanmean(arr[:, 1]):.2f}, knee/real {np.nanmean(arr[:, 2]):.2f}, seed spread "
               f"{np.nanmean(arr[:, 3]):.1f} mm, step rate/real {np.nanmean(arr[:, 4]):.2f}, stance leg "
               f"stretch {np.nanmean(arr[:, 5]):.1f} % (real {np.nanmean(arr[:, 6]):.1f} %), contact share/real "
-              f"{np.nanmean(arr[:, 7]):.2f}")
+              f"{np.nanmean(arr[:, 7]):.2f}, leg bone wobble {np.nanmean(arr[:, 8]):.1f} mm")
     return 0
 
 
@@ -223,10 +237,11 @@ def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleto
               mean.knee_range / ref.knee_range)
     steps = mean.step_rate / ref.step_rate if ref.step_rate else float("nan")
     contacts = mean.contact_share / ref.contact_share if ref.contact_share else float("nan")
-    totals.setdefault(mname, []).append(ratios + (spread, steps, mean.stance_stretch, ref.stance_stretch, contacts))
+    totals.setdefault(mname, []).append(ratios + (spread, steps, mean.stance_stretch, ref.stance_stretch, contacts,
+                                                  mean.leg_bone_wobble))
     print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
           f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | "
-          f"{mean.stance_stretch:.1f} | {mean.contact_share:.2f} | {spread:.1f} | "
+          f"{mean.stance_stretch:.1f} | {mean.contact_share:.2f} | {mean.leg_bone_wobble:.1f} | {spread:.1f} | "
           f"{ratios[0]:.2f} | {ratios[1]:.2f} | {ratios[2]:.2f} |")
 
 

@@ -284,3 +284,16 @@ def test_prior_eval_counts_how_often_feet_stop_not_only_how_the_stopped_ones_sli
     assert f.contact_share == 0.0 and np.isnan(f.foot_sliding)
     assert s.contact_share > 0.95 and abs(s.foot_sliding - 250.0 / FPS) < 0.1
     assert w.contact_share > 0.2 and w.foot_sliding < 1.0
+
+
+def test_leg_bone_wobble_is_zero_for_a_rigid_body_and_reads_a_stretching_shin():
+    from model_core.prior_eval import leg_bone_wobble
+
+    rigid = glide(np.full(60, 1.0))
+    assert leg_bone_wobble(rigid, SKEL) < 1e-9
+    stretched = rigid.copy()
+    foot, toe = SKEL.index("LeftFoot"), SKEL.index("LeftToeBase")
+    drop = np.where(np.arange(60) % 2, 0.06, 0.0)[:, None]         # the left shin 6 cm longer every other frame
+    stretched[:, [foot, toe], 1] -= drop
+    # the shin varies by 30 mm on average around its median (either length, half the frames): 1 of 6 bones
+    assert abs(leg_bone_wobble(stretched, SKEL) - 30.0 / 6) < 1.0
