@@ -106,30 +106,28 @@ def to_world(body: np.ndarray, hands: np.ndarray, frame: WindowFrame, skeleton: 
     return out
 
 
-def _frame_mean(x):
-    """Mean over the frame axis (-3) of a numpy array or torch tensor, kept as a size-1 axis."""
-    return x.mean(axis=-3, keepdims=True) if isinstance(x, np.ndarray) else x.mean(dim=-3, keepdim=True)
+def _moved_feet(layout, root: int, feet, sign: float):
+    """`layout` with the `feet` joints moved by sign * (the root minus its window mean on the floor
+    plane); numpy arrays or torch tensors (..., N, J, 3)."""
+    numpy = isinstance(layout, np.ndarray)
+    track = layout[..., root:root + 1, :]
+    centre = track.mean(axis=-3, keepdims=True) if numpy else track.mean(dim=-3, keepdim=True)
+    floor_plane = (UP == 0).astype(np.float32)
+    centre = centre * (floor_plane if numpy else layout.new_tensor(floor_plane))
+    out = layout.copy() if numpy else layout.clone()
+    out[..., feet, :] = layout[..., feet, :] + sign * (track - centre)
+    return out
 
 
 def window_feet(layout, root: int, feet):
     """Root-relative layout (..., N, J, 3) -> the `feet` joints put back in window space, minus the
     window's mean root on the floor plane (x, z); their heights stay floor-relative."""
-    out = layout.copy() if isinstance(layout, np.ndarray) else layout.clone()
-    centre = _frame_mean(layout[..., root:root + 1, :])
-    centre = centre * (UP == 0).astype(np.float32) if isinstance(layout, np.ndarray) else \
-        centre * layout.new_tensor(UP == 0)
-    out[..., feet, :] = layout[..., feet, :] + layout[..., root:root + 1, :] - centre
-    return out
+    return _moved_feet(layout, root, feet, 1.0)
 
 
 def from_window_feet(layout, root: int, feet):
     """Exact inverse of `window_feet` (the root is the same in both layouts)."""
-    out = layout.copy() if isinstance(layout, np.ndarray) else layout.clone()
-    centre = _frame_mean(layout[..., root:root + 1, :])
-    centre = centre * (UP == 0).astype(np.float32) if isinstance(layout, np.ndarray) else \
-        centre * layout.new_tensor(UP == 0)
-    out[..., feet, :] = layout[..., feet, :] - layout[..., root:root + 1, :] + centre
-    return out
+    return _moved_feet(layout, root, feet, -1.0)
 
 
 def root_relative(body, root: int):
