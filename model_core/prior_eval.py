@@ -112,6 +112,12 @@ def leg_bone_wobble(positions: np.ndarray, skeleton: Skeleton) -> float:
     return float(np.mean(out) * 1000.0)
 
 
+def mean_stats(stats: list[MotionStats]) -> MotionStats:
+    """Each field's mean over several motions' stats (NaN entries skipped)."""
+    return MotionStats(*(float(np.nanmean([getattr(s, f.name) for s in stats]))
+                         for f in dataclasses.fields(MotionStats)))
+
+
 def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:
     """Mean joint distance (mm) between K samples (K, F, J, 3) with each frame's root removed."""
     rel = samples - samples[:, :, skeleton.index(skeleton.root)][:, :, None]
@@ -178,8 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     walking = _walking_trials(data.solo_root)
     walks = [real[n] for n, _, is_real in clips if is_real and trial_key(n) in walking] or \
         [real[n] for n, _, is_real in clips if is_real]
-    ref_walk = MotionStats(*(float(np.nanmean([getattr(w, f.name) for w in walks]))
-                             for f in dataclasses.fields(MotionStats)))
+    ref_walk = mean_stats(walks)
     print("| clip | motion | foot sliding (mm/frame) | mean accel (mm/frame²) | knee range (°) | "
           "moving | steps/s | stance leg stretch % | contact share | leg bone wobble (mm) | "
           "seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
@@ -217,32 +222,32 @@ def main(argv: list[str] | None = None) -> int:
                                  args.strips / f"{safe}_{label.replace(' + ', '_').replace(' ', '_')}.png", panel=200)
     print()
     for mname, rows in totals.items():
-        arr = np.array(rows)
-        print(f"{mname}: mean over clips: slide/real {np.nanmean(arr[:, 0]):.2f}, accel/real "
-              f"{np.nanmean(arr[:, 1]):.2f}, knee/real {np.nanmean(arr[:, 2]):.2f}, seed spread "
-              f"{np.nanmean(arr[:, 3]):.1f} mm, step rate/real {np.nanmean(arr[:, 4]):.2f}, stance leg "
-              f"stretch {np.nanmean(arr[:, 5]):.1f} % (real {np.nanmean(arr[:, 6]):.1f} %), contact share/real "
-              f"{np.nanmean(arr[:, 7]):.2f}, leg bone wobble {np.nanmean(arr[:, 8]):.1f} mm")
+        m = {key: float(np.nanmean([r[key] for r in rows])) for key in rows[0]}
+        print(f"{mname}: mean over clips: slide/real {m['slide']:.2f}, accel/real {m['accel']:.2f}, "
+              f"knee/real {m['knee']:.2f}, seed spread {m['spread']:.1f} mm, step rate/real {m['steps']:.2f}, "
+              f"stance leg stretch {m['stretch']:.1f} % (real {m['real stretch']:.1f} %), contact share/real "
+              f"{m['contacts']:.2f}, leg bone wobble {m['wobble']:.1f} mm")
     return 0
 
 
 def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleton: Skeleton, fps: float,
                totals: dict) -> None:
     """Print one reactor row (K samples of one clip) and keep its ratios for the summary."""
-    stats = [motion_stats(o, skeleton, fps) for o in out]
-    mean = MotionStats(*(float(np.nanmean([getattr(s, f.name) for s in stats]))
-                         for f in dataclasses.fields(MotionStats)))
+    mean = mean_stats([motion_stats(o, skeleton, fps) for o in out])
     spread = seed_spread(out, skeleton)
-    ratios = (mean.foot_sliding / ref.foot_sliding, mean.acceleration / ref.acceleration,
-              mean.knee_range / ref.knee_range)
-    steps = mean.step_rate / ref.step_rate if ref.step_rate else float("nan")
-    contacts = mean.contact_share / ref.contact_share if ref.contact_share else float("nan")
-    totals.setdefault(mname, []).append(ratios + (spread, steps, mean.stance_stretch, ref.stance_stretch, contacts,
-                                                  mean.leg_bone_wobble))
+
+    def ratio(field: str, guarded: bool = False) -> float:
+        real = getattr(ref, field)
+        return float("nan") if guarded and not real else getattr(mean, field) / real
+
+    row = {"slide": ratio("foot_sliding"), "accel": ratio("acceleration"), "knee": ratio("knee_range"),
+           "spread": spread, "steps": ratio("step_rate", True), "stretch": mean.stance_stretch,
+           "real stretch": ref.stance_stretch, "contacts": ratio("contact_share", True), "wobble": mean.leg_bone_wobble}
+    totals.setdefault(mname, []).append(row)
     print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
           f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | "
           f"{mean.stance_stretch:.1f} | {mean.contact_share:.2f} | {mean.leg_bone_wobble:.1f} | {spread:.1f} | "
-          f"{ratios[0]:.2f} | {ratios[1]:.2f} | {ratios[2]:.2f} |")
+          f"{row['slide']:.2f} | {row['accel']:.2f} | {row['knee']:.2f} |")
 
 
 def _walking_trials(solo_root: str) -> set[str]:
