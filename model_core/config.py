@@ -59,6 +59,11 @@ class ModelConfig:
     # error in either moves the foot: the starters' feet glide with the root (docs/results.md,
     # session 17)
     window_feet: bool = False
+    # with window_feet: the feet's floor-plane coordinates enter as per-frame steps (and the
+    # window-mean position, scaled, on frame 0), so a planted foot is zero on the scale of a
+    # step (~26 mm/frame std) instead of a constant on the scale of where the feet are (~0.2 m):
+    # the window-feet starters' planted feet crept 2.1x the real ones' few mm/frame
+    foot_velocity: bool = False
     # > 0: EDM's preconditioning (Karras et al. 2022) with this data std s: the denoiser's x0
     # is c_skip x_t / sqrt(abar_t) + c_out F, sigma_t^2 = (1 - abar_t) / abar_t,
     # c_skip = s^2 / (sigma_t^2 + s^2), c_out = sigma_t s / sqrt(sigma_t^2 + s^2). At low noise
@@ -78,6 +83,9 @@ class ModelConfig:
         if self.window_feet and not self.root_relative:
             raise ConfigError("model.window_feet needs model.root_relative = true (without it every "
                               "joint, the feet included, is already in window space)")
+        if self.foot_velocity and not self.window_feet:
+            raise ConfigError("model.foot_velocity needs model.window_feet = true (the steps are taken "
+                              "in window space, where a planted foot stands still)")
         if not self.skip_sigma >= 0:
             raise ConfigError(f"model.skip_sigma must be >= 0, not {self.skip_sigma}")
         if self.cross_attention not in ("cost", "spatial_temporal"):
@@ -314,10 +322,12 @@ class DataConfig:
 # [data] fields that only change how training windows are drawn, not what the model sees: a
 # fine-tune may change them (train.py)
 DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp", "time_reverse")
+# [model] fields that set the body's network layout (ReMoS.network_layout)
+BODY_LAYOUT_FIELDS = ("window_feet", "foot_velocity")
 # [model] fields a fine-tune may change: how the weights are used, not their shapes (heads:
-# the same attention projections split into another number of heads; window_feet: the body
-# layout, whose statistics the fine-tune then refits)
-MODEL_REPARAMETRIZATIONS = ("skip_sigma", "heads", "window_feet")
+# the same attention projections split into another number of heads; window_feet, foot_velocity:
+# the body layout, whose statistics the fine-tune then refits)
+MODEL_REPARAMETRIZATIONS = ("skip_sigma", "heads") + BODY_LAYOUT_FIELDS
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,8 @@ from .config import RemosConfig
 from .diffusion import NoiseSchedule
 from .losses import stage_losses
 from .networks import StageDenoiser
-from .normalization import Stats, from_root_relative, from_window_feet, root_relative, window_feet
+from .normalization import (Stats, foot_velocity, from_foot_velocity, from_root_relative, from_window_feet,
+                            root_relative, window_feet)
 from .skeleton import Skeleton
 
 
@@ -111,8 +112,11 @@ class ReMoS(nn.Module):
         if not self.mixes_joints(stage):
             return x
         layout = root_relative(x, self.skeleton.body_root)
+        feet = self.skeleton.feet_in_body.tolist()
         if self.config.model.window_feet:
-            layout = window_feet(layout, self.skeleton.body_root, self.skeleton.feet_in_body.tolist())
+            layout = window_feet(layout, self.skeleton.body_root, feet)
+        if self.config.model.foot_velocity:
+            layout = foot_velocity(layout, feet)
         return layout
 
     def standardize(self, stage: str, x: torch.Tensor) -> torch.Tensor:
@@ -126,8 +130,11 @@ class ReMoS(nn.Module):
         x = x * std + mean
         if not self.mixes_joints(stage):
             return x
+        feet = self.skeleton.feet_in_body.tolist()
+        if self.config.model.foot_velocity:
+            x = from_foot_velocity(x, feet)
         if self.config.model.window_feet:
-            x = from_window_feet(x, self.skeleton.body_root, self.skeleton.feet_in_body.tolist())
+            x = from_window_feet(x, self.skeleton.body_root, feet)
         return from_root_relative(x, self.skeleton.body_root)
 
     def stage_network(self, stage: str) -> StageDenoiser:

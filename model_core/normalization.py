@@ -130,6 +130,43 @@ def from_window_feet(layout, root: int, feet):
     return _moved_feet(layout, root, feet, -1.0)
 
 
+# the window-mean position of a `foot_velocity` foot is scaled by this beside its per-frame steps, so
+# that one per-joint standardization suits both (CMU windows: positions std ~0.2 m, steps ~0.026 m)
+FOOT_ANCHOR_SCALE = 0.1
+
+
+def _frame_mean(a, numpy: bool):
+    return a.mean(axis=-2, keepdims=True) if numpy else a.mean(dim=-2, keepdim=True)
+
+
+def foot_velocity(layout, feet):
+    """Window-feet layout (..., N, J, 3) -> each foot's floor-plane coordinates as per-frame steps
+    (frame n >= 1: the step from n - 1 to n; frame 0: FOOT_ANCHOR_SCALE x the window-mean
+    position), heights unchanged; numpy or torch. A planted foot's steps are zero."""
+    numpy = isinstance(layout, np.ndarray)
+    out = layout.copy() if numpy else layout.clone()
+    for axis in np.nonzero(UP == 0)[0].tolist():
+        track = layout[..., feet, axis]                                   # (..., N, F)
+        steps = track.copy() if numpy else track.clone()
+        steps[..., 1:, :] = track[..., 1:, :] - track[..., :-1, :]
+        steps[..., :1, :] = FOOT_ANCHOR_SCALE * _frame_mean(track, numpy)
+        out[..., feet, axis] = steps
+    return out
+
+
+def from_foot_velocity(layout, feet):
+    """Exact inverse of `foot_velocity` (up to rounding)."""
+    numpy = isinstance(layout, np.ndarray)
+    out = layout.copy() if numpy else layout.clone()
+    for axis in np.nonzero(UP == 0)[0].tolist():
+        steps = layout[..., feet, axis]
+        walked = steps.copy() if numpy else steps.clone()
+        walked[..., :1, :] = 0.0
+        walked = walked.cumsum(axis=-2) if numpy else walked.cumsum(dim=-2)
+        out[..., feet, axis] = walked - _frame_mean(walked, numpy) + steps[..., :1, :] / FOOT_ANCHOR_SCALE
+    return out
+
+
 def root_relative(body, root: int):
     """(..., J, 3) body joints -> the root joint as it is, every other joint minus the root."""
     out = body - body[..., root:root + 1, :]

@@ -26,7 +26,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from .checkpoint import load_checkpoint, read_payload, save_checkpoint
-from .config import DATA_AUGMENTATIONS, MODEL_REPARAMETRIZATIONS, RemosConfig, load_config
+from .config import BODY_LAYOUT_FIELDS, DATA_AUGMENTATIONS, MODEL_REPARAMETRIZATIONS, RemosConfig, load_config
 from .model import ReMoS
 from .devices import resolve_device
 from .skeleton import preset
@@ -188,11 +188,13 @@ def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bo
     elif tcfg.init_from:
         model = _weights_from(Path(tcfg.init_from), config, device, "fine-tune from", fine_tune=True)
         _log(f"fine-tuning from {tcfg.init_from}")
-        if load_checkpoint(tcfg.init_from).config.model.window_feet != config.model.window_feet:
+        before = load_checkpoint(tcfg.init_from).config.model
+        changed = [f for f in BODY_LAYOUT_FIELDS if getattr(before, f) != getattr(config.model, f)]
+        if changed:
             # the body's layout changed: its statistics are refitted in the new one (hands keep theirs)
             body_stats, _ = _fitted_stats(model, train_set, solo_train, skeleton)
             model.set_stats(body_stats, None)
-            _log("body statistics refitted for model.window_feet")
+            _log(f"body statistics refitted for model.{', model.'.join(changed)}")
     else:
         model = ReMoS.from_config(config, skeleton).to(device)
         model.set_stats(*_fitted_stats(model, train_set, solo_train, skeleton))

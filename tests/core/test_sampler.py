@@ -218,6 +218,36 @@ def test_window_feet_layout_is_an_exact_inverse_and_holds_a_planted_foot_constan
                        layouts[False].network_layout("body", x)[..., hand, :])
 
 
+def test_foot_velocity_layout_is_an_exact_inverse_and_makes_a_planted_foot_zero():
+    """model.foot_velocity: a planted foot's floor-plane coordinates are zero steps (frame 0 holds
+    the scaled window-mean position); the layout round-trips; heights and other joints unchanged."""
+    cfg = load_config("cpu")
+    base = dataclasses.replace(cfg.model, root_relative=True, window_feet=True)
+    m = ReMoS.from_config(dataclasses.replace(cfg, model=dataclasses.replace(base, foot_velocity=True)), SKEL, window=16)
+    plain = ReMoS.from_config(dataclasses.replace(cfg, model=base), SKEL, window=16)
+    rng = np.random.default_rng(0)
+    walk = np.repeat(standing_pose()[SKEL.body_indices][None], 16, axis=0) + 0.02 * rng.normal(size=(16, SKEL.num_body, 3))
+    walk[:, :, 0] += np.linspace(0.0, 0.6, 16)[:, None]
+    foot, swing = SKEL.body_names.index("LeftFoot"), SKEL.body_names.index("RightFoot")
+    walk[:, foot] = walk[0, foot]                                # planted while the body moves 0.6 m
+    x = torch.as_tensor(walk[None], dtype=torch.float32)
+    assert torch.allclose(m.unstandardize("body", m.standardize("body", x)), x, atol=1e-5)
+    ours, theirs = m.network_layout("body", x)[0], plain.network_layout("body", x)[0]
+    assert float(ours[1:, foot, [0, 2]].abs().max()) < 1e-6
+    assert torch.allclose(ours[0, foot, [0, 2]], 0.1 * theirs[:, foot, [0, 2]].mean(dim=0))
+    assert torch.allclose(ours[1:, swing, 0], theirs[1:, swing, 0] - theirs[:-1, swing, 0])
+    assert torch.equal(ours[:, foot, 1], theirs[:, foot, 1])
+    others = [j for j in range(SKEL.num_body) if j not in set(SKEL.feet_in_body.tolist())]
+    assert torch.equal(ours[:, others], theirs[:, others])
+    from model_core.normalization import foot_velocity, from_foot_velocity
+    feet = SKEL.feet_in_body.tolist()
+    layout = plain.network_layout("body", x).numpy()
+    assert np.allclose(from_foot_velocity(foot_velocity(layout, feet), feet), layout, atol=1e-6)
+    assert np.allclose(foot_velocity(layout, feet), ours.numpy()[None], atol=1e-6)
+    with pytest.raises(ConfigError, match="foot_velocity needs model.window_feet"):
+        dataclasses.replace(cfg.model, root_relative=True, foot_velocity=True)
+
+
 def test_window_feet_needs_the_root_relative_layout():
     cfg = load_config("cpu")
     with pytest.raises(ConfigError, match="window_feet needs model.root_relative"):

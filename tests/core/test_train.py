@@ -93,7 +93,7 @@ def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_model(cmu_pa
         train(shorter)
 
 
-def test_a_fine_tune_into_window_feet_refits_the_body_statistics_and_keeps_the_weights(cmu_pair_dir, tmp_path):
+def test_a_fine_tune_into_window_feet_then_foot_steps_refits_the_body_statistics_and_keeps_the_weights(cmu_pair_dir, tmp_path):
     torch.set_num_threads(1)
     cfg = small_config(cmu_pair_dir, tmp_path, steps=2)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, root_relative=True))
@@ -116,6 +116,14 @@ def test_a_fine_tune_into_window_feet_refits_the_body_statistics_and_keeps_the_w
     assert torch.equal(tuned.hand_std, source.hand_std) and torch.equal(tuned.hand_mean, source.hand_mean)
     for name, weight in source.body.state_dict().items():
         assert torch.equal(weight, tuned.body.state_dict()[name]), name
+    # on to per-frame foot steps: the feet's floor-plane scale shrinks to a step's, heights stay
+    stepped_cfg = dataclasses.replace(tuned_cfg, model=dataclasses.replace(tuned_cfg.model, foot_velocity=True),
+                                      train=dataclasses.replace(tuned_cfg.train, init_from=str(tmp_path / "tuned" / "final.pt"),
+                                                                out_dir=str(tmp_path / "stepped")))
+    stepped = load_checkpoint(train(stepped_cfg))
+    assert bool((stepped.body_std[feet][:, [0, 2]] < 0.5 * tuned.body_std[feet][:, [0, 2]]).all())
+    assert torch.allclose(stepped.body_std[feet, 1], tuned.body_std[feet, 1], rtol=0.05)
+    assert torch.allclose(stepped.body_std[others], tuned.body_std[others], rtol=0.05)
 
 
 def test_the_phase_clock_cuts_each_phase_to_its_last_step_once_its_share_is_spent(monkeypatch):
