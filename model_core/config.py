@@ -62,7 +62,9 @@ class ModelConfig:
     # with window_feet: the feet's floor-plane coordinates enter as per-frame steps (and the
     # window-mean position, scaled, on frame 0), so a planted foot is zero on the scale of a
     # step (~26 mm/frame std) instead of a constant on the scale of where the feet are (~0.2 m):
-    # the window-feet starters' planted feet crept 2.1x the real ones' few mm/frame
+    # the window-feet starters' planted feet crept 2.1x the real ones' few mm/frame. Single
+    # windows then plant their feet as the real ones do; fused clips still creep, as overlapping
+    # windows put the body in different places (docs/results.md, session 18)
     foot_velocity: bool = False
     # > 0: EDM's preconditioning (Karras et al. 2022) with this data std s: the denoiser's x0
     # is c_skip x_t / sqrt(abar_t) + c_out F, sigma_t^2 = (1 - abar_t) / abar_t,
