@@ -106,15 +106,23 @@ def to_world(body: np.ndarray, hands: np.ndarray, frame: WindowFrame, skeleton: 
     return out
 
 
+def _copy(x):
+    """A copy of a numpy array or torch tensor."""
+    return x.copy() if isinstance(x, np.ndarray) else x.clone()
+
+
+def _frame_mean(x, axis: int):
+    """Mean over `axis` of a numpy array or torch tensor, kept as a size-1 axis."""
+    return x.mean(axis=axis, keepdims=True) if isinstance(x, np.ndarray) else x.mean(dim=axis, keepdim=True)
+
+
 def _moved_feet(layout, root: int, feet, sign: float):
     """`layout` with the `feet` joints moved by sign * (the root minus its window mean on the floor
     plane); numpy arrays or torch tensors (..., N, J, 3)."""
-    numpy = isinstance(layout, np.ndarray)
     track = layout[..., root:root + 1, :]
-    centre = track.mean(axis=-3, keepdims=True) if numpy else track.mean(dim=-3, keepdim=True)
     floor_plane = (UP == 0).astype(np.float32)
-    centre = centre * (floor_plane if numpy else layout.new_tensor(floor_plane))
-    out = layout.copy() if numpy else layout.clone()
+    centre = _frame_mean(track, -3) * (floor_plane if isinstance(layout, np.ndarray) else layout.new_tensor(floor_plane))
+    out = _copy(layout)
     out[..., feet, :] = layout[..., feet, :] + sign * (track - centre)
     return out
 
@@ -133,37 +141,32 @@ def from_window_feet(layout, root: int, feet):
 # the window-mean position of a `foot_velocity` foot is scaled by this beside its per-frame steps, so
 # that one per-joint standardization suits both (CMU windows: positions std ~0.2 m, steps ~0.026 m)
 FOOT_ANCHOR_SCALE = 0.1
-
-
-def _frame_mean(a, numpy: bool):
-    return a.mean(axis=-2, keepdims=True) if numpy else a.mean(dim=-2, keepdim=True)
+FLOOR_AXES = np.nonzero(UP == 0)[0].tolist()
 
 
 def foot_velocity(layout, feet):
     """Window-feet layout (..., N, J, 3) -> each foot's floor-plane coordinates as per-frame steps
     (frame n >= 1: the step from n - 1 to n; frame 0: FOOT_ANCHOR_SCALE x the window-mean
     position), heights unchanged; numpy or torch. A planted foot's steps are zero."""
-    numpy = isinstance(layout, np.ndarray)
-    out = layout.copy() if numpy else layout.clone()
-    for axis in np.nonzero(UP == 0)[0].tolist():
+    out = _copy(layout)
+    for axis in FLOOR_AXES:
         track = layout[..., feet, axis]                                   # (..., N, F)
-        steps = track.copy() if numpy else track.clone()
+        steps = _copy(track)
         steps[..., 1:, :] = track[..., 1:, :] - track[..., :-1, :]
-        steps[..., :1, :] = FOOT_ANCHOR_SCALE * _frame_mean(track, numpy)
+        steps[..., :1, :] = FOOT_ANCHOR_SCALE * _frame_mean(track, -2)
         out[..., feet, axis] = steps
     return out
 
 
 def from_foot_velocity(layout, feet):
     """Exact inverse of `foot_velocity` (up to rounding)."""
-    numpy = isinstance(layout, np.ndarray)
-    out = layout.copy() if numpy else layout.clone()
-    for axis in np.nonzero(UP == 0)[0].tolist():
+    out = _copy(layout)
+    for axis in FLOOR_AXES:
         steps = layout[..., feet, axis]
-        walked = steps.copy() if numpy else steps.clone()
+        walked = _copy(steps)
         walked[..., :1, :] = 0.0
-        walked = walked.cumsum(axis=-2) if numpy else walked.cumsum(dim=-2)
-        out[..., feet, axis] = walked - _frame_mean(walked, numpy) + steps[..., :1, :] / FOOT_ANCHOR_SCALE
+        walked = walked.cumsum(axis=-2) if isinstance(walked, np.ndarray) else walked.cumsum(dim=-2)
+        out[..., feet, axis] = walked - _frame_mean(walked, -2) + steps[..., :1, :] / FOOT_ANCHOR_SCALE
     return out
 
 
