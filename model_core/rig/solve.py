@@ -57,8 +57,12 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
 
     x (..., N, J, 3) numpy or torch, mask (N, J) bool, targets (N, J, 3) broadcast over the
     leading axes. The residual (target - x) of each constrained joint spreads to the same
-    joint on nearby unconstrained frames with a raised-cosine weight (1 at the key, 0 at
-    `falloff` frames away); overlapping spreads are averaged.
+    joint on nearby unconstrained frames with a raised-cosine weight of the distance to the
+    nearest constrained frame (1 at the key, 0 at `falloff` frames away); the residuals of the
+    keys within reach are averaged with the same weights. (Normalizing by the summed weights
+    alone held a long run of keys' residual at full strength for half the falloff and dropped
+    it within the last few frames: the continuation after 16 keyed frames jumped up to 165
+    mm/frame², docs/results.md, session 19.)
     """
     m = mask[..., None] * 1.0
     if hasattr(x, "new_tensor"):
@@ -67,7 +71,7 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
     out = x + resid
     if falloff > 0:
         n = mask.shape[0]
-        num, den = resid * 0.0, m * 0.0
+        num, den, near = resid * 0.0, m * 0.0, m * 0.0
         for d in range(-falloff, falloff + 1):
             if d == 0 or abs(d) >= n:
                 continue
@@ -75,6 +79,7 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
             src, dst = (slice(0, n - d), slice(d, n)) if d > 0 else (slice(-d, n), slice(0, n + d))
             num[..., dst, :, :] += w * resid[..., src, :, :]
             den[..., dst, :, :] += w * m[src]
-        spread = num / den.clip(min=1.0)
+            near[dst] += (w * m[src] - near[dst]).clip(min=0.0)          # the nearest key's weight
+        spread = num / den.clip(min=1e-12) * near
         out = out + spread * (1.0 - m)
     return out

@@ -82,6 +82,29 @@ def test_ease_to_targets_is_exact_on_keys_and_smooth_beside_them():
     assert np.abs(np.diff(snapped[:, 0, 0])).max() == 0.5
 
 
+def test_ease_after_a_long_run_of_keys_falls_off_as_after_one_key():
+    """16 keyed frames with one residual, then free frames: the residual fades over the falloff
+    with the same raised cosine as after a single key, not held and then dropped in a few frames
+    (the continuation of a clip keyed on its first 16 frames jumped there)."""
+    x = np.zeros((40, 1, 3))
+    targets = np.zeros((40, 1, 3))
+    targets[:, 0, 0] = 0.3
+    run, single = np.zeros((40, 1), bool), np.zeros((40, 1), bool)
+    run[:16], single[15] = True, True
+    after_run = ease_to_targets(x, run, targets, falloff=8)[15:, 0, 0]
+    after_one = ease_to_targets(x, single, targets, falloff=8)[15:, 0, 0]
+    np.testing.assert_allclose(after_run, after_one, atol=1e-12)
+    assert after_run[0] == 0.3 and after_run[9:].max() == 0
+    slope = 0.3 * np.pi / 2 / 9
+    assert np.abs(np.diff(after_run)).max() < slope + 1e-9
+    # two keys with different residuals: between them a weighted mean, never beyond either
+    two = np.zeros((40, 1), bool)
+    two[[10, 14]] = True
+    targets[14, 0, 0] = -0.3
+    between = ease_to_targets(x, two, targets, falloff=8)[10:15, 0, 0]
+    assert between[0] == 0.3 and between[-1] == -0.3 and np.all(np.diff(between) < 0)
+
+
 # ---- cleanup on real motion ---------------------------------------------------------------
 @pytest.fixture(scope="module")
 def pair(cmu_pair_dir):
