@@ -14,6 +14,8 @@ real motion:
   the K seeds' reactors, over all seed pairs;
 - leg bone wobble (mm): how much the leg bones' lengths change within the motion (mean
   |length - its median| over thigh, shin and foot of both legs); a rigid skeleton scores 0;
+- root step peak (mm/frame): the root's largest floor-plane step over the clip; where two
+  windows join badly the body jumps, faster than the actor ever moves;
 - step rate (steps/s while moving): how often the lead foot changes, i.e. the signed distance
   between the feet along the facing direction crosses +-STEP_LEAD metres. A walker alternates
   (about 2 steps/s); a body gliding in a held stance scores ~0 even when its knees flex.
@@ -51,6 +53,7 @@ class MotionStats:
     stance_stretch: float    # % of its reach the lower foot's leg spans (metrics.stance_leg_stretch)
     contact_share: float     # share of foot-joint frame steps in contact (the sliding's denominator)
     leg_bone_wobble: float   # mm: mean |leg bone length - its median| over frames
+    root_step_peak: float    # mm/frame: the root's largest floor-plane step (a jump where windows join)
 
 
 def knee_angles(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -98,7 +101,13 @@ def motion_stats(positions: np.ndarray, skeleton: Skeleton, fps: float) -> Motio
     spread = np.percentile(knees, 95, axis=0) - np.percentile(knees, 5, axis=0)
     return MotionStats(fs.value, float(acc), float(spread.mean()), float(moving.mean()),
                        step_rate(p, skeleton, fps), posture(p, skeleton)["stance_leg_pct"],
-                       fs.contact_fraction, leg_bone_wobble(p, skeleton))
+                       fs.contact_fraction, leg_bone_wobble(p, skeleton), root_step_peak(p, skeleton))
+
+
+def root_step_peak(positions: np.ndarray, skeleton: Skeleton) -> float:
+    """The root's largest floor-plane step between two frames (mm)."""
+    root = positions[:, skeleton.index(skeleton.root)][:, [0, 2]]
+    return float(np.linalg.norm(np.diff(root, axis=0), axis=-1).max(initial=0.0) * 1000.0)
 
 
 def leg_bone_wobble(positions: np.ndarray, skeleton: Skeleton) -> float:
@@ -187,19 +196,21 @@ def main(argv: list[str] | None = None) -> int:
     ref_walk = mean_stats(walks)
     print("| clip | motion | foot sliding (mm/frame) | mean accel (mm/frame²) | knee range (°) | "
           "moving | steps/s | stance leg stretch % | contact share | leg bone wobble (mm) | "
-          "seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "root step peak (mm/frame) | seed spread, root removed (mm) | slide / real | accel / real | knee / real |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     totals: dict[str, list] = {}
     for name, pos, is_real in clips:
         ref = real[name] if is_real else ref_walk
         label = "real (the actor)" if is_real else "actor (procedural)"
         r = real[name]
         print(f"| {name} | {label} | {r.foot_sliding:.2f} | {r.acceleration:.2f} | {r.knee_range:.1f} | "
-              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | {r.stance_stretch:.1f} | {r.contact_share:.2f} | {r.leg_bone_wobble:.1f} | | | | |")
+              f"{r.moving_fraction:.2f} | {r.step_rate:.2f} | {r.stance_stretch:.1f} | {r.contact_share:.2f} | "
+              f"{r.leg_bone_wobble:.1f} | {r.root_step_peak:.0f} | | | | |")
         if not is_real:
             print(f"| {name} | real held-out walks (mean) | {ref.foot_sliding:.2f} | {ref.acceleration:.2f} | "
                   f"{ref.knee_range:.1f} | {ref.moving_fraction:.2f} | {ref.step_rate:.2f} | "
-                  f"{ref.stance_stretch:.1f} | {ref.contact_share:.2f} | {ref.leg_bone_wobble:.1f} | | | | |")
+                  f"{ref.stance_stretch:.1f} | {ref.contact_share:.2f} | {ref.leg_bone_wobble:.1f} | "
+                  f"{ref.root_step_peak:.0f} | | | | |")
         for mname, model in models:
             raw = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
             versions = [(mname, raw)]
@@ -226,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{mname}: mean over clips: slide/real {m['slide']:.2f}, accel/real {m['accel']:.2f}, "
               f"knee/real {m['knee']:.2f}, seed spread {m['spread']:.1f} mm, step rate/real {m['steps']:.2f}, "
               f"stance leg stretch {m['stretch']:.1f} % (real {m['real stretch']:.1f} %), contact share/real "
-              f"{m['contacts']:.2f}, leg bone wobble {m['wobble']:.1f} mm")
+              f"{m['contacts']:.2f}, leg bone wobble {m['wobble']:.1f} mm, root step peak/real {m['peak']:.2f}")
     return 0
 
 
@@ -242,11 +253,13 @@ def _score_row(name: str, mname: str, out: np.ndarray, ref: MotionStats, skeleto
 
     row = {"slide": ratio("foot_sliding"), "accel": ratio("acceleration"), "knee": ratio("knee_range"),
            "spread": spread, "steps": ratio("step_rate", True), "stretch": mean.stance_stretch,
-           "real stretch": ref.stance_stretch, "contacts": ratio("contact_share", True), "wobble": mean.leg_bone_wobble}
+           "real stretch": ref.stance_stretch, "contacts": ratio("contact_share", True), "wobble": mean.leg_bone_wobble,
+           "peak": ratio("root_step_peak", True)}
     totals.setdefault(mname, []).append(row)
     print(f"| {name} | reactor {mname} | {mean.foot_sliding:.2f} | {mean.acceleration:.2f} | "
           f"{mean.knee_range:.1f} | {mean.moving_fraction:.2f} | {mean.step_rate:.2f} | "
-          f"{mean.stance_stretch:.1f} | {mean.contact_share:.2f} | {mean.leg_bone_wobble:.1f} | {spread:.1f} | "
+          f"{mean.stance_stretch:.1f} | {mean.contact_share:.2f} | {mean.leg_bone_wobble:.1f} | "
+          f"{mean.root_step_peak:.0f} | {spread:.1f} | "
           f"{row['slide']:.2f} | {row['accel']:.2f} | {row['knee']:.2f} |")
 
 
