@@ -75,8 +75,16 @@ class ModelConfig:
     # term by 1 / c_out^2 (EDM's lambda), the network's own target at unit weight on every step.
     # 0: the paper's plain x0 prediction.
     skip_sigma: float = 0.0
+    # share of the body stage's training windows in which some frames (a leading run, or
+    # scattered keys: model_core.known_frames) enter the network clean; > 0: the sampler puts
+    # the frames it knows whole (full-pose keys; with sampler.long_clips = "continue", the clip
+    # so far) into the body network's input clean instead of forward-noised. 0: the paper's
+    # replacement, noised targets on every step (appendix A.4)
+    known_frames: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.known_frames < 1.0:
+            raise ConfigError(f"model.known_frames must be in [0, 1) (a share of windows), not {self.known_frames}")
         if self.family not in FAMILIES:
             raise ConfigError(f"model.family must be one of {list(FAMILIES)}, not {self.family!r}")
         if self.d_model % self.heads:
@@ -165,6 +173,15 @@ class SamplerConfig:
     # compute per-window invariants (cross-attention keys/values, embeddings) once, not per step
     cache: bool = True
     precision: str = "float32"       # float32 | bfloat16 (autocast of the denoiser)
+    # clips longer than the window: "fused", all windows denoised together and cross-faded
+    # at every step (MultiDiffusion); "continue", windows sampled one after another, each keyed
+    # on its first `continue_context` frames to the clip made so far (a model with
+    # model.known_frames > 0 takes them in clean and continues them). Fused, overlapping
+    # windows put the body in different places and the feet creep (the starter's slid 2.1x the
+    # real motion's); windows in order plant them as the real motion does (docs/results.md,
+    # session 19)
+    long_clips: str = "fused"
+    continue_context: int = 8        # frames of the clip so far each continuing window is keyed on
     # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
     # sample after each step (model_core.official.diffusion.arm_guidance), official models only
     guidance_kind: str = "remos"
@@ -173,6 +190,10 @@ class SamplerConfig:
         if self.guidance_kind not in GUIDANCE_KINDS:
             raise ConfigError(f"sampler.guidance_kind must be one of {list(GUIDANCE_KINDS)}, "
                               f"not {self.guidance_kind!r}")
+        if self.long_clips not in ("fused", "continue"):
+            raise ConfigError(f"sampler.long_clips must be 'fused' or 'continue', not {self.long_clips!r}")
+        if self.continue_context < 1:
+            raise ConfigError("sampler.continue_context must be at least 1 frame")
         if self.method not in ("ddpm", "ddim", "dpmpp2m"):
             raise ConfigError(f"sampler.method must be 'ddpm', 'ddim' or 'dpmpp2m', not {self.method!r}")
         if self.precision not in ("float32", "bfloat16"):
@@ -328,8 +349,9 @@ DATA_AUGMENTATIONS = ("mirror", "swap_roles", "yaw", "yaw_degrees", "time_warp",
 BODY_LAYOUT_FIELDS = ("window_feet", "foot_velocity")
 # [model] fields a fine-tune may change: how the weights are used, not their shapes (heads:
 # the same attention projections split into another number of heads; window_feet, foot_velocity:
-# the body layout, whose statistics the fine-tune then refits)
-MODEL_REPARAMETRIZATIONS = ("skip_sigma", "heads") + BODY_LAYOUT_FIELDS
+# the body layout, whose statistics the fine-tune then refits; known_frames: what the body
+# network is shown)
+MODEL_REPARAMETRIZATIONS = ("skip_sigma", "heads", "known_frames") + BODY_LAYOUT_FIELDS
 
 
 @dataclass(frozen=True)

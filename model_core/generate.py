@@ -416,6 +416,10 @@ def parser() -> argparse.ArgumentParser:
                    help="m/s: on long clips the reactor moves no faster than the model's windows move it, "
                         "or this if more; where they disagree on where it stands it walks over at that pace "
                         "(default: the checkpoint's)")
+    p.add_argument("--long-clips", choices=["fused", "continue"], default=None,
+                   help="clips longer than the model's window: 'fused', all windows denoised together and "
+                        "cross-faded; 'continue', windows one after another, each continuing the clip so far "
+                        "(default: the checkpoint's)")
     p.add_argument("--no-speed-bound", action="store_true",
                    help="long clips: the windows' positions cross-faded as they are (no speed bound)")
     p.add_argument("--no-cleanup", action="store_true",
@@ -540,6 +544,7 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
                                    ("contact_guidance", args.contact_guidance),
                                    ("constraint_falloff", args.key_falloff),
                                    ("relocation_speed", args.relocation_speed),
+                                   ("long_clips", args.long_clips),
                                    ("bound_root_speed", False if args.no_speed_bound else None),
                                    ("reaction_strength", args.reaction_strength)) if v is not None}
     try:

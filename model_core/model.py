@@ -12,6 +12,7 @@ from torch import nn
 
 from .config import RemosConfig
 from .diffusion import NoiseSchedule
+from .known_frames import draw_known_frames
 from .losses import stage_losses
 from .networks import StageDenoiser
 from .normalization import (Stats, foot_velocity, from_foot_velocity, from_root_relative, from_window_feet,
@@ -239,6 +240,9 @@ class ReMoS(nn.Module):
             t = torch.randint(0, self.schedule.num_steps, (b,), device=device, generator=generator)
             noise = torch.randn(x0.shape, device=device, generator=generator)
             x_t = self.schedule.add_noise(x0, noise, t)
+            if stage == "body" and self.config.model.known_frames > 0 and self.training:
+                known = draw_known_frames(b, x0.shape[1], self.config.model.known_frames, device, generator)
+                x_t = torch.where(known[:, :, None, None], x0, x_t)
         if present is not None and stage in self.null_actor:
             memory = self.actor_memory(stage, self.standardize(stage, actor), present)
             pred_std = self.stage_network(stage).denoise(x_t, t, memory, context, q_mask, k_mask)

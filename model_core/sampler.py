@@ -11,7 +11,10 @@ where the reactor stands (each places it from its own first actor frame); on the
 the fused root therefore moves no faster than the windows covering each frame move it on
 average, weighted as in the cross-fade (or a slow walk), instead of being carried between
 their spots by the cross-fade. The network runs on at most `window_batch` windows at a time,
-which bounds memory on long clips.
+which bounds memory on long clips. With `sampler.long_clips = "continue"` the windows are
+sampled one after another instead, each keyed on the frames it shares with the clip so far
+(`continue_context`); a model trained with known frames (`model.known_frames`) takes those
+frames, and any full-pose key, into its input clean instead of forward-noised.
 On the shared world estimate each body step then applies contact guidance (the reactor's
 hand pulled toward the actor's nearest hand where the masks mark contact, arm IK keeping
 the bones) and both stages apply the constraints: pins and keys (world model space) replace
@@ -34,9 +37,9 @@ from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
 from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
-from .rig.solve import ease_to_targets, two_bone_ik
+from .rig.solve import continue_from, ease_to_targets, two_bone_ik
 from .rig.reach import arm_chains, reach_pins, step_toward_pins
-from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, actor_pace_cap, dilated, follow_at_most, pace
+from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, actor_pace_cap, dilated, follow_at_most, pace, root_at_most
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,11 @@ class Constraints:
             raise ValueError("constraint positions contain NaN or inf on constrained joints")
 
 
+def continuation_starts(frames: int, window: int, context: int) -> list[int]:
+    """Start frames of windows sampled in order, each sharing `context` frames with the clip so far."""
+    return window_starts(frames, window, context)
+
+
 def window_starts(frames: int, window: int, overlap: int) -> list[int]:
     """Start frames of overlapping windows covering `frames` (the last one flush with the end)."""
     if frames <= window:
@@ -123,6 +131,9 @@ class ReactionSampler:
         # starter without the root speed bound: overlap 8 of 24 frames left 0.13 m/frame root
         # steps, 16 left 0.05; with it, overlap 8 still doubles the demo actor's jitter).
         self.overlap = min(max(self.config.window_overlap, 2 * model.window // 3), model.window - 1)
+        if self.config.long_clips == "continue" and self.config.continue_context >= model.window:
+            raise ValueError(f"sampler.continue_context = {self.config.continue_context} frames leaves "
+                             f"nothing new in the model's {model.window}-frame windows; use fewer")
 
     def steps_per_stage(self) -> int:
         """Denoising steps each stage runs per window."""
@@ -276,6 +287,7 @@ class ClipWindows:
         return out
 
 
+CONTINUE_SEED_STRIDE = 100_003   # seed offset between windows sampled in order
 ACTOR_CACHE_BYTES = 512 * 2 ** 20   # encoded actor windows kept for all steps up to this size
 
 
@@ -307,14 +319,17 @@ class SamplingRun:
     """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
 
     def __init__(self, sampler: ReactionSampler, actor: np.ndarray, constraints: Constraints | None,
-                 variations: int, seed: int):
+                 variations: int, seed: int, continues: int = 0):
         self.sampler, self.actor, self.constraints = sampler, actor, constraints
+        self.continues = continues   # leading frames (keyed whole) this run continues (`_continue`)
         self.variations, self.seed = variations, seed
         model = sampler.model
         # A window's first and last frames come out worst (the clip's ends have no neighbour to
         # fade with): the actor is played backward for `pad` frames beyond each end, then cropped
         # (a clip that fits one window is padded only as far as that window reaches).
         N, W = actor.shape[0], model.window
+        # windows one after another (sampler.long_clips = "continue"): each is a run of its own
+        self.continuing = sampler.config.long_clips == "continue" and N > W
         self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
         self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
         self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
@@ -323,12 +338,15 @@ class SamplingRun:
                                    if sampler.config.bound_root_speed else None,
                                    pace_span=max(1, round(PACE_SECONDS * model.fps)),
                                    pace_cap=self._pace_cap())
-        self.starts = self.windows.starts
+        self.starts = (continuation_starts(N, W, sampler.config.continue_context) if self.continuing
+                       else self.windows.starts)
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
+        if self.continuing:   # variations run one after another (each window's keys are its own)
+            self.total *= variations
         self.result: np.ndarray | None = None
         self._counter = 0
-        self._iter = self._generate()
+        self._iter = self._continue() if self.continuing else self._generate()
 
     def __iter__(self) -> Iterator[Progress]:
         return self._iter
@@ -364,9 +382,11 @@ class SamplingRun:
             return None
         root = model.skeleton.index(model.skeleton.root)
         mask, targets = self._padded_constraints()
+        mask[:self.continues] = False                # the clip so far is no key to reach
         cap = actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
                              cfg.relocation_speed / model.fps, mask[:, root], targets[:, root][:, FLOOR_PLANE])
         cap[dilated(mask.any(-1), cfg.constraint_falloff)] = np.inf
+        cap[:self.continues] = np.inf                # ... nor moved
         return cap
 
     def _generators(self) -> list[torch.Generator]:
@@ -383,6 +403,35 @@ class SamplingRun:
         clip = self._randn(gens, (max(ws.frames, ws.size), joints, 3))
         return torch.stack([clip[:, s0:s0 + ws.size] for s0 in ws.starts], dim=1)
 
+    def _continue(self) -> Iterator[Progress]:
+        """Windows in order: each a run of its own on its actor frames, keyed (all joints) on
+        the frames it shares with the clip made so far, plus the user's pins and keys there.
+        Window i of variation k draws its noise from seed + k + CONTINUE_SEED_STRIDE * i."""
+        W, N = self.sampler.model.window, len(self.actor)
+        out = []
+        for k in range(self.variations):
+            clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
+            made = 0
+            for i, s0 in enumerate(self.starts):
+                end = s0 + W
+                mask = np.zeros((W, self.actor.shape[1]), dtype=bool)
+                positions = np.zeros((W, self.actor.shape[1], 3))
+                if self.constraints is not None:
+                    mask[:], positions[:] = self.constraints.mask[s0:end], self.constraints.positions[s0:end]
+                known = made - s0                          # frames of this window already made
+                if known > 0:
+                    mask[:known], positions[:known] = True, clip[s0:made]
+                keys = Constraints(mask, positions) if mask.any() else None
+                sub = SamplingRun(self.sampler, self.actor[s0:end], keys, 1,
+                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=max(known, 0))
+                for p in sub:
+                    self._counter += 1
+                    yield Progress(p.stage, self._counter, self.total, i, len(self.starts))
+                clip[made:end] = sub.result[0, made - s0:]
+                made = end
+            out.append(clip)
+        self.result = np.stack(out)
+
     def _generate(self) -> Iterator[Progress]:
         model, cfg = self.sampler.model, self.sampler.config
         skel, K, ws = model.skeleton, self.variations, self.windows
@@ -395,6 +444,13 @@ class SamplingRun:
         cap = self.windows.pace_cap
 
         def body_fix(world: np.ndarray) -> np.ndarray:
+            if self.continues:
+                # a continuing window is one window long: no padding, its known frames come first;
+                # then its root keeps to the actor's pace (the windows' x0 walks the body to where
+                # it would stand beside the actor: dashes at 3 m/s beside a 1.1 m/s walk)
+                world = continue_from(world, self.continues, targets[:, bi], cfg.constraint_falloff, skel.body_root)
+                if cap is not None:
+                    world = root_at_most(world, skel.body_root, cap)
             if cfg.contact_guidance > 0:
                 world = contact_guidance(world, actor_body_world, skel, cfg.contact_guidance, cfg.contact_threshold)
             if mask[:, bi].any():
@@ -459,6 +515,10 @@ class SamplingRun:
         # coordinate depends on the current root estimate: recomposed after every prediction
         mixes = getattr(model, "mixes_joints", lambda _: False)(stage)
         targets_std = None if mixes else model.standardize(stage, targets_m)
+        # frames known whole enter clean where the network was trained so (model.known_frames);
+        # a root-relative body's targets are composed with the estimate, so from the first step on
+        clean = stage == "body" and getattr(model.config.model, "known_frames", 0.0) > 0
+        clean_t = torch.as_tensor(mask_win.all(-1), device=dev)[None, ..., None, None] if clean else None
         actor_m = actor[None].expand(K, -1, -1, -1, -1)
 
         def predict(x_t, t):
@@ -493,6 +553,8 @@ class SamplingRun:
         if has_mask and targets_std is not None:
             noised = sched.add_noise(targets_std, self._randn(gens, shape), sched.timesteps[0])
             x_t = torch.where(mask_t, noised, x_t)
+            if clean_t is not None:
+                x_t = torch.where(clean_t, targets_std, x_t)
         world = fused = None
         for t in sched.timesteps:
             world, fused = yield from predict(x_t, t)
@@ -509,6 +571,8 @@ class SamplingRun:
                     targets_std = model.standardize(stage, torch.where(mask_t, targets_m, fused_t))
                 noised = sched.add_noise(targets_std, self._randn(gens, shape), t_prev)
                 x_t = torch.where(mask_t, noised, x_t)
+                if clean_t is not None:
+                    x_t = torch.where(clean_t, targets_std, x_t)
         return world, fused
 
     def _step(self, sched, x0, t, x_t, gens):

@@ -186,6 +186,7 @@ class Request:
     key_falloff: int = 8
     bound_root_speed: bool = True
     relocation_speed: float = 0.5
+    long_clips: str = "MODEL"            # MODEL: the checkpoint's sampler.long_clips; FUSED / CONTINUE
     cleanup: bool = True
     plan_steps: bool = True              # cleanup: the feet walk with the travelling body
     contact_threshold: float = 0.45
@@ -209,7 +210,7 @@ class Request:
             checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
             contact_guidance=s.contact_guidance, key_falloff=s.key_falloff, cleanup=s.cleanup,
             bound_root_speed=s.bound_root_speed, relocation_speed=s.relocation_speed,
-            plan_steps=s.plan_steps,
+            long_clips=s.long_clips, plan_steps=s.plan_steps,
             reaction_strength=None if s.reaction_from_model else s.reaction_strength,
             contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
             device=s.device, frame_range=s.frame_range, frame_start=f0, frame_end=f1,
@@ -424,6 +425,8 @@ def prepare(context, request: Request) -> Plan:
                                       constraint_falloff=request.key_falloff,
                                       bound_root_speed=request.bound_root_speed,
                                       relocation_speed=request.relocation_speed)
+        if request.long_clips != "MODEL":
+            sampler = dataclasses.replace(sampler, long_clips=request.long_clips.lower())
         if request.reaction_strength is not None:   # the panel's own strength: the whole reaction's
             sampler = sampler.at_strength(request.reaction_strength)
         if device == "cpu":   # one network call per UI tick stays short (docs/results.md, issue 12)

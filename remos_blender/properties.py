@@ -77,6 +77,12 @@ FRAME_RANGES = [
     ("SCENE", "Scene range", "The scene's start to end frame"),
     ("CUSTOM", "Custom", "The Start and End frames below"),
 ]
+LONG_CLIPS = [
+    ("MODEL", "Model's", "How the model's checkpoint samples clips longer than its window"),
+    ("FUSED", "Fused windows", "All windows denoised together and cross-faded at every step"),
+    ("CONTINUE", "Continued windows", "Windows one after another, each continuing the clip so far "
+                                      "(no creep where windows overlap; the joins keep the velocity)"),
+]
 DEVICES = [
     ("AUTO", "Auto", "CUDA when available, then MPS, else CPU"),
     ("CPU", "CPU", "Run on the CPU"),
@@ -130,6 +136,8 @@ class REMOS_PG_settings(PropertyGroup):
     relocation_speed: FloatProperty(name="Relocation speed", default=0.5, min=0.0, soft_max=3.0, precision=2,
                                     description="m/s: the slowest pace at which the reactor walks over to where "
                                                 "the model's windows put it (faster where they move it faster)")
+    long_clips: EnumProperty(name="Long clips", items=LONG_CLIPS, default="MODEL",
+                             description="Clips longer than the model's window (0.8 s for the starter)")
     cleanup: BoolProperty(name="Clean up", default=True,
                           description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
                                       "feet; off gives the raw model output")

@@ -148,6 +148,7 @@ class REMOS_PT_model(_Tab, Panel):
         pace = layout.row()
         pace.enabled = s.bound_root_speed
         pace.prop(s, "relocation_speed")
+        layout.prop(s, "long_clips")
         layout.prop(s, "cleanup")
         planned = layout.row()
         planned.enabled = s.cleanup

@@ -83,3 +83,29 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
         spread = num / den.clip(min=1e-12) * near
         out = out + spread * (1.0 - m)
     return out
+
+
+def continue_from(x: np.ndarray, known: int, goals: np.ndarray, falloff: int, root: int) -> np.ndarray:
+    """A clip estimate continuing known frames: frames [0, known) become `goals`, the later ones
+    are shifted so that the first of them steps on from the last known frame at its velocity.
+
+    x (K, N, J, 3), goals (N, J, 3) (rows past `known` unused), Y up. The shift is the root's
+    floor-plane offset, carried to the end of the clip (the whole body moves there: a network
+    that places the body elsewhere must not be dragged back to its own spot), plus each joint's
+    remaining offset eased out over `falloff` frames (raised cosine). Easing only the known
+    frames' residual starts the free frames from the network's estimate of the known ones, and
+    this x0 network copies its input with an error floor (~50 mm at low noise): where its
+    estimate of the known frames and its continuation disagree, the join jumped.
+    """
+    out = np.array(x, dtype=np.float64, copy=True)
+    out[:, :known] = goals[:known]
+    if known <= 0 or known >= out.shape[1]:
+        return out
+    velocity = goals[known - 1] - goals[known - 2] if known >= 2 else 0.0
+    offset = goals[known - 1] + velocity - out[:, known]                         # (K, J, 3)
+    carried = np.zeros_like(offset)
+    carried[..., [0, 2]] = offset[:, root, None][..., [0, 2]]
+    i = np.arange(out.shape[1] - known)
+    fade = np.where(i < falloff, 0.5 * (1.0 + np.cos(np.pi * i / max(falloff, 1))), 0.0)
+    out[:, known:] += carried[:, None] + fade[None, :, None, None] * (offset - carried)[:, None]
+    return out

@@ -74,6 +74,16 @@ def follow_at_most(path: np.ndarray, limit: np.ndarray) -> np.ndarray:
     return out
 
 
+def root_at_most(x: np.ndarray, root: int, cap: np.ndarray) -> np.ndarray:
+    """Motions x (K, N, J, 3) shifted on the floor plane, all joints alike, so that the root
+    moves at most cap[t] onto frame t (`follow_at_most`: on its own path wherever it is slower)."""
+    out = np.array(x, np.float64, copy=True)
+    for k in range(len(out)):
+        path = out[k, :, root][:, FLOOR_PLANE]
+        out[k][..., FLOOR_PLANE] += (follow_at_most(path, cap) - path)[:, None]
+    return out
+
+
 def actor_pace_cap(actor_root: np.ndarray, factor: float, fps: float, floor_step: float,
                    keyed: np.ndarray | None = None, keys: np.ndarray | None = None) -> np.ndarray:
     """(N,) m/frame a reactor's root may move onto each frame: `factor` x the fastest pace of

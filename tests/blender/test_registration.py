@@ -1,6 +1,7 @@
 """Registration, settings, preferences and the torch check, with the real bpy."""
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import subprocess
 import sys
@@ -75,6 +76,14 @@ def test_panel_sampler_defaults_are_the_model_librarys(scene):
     scene.remos.bound_root_speed, scene.remos.relocation_speed = False, 1.25
     request = model_bridge.Request.from_scene(scene)
     assert request.bound_root_speed is False and request.relocation_speed == pytest.approx(1.25)
+    # long clips: the checkpoint's own mode unless the user picks one of SamplerConfig's
+    assert props["long_clips"].default == "MODEL" and request.long_clips == "MODEL"
+    modes = {i.identifier for i in props["long_clips"].enum_items} - {"MODEL"}
+    assert {m.lower() for m in modes} == {"fused", "continue"}
+    for mode in modes:
+        dataclasses.replace(core, long_clips=mode.lower())          # each is a valid sampler mode
+    scene.remos.long_clips = "CONTINUE"
+    assert model_bridge.Request.from_scene(scene).long_clips == "CONTINUE"
 
 
 def test_actor_picker_takes_armatures_only(scene):

@@ -344,3 +344,22 @@ def test_root_speed_bound_flags_reach_the_sampler(cmu_pair_dir, tiny_checkpoint,
     np.testing.assert_allclose(root_path("--relocation-speed", "1000"), free, atol=1e-6)
     travelled = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=-1).sum()
     assert np.abs(bounded - free).max() > 1e-3 and travelled(bounded) < travelled(free)
+
+
+def test_long_clips_flag_reaches_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_path, monkeypatch):
+    """--long-clips continue samples the windows one after another (the sampler's mode), fused by default."""
+    from model_core import sampler as sampler_mod
+    modes = []
+    real = sampler_mod.SamplingRun.__init__
+
+    def spy(self, *a, **k):
+        real(self, *a, **k)
+        modes.append(self.continuing)
+    monkeypatch.setattr(sampler_mod.SamplingRun, "__init__", spy)
+    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.npz"), "--checkpoint",
+              str(tiny_checkpoint), "--steps", "1", "--device", "cpu", "--no-cleanup"]
+    fused = generate.reaction(generate.parser().parse_args(common))[0]
+    assert modes == [False]
+    continued = generate.reaction(generate.parser().parse_args(common + ["--long-clips", "continue"]))[0]
+    assert modes[1] is True and len(modes) > 2 and not any(modes[2:])   # then one run per window
+    assert continued.shape == fused.shape and np.isfinite(continued).all()

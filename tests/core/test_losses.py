@@ -162,3 +162,37 @@ def test_noise_weighted_names_its_choices():
     from model_core.config import ConfigError
     with pytest.raises(ConfigError, match="noise_weighted"):
         LossConfig(noise_weighted="all")
+
+
+def test_known_frames_enter_the_body_network_clean_while_training_only():
+    """model.known_frames: in that share of the training windows a leading run or scattered
+    keys enter the network as their true values; validation (eval mode) never sees them."""
+    import dataclasses
+
+    from model_core.config import load_config
+    from model_core.known_frames import MIN_FREE, draw_known_frames
+    from model_core.model import ReMoS
+    from model_core.skeleton import preset
+    config = load_config("cpu")
+    config = dataclasses.replace(config, model=dataclasses.replace(config.model, known_frames=0.5))
+    torch.manual_seed(0)
+    model = ReMoS.from_config(config, preset("cmu"), window=16)
+    j, b = model.skeleton.num_body, 64
+    batch = {"actor_body": torch.randn(b, 16, j, 3), "reactor_body": torch.randn(b, 16, j, 3)}
+    inputs = []
+    model.body.register_forward_pre_hook(lambda _, args: inputs.append(args[0].detach().clone()))
+    x0 = model.standardize("body", batch["reactor_body"])
+    model.train()
+    model.stage_loss("body", batch, generator=torch.Generator().manual_seed(3))
+    clean = (inputs[-1] == x0).all(-1).all(-1)                         # (B, N) frames entered clean
+    windows = clean.any(-1)
+    assert 0.3 < float(windows.float().mean()) < 0.7
+    assert int(clean.sum(-1).max()) <= 16 - MIN_FREE
+    assert not clean[~windows].any()
+    model.eval()
+    model.stage_loss("body", batch, generator=torch.Generator().manual_seed(3))
+    assert not (inputs[-1] == x0).all(-1).all(-1).any()
+    mask = draw_known_frames(4000, 24, 0.5, "cpu", torch.Generator().manual_seed(0))
+    leading = mask[:, 0] & (mask[:, 1:] <= mask[:, :-1]).all(-1)
+    assert abs(float(mask.any(-1).float().mean()) - 0.5) < 0.05 and mask.sum(-1).max() <= 24 - MIN_FREE
+    assert float(leading.float().mean()) > 0.3                          # mostly leading runs

@@ -16,7 +16,7 @@ from model_core import quality as Q
 from model_core.config import CleanupConfig
 from model_core.model import interaction_masks
 from model_core.rig.contacts import clean_reaction
-from model_core.rig.solve import ease_to_targets, two_bone_ik
+from model_core.rig.solve import continue_from, ease_to_targets, two_bone_ik
 from model_core.pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
 from model_core.sampler import Constraints
 from model_core.skeleton import preset
@@ -109,6 +109,26 @@ def test_ease_after_a_long_run_of_keys_falls_off_as_after_one_key():
 @pytest.fixture(scope="module")
 def pair(cmu_pair_dir):
     return Q.cmu_pair(SKEL, 30.0, cmu_pair_dir)
+
+
+def test_a_continuation_steps_on_from_the_known_frames_and_keeps_its_own_motion():
+    """continue_from: known frames met; the first free frame is the last known one plus its
+    velocity; the root's floor-plane offset is carried to the end, the rest eases out."""
+    rng = np.random.default_rng(0)
+    n, joints, known, falloff = 24, 5, 8, 6
+    walk = np.cumsum(np.full((n, joints, 3), 0.01) * (1, 0, 0.5), axis=0) + rng.normal(0, 0.1, (1, joints, 3))
+    goals = walk.copy()
+    estimate = walk + (0.3, 0.05, -0.2) + rng.normal(0, 0.02, (1, joints, 3))  # elsewhere, and posed a bit apart
+    out = continue_from(estimate[None], known, goals, falloff, root=0)[0]
+    np.testing.assert_allclose(out[:known], goals[:known])
+    np.testing.assert_allclose(out[known], 2 * goals[known - 1] - goals[known - 2], atol=1e-12)
+    steps = np.linalg.norm(np.diff(out, axis=0), axis=-1)
+    assert steps.max() < 0.05                                 # no dash back to the network's spot
+    carried = out[known + falloff:] - estimate[known + falloff:]
+    # past the falloff: the network's own motion, shifted on the floor plane by the root's offset
+    np.testing.assert_allclose(carried, np.broadcast_to(carried[:1, :1], carried.shape), atol=1e-12)
+    assert abs(carried[0, 0, 1]) < 1e-12 and abs(carried[0, 0, 0] + 0.3) < 0.05
+    np.testing.assert_allclose(continue_from(estimate[None], 0, goals, falloff, 0)[0], estimate)
 
 
 def test_cleanup_grounds_plants_feet_and_keeps_bones_on_a_damaged_real_walk(pair):

@@ -460,3 +460,92 @@ def test_each_batch_encodes_the_actor_once_unless_past_the_memory_budget(model, 
     again = sampler(model, window_batch=2).run(actor, variations=2, seed=4).run_to_end()
     assert len(calls) == 2 * batches * 8                   # every batch at each of the 8 steps
     np.testing.assert_allclose(again, kept, atol=1e-6)
+
+
+def test_continued_windows_follow_one_another_and_keep_the_seeds(model, actor):
+    """long_clips = "continue": windows in order, each keyed on the clip so far; pins and
+    keys are met, Progress counts every window of every variation, variation k = seed + k."""
+    s = sampler(model, long_clips="continue", continue_context=6)
+    rng = np.random.default_rng(1)
+    targets = standing_pose(offset=(0.0, 0.0, 1.0))[None] + 0.05 * rng.normal(size=(40, SKEL.num_joints, 3))
+    keys = Constraints.keyframes([3, 30], targets).merged(Constraints.pins([SKEL.index("LeftHand")], targets))
+    run = s.run(actor, keys, variations=2, seed=4)
+    assert run.starts == window_starts(40, 16, 6) == [0, 10, 20, 24]
+    progress = list(run)
+    assert [p.step for p in progress] == list(range(1, run.total + 1))
+    assert run.total == 2 * len(run.starts) * 16 and {p.window for p in progress} == {0, 1, 2, 3}
+    out = run.result
+    assert out.shape == (2, 40, SKEL.num_joints, 3) and np.isfinite(out).all()
+    assert np.linalg.norm(out[:, keys.mask] - targets[keys.mask], axis=-1).max() < 1e-4
+    single = s.run(actor, keys, variations=1, seed=5).run_to_end()
+    np.testing.assert_allclose(single[0], out[1], atol=1e-4)
+    # the second window is a run of its own on its frames, keyed on the first window's frames
+    first = s.run(actor[:16], Constraints(keys.mask[:16], targets[:16]), seed=4).run_to_end()[0]
+    np.testing.assert_allclose(out[0, :16], first, atol=1e-4)
+    fused = sampler(model).run(actor, keys, seed=4).run_to_end()
+    assert np.abs(fused[0] - out[0]).mean() > 1e-3
+
+
+def test_continued_windows_step_on_at_the_clip_so_fars_velocity(model, actor):
+    """Each continuing window's first new frame is the clip's last frame plus its last step
+    (body joints; no guidance or keys to move them afterwards): no jump where windows join."""
+    free = dict(long_clips="continue", continue_context=6, contact_guidance=0.0, guidance=0.0)
+    run = sampler(model, bound_root_speed=False, **free).run(actor, seed=1)
+    body = run.run_to_end()[0][:, SKEL.body_indices].astype(np.float64)
+    joins = [a + model.window for a in run.starts[:-1]]
+    accel = np.linalg.norm(body[2:] - 2 * body[1:-1] + body[:-2], axis=-1).max(-1)   # centred on frames 1..N-2
+    assert max(accel[j - 2] for j in joins) < 1e-5, [accel[j - 2] for j in joins]   # centred on j - 1
+    assert np.median(accel) > 1e-3                        # the untrained network's own motion is rough
+    # with the root speed bound the continued frames' root keeps to the actor's pace cap
+    s = sampler(model, **free)
+    bounded = s.run(actor, seed=1).run_to_end()[0]
+    root = SKEL.index(SKEL.root)
+    actor_step = np.linalg.norm(np.diff(actor[:, root, [0, 2]], axis=0), axis=-1).max()
+    cap = max(s.config.relocation_speed / model.fps, s.config.actor_pace_factor * actor_step)
+    steps = lambda out: np.linalg.norm(np.diff(out[model.window - 1:, root, [0, 2]], axis=0), axis=-1)
+    assert steps(bounded).max() <= cap + 1e-6 < steps(run.result[0]).max()
+
+
+def test_continue_context_must_leave_new_frames(model):
+    with pytest.raises(ValueError, match="continue_context = 16 frames leaves nothing new"):
+        sampler(model, long_clips="continue", continue_context=16)
+    with pytest.raises(ConfigError, match="long_clips must be 'fused' or 'continue'"):
+        dataclasses.replace(model.config.sampler, long_clips="chain")
+
+
+def _network_inputs(m, monkeypatch):
+    seen = []
+    real = m.body.denoise
+    monkeypatch.setattr(m.body, "denoise", lambda x_t, *a, **k: (seen.append(x_t.clone()), real(x_t, *a, **k))[1])
+    return seen
+
+
+def test_a_model_trained_on_known_frames_sees_its_keys_clean(model, actor, monkeypatch):
+    """model.known_frames > 0: frames known whole enter the body network clean on every step
+    (a pin, one joint of a frame, stays forward-noised); otherwise they enter noised."""
+    rng = np.random.default_rng(2)
+    targets = standing_pose(offset=(0.0, 0.0, 1.0))[None] + 0.05 * rng.normal(size=(16, SKEL.num_joints, 3))
+    keys = Constraints.keyframes([0, 1, 2, 9], targets).merged(Constraints.pins([SKEL.index("LeftHand")], targets))
+    cfg = model.config
+    knowing = ReMoS.from_config(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, known_frames=0.5)),
+                                SKEL, window=16)
+    knowing.load_state_dict(model.state_dict())
+    for m, clean in ((knowing, True), (model, False)):
+        seen = _network_inputs(m, monkeypatch)
+        sampler(m, guidance=0.0).run(actor[:16], keys, seed=0).run_to_end()
+        monkeypatch.undo()
+        run = sampler(m).run(actor[:16], keys, seed=0)
+        ws = run.windows
+        world = np.broadcast_to(targets[:, SKEL.body_indices], (1, 16, SKEL.num_body, 3))
+        want = m.standardize("body", torch.as_tensor(ws.split(world, np.zeros((1, 1, 16, SKEL.num_body, 3))),
+                                                     dtype=torch.float32)[0])
+        frames = [0, 1, 2, 9]
+        gaps = [float((x[:, frames] - want[:, frames]).abs().max()) for x in seen]
+        assert len(seen) == 8
+        if clean:
+            assert max(gaps) < 1e-4, gaps
+        else:
+            assert min(gaps[:-1]) > 1e-2, gaps
+        hand = list(SKEL.body_indices).index(SKEL.index("LeftHand"))
+        pinned_free_frame = [float((x[:, 5, hand] - want[:, 5, hand]).abs().max()) for x in seen]
+        assert min(pinned_free_frame[:-1]) > 1e-2
