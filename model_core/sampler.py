@@ -448,7 +448,8 @@ class SamplingRun:
                 # a continuing window is one window long: no padding, its known frames come first;
                 # then its root keeps to the actor's pace (the windows' x0 walks the body to where
                 # it would stand beside the actor: dashes at 3 m/s beside a 1.1 m/s walk)
-                world = continue_from(world, self.continues, targets[:, bi], cfg.constraint_falloff, skel.body_root)
+                world = continue_from(world, self.continues, targets[:, bi], cfg.constraint_falloff, skel.body_root,
+                                      cfg.relocation_speed / model.fps if cfg.bound_root_speed else 0.0)
                 if cap is not None:
                     world = root_at_most(world, skel.body_root, cap)
             if cfg.contact_guidance > 0:

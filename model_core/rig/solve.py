@@ -85,17 +85,21 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
     return out
 
 
-def continue_from(x: np.ndarray, known: int, goals: np.ndarray, falloff: int, root: int) -> np.ndarray:
+def continue_from(x: np.ndarray, known: int, goals: np.ndarray, falloff: int, root: int,
+                  relocation_step: float = 0.0) -> np.ndarray:
     """A clip estimate continuing known frames: frames [0, known) become `goals`, the later ones
     are shifted so that the first of them steps on from the last known frame at its velocity.
 
     x (K, N, J, 3), goals (N, J, 3) (rows past `known` unused), Y up. The shift is the root's
-    floor-plane offset, carried to the end of the clip (the whole body moves there: a network
-    that places the body elsewhere must not be dragged back to its own spot), plus each joint's
-    remaining offset eased out over `falloff` frames (raised cosine). Easing only the known
-    frames' residual starts the free frames from the network's estimate of the known ones, and
-    this x0 network copies its input with an error floor (~50 mm at low noise): where its
-    estimate of the known frames and its continuation disagree, the join jumped.
+    floor-plane offset, carried on and shrinking by `relocation_step` m a frame once the pace
+    has eased up over the falloff (the body walks over to where the network puts it at that
+    pace instead of being dragged there; 0 carries it to the end); plus each joint's remaining
+    offset and the difference between the network's first step and the known frames' last
+    one (growing by that step a frame), both eased out over `falloff` frames (raised cosine).
+    Easing only the known frames' residual started the free frames from the network's estimate
+    of the known ones, and this x0 network copies its input with an error floor (~50 mm at low
+    noise): where its estimate of the known frames and its continuation disagreed, the join
+    jumped.
     """
     out = np.array(x, dtype=np.float64, copy=True)
     out[:, :known] = goals[:known]
@@ -107,5 +111,17 @@ def continue_from(x: np.ndarray, known: int, goals: np.ndarray, falloff: int, ro
     carried[..., [0, 2]] = offset[:, root, None][..., [0, 2]]
     i = np.arange(out.shape[1] - known)
     fade = np.where(i < falloff, 0.5 * (1.0 + np.cos(np.pi * i / max(falloff, 1))), 0.0)
-    out[:, known:] += carried[:, None] + fade[None, :, None, None] * (offset - carried)[:, None]
+    size = np.linalg.norm(carried[:, 0], axis=-1)                               # (K,)
+    # how far the body has walked over by frame i: its pace eases up to relocation_step over
+    # the falloff (at once, it was a step change of velocity at every join)
+    ramp = np.where(i < falloff, i ** 2 / (2.0 * max(falloff, 1)), i - falloff / 2.0)
+    keep = np.clip(1.0 - relocation_step * ramp[None] / np.maximum(size[:, None], 1e-12), 0.0, 1.0)  # (K, F)
+    # the network's own first step off the join becomes the known frames' step too, eased out
+    # with the rest, so the velocity carries on through the join (not only the position)
+    turn = np.zeros_like(offset)
+    if out.shape[1] - known >= 2:
+        turn = velocity - (out[:, known + 1] - out[:, known])
+    out[:, known:] += (keep[..., None, None] * carried[:, None]
+                       + fade[None, :, None, None] * ((offset - carried)[:, None]
+                                                      + i[None, :, None, None] * turn[:, None]))
     return out

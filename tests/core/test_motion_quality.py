@@ -119,9 +119,14 @@ def test_a_continuation_steps_on_from_the_known_frames_and_keeps_its_own_motion(
     walk = np.cumsum(np.full((n, joints, 3), 0.01) * (1, 0, 0.5), axis=0) + rng.normal(0, 0.1, (1, joints, 3))
     goals = walk.copy()
     estimate = walk + (0.3, 0.05, -0.2) + rng.normal(0, 0.02, (1, joints, 3))  # elsewhere, and posed a bit apart
+    estimate += 0.01 * np.arange(n)[:, None, None] * (0, 0, 1)                 # ... and 10 mm/frame faster
     out = continue_from(estimate[None], known, goals, falloff, root=0)[0]
     np.testing.assert_allclose(out[:known], goals[:known])
     np.testing.assert_allclose(out[known], 2 * goals[known - 1] - goals[known - 2], atol=1e-12)
+    # the velocity carries on too: the next step is near the known one's (the raised cosine's
+    # first frame lets a few mm of the pose offset through), not the network's own 10 mm faster
+    known_step = goals[known - 1] - goals[known - 2]
+    assert np.abs(out[known + 1] - out[known] - known_step).max() < 0.006
     steps = np.linalg.norm(np.diff(out, axis=0), axis=-1)
     assert steps.max() < 0.05                                 # no dash back to the network's spot
     carried = out[known + falloff:] - estimate[known + falloff:]
@@ -129,6 +134,11 @@ def test_a_continuation_steps_on_from_the_known_frames_and_keeps_its_own_motion(
     np.testing.assert_allclose(carried, np.broadcast_to(carried[:1, :1], carried.shape), atol=1e-12)
     assert abs(carried[0, 0, 1]) < 1e-12 and abs(carried[0, 0, 0] + 0.3) < 0.05
     np.testing.assert_allclose(continue_from(estimate[None], 0, goals, falloff, 0)[0], estimate)
+    # with a relocation pace the carried offset shrinks by that much a frame: the body walks over
+    walked = continue_from(estimate[None], known, goals, falloff, root=0, relocation_step=0.02)[0]
+    np.testing.assert_allclose(walked[:known + 1], out[:known + 1], atol=1e-12)
+    sizes = np.linalg.norm((walked - estimate)[known + falloff:, 0, [0, 2]], axis=-1)
+    np.testing.assert_allclose(-np.diff(sizes), 0.02, atol=1e-9)
 
 
 def test_cleanup_grounds_plants_feet_and_keeps_bones_on_a_damaged_real_walk(pair):
