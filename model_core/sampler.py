@@ -328,8 +328,15 @@ class SamplingRun:
         # fade with): the actor is played backward for `pad` frames beyond each end, then cropped
         # (a clip that fits one window is padded only as far as that window reaches).
         N, W = actor.shape[0], model.window
-        # windows one after another (sampler.long_clips = "continue"): each is a run of its own
-        self.continuing = sampler.config.long_clips == "continue" and N > W
+        # windows one after another (sampler.long_clips = "continue"): each is a run of its own.
+        # Not with pins: the body walks over to a pinned wrist in the frames before the pin, which
+        # a continuing window has already fixed (beside the demo actor the forearm stretched 0.47 m)
+        pinned = constraints is not None and bool((constraints.mask.any(-1) & ~constraints.mask.all(-1)).any())
+        self.continuing = sampler.config.long_clips == "continue" and N > W and not pinned
+        if sampler.config.long_clips == "continue" and N > W and pinned and not continues:
+            warnings.warn("sampler.long_clips = 'continue' does not take pins: this clip's windows are "
+                          "fused (all denoised together) so the body can walk over to the pinned joints "
+                          "in time", RuntimeWarning, stacklevel=3)
         self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
         self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
         self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,

@@ -468,7 +468,7 @@ def test_continued_windows_follow_one_another_and_keep_the_seeds(model, actor):
     s = sampler(model, long_clips="continue", continue_context=6)
     rng = np.random.default_rng(1)
     targets = standing_pose(offset=(0.0, 0.0, 1.0))[None] + 0.05 * rng.normal(size=(40, SKEL.num_joints, 3))
-    keys = Constraints.keyframes([3, 30], targets).merged(Constraints.pins([SKEL.index("LeftHand")], targets))
+    keys = Constraints.keyframes([3, 30], targets)
     run = s.run(actor, keys, variations=2, seed=4)
     assert run.starts == window_starts(40, 16, 6) == [0, 10, 20, 24]
     progress = list(run)
@@ -504,6 +504,21 @@ def test_continued_windows_step_on_at_the_clip_so_fars_velocity(model, actor):
     cap = max(s.config.relocation_speed / model.fps, s.config.actor_pace_factor * actor_step)
     steps = lambda out: np.linalg.norm(np.diff(out[model.window - 1:, root, [0, 2]], axis=0), axis=-1)
     assert steps(bounded).max() <= cap + 1e-6 < steps(run.result[0]).max()
+
+
+def test_pins_are_sampled_with_fused_windows_even_where_continued_ones_are_asked_for(model, actor):
+    """A continuing window cannot walk the body over to a pin in frames it has already fixed,
+    so a clip with pins is fused, with a warning that says why; its pins are met."""
+    rng = np.random.default_rng(1)
+    targets = standing_pose(offset=(0.0, 0.0, 1.0))[None] + 0.05 * rng.normal(size=(40, SKEL.num_joints, 3))
+    pins = Constraints.pins([SKEL.index("LeftHand")], targets)
+    s = sampler(model, long_clips="continue", continue_context=6)
+    with pytest.warns(RuntimeWarning, match="does not take pins"):
+        run = s.run(actor, pins, seed=0)
+    assert not run.continuing and run.starts == run.windows.starts
+    out = run.run_to_end()
+    np.testing.assert_allclose(out, sampler(model).run(actor, pins, seed=0).run_to_end(), atol=1e-5)
+    assert s.run(actor, Constraints.keyframes([3], targets), seed=0).continuing   # full-pose keys continue
 
 
 def test_continue_context_must_leave_new_frames(model):
