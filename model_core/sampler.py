@@ -97,11 +97,6 @@ class Constraints:
             raise ValueError("constraint positions contain NaN or inf on constrained joints")
 
 
-def continuation_starts(frames: int, window: int, context: int) -> list[int]:
-    """Start frames of windows sampled in order, each sharing `context` frames with the clip so far."""
-    return window_starts(frames, window, context)
-
-
 def window_starts(frames: int, window: int, overlap: int) -> list[int]:
     """Start frames of overlapping windows covering `frames` (the last one flush with the end)."""
     if frames <= window:
@@ -339,14 +334,17 @@ class SamplingRun:
                           "in time", RuntimeWarning, stacklevel=3)
         self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
         self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
-        self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
-                                   getattr(model, "canonical_yaw", True), model.config.data.origin,
-                                   sampler.config.relocation_speed / model.fps
-                                   if sampler.config.bound_root_speed else None,
-                                   pace_span=max(1, round(PACE_SECONDS * model.fps)),
-                                   pace_cap=self._pace_cap())
-        self.starts = (continuation_starts(N, W, sampler.config.continue_context) if self.continuing
-                       else self.windows.starts)
+        if self.continuing:   # each window shares `continue_context` frames with the clip so far
+            self.windows = None
+            self.starts = window_starts(N, W, sampler.config.continue_context)
+        else:
+            self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
+                                       getattr(model, "canonical_yaw", True), model.config.data.origin,
+                                       sampler.config.relocation_speed / model.fps
+                                       if sampler.config.bound_root_speed else None,
+                                       pace_span=max(1, round(PACE_SECONDS * model.fps)),
+                                       pace_cap=self._pace_cap())
+            self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
         if self.continuing:   # variations run one after another (each window's keys are its own)
@@ -525,7 +523,7 @@ class SamplingRun:
         targets_std = None if mixes else model.standardize(stage, targets_m)
         # frames known whole enter clean where the network was trained so (model.known_frames);
         # a root-relative body's targets are composed with the estimate, so from the first step on
-        clean = stage == "body" and getattr(model.config.model, "known_frames", 0.0) > 0
+        clean = stage == "body" and model.config.model.known_frames > 0
         clean_t = torch.as_tensor(mask_win.all(-1), device=dev)[None, ..., None, None] if clean else None
         actor_m = actor[None].expand(K, -1, -1, -1, -1)
 
