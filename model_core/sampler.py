@@ -314,9 +314,10 @@ class SamplingRun:
     """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
 
     def __init__(self, sampler: ReactionSampler, actor: np.ndarray, constraints: Constraints | None,
-                 variations: int, seed: int, continues: int = 0):
+                 variations: int, seed: int, continues: int | None = None):
         self.sampler, self.actor, self.constraints = sampler, actor, constraints
-        self.continues = continues   # leading frames (keyed whole) this run continues (`_continue`)
+        # a window of a continued clip (`_continue`): the leading frames it continues (0: the first)
+        self.continues = continues
         self.variations, self.seed = variations, seed
         model = sampler.model
         # A window's first and last frames come out worst (the clip's ends have no neighbour to
@@ -328,7 +329,7 @@ class SamplingRun:
         # a continuing window has already fixed (beside the demo actor the forearm stretched 0.47 m)
         pinned = constraints is not None and bool((constraints.mask.any(-1) & ~constraints.mask.all(-1)).any())
         self.continuing = sampler.config.long_clips == "continue" and N > W and not pinned
-        if sampler.config.long_clips == "continue" and N > W and pinned and not continues:
+        if sampler.config.long_clips == "continue" and N > W and pinned:
             warnings.warn("sampler.long_clips = 'continue' does not take pins: this clip's windows are "
                           "fused (all denoised together) so the body can walk over to the pinned joints "
                           "in time", RuntimeWarning, stacklevel=3)
@@ -336,7 +337,7 @@ class SamplingRun:
         self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
         if self.continuing:   # each window shares `continue_context` frames with the clip so far
             self.windows = None
-            self.starts = window_starts(N, W, sampler.config.continue_context)
+            self.starts = [s0 for s0, _ in self._continued_spans()]
         else:
             self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
                                        getattr(model, "canonical_yaw", True), model.config.data.origin,
@@ -387,11 +388,11 @@ class SamplingRun:
             return None
         root = model.skeleton.index(model.skeleton.root)
         mask, targets = self._padded_constraints()
-        mask[:self.continues] = False                # the clip so far is no key to reach
+        mask[:self.continues or 0] = False           # the clip so far is no key to reach
         cap = actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
                              cfg.relocation_speed / model.fps, mask[:, root], targets[:, root][:, FLOOR_PLANE])
         cap[dilated(mask.any(-1), cfg.constraint_falloff)] = np.inf
-        cap[:self.continues] = np.inf                # ... nor moved
+        cap[:self.continues or 0] = np.inf           # ... nor moved
         return cap
 
     def _generators(self) -> list[torch.Generator]:
@@ -417,25 +418,43 @@ class SamplingRun:
         for k in range(self.variations):
             clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
             made = 0
-            for i, s0 in enumerate(self.starts):
-                end = s0 + W
+            for i, (s0, end) in enumerate(self._continued_spans()):
                 mask = np.zeros((W, self.actor.shape[1]), dtype=bool)
                 positions = np.zeros((W, self.actor.shape[1], 3))
                 if self.constraints is not None:
-                    mask[:], positions[:] = self.constraints.mask[s0:end], self.constraints.positions[s0:end]
+                    mask[:], positions[:] = self.constraints.mask[s0:s0 + W], self.constraints.positions[s0:s0 + W]
                 known = made - s0                          # frames of this window already made
                 if known > 0:
                     mask[:known], positions[:known] = True, clip[s0:made]
                 keys = Constraints(mask, positions) if mask.any() else None
-                sub = SamplingRun(self.sampler, self.actor[s0:end], keys, 1,
+                sub = SamplingRun(self.sampler, self.actor[s0:s0 + W], keys, 1,
                                   self.seed + k + CONTINUE_SEED_STRIDE * i, continues=max(known, 0))
                 for p in sub:
                     self._counter += 1
                     yield Progress(p.stage, self._counter, self.total, i, len(self.starts))
-                clip[made:end] = sub.result[0, made - s0:]
+                clip[made:end] = sub.result[0, made - s0:end - s0]
                 made = end
             out.append(clip)
         self.result = np.stack(out)
+
+    def _continued_spans(self) -> list[tuple[int, int]]:
+        """(window start, end of the frames kept from it) of each continuing window. A key within
+        `constraint_falloff` frames after a window's end would be reached in the next window's
+        first free frames, with no room to ease in (a snap): that window ends `falloff` frames
+        before the key instead, so the next one has the key well inside its new frames."""
+        W, N = self.sampler.model.window, len(self.actor)
+        falloff, context = self.sampler.config.constraint_falloff, self.sampler.config.continue_context
+        keyed = np.flatnonzero(self.constraints.mask.any(-1)) if self.constraints is not None else np.zeros(0, int)
+        spans, made = [], 0
+        while made < N:
+            s0 = min(max(made - context, 0), N - W)
+            end = s0 + W
+            late = keyed[(keyed >= end) & (keyed < end + falloff)]
+            if len(late) and end < N and late[0] - falloff > made:
+                end = int(late[0]) - falloff
+            spans.append((s0, end))
+            made = end
+        return spans
 
     def _generate(self) -> Iterator[Progress]:
         model, cfg = self.sampler.model, self.sampler.config
@@ -449,10 +468,11 @@ class SamplingRun:
         cap = self.windows.pace_cap
 
         def body_fix(world: np.ndarray) -> np.ndarray:
-            if self.continues:
+            if self.continues is not None:
                 # a continuing window is one window long: no padding, its known frames come first;
                 # then its root keeps to the actor's pace (the windows' x0 walks the body to where
-                # it would stand beside the actor: dashes at 3 m/s beside a 1.1 m/s walk)
+                # it would stand beside the actor: dashes at 3 m/s beside a 1.1 m/s walk), the
+                # first window's too
                 world = continue_from(world, self.continues, targets[:, bi], cfg.constraint_falloff, skel.body_root,
                                       cfg.relocation_speed / model.fps if cfg.bound_root_speed else 0.0)
                 if cap is not None:

@@ -470,7 +470,10 @@ def test_continued_windows_follow_one_another_and_keep_the_seeds(model, actor):
     targets = standing_pose(offset=(0.0, 0.0, 1.0))[None] + 0.05 * rng.normal(size=(40, SKEL.num_joints, 3))
     keys = Constraints.keyframes([3, 30], targets)
     run = s.run(actor, keys, variations=2, seed=4)
-    assert run.starts == window_starts(40, 16, 6) == [0, 10, 20, 24]
+    assert s.run(actor, seed=4).starts == window_starts(40, 16, 6) == [0, 10, 20, 24]
+    # the key at 30 would come 4 frames into the third window's new frames (a snap): the second
+    # window ends a falloff (8 frames) before it, so the third has 8 new frames to ease it in
+    assert run.starts == [0, 10, 16, 24]
     progress = list(run)
     assert [p.step for p in progress] == list(range(1, run.total + 1))
     assert run.total == 2 * len(run.starts) * 16 and {p.window for p in progress} == {0, 1, 2, 3}
@@ -479,9 +482,12 @@ def test_continued_windows_follow_one_another_and_keep_the_seeds(model, actor):
     assert np.linalg.norm(out[:, keys.mask] - targets[keys.mask], axis=-1).max() < 1e-4
     single = s.run(actor, keys, variations=1, seed=5).run_to_end()
     np.testing.assert_allclose(single[0], out[1], atol=1e-4)
-    # the second window is a run of its own on its frames, keyed on the first window's frames
-    first = s.run(actor[:16], Constraints(keys.mask[:16], targets[:16]), seed=4).run_to_end()[0]
-    np.testing.assert_allclose(out[0, :16], first, atol=1e-4)
+    # the first window is a run of its own on its frames (without the root's pace cap, which a
+    # clip that fits one window does not get)
+    free = sampler(model, long_clips="continue", continue_context=6, bound_root_speed=False)
+    whole = free.run(actor, keys, seed=4).run_to_end()[0]
+    first = free.run(actor[:16], Constraints(keys.mask[:16], targets[:16]), seed=4).run_to_end()[0]
+    np.testing.assert_allclose(whole[:16], first, atol=1e-4)
     fused = sampler(model).run(actor, keys, seed=4).run_to_end()
     assert np.abs(fused[0] - out[0]).mean() > 1e-3
 
