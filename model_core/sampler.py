@@ -337,7 +337,8 @@ class SamplingRun:
         self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
         if self.continuing:   # each window shares `continue_context` frames with the clip so far
             self.windows = None
-            self.starts = [s0 for s0, _ in self._continued_spans()]
+            self.spans = self._continued_spans()
+            self.starts = [s0 for s0, _ in self.spans]
         else:
             self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
                                        getattr(model, "canonical_yaw", True), model.config.data.origin,
@@ -411,24 +412,25 @@ class SamplingRun:
 
     def _continue(self) -> Iterator[Progress]:
         """Windows in order: each a run of its own on its actor frames, keyed (all joints) on
-        the frames it shares with the clip made so far, plus the user's pins and keys there.
+        the frames it shares with the clip made so far, plus the user's keys there (a clip with
+        pins is fused).
         Window i of variation k draws its noise from seed + k + CONTINUE_SEED_STRIDE * i."""
         W, N = self.sampler.model.window, len(self.actor)
         out = []
         for k in range(self.variations):
             clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
             made = 0
-            for i, (s0, end) in enumerate(self._continued_spans()):
+            for i, (s0, end) in enumerate(self.spans):
                 mask = np.zeros((W, self.actor.shape[1]), dtype=bool)
                 positions = np.zeros((W, self.actor.shape[1], 3))
                 if self.constraints is not None:
                     mask[:], positions[:] = self.constraints.mask[s0:s0 + W], self.constraints.positions[s0:s0 + W]
-                known = made - s0                          # frames of this window already made
+                known = made - s0                          # frames of this window already made (>= 0)
                 if known > 0:
                     mask[:known], positions[:known] = True, clip[s0:made]
                 keys = Constraints(mask, positions) if mask.any() else None
                 sub = SamplingRun(self.sampler, self.actor[s0:s0 + W], keys, 1,
-                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=max(known, 0))
+                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=known)
                 for p in sub:
                     self._counter += 1
                     yield Progress(p.stage, self._counter, self.total, i, len(self.starts))
