@@ -440,20 +440,25 @@ class SamplingRun:
         self.result = np.stack(out)
 
     def _continued_spans(self) -> list[tuple[int, int]]:
-        """(window start, end of the frames kept from it) of each continuing window. A key within
-        `constraint_falloff` frames after a window's end would be reached in the next window's
-        first free frames, with no room to ease in (a snap): that window ends `falloff` frames
-        before the key instead, so the next one has the key well inside its new frames."""
+        """(window start, end of the frames kept from it) of each continuing window. A key just
+        after a window's end would be reached in the next window's first free frames: its network
+        keeps to its own pose until then and the whole residual is eased in over the falloff (the
+        demo's raised-arm key: fingertip steps of 104 mm/frame, docs/results.md, session 21). So a
+        window that would end within `lead` frames before a key ends `lead` frames before it,
+        and the next one approaches the key over all its new frames but one: lead = W - context -
+        2 (the key on its last-but-one frame), at least `constraint_falloff` while the key stays
+        within the window."""
         W, N = self.sampler.model.window, len(self.actor)
         falloff, context = self.sampler.config.constraint_falloff, self.sampler.config.continue_context
+        lead = min(max(falloff, W - context - 2), W - context - 1)
         keyed = np.flatnonzero(self.constraints.mask.any(-1)) if self.constraints is not None else np.zeros(0, int)
         spans, made = [], 0
         while made < N:
             s0 = min(max(made - context, 0), N - W)
             end = s0 + W
-            late = keyed[(keyed >= end) & (keyed < end + falloff)]
-            if len(late) and end < N and late[0] - falloff > made:
-                end = int(late[0]) - falloff
+            late = keyed[(keyed >= end) & (keyed < end + lead)]
+            if len(late) and end < N and late[0] - lead > made:
+                end = int(late[0]) - lead
             spans.append((s0, end))
             made = end
         return spans

@@ -472,8 +472,13 @@ def test_continued_windows_follow_one_another_and_keep_the_seeds(model, actor):
     run = s.run(actor, keys, variations=2, seed=4)
     assert s.run(actor, seed=4).starts == window_starts(40, 16, 6) == [0, 10, 20, 24]
     # the key at 30 would come 4 frames into the third window's new frames (a snap): the second
-    # window ends a falloff (8 frames) before it, so the third has 8 new frames to ease it in
+    # window ends 8 frames before it (the new frames but two, here the falloff too), so the third
+    # approaches it over its new frames; with a short falloff as well (the window sets the lead)
     assert run.starts == [0, 10, 16, 24]
+    assert sampler(model, long_clips="continue", continue_context=6, constraint_falloff=2).run(
+        actor, keys, seed=4).starts == [0, 10, 16, 24]
+    assert sampler(model, long_clips="continue", continue_context=4, constraint_falloff=2).run(
+        actor, keys, seed=4).starts == [0, 12, 16, 24]    # the key on the third window's frame 14
     progress = list(run)
     assert [p.step for p in progress] == list(range(1, run.total + 1))
     assert run.total == 2 * len(run.starts) * 16 and {p.window for p in progress} == {0, 1, 2, 3}
