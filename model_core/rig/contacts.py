@@ -27,7 +27,7 @@ import numpy as np
 from ..config import CleanupConfig
 from ..skeleton import Skeleton
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
-from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
+from .reach import arm_chains, hand_joints_by_wrist, pin_drop_need, reach_pins, step_toward_pins
 from .solve import chain_lengths, ease_to_targets, two_bone_ik
 from .tracks import FLOOR_PLANE, UP, actor_pace_cap, smooth_tracks
 
@@ -159,7 +159,9 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (rig/gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
                                cfg.step_height, _foot_keys(x, legs, mask, targets))
-            x[..., UP] -= reach_drop(x, legs, plans, fps, cfg.reach_drop_speed)[:, None]
+        if pinned or any(p is not None for p in plans):   # legs and low pins in reach: the body comes down
+            low = pin_drop_need(x, arms, mask, targets, falloff) if pinned and cfg.ground else None
+            x[..., UP] -= reach_drop(x, legs, plans, fps, cfg.reach_drop_speed, low)[:, None]
         for (hip, knee, ankle, below), plan in zip(legs, plans):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
     if pinned:

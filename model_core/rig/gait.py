@@ -253,12 +253,16 @@ def _horizontal_reach(x: np.ndarray, hip: int, knee: int, ankle: int, ankle_y: n
     return np.sqrt(np.maximum((REACH * (upper + lower)) ** 2 - vertical ** 2, 0.0))
 
 
-def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan],
-               fps: float, max_speed: float = math.inf) -> np.ndarray:
-    """(N,) how far to lower the body so every planted foot is within its leg's reach, eased in
-    and out at no more than `max_speed` m/s (the drop starts early enough to be there in time)."""
-    need = np.zeros(len(x))
+def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan | None],
+               fps: float, max_speed: float = math.inf, also: np.ndarray | None = None) -> np.ndarray:
+    """(N,) how far to lower the body so every planted foot is within its leg's reach (legs
+    without a plan: none), and by `also` (N,) where something else needs it (a pin below the
+    arm's reach, `reach.pin_drop_need`), eased in and out at no more than `max_speed` m/s (the
+    drop starts early enough to be there in time)."""
+    need = np.zeros(len(x)) if also is None else np.asarray(also, np.float64).copy()
     for (hip, knee, ankle, _), plan in zip(legs, plans):
+        if plan is None:
+            continue
         reach = REACH * sum(chain_lengths(x, hip, knee, ankle))
         d = plan.ankle - x[:, hip]
         horizontal = np.linalg.norm(d[:, [0, 2]], axis=-1)

@@ -123,6 +123,23 @@ def _step_toward(x: np.ndarray, arms, mask: np.ndarray, targets: np.ndarray, fps
     return out
 
 
+def pin_drop_need(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray, targets: np.ndarray,
+                  falloff: int) -> np.ndarray:
+    """(N,) how far the body must come down for each pinned wrist below its shoulder to be within
+    the arm's reach where it stands (on its pin and on the way there): a pin lower than an arm
+    hangs (the demo's hanging hand, 27 mm below an upright reactor's reach) is reached by
+    bending the knees (the cleanup lowers the body, its leg IK bends them) instead of stretching
+    the forearm."""
+    need = np.zeros(len(x))
+    for shoulder, elbow, wrist in _pinned(arms, mask):
+        reach = ARM_REACH * sum(chain_lengths(x, shoulder, elbow, wrist))
+        goal, active = _goals(x, (shoulder, elbow, wrist), mask, targets, falloff)
+        d = goal - x[:, shoulder]
+        below = -d[:, UP] - np.sqrt(np.maximum(reach ** 2 - (d[:, FLOOR_PLANE] ** 2).sum(-1), 0.0))
+        need = np.maximum(need, np.where(active, np.maximum(below, 0.0), 0.0))
+    return need
+
+
 def reach_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray, targets: np.ndarray,
                falloff: int, carried: dict[int, np.ndarray] | None = None) -> np.ndarray:
     """One motion x (N, J, 3) with each pinned wrist put on its pin by two-bone arm IK (shoulder

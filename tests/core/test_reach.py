@@ -142,3 +142,39 @@ def starter():
         pytest.skip(f"starter checkpoint {path} is not present")
     from model_core.checkpoint import load_checkpoint
     return load_checkpoint(path)
+
+
+def test_a_pin_below_the_arms_reach_is_reached_by_bending_the_knees():
+    """The right wrist of a standing body pinned 4 cm lower than its arm reaches on frames 30-50
+    of 80 (the demo actor's hanging hand): the cleanup lowers the body, no faster than its reach
+    drop speed, and its leg IK bends the knees with the feet on the floor, so the pin is met with
+    the forearm's length kept (it stretched 24 mm before)."""
+    from model_core.config import CleanupConfig
+    from model_core.rig.contacts import clean_reaction
+
+    pose = standing_pose()
+    for shoulder, elbow, wrist in arm_chains(SKEL, body_only=False):   # human-size arms, both (bones are
+        pose[elbow] = pose[shoulder] + [0.0, -0.28, 0.03]               # kept mirrored)
+        pose[wrist] = pose[elbow] + [0.0, -0.25, 0.03]
+    x = np.repeat(pose[None], 80, axis=0)
+    mask = np.zeros(x.shape[:2], dtype=bool)
+    mask[30:51, wrist] = True
+    reach = 0.98 * (np.hypot(0.28, 0.03) + np.hypot(0.25, 0.03))
+    targets = np.zeros_like(x)
+    targets[:, wrist] = pose[shoulder] + [0.0, -(reach + 0.04), 0.06]
+    actor = x + [0.0, 0.0, 1.0]                                    # the same floor
+    cfg = CleanupConfig()
+    out = clean_reaction(x, actor, SKEL, cfg, FPS, mask, targets, falloff=8)
+    assert np.linalg.norm(out[mask] - targets[mask], axis=-1).max() < 1e-4
+    forearm = np.linalg.norm(out[:, wrist] - out[:, elbow], axis=-1)
+    assert np.ptp(forearm) < 1e-3, (forearm.min(), forearm.max())
+    root = SKEL.index(SKEL.root)
+    drop = out[0, root, 1] - out[:, root, 1]        # (the crude pose's straight legs drop a little anyway)
+    assert drop[30:51].min() > 0.03 and np.abs(drop[-3:]).max() < 1e-3
+    assert np.abs(np.diff(out[:, root, 1])).max() <= 1.05 * cfg.reach_drop_speed / FPS
+    feet = SKEL.indices(SKEL.feet)
+    np.testing.assert_allclose(out[:, feet], x[:, feet], atol=2e-3)   # planted where they stood
+    knee = SKEL.parents[SKEL.index(SKEL.feet[0])]
+    hip = SKEL.parents[knee]
+    bend = lambda y: np.linalg.norm(y[:, feet[0]] - y[:, hip], axis=-1)   # noqa: E731
+    assert (bend(out)[30:51] < bend(out)[0] - 0.015).all()                # the knees bend
