@@ -52,6 +52,22 @@ def chain_lengths(x: np.ndarray, root: int, mid: int, end: int) -> tuple[float, 
             float(np.median(np.linalg.norm(x[:, end] - x[:, mid], axis=-1))))
 
 
+def bone_lengths(x: np.ndarray, bones: np.ndarray) -> np.ndarray:
+    """(B,) median length of each (child, parent) bone of x (..., N, J, 3) over its frames."""
+    d = x[..., bones[:, 0], :] - x[..., bones[:, 1], :]
+    return np.median(np.linalg.norm(d, axis=-1).reshape(-1, len(bones)), axis=0)
+
+
+def with_bone_lengths(x: np.ndarray, bones: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """x (..., N, J, 3) with each (child, parent) bone (parents first) at `lengths` (B,), its
+    direction kept: each child is re-placed from its already re-placed parent."""
+    out = np.array(x, dtype=np.float64, copy=True)
+    for (c, p), length in zip(bones, lengths):
+        d = x[..., c, :] - x[..., p, :]
+        out[..., c, :] = out[..., p, :] + d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9) * length
+    return out
+
+
 def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
     """Pins/keys met exactly, their residual eased into the `falloff` frames around them.
 

@@ -21,13 +21,16 @@ def smooth_tracks(x: np.ndarray, sigma: float) -> np.ndarray:
     return out
 
 
-def rate_limited_above(values: np.ndarray, max_step: float) -> np.ndarray:
+def rate_limited_above(values: np.ndarray, max_step: float | np.ndarray) -> np.ndarray:
     """The lowest (N,) track that is >= `values` everywhere and changes by at most `max_step` per
-    frame: each peak widened into a ramp (max over s of values[s] - max_step * |t - s|)."""
+    frame (a number, or (N,): the change allowed onto each frame; entry 0 unused): each peak
+    widened into a ramp (max over s of values[s] - the allowed change between s and t)."""
     v = np.asarray(values, np.float64)
-    if len(v) < 2 or not np.isfinite(max_step):
+    steps = np.broadcast_to(np.asarray(max_step, np.float64), v.shape)
+    if len(v) < 2 or not np.isfinite(steps[1:]).all():
         return v.copy()
-    t = np.arange(len(v)) * float(max_step)
+    # the change allowed from frame 0 on (a number: exactly t * max_step, the peaks kept to the bit)
+    t = np.arange(len(v)) * float(max_step) if np.ndim(max_step) == 0 else np.concatenate([[0.0], np.cumsum(steps[1:])])
     rising = np.maximum.accumulate(v + t) - t                      # ramps down after each peak
     falling = (np.maximum.accumulate((v - t)[::-1]) + t[::-1])[::-1]   # ramps up before it
     return np.maximum(rising, falling)
@@ -76,11 +79,17 @@ def follow_at_most(path: np.ndarray, limit: np.ndarray) -> np.ndarray:
 
 def root_at_most(x: np.ndarray, root: int, cap: np.ndarray) -> np.ndarray:
     """Motions x (K, N, J, 3) shifted on the floor plane, all joints alike, so that the root
-    moves at most cap[t] onto frame t (`follow_at_most`: on its own path wherever it is slower)."""
+    moves at most cap[t] onto frame t (`follow_at_most`: on its own path wherever it is slower),
+    its rise and fall included: the floor-plane step gets what the vertical one leaves of the
+    cap, at least half of it (the bob of a reactor walking in at the cap took the demo's root
+    steps to 18.3 mm/frame against the 18.0 bound, docs/results.md, session 21)."""
     out = np.array(x, np.float64, copy=True)
+    cap = np.asarray(cap, np.float64)
     for k in range(len(out)):
         path = out[k, :, root][:, FLOOR_PLANE]
-        out[k][..., FLOOR_PLANE] += (follow_at_most(path, cap) - path)[:, None]
+        rise = np.abs(np.diff(out[k, :, root, UP], prepend=out[k, :1, root, UP]))
+        flat = np.where(np.isfinite(cap), np.sqrt(np.maximum(cap ** 2 - rise ** 2, 0.25 * cap ** 2)), cap)
+        out[k][..., FLOOR_PLANE] += (follow_at_most(path, flat) - path)[:, None]
     return out
 
 

@@ -239,7 +239,7 @@ def test_a_skeleton_without_toes_steps_too():
 
 def test_rate_limited_above_keeps_the_peaks_and_the_rate():
     need = np.array([0, 0, 0, 0, 0.3, 0.3, 0, 0, 0])                # by hand (the pin walk's envelope)
-    np.testing.assert_allclose(rate_limited_above(need, 0.1), [0, 0, 0.1, 0.2, 0.3, 0.3, 0.2, 0.1, 0])
+    np.testing.assert_allclose(rate_limited_above(need, 0.1), [0, 0, 0.1, 0.2, 0.3, 0.3, 0.2, 0.1, 0], atol=1e-12)
     rng = np.random.default_rng(0)
     values = np.abs(rng.normal(size=300)) * (rng.random(300) < 0.05)   # sparse spikes
     above = rate_limited_above(values, 0.01)
@@ -248,6 +248,10 @@ def test_rate_limited_above_keeps_the_peaks_and_the_rate():
     ramp = np.linspace(0.0, 1.0, 200)                         # already within the rate: unchanged
     np.testing.assert_allclose(rate_limited_above(ramp, 0.01), ramp)
     np.testing.assert_array_equal(rate_limited_above(values, np.inf), values)
+    # a rate per frame (the reach drop's, where the root's own step leaves room): by hand
+    steps = np.array([0, 0.1, 0.1, 0.1, 0.05, 0.1, 0.1, 0.02, 0.1])      # entry 0 unused
+    np.testing.assert_allclose(rate_limited_above(need, steps), [0, 0.05, 0.15, 0.25, 0.3, 0.3, 0.2, 0.18, 0.08])
+    np.testing.assert_allclose(rate_limited_above(need, np.full(9, 0.1)), rate_limited_above(need, 0.1), atol=1e-12)
 
 
 def test_the_pelvis_drops_for_reach_in_time_and_no_faster_than_its_setting():

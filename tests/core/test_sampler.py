@@ -515,6 +515,28 @@ def test_continued_windows_step_on_at_the_clip_so_fars_velocity(model, actor):
     cap = max(s.config.relocation_speed / model.fps, s.config.actor_pace_factor * actor_step)
     steps = lambda out: np.linalg.norm(np.diff(out[model.window - 1:, root, [0, 2]], axis=0), axis=-1)
     assert steps(bounded).max() <= cap + 1e-6 < steps(run.result[0]).max()
+    # ... its rise and fall included (where they leave the floor-plane step half the cap)
+    rise = np.abs(np.diff(bounded[model.window - 1:, root, 1]))
+    whole = np.linalg.norm(np.diff(bounded[model.window - 1:, root], axis=0), axis=-1)
+    assert whole[rise < 0.8 * cap].max() <= cap + 1e-6 and rise.max() > 0.1 * cap
+
+
+def test_continued_windows_keep_the_bones_of_the_clip_so_far(model, actor):
+    """The untrained network's bones vary from frame to frame; carried on as known frames a
+    stray foot added up window after window (a 0.98 m shin after 5 s with the starter). Each
+    continuing window puts its bones at the lengths of the frames it continues."""
+    free = dict(contact_guidance=0.0, guidance=0.0, bound_root_speed=False)
+    run = sampler(model, long_clips="continue", continue_context=6, **free).run(actor, seed=2)
+    out = run.run_to_end()[0].astype(np.float64)
+    fused = sampler(model, **free).run(actor, seed=2).run_to_end()[0].astype(np.float64)
+    bones = SKEL.body_bones
+    body = lambda x: x[:, SKEL.body_indices]                                           # noqa: E731
+    lengths = lambda x: np.linalg.norm(x[:, bones[:, 0]] - x[:, bones[:, 1]], axis=-1)  # noqa: E731
+    # the last window's bones against the first's: 15 mm off on average (a join blends two
+    # poses over its first `constraint_falloff` new frames, and a window's known frames are
+    # such frames), 46 mm without the lengths kept; fused windows, each from noise: 3 mm
+    off = lambda x: np.abs(lengths(body(x))[-4:] - np.median(lengths(body(x))[:16], axis=0)).mean()  # noqa: E731
+    assert off(out) < 0.025 and off(fused) < 0.01, (off(out), off(fused))
 
 
 def test_pins_are_sampled_with_fused_windows_even_where_continued_ones_are_asked_for(model, actor):
