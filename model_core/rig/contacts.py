@@ -78,20 +78,37 @@ def detect_contacts(height: np.ndarray, speed: np.ndarray, cfg: CleanupConfig, f
     return planted
 
 
-def _lock_weights(planted: np.ndarray, blend: int) -> list[tuple[int, int, np.ndarray]]:
-    """Per contact run: (lo, hi, weight over lo..hi) easing 0 -> 1 -> 0 around the run."""
+def _lock_weights(planted: np.ndarray, blend: int, eases: list[tuple[int, int]] | None = None
+                  ) -> list[tuple[int, int, np.ndarray]]:
+    """Per contact run: (lo, hi, weight over lo..hi) easing 0 -> 1 -> 0 around the run, over
+    `blend` frames each side, or per run over eases[i] = (frames before, frames after)."""
     n, out = planted.shape[0], []
-    for start, stop in _runs(planted):
-        lo, hi = max(0, start - blend), min(n, stop + blend)
+    for i, (start, stop) in enumerate(_runs(planted)):
+        ease_in, ease_out = (blend, blend) if eases is None else eases[i]
+        lo, hi = max(0, start - ease_in), min(n, stop + ease_out)
         f = np.arange(lo, hi)
-        w = np.ones(hi - lo)
-        if blend:
-            before = np.clip((f - (start - blend - 1)) / (blend + 1), 0, 1)
-            after = np.clip(((stop + blend) - f) / (blend + 1), 0, 1)
-            ramp = np.minimum(before, after)
-            w = np.where((f >= start) & (f < stop), 1.0, ramp * ramp * (3 - 2 * ramp))
+        before = np.clip((f - (start - ease_in - 1)) / (ease_in + 1), 0, 1)
+        after = np.clip(((stop + ease_out) - f) / (ease_out + 1), 0, 1)
+        ramp = np.minimum(before, after)
+        w = np.where((f >= start) & (f < stop), 1.0, ramp * ramp * (3 - 2 * ramp))
         out.append((lo, hi, w))
     return out
+
+
+def _lock_eases(x: np.ndarray, foot: list[int], planted: np.ndarray, blend: int, max_step: float
+                ) -> list[tuple[int, int]]:
+    """(frames before, frames after) each contact run's lock eases in and out over: at least
+    `blend`, and long enough that the foot joints (x (N, J, 3), `foot` indices) catch up with
+    their own track at about `max_step` m/frame (a smoothstep's steepest slope is 1.5x its mean).
+    A foot held while the model's moved on at up to the release speed caught up in the blend's
+    4 frames at 112 mm/frame after the demo's key (docs/results.md, session 21)."""
+    eases = []
+    for start, stop in _runs(planted):
+        spot = x[start:stop][:, foot][..., FLOOR_PLANE].mean(axis=0)
+        gap = lambda t: float(np.linalg.norm(x[t, foot][..., FLOOR_PLANE] - spot, axis=-1).max())  # noqa: E731
+        frames = lambda g: max(blend, int(np.ceil(1.5 * g / max_step)) - 1)                        # noqa: E731
+        eases.append((frames(gap(start)), frames(gap(stop - 1))))
+    return eases
 
 
 def leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
@@ -131,12 +148,13 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     floor = np.percentile(np.asarray(actor, np.float64)[:, feet, UP], cfg.floor_percentile, axis=0)
     level = dict(zip(feet.tolist(), floor.tolist()))
     pinned = mask is not None and bool(mask.any())
-    release = None
-    if pinned and pace is not None and pace[0] > 0:
-        root = skeleton.index(skeleton.root)
+    release = bound = None
+    root = skeleton.index(skeleton.root)
+    if pace is not None and pace[0] > 0:
         walk = np.asarray(actor, np.float64)[:, root][:, FLOOR_PLANE]
-        release = (root, actor_pace_cap(walk, pace[0], fps, pace[1] / fps, mask[:, root],
-                                        np.asarray(targets, np.float64)[:, root][:, FLOOR_PLANE]))
+        keyed = (mask[:, root], np.asarray(targets, np.float64)[:, root][:, FLOOR_PLANE]) if pinned else (None, None)
+        bound = actor_pace_cap(walk, pace[0], fps, pace[1] / fps, *keyed)
+        release = (root, bound) if pinned else None
     arms = arm_chains(skeleton, body_only=False)
     legs = leg_chains(skeleton)
     for i in range(len(flat)):
@@ -161,7 +179,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
                                cfg.step_height, _foot_keys(x, legs, mask, targets))
         if pinned or any(p is not None for p in plans):   # legs and low pins in reach: the body comes down
             low = pin_drop_need(x, arms, mask, targets, falloff) if pinned and cfg.ground else None
-            x[..., UP] -= reach_drop(x, legs, plans, fps, cfg.reach_drop_speed, low)[:, None]
+            speed = cfg.reach_drop_speed if bound is None else _drop_speed(x[:, root], bound, fps, cfg.reach_drop_speed)
+            x[..., UP] -= reach_drop(x, legs, plans, fps, speed, low)[:, None]
         for (hip, knee, ankle, below), plan in zip(legs, plans):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
     if pinned:
@@ -169,6 +188,17 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         flat = np.stack([reach_pins(x, arms, mask, targets, falloff, hands) for x in flat])
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])
+
+
+def _drop_speed(root: np.ndarray, bound: np.ndarray, fps: float, speed: float) -> np.ndarray:
+    """(N,) m/s the reach drop may change at onto each frame: `speed`, or what the root's own
+    step (root (N, 3)) leaves of its pace bound (bound (N,) m/frame, `tracks.actor_pace_cap`),
+    at least a quarter of `speed`: a reactor walking at the bound while its pelvis came up out
+    of a drop stepped 18.0 mm/frame beside the demo actor against the 17.97 bound (session 21)."""
+    step = np.diff(root, axis=0, prepend=root[:1])
+    flat, rise = np.linalg.norm(step[:, FLOOR_PLANE], axis=-1), np.abs(step[:, UP])
+    room = (np.sqrt(np.maximum(bound ** 2 - flat ** 2, 0.0)) - rise) * fps
+    return np.clip(room, 0.25 * speed, speed)
 
 
 def _foot_keys(x: np.ndarray, legs: list, mask: np.ndarray | None, targets: np.ndarray | None
@@ -211,7 +241,9 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
         step[:, UP] = 0.0
         speed = np.linalg.norm(step, axis=-1) * fps
         planted = detect_contacts(heights, speed, cfg, fps)
-        for lo, hi, w in _lock_weights(planted, round(cfg.blend_seconds * fps)):
+        blend = round(cfg.blend_seconds * fps)
+        eases = _lock_eases(x, [ankle] + list(below), planted, blend, cfg.release_speed / fps)
+        for lo, hi, w in _lock_weights(planted, blend, eases):
             core = slice(lo + int(np.argmax(w >= 1.0)), hi - int(np.argmax(w[::-1] >= 1.0)))
             spot = x[core, ankle].mean(axis=0)
             # planted on the floor: the lowest foot joint at its floor level
@@ -226,7 +258,13 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     upper, lower = chain_lengths(x, hip, knee, ankle)
     # a planned step puts the foot where the model's knee did not expect it: bend toward the
     # body's front (and a little toward the model's own knee), never backwards
-    pole = None
+    # the knee bends toward where the foot points (and a little toward the model's knee),
+    # smoothed, as for a planned step: the model's own bend plane turns fast where its knee is
+    # nearly straight, and the locked foot's IK flipped the knee with it (143 mm/frame two
+    # frames after the demo's key, docs/results.md, session 21)
+    toward = x[:, below[0]] - x[:, ankle] if below else x[:, knee] - 0.5 * (x[:, hip] + target)
+    toward = toward * [1.0 if a != UP else 0.0 for a in range(3)]
+    pole = smooth_tracks((_unit(toward) + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
     if plan is not None:
         # smoothed: the model's knee direction can turn fast, and a turning bend plane
         # swings the knee about a planted foot

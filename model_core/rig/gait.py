@@ -254,11 +254,11 @@ def _horizontal_reach(x: np.ndarray, hip: int, knee: int, ankle: int, ankle_y: n
 
 
 def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans: list[FootPlan | None],
-               fps: float, max_speed: float = math.inf, also: np.ndarray | None = None) -> np.ndarray:
+               fps: float, max_speed: float | np.ndarray = math.inf, also: np.ndarray | None = None) -> np.ndarray:
     """(N,) how far to lower the body so every planted foot is within its leg's reach (legs
     without a plan: none), and by `also` (N,) where something else needs it (a pin below the
-    arm's reach, `reach.pin_drop_need`), eased in and out at no more than `max_speed` m/s (the
-    drop starts early enough to be there in time)."""
+    arm's reach, `reach.pin_drop_need`), eased in and out at no more than `max_speed` m/s (or
+    (N,): onto each frame; the drop starts early enough to be there in time)."""
     need = np.zeros(len(x)) if also is None else np.asarray(also, np.float64).copy()
     for (hip, knee, ankle, _), plan in zip(legs, plans):
         if plan is None:
@@ -280,7 +280,7 @@ def reach_drop(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], plans
     span = max(1, int(round(0.1 * fps)))
     padded = np.pad(need, span, mode="edge")
     held = np.lib.stride_tricks.sliding_window_view(padded, 2 * span + 1).max(axis=1)
-    held = rate_limited_above(held, max_speed / fps)   # the Gaussian below keeps the rate
+    held = rate_limited_above(held, np.asarray(max_speed) / fps)   # the Gaussian below keeps the rate
     return smooth_tracks(held[:, None, None], 0.1 * fps)[:, 0, 0]
 
 
