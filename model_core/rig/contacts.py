@@ -129,12 +129,6 @@ def leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
     return legs
 
 
-def body_leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
-    """`leg_chains` as indices into the body array (the sampler's body stage)."""
-    at = {int(j): i for i, j in enumerate(skeleton.body_indices)}
-    return [(at[h], at[k], at[a], [at[b] for b in below if b in at]) for h, k, a, below in leg_chains(skeleton)]
-
-
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
                    fps: float, mask: np.ndarray | None = None, targets: np.ndarray | None = None,
                    falloff: int = 0, pace: tuple[float, float] | None = None) -> np.ndarray:
