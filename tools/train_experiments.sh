@@ -7,6 +7,9 @@
 #                                              starts from the frozen-prior run's prior, the v5
 #                                              fine-tune from the v5 run; the v3.1 control
 #                                              from the shipped v3 file)
+#   bash tools/train_experiments.sh v12        the shipped starter v12's body, from the v3.2 file
+#                                              (~100 min on 2 CPU threads; then `set-defaults`,
+#                                              see model_core/checkpoints/MODEL_CARD.md)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -17,7 +20,9 @@ case "${1:-ablations}" in
                     experiments/cmu_starter_v4_frozen_prior experiments/cmu_prior_longer
                     experiments/cmu_starter_v5_factorized experiments/cmu_starter_v5_factorized_smooth
                     experiments/cmu_starter_v3_continued) ;;
-  *) echo "usage: bash tools/train_experiments.sh [ablations|starter]" >&2; exit 2 ;;
+  v12) configs=(experiments/cmu_starter_v9_window_feet experiments/cmu_starter_v9_window_feet_bone400
+                experiments/cmu_starter_v10_foot_steps experiments/cmu_starter_v12_known_frames) ;;
+  *) echo "usage: bash tools/train_experiments.sh [ablations|starter|v12]" >&2; exit 2 ;;
 esac
 for cfg in "${configs[@]}"; do
   echo "== training $cfg" >&2

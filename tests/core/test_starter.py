@@ -17,6 +17,7 @@ STARTER_V1 = CHECKPOINTS / "remos_cmu_starter_v1.pt"
 STARTER_V2 = CHECKPOINTS / "remos_cmu_starter_v2.pt"
 STARTER_V3 = CHECKPOINTS / "remos_cmu_starter_v3.pt"
 STARTER_V31 = CHECKPOINTS / "remos_cmu_starter_v31.pt"
+STARTER_V32 = CHECKPOINTS / "remos_cmu_starter_v32.pt"
 
 
 @pytest.fixture(scope="module")
@@ -61,14 +62,28 @@ def test_starter_metadata(starter):
     assert starter.config.data.time_reverse == 0.5
     # v3.2: v3.1 split into 2 heads of 32, retrained, then its body given a single-person phase again
     assert starter.config.model.heads == 2
-    record = starter.checkpoint_extra["train"]
-    assert record["pretrain_steps"] == 1500 and record["stages"]["body"]["steps"] == 2500
-    # the 2-head run started from the v3.1 file, shipped as remos_cmu_starter.pt then
-    assert record["fine_tuned_from"]["train"]["fine_tuned_from"]["path"].endswith("remos_cmu_starter.pt")
-    assert starter.config.sampler.relocation_speed == 0.45
+    # v12: v3.2's body continued with the feet in the window's input and output (v9), a 400x bone
+    # loss (v9), the foot velocity loss (v10), then a share of windows with known frames clean
+    # in the network's input (v12), so that windows sampled one after another continue the clip
+    m = starter.config.model
+    assert m.window_feet and m.foot_velocity and m.known_frames == 0.5 and starter.config.loss.bone == 400.0
+    chain, record = [], starter.checkpoint_extra["train"]
+    while "fine_tuned_from" in record:
+        chain.append(record["fine_tuned_from"]["path"])
+        record = record["fine_tuned_from"]["train"]
+    assert [Path(p).parent.name for p in chain[:3]] == ["cmu_starter_v10_foot_steps", "cmu_starter_v9_window_feet_bone400",
+                                                        "cmu_starter_v9_window_feet"]
+    assert chain[3].endswith("remos_cmu_starter.pt")                 # v3.2, shipped under that name then
+    sampler = starter.config.sampler
+    assert sampler.long_clips == "continue" and sampler.continue_context == 8
+    assert sampler.relocation_speed == 0.45 and (sampler.reaction_strength, sampler.hand_reaction_strength) == (0.5, 1)
 
 
-def test_the_previous_starter_stays_loadable_by_path():
+def test_the_previous_starters_stay_loadable_by_path():
+    v32 = load_checkpoint(STARTER_V32)
+    assert v32.config.model.heads == 2 and not v32.config.model.known_frames
+    assert v32.config.sampler.long_clips == "fused" and v32.config.sampler.relocation_speed == 0.45
+    assert v32.checkpoint_extra["train"]["pretrain_steps"] == 1500
     v31 = load_checkpoint(STARTER_V31)
     assert v31.config.model.heads == 4 and v31.config.data.time_reverse == 0.5
     assert v31.checkpoint_extra["train"]["fine_tuned_from"]["path"].endswith("remos_cmu_starter_v3.pt")
@@ -83,17 +98,24 @@ def _moves_in(model, actor: np.ndarray) -> float:
     return float(np.mean(gap(out[:, 0, root]) - gap(out[:, -1, root])))
 
 
-def test_the_starter_no_longer_walks_in_on_an_actor_who_stands(starter):
+def test_the_starter_walks_in_once_on_an_actor_who_stands(starter):
     """v3 learned from one take that only approaches: it walked in 0.3 m in any window, here
     beside the demo actor standing with its hand out (so overlapping windows averaged to a
-    reactor that kept its distance and backed away from an actor who walks up). v3.1 walks
-    in less than half as far; v3 stays loadable by path."""
+    reactor that kept its distance and backed away from an actor who walks up). v12's windows
+    continue the clip so far, so a window that walked in as v3's did would add up (one walks
+    in about 0.2 m): beside the actor standing still for 4 s the reactor walks in over the first
+    second, then holds its distance. v3 stays loadable by path."""
     actor, _ = handshake_actor(fps=30.0, seconds=6.0)
-    still = actor[60:84]
     v3 = load_checkpoint(STARTER_V3)
-    assert not v3.config.data.time_reverse
-    before, now = _moves_in(v3, still), _moves_in(starter, still)
-    assert before > 0.25 and now < 0.5 * before, (before, now)
+    assert not v3.config.data.time_reverse and _moves_in(v3, actor[60:84]) > 0.25
+    still = np.repeat(actor[72:73], 120, axis=0)
+    cfg = dataclasses.replace(starter.config.sampler, method="dpmpp2m", steps=5)
+    assert cfg.long_clips == "continue"
+    out = ReactionSampler(starter, cfg, device="cpu").run(still, variations=2, seed=0).run_to_end()
+    root = starter.skeleton.index(starter.skeleton.root)
+    gap = np.linalg.norm((out[:, :, root] - still[None, :, root])[..., [0, 2]], axis=-1)
+    assert np.ptp(gap[:, 30:], axis=1).max() < 0.2, gap[:, ::15]
+    assert gap[:, 30:].min() > 0.6                                 # beside the actor, not on it
 
 
 def test_the_second_starter_stays_loadable_by_path():
