@@ -256,8 +256,6 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
                         for i, j in enumerate(below)] + [target[:, UP] - level[ankle]], -1).min(-1)
         target[:, UP] -= np.minimum(low, 0.0)
     upper, lower = chain_lengths(x, hip, knee, ankle)
-    # a planned step puts the foot where the model's knee did not expect it: bend toward the
-    # body's front (and a little toward the model's own knee), never backwards
     # the knee bends toward where the foot points (and a little toward the model's knee),
     # smoothed, as for a planned step: the model's own bend plane turns fast where its knee is
     # nearly straight, and the locked foot's IK flipped the knee with it (143 mm/frame two
@@ -266,8 +264,10 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     toward = toward * [1.0 if a != UP else 0.0 for a in range(3)]
     pole = smooth_tracks((_unit(toward) + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
     if plan is not None:
-        # smoothed: the model's knee direction can turn fast, and a turning bend plane
-        # swings the knee about a planted foot
+        # a planned step puts the foot where the model's knee did not expect it: bend toward the
+        # body's front (and a little toward the model's own knee), never backwards; smoothed: the
+        # model's knee direction can turn fast, and a turning bend plane swings the knee about a
+        # planted foot
         pole = smooth_tracks((plan.knee_pole + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
         # a foot behind the hip (planted, or just lifted off) may roll up off its toe
         behind = heel_roll_weight(x[:, hip], target, plan.knee_pole, upper + lower)
