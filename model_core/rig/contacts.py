@@ -28,7 +28,7 @@ from ..config import CleanupConfig
 from ..skeleton import Skeleton
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
 from .reach import arm_chains, hand_joints_by_wrist, pin_drop_need, reach_pins, step_toward_pins
-from .solve import chain_lengths, ease_to_targets, two_bone_ik
+from .solve import bone_lengths, chain_lengths, ease_to_targets, two_bone_ik, with_bone_lengths
 from .tracks import FLOOR_PLANE, UP, actor_pace_cap, smooth_tracks
 
 
@@ -38,18 +38,12 @@ def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...], mirror: np.ndarra
     mirror (J,): the joint on the other side (`Skeleton.mirror_permutation`); a bone and its
     mirror image then share the mean of their medians (a generated body's shins can differ
     by 7 cm, and a short leg cannot stand on the floor beside a long one)."""
-    bones = [(j, p) for j, p in enumerate(parents) if p >= 0]
+    bones = np.array([(j, p) for j, p in enumerate(parents) if p >= 0], dtype=np.int64).reshape(-1, 2)
     median = np.zeros(len(parents))
-    for j, p in bones:
-        median[j] = np.median(np.linalg.norm(x[:, j] - x[:, p], axis=-1))
+    median[bones[:, 0]] = bone_lengths(x, bones)
     if mirror is not None:
         median = 0.5 * (median + median[np.asarray(mirror)])
-    out = x.copy()
-    for j, p in bones:
-        bone = x[:, j] - x[:, p]
-        length = np.linalg.norm(bone, axis=-1, keepdims=True)
-        out[:, j] = out[:, p] + bone / np.maximum(length, 1e-9) * median[j]
-    return out
+    return with_bone_lengths(x, bones, median[bones[:, 0]])
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
