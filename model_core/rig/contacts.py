@@ -91,18 +91,42 @@ def _lock_weights(planted: np.ndarray, blend: int, eases: list[tuple[int, int]] 
 
 def _lock_eases(x: np.ndarray, foot: list[int], planted: np.ndarray, blend: int, max_step: float
                 ) -> list[tuple[int, int]]:
-    """(frames before, frames after) each contact run's lock eases in and out over: at least
-    `blend`, and long enough that the foot joints (x (N, J, 3), `foot` indices) catch up with
-    their own track at about `max_step` m/frame (a smoothstep's steepest slope is 1.5x its mean).
-    A foot held while the model's moved on at up to the release speed caught up in the blend's
-    4 frames at 112 mm/frame after the demo's key (docs/results.md, session 21)."""
-    eases = []
+    """(frames before, frames after) each contact run's lock eases in and out over: the fewest
+    frames, from `blend` up to six times as many as catching up at `max_step` m/frame would
+    take, whose eased foot joints (x (N, J, 3), `foot` indices) step no faster than 1.5 x
+    `max_step` (a smoothstep's steepest slope is 1.5x its mean), or than 1.1 x the slowest of
+    those eases where none does (a track that moves on at `max_step` is never caught up slower).
+    The foot's own track moves on while the lock eases out, so the gap it closes grows with the
+    ease: sized from the gap at the release alone, a foot held while the model's slid on at
+    65 mm/frame caught up at 145 mm/frame after the demo's key (docs/results.md, session 22)."""
+    n, eases = planted.shape[0], []
+    track = x[:, foot][..., FLOOR_PLANE]                                       # (N, F, 2)
     for start, stop in _runs(planted):
-        spot = x[start:stop][:, foot][..., FLOOR_PLANE].mean(axis=0)
-        gap = lambda t: float(np.linalg.norm(x[t, foot][..., FLOOR_PLANE] - spot, axis=-1).max())  # noqa: E731
-        frames = lambda g: max(blend, int(np.ceil(1.5 * g / max_step)) - 1)                        # noqa: E731
-        eases.append((frames(gap(start)), frames(gap(stop - 1))))
+        spot = track[start:stop].mean(axis=0)
+        gap = lambda t: float(np.linalg.norm(track[t] - spot, axis=-1).max())  # noqa: E731
+        sides = []
+        for edge, sign in ((start, -1), (stop - 1, 1)):
+            least = max(blend, int(np.ceil(1.5 * gap(edge) / max_step)) - 1)
+            tried = range(max(blend, 1), 6 * least + 1)
+            peaks = np.array([_eased_peak(track, spot, edge, sign, frames, n) for frames in tried])
+            best = tried[int(np.argmax(peaks <= max(1.5 * max_step, 1.1 * peaks.min())))]
+            sides.append(best)
+        eases.append((sides[0], sides[1]))
     return eases
+
+
+def _eased_peak(track: np.ndarray, spot: np.ndarray, edge: int, sign: int, frames: int, n: int) -> float:
+    """The largest floor-plane step (m/frame) of foot tracks (N, F, 2) held at `spot` on the run's
+    `edge` frame and eased to their own track over `frames` frames on the `sign` side of it
+    (weighted as `_lock_weights` does)."""
+    t = edge + sign * np.arange(0, frames + 2)
+    t = t[(t >= 0) & (t < n)]
+    if len(t) < 2:
+        return 0.0
+    ramp = np.clip((frames + 1 - np.abs(t - edge)) / (frames + 1), 0, 1)
+    w = np.where(t == edge, 1.0, ramp * ramp * (3 - 2 * ramp))[:, None, None]
+    eased = (1 - w) * track[t] + w * spot
+    return float(np.linalg.norm(np.diff(eased, axis=0), axis=-1).max())
 
 
 def leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
@@ -121,6 +145,12 @@ def leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
         below = [k for k in range(skeleton.num_joints) if skeleton.descends(k, j)]
         legs.append((hip, knee, j, below))
     return legs
+
+
+def body_leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
+    """`leg_chains` as indices into the body array (the sampler's body stage)."""
+    at = {int(j): i for i, j in enumerate(skeleton.body_indices)}
+    return [(at[h], at[k], at[a], [at[b] for b in below if b in at]) for h, k, a, below in leg_chains(skeleton)]
 
 
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,

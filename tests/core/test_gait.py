@@ -301,3 +301,24 @@ def test_leg_bone_wobble_is_zero_for_a_rigid_body_and_reads_a_stretching_shin():
     stretched[:, [foot, toe], 1] -= drop
     # the shin varies by 30 mm on average around its median (either length, half the frames): 1 of 6 bones
     assert abs(leg_bone_wobble(stretched, SKEL) - 30.0 / 6) < 1.0
+
+
+def test_a_released_lock_catches_up_with_a_foot_that_moved_on():
+    """The lock eases out over as long as it takes to catch up with the foot's own track at
+    about the release speed, counting how far that track moves on during the ease (sized from
+    the gap at the release alone, the demo's foot caught up at 145 mm/frame after a key)."""
+    from model_core.rig.contacts import _eased_peak, _lock_eases
+
+    n, blend, max_step = 90, 4, 0.04
+    track = np.zeros((n, 1, 3))
+    # creeping 6 mm/frame while planted (held at the mean: 87 mm behind at the release), then
+    # walking off at 30 mm/frame, below the release speed
+    track[:, 0, 0] = np.concatenate([0.006 * np.arange(30), 0.174 + 0.03 * np.arange(1, n - 29)])
+    planted = np.zeros(n, dtype=bool)
+    planted[:30] = True
+    (_, ease_out), = _lock_eases(track, [0], planted, blend, max_step)
+    flat, spot = track[:, :, [0, 2]], track[:30, :, [0, 2]].mean(axis=0)
+    gap_alone = max(blend, int(np.ceil(1.5 * np.linalg.norm(flat[29] - spot) / max_step)) - 1)
+    assert _eased_peak(flat, spot, 29, 1, gap_alone, n) > 1.5 * max_step + 0.01
+    assert _eased_peak(flat, spot, 29, 1, ease_out, n) <= 1.5 * max_step + 1e-9
+    assert _eased_peak(flat, spot, 29, 1, ease_out - 1, n) > 1.5 * max_step   # the fewest frames
