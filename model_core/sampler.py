@@ -38,6 +38,7 @@ from .model import ReMoS, interaction_masks
 from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
 from .rig.solve import bone_lengths, continue_from, ease_to_targets, two_bone_ik, with_bone_lengths
+from .rig.contacts import body_leg_chains
 from .rig.reach import arm_chains, reach_pins, step_toward_pins
 from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, actor_pace_cap, dilated, follow_at_most, pace, root_at_most
 
@@ -476,7 +477,7 @@ class SamplingRun:
         # a continuing window's bones keep the lengths of the clip so far: the network's feet
         # stray from its knees by a few cm a window, and carried on as known frames that added
         # up (a shin of 0.98 m after 5 s beside the demo actor, docs/results.md, session 21)
-        bones = skel.body_bones
+        bones, legs = skel.body_bones, body_leg_chains(skel)
         lengths = bone_lengths(targets[:self.continues, bi], bones) if self.continues else None
 
         def body_fix(world: np.ndarray) -> np.ndarray:
@@ -486,7 +487,7 @@ class SamplingRun:
                 # it would stand beside the actor: dashes at 3 m/s beside a 1.1 m/s walk), the
                 # first window's too
                 if lengths is not None:
-                    world = with_bone_lengths(world, bones, lengths)
+                    world = with_bone_lengths(world, bones, lengths, legs)
                 world = continue_from(world, self.continues, targets[:, bi], cfg.constraint_falloff, skel.body_root,
                                       cfg.relocation_speed / model.fps if cfg.bound_root_speed else 0.0)
                 if cap is not None:

@@ -58,13 +58,25 @@ def bone_lengths(x: np.ndarray, bones: np.ndarray) -> np.ndarray:
     return np.median(np.linalg.norm(d, axis=-1).reshape(-1, len(bones)), axis=0)
 
 
-def with_bone_lengths(x: np.ndarray, bones: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+def with_bone_lengths(x: np.ndarray, bones: np.ndarray, lengths: np.ndarray,
+                      legs: list[tuple[int, int, int, list[int]]] = ()) -> np.ndarray:
     """x (..., N, J, 3) with each (child, parent) bone (parents first) at `lengths` (B,), its
-    direction kept: each child is re-placed from its already re-placed parent."""
+    direction kept: each child is re-placed from its already re-placed parent. legs (hip,
+    knee, ankle, joints below the ankle): each ankle stays where x has it (within the leg's
+    reach) and the knee is solved by two-bone IK, the foot below carried with the ankle, so a
+    planted foot stays planted (re-placed from the knee, the feet slid with it: raw foot
+    sliding 1.10x the real motion's became 1.27x, session 21)."""
     out = np.array(x, dtype=np.float64, copy=True)
     for (c, p), length in zip(bones, lengths):
         d = x[..., c, :] - x[..., p, :]
         out[..., c, :] = out[..., p, :] + d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9) * length
+    index = {(int(c), int(p)): i for i, (c, p) in enumerate(bones)}
+    for hip, knee, ankle, below in legs:
+        upper, lower = lengths[index[(knee, hip)]], lengths[index[(ankle, knee)]]
+        foot = out[..., below, :] - out[..., ankle:ankle + 1, :]
+        out[..., knee, :], out[..., ankle, :] = two_bone_ik(out[..., hip, :], out[..., knee, :], out[..., ankle, :],
+                                                            x[..., ankle, :], upper, lower)
+        out[..., below, :] = out[..., ankle:ankle + 1, :] + foot
     return out
 
 

@@ -597,3 +597,24 @@ def test_a_model_trained_on_known_frames_sees_its_keys_clean(model, actor, monke
         hand = list(SKEL.body_indices).index(SKEL.index("LeftHand"))
         pinned_free_frame = [float((x[:, 5, hand] - want[:, 5, hand]).abs().max()) for x in seen]
         assert min(pinned_free_frame[:-1]) > 1e-2
+
+
+def test_bones_kept_with_the_feet_where_they_are():
+    """`with_bone_lengths` with legs: every bone at its length, each ankle where it was (the leg
+    bends to reach it) and the toes carried with it; without legs the foot hangs off the knee."""
+    from model_core.rig.contacts import body_leg_chains
+    from model_core.rig.solve import bone_lengths, with_bone_lengths
+
+    body = standing_pose()[SKEL.body_indices][None].repeat(3, axis=0)
+    bones, legs = SKEL.body_bones, body_leg_chains(SKEL)
+    lengths = bone_lengths(body, bones)
+    stray = body.copy()
+    hip, knee, ankle, below = legs[0]
+    stray[:, [ankle] + below] += [0.0, 0.03, 0.02]              # the foot strayed toward the hip
+    out = with_bone_lengths(stray, bones, lengths, legs)
+    got = np.linalg.norm(out[:, bones[:, 0]] - out[:, bones[:, 1]], axis=-1)
+    np.testing.assert_allclose(got, np.broadcast_to(lengths, got.shape), atol=1e-9)
+    np.testing.assert_allclose(out[:, ankle], stray[:, ankle], atol=1e-9)
+    np.testing.assert_allclose(out[:, below] - out[:, ankle, None], stray[:, below] - stray[:, ankle, None], atol=1e-9)
+    hanging = with_bone_lengths(stray, bones, lengths)
+    assert np.linalg.norm(hanging[:, ankle] - stray[:, ankle], axis=-1).min() > 0.01
