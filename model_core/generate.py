@@ -420,6 +420,9 @@ def parser() -> argparse.ArgumentParser:
                    help="clips longer than the model's window: 'fused', all windows denoised together and "
                         "cross-faded; 'continue', windows one after another, each continuing the clip so far "
                         "(default: the checkpoint's)")
+    p.add_argument("--no-plant-feet", action="store_true",
+                   help="continued windows: leave the network's planted feet as it puts them (by default they "
+                        "are held still at every step, the legs re-solved)")
     p.add_argument("--no-speed-bound", action="store_true",
                    help="long clips: the windows' positions cross-faded as they are (no speed bound)")
     p.add_argument("--no-cleanup", action="store_true",
@@ -546,6 +549,7 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
                                    ("relocation_speed", args.relocation_speed),
                                    ("long_clips", args.long_clips),
                                    ("bound_root_speed", False if args.no_speed_bound else None),
+                                   ("plant_feet", False if args.no_plant_feet else None),
                                    ("reaction_strength", args.reaction_strength)) if v is not None}
     try:
         sampler = dataclasses.replace(model.config.sampler, **overrides)

@@ -31,16 +31,16 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from .config import SamplerConfig
+from .config import CleanupConfig, SamplerConfig
 from .devices import native_bfloat16, resolve_device
 from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
 from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
 from .rig.solve import bone_lengths, continue_from, ease_to_targets, two_bone_ik, with_bone_lengths
-from .rig.contacts import body_leg_chains
+from .rig.contacts import body_leg_chains, hold_planted_feet
 from .rig.reach import arm_chains, reach_pins, step_toward_pins
-from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, actor_pace_cap, dilated, follow_at_most, pace, root_at_most
+from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, UP, actor_pace_cap, dilated, follow_at_most, pace, root_at_most
 
 
 @dataclass(frozen=True)
@@ -315,10 +315,13 @@ class SamplingRun:
     """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
 
     def __init__(self, sampler: ReactionSampler, actor: np.ndarray, constraints: Constraints | None,
-                 variations: int, seed: int, continues: int | None = None):
+                 variations: int, seed: int, continues: int | None = None, floor: np.ndarray | None = None):
         self.sampler, self.actor, self.constraints = sampler, actor, constraints
         # a window of a continued clip (`_continue`): the leading frames it continues (0: the first)
         self.continues = continues
+        # the clip's floor (height of each of the skeleton's feet joints; a continued window's
+        # actor is one window of it): where the feet plant (`sampler.plant_feet`)
+        self.floor = floor
         self.variations, self.seed = variations, seed
         model = sampler.model
         # A window's first and last frames come out worst (the clip's ends have no neighbour to
@@ -417,6 +420,8 @@ class SamplingRun:
         pins is fused).
         Window i of variation k draws its noise from seed + k + CONTINUE_SEED_STRIDE * i."""
         W, N = self.sampler.model.window, len(self.actor)
+        skel = self.sampler.model.skeleton
+        floor = np.percentile(self.actor[:, skel.indices(skel.feet), UP], CleanupConfig().floor_percentile, axis=0)
         out = []
         for k in range(self.variations):
             clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
@@ -431,7 +436,7 @@ class SamplingRun:
                     mask[:known], positions[:known] = True, clip[s0:made]
                 keys = Constraints(mask, positions) if mask.any() else None
                 sub = SamplingRun(self.sampler, self.actor[s0:s0 + W], keys, 1,
-                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=known)
+                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=known, floor=floor)
                 for p in sub:
                     self._counter += 1
                     yield Progress(p.stage, self._counter, self.total, i, len(self.starts))
@@ -479,6 +484,10 @@ class SamplingRun:
         # up (a shin of 0.98 m after 5 s beside the demo actor, docs/results.md, session 21)
         bones, legs = skel.body_bones, body_leg_chains(skel)
         lengths = bone_lengths(targets[:self.continues, bi], bones) if self.continues else None
+        plant = cfg.plant_feet and self.continues is not None and self.floor is not None
+        if plant:   # the floor of each foot joint, as the body array indexes it
+            at = {int(j): i for i, j in enumerate(bi)}
+            level = {at[int(j)]: float(h) for j, h in zip(skel.indices(skel.feet), self.floor) if int(j) in at}
 
         def body_fix(world: np.ndarray) -> np.ndarray:
             if self.continues is not None:
@@ -492,6 +501,8 @@ class SamplingRun:
                                       cfg.relocation_speed / model.fps if cfg.bound_root_speed else 0.0)
                 if cap is not None:
                     world = root_at_most(world, skel.body_root, cap)
+                if plant:
+                    world = hold_planted_feet(world, legs, level, self.continues, CleanupConfig(), model.fps)
             if cfg.contact_guidance > 0:
                 world = contact_guidance(world, actor_body_world, skel, cfg.contact_guidance, cfg.contact_threshold)
             if mask[:, bi].any():

@@ -153,6 +153,55 @@ def body_leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]
     return [(at[h], at[k], at[a], [at[b] for b in below if b in at]) for h, k, a, below in leg_chains(skeleton)]
 
 
+def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], level: dict[int, float],
+                      known: int, cfg: CleanupConfig, fps: float) -> np.ndarray:
+    """Motions x (K, N, J, 3) with each foot the motion plants (within the contact height of its
+    floor `level` (joint -> height) and slow, `detect_contacts`) held still on the floor plane
+    while planted, eased in and out as the cleanup's lock is, the leg re-solved by two-bone IK
+    on those frames (bones and bend plane kept); a foot the hip leaves beyond REACH of the leg is
+    released (held on, the network's walk dragged its legs behind it at full reach). Frames before `known` (the clip so far)
+    are kept; a contact running on from them stays where they left the foot. The sampler's
+    network creeps its planted feet by a few mm a frame (4.6 mm/frame beside an actor that stands
+    and 1.8 mm/frame real, docs/results.md, session 22): held at every step, the network
+    denoises around planted feet."""
+    out = np.array(x, np.float64, copy=True)
+    blend = round(cfg.blend_seconds * fps)
+    for m in out:
+        for hip, knee, ankle, below in legs:
+            joints = [ankle] + [b for b in below if b in level]
+            heights = np.stack([m[:, j, UP] - level.get(j, level.get(ankle, 0.0)) for j in joints], -1).min(-1)
+            step = np.diff(m[:, ankle], axis=0, prepend=m[:1, ankle])
+            step[:, UP] = 0.0
+            planted = detect_contacts(heights, np.linalg.norm(step, axis=-1) * fps, cfg, fps)
+            upper, lower = chain_lengths(m, hip, knee, ankle)
+            for _ in range(2):   # a held foot the hip has left out of reach lifts (the spot moves with the run)
+                for start, stop in _runs(planted):
+                    spot = m[known - 1, ankle] if start < known <= stop else m[start:stop, ankle].mean(axis=0)
+                    held = np.broadcast_to(spot, (stop - start, 3)).copy()
+                    held[:, UP] = m[start:stop, ankle, UP]
+                    far = np.linalg.norm(held - m[start:stop, hip], axis=-1) > REACH * (upper + lower)
+                    far[:max(known - start, 0)] = False
+                    if far.any():
+                        planted[start + int(np.argmax(far)):stop] = False
+            if not planted[known:].any():
+                continue
+            target = m[:, ankle].copy()
+            eases = _lock_eases(m, [ankle] + list(below), planted, blend, cfg.release_speed / fps)
+            for (start, stop), (lo, hi, w) in zip(_runs(planted), _lock_weights(planted, blend, eases)):
+                if stop <= known:
+                    continue
+                spot = m[known - 1, ankle] if start < known else m[start:stop, ankle].mean(axis=0)
+                target[lo:hi, FLOOR_PLANE] = ((1 - w[:, None]) * target[lo:hi][:, FLOOR_PLANE]
+                                              + w[:, None] * spot[FLOOR_PLANE])
+            held = np.flatnonzero(np.linalg.norm(target - m[:, ankle], axis=-1) > 1e-9)
+            held = held[held >= known]
+            before = m[held, ankle].copy()
+            m[held, knee], m[held, ankle] = two_bone_ik(m[held, hip], m[held, knee], m[held, ankle], target[held],
+                                                        upper, lower)
+            m[held[:, None], below] += (m[held, ankle] - before)[:, None]
+    return out
+
+
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
                    fps: float, mask: np.ndarray | None = None, targets: np.ndarray | None = None,
                    falloff: int = 0, pace: tuple[float, float] | None = None) -> np.ndarray:

@@ -363,3 +363,21 @@ def test_long_clips_flag_reaches_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_
     continued = generate.reaction(generate.parser().parse_args(common + ["--long-clips", "continue"]))[0]
     assert modes[1] is True and len(modes) > 2 and not any(modes[2:])   # then one run per window
     assert continued.shape == fused.shape and np.isfinite(continued).all()
+
+
+def test_no_plant_feet_flag_reaches_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_path, monkeypatch):
+    """Continued windows hold the network's planted feet by default; --no-plant-feet leaves them."""
+    from model_core import sampler as sampler_mod
+    calls = []
+    real = sampler_mod.hold_planted_feet
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+    monkeypatch.setattr(sampler_mod, "hold_planted_feet", spy)
+    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.npz"), "--checkpoint",
+              str(tiny_checkpoint), "--steps", "1", "--device", "cpu", "--no-cleanup", "--long-clips", "continue"]
+    generate.reaction(generate.parser().parse_args(common))
+    held = len(calls)
+    generate.reaction(generate.parser().parse_args(common + ["--no-plant-feet"]))
+    assert held > 0 and len(calls) == held

@@ -618,3 +618,31 @@ def test_bones_kept_with_the_feet_where_they_are():
     np.testing.assert_allclose(out[:, below] - out[:, ankle, None], stray[:, below] - stray[:, ankle, None], atol=1e-9)
     hanging = with_bone_lengths(stray, bones, lengths)
     assert np.linalg.norm(hanging[:, ankle] - stray[:, ankle], axis=-1).min() > 0.01
+
+
+def test_planted_feet_are_held_still_where_the_network_creeps_them():
+    """`hold_planted_feet`: a foot on the floor creeping 4 mm a frame stays put (the leg bends
+    to it, bones kept) while a swinging foot is left alone; the known frames are not touched and
+    a contact running on from them stays where they left the foot."""
+    from model_core.config import CleanupConfig
+    from model_core.rig.contacts import body_leg_chains, hold_planted_feet
+
+    n, known, fps = 40, 8, 30.0
+    body = np.repeat(standing_pose()[SKEL.body_indices][None], n, axis=0)
+    (lhip, lknee, lankle, lbelow), (rhip, rknee, rankle, rbelow) = body_leg_chains(SKEL)
+    creep = 0.004 * np.arange(n)
+    body[:, [lankle] + lbelow, 2] += creep[:, None]                   # left foot: creeps forward
+    swing = np.clip(np.arange(n) - 10, 0, None) * 0.05              # right foot: swings off at frame 10
+    body[:, [rankle] + rbelow, 2] += swing[:, None]
+    body[:, [rankle] + rbelow, 1] += np.where(swing > 0, 0.15, 0.0)[:, None]
+    feet = [list(SKEL.body_indices).index(j) for j in SKEL.indices(SKEL.feet)]
+    level = {j: float(body[:, j, 1].min()) for j in feet}
+    out = hold_planted_feet(body[None], body_leg_chains(SKEL), level, known, CleanupConfig(), fps)[0]
+    np.testing.assert_array_equal(out[:known], body[:known])
+    left = out[known:, lankle][:, [0, 2]]
+    assert np.linalg.norm(left - body[known - 1, lankle][[0, 2]], axis=-1).max() < 2e-3
+    assert np.linalg.norm(body[known:, lankle][:, [0, 2]] - body[known - 1, lankle][[0, 2]], axis=-1).max() > 0.1
+    for a, b in ((lhip, lknee), (lknee, lankle)):   # (the creep stretched the input's shin)
+        length = np.linalg.norm(out[known:, a] - out[known:, b], axis=-1)
+        np.testing.assert_allclose(length, np.median(np.linalg.norm(body[:, a] - body[:, b], axis=-1)), atol=1e-6)
+    np.testing.assert_allclose(out[16:, rankle], body[16:, rankle], atol=1e-9)   # past its ease-out
