@@ -196,8 +196,14 @@ def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]]
             held = np.flatnonzero(np.linalg.norm(target - m[:, ankle], axis=-1) > 1e-9)
             held = held[held >= known]
             before = m[held, ankle].copy()
+            # the knee bends toward the toes (and a little toward the network's knee), as for the
+            # cleanup's locked foot: the network's own bend plane flips where its leg is nearly
+            # straight (the demo's knee jumped 235 mm in a frame)
+            toward = (m[held, below[0]] - m[held, ankle]) if below else m[held, knee] - m[held, hip]
+            toward[:, UP] = 0.0
+            pole = _unit(toward) + 0.3 * _unit(m[held, knee] - m[held, hip])
             m[held, knee], m[held, ankle] = two_bone_ik(m[held, hip], m[held, knee], m[held, ankle], target[held],
-                                                        upper, lower)
+                                                        upper, lower, pole)
             m[held[:, None], below] += (m[held, ankle] - before)[:, None]
     return out
 
