@@ -646,3 +646,28 @@ def test_planted_feet_are_held_still_where_the_network_creeps_them():
         length = np.linalg.norm(out[known:, a] - out[known:, b], axis=-1)
         np.testing.assert_allclose(length, np.median(np.linalg.norm(body[:, a] - body[:, b], axis=-1)), atol=1e-6)
     np.testing.assert_allclose(out[16:, rankle], body[16:, rankle], atol=1e-9)   # past its ease-out
+
+
+def test_a_held_foot_bends_its_knee_toward_the_toes():
+    """A held foot's leg bends its knee toward the toes, not the way the network's knee leaned
+    (nearly straight, its bend plane flips: the demo's knee jumped 235 mm in a frame)."""
+    from model_core.config import CleanupConfig
+    from model_core.rig.contacts import body_leg_chains, hold_planted_feet
+
+    n, known, fps = 30, 4, 30.0
+    body = np.repeat(standing_pose()[SKEL.body_indices][None], n, axis=0)
+    hip, knee, ankle, below = body_leg_chains(SKEL)[0]
+    forward = np.array([0.0, 0.0, 1.0])
+    top = body[0, hip]
+    # the network's knee bent backward; its foot, toes forward, slides back 3 mm a frame
+    body[:, knee] = top + [0.0, -0.40, -0.10]
+    body[:, ankle] = top + [0.0, -0.78, 0.0]
+    body[:, below] = body[:, ankle, None] + [0.0, -0.05, 0.12]
+    body[known:, [ankle] + below] -= (0.003 * np.arange(1, n - known + 1))[:, None, None] * forward
+    feet = [list(SKEL.body_indices).index(j) for j in SKEL.indices(SKEL.feet)]
+    level = {j: float(body[:, j, 1].min()) for j in feet}
+    out = hold_planted_feet(body[None], body_leg_chains(SKEL), level, known, CleanupConfig(), fps)[0]
+    held = np.flatnonzero(np.linalg.norm(out[:, ankle] - body[:, ankle], axis=-1) > 0.02)
+    assert len(held) > 5
+    lean = (out[held, knee] - 0.5 * (out[held, hip] + out[held, ankle])) @ forward
+    assert lean.min() > 0.0, lean
