@@ -182,10 +182,10 @@ class SamplerConfig:
     # session 19)
     long_clips: str = "fused"
     continue_context: int = 8        # frames of the clip so far each continuing window is keyed on
-    # continued windows: feet the network plants (the cleanup's contact thresholds, the actor's
-    # floor) are held still at every step and the legs re-solved, so the network denoises around
-    # planted feet (`rig.contacts.hold_planted_feet`; its feet crept at 4.6 mm/frame beside an
-    # actor that stands, docs/results.md, session 22). False = the network's own feet
+    # continued windows: feet the network plants (the model's [cleanup] contact thresholds, the
+    # actor's floor) are held still at every step and the legs re-solved, so the network
+    # denoises around planted feet (`rig.contacts.hold_planted_feet`; its feet crept at 4.6
+    # mm/frame beside an actor that stands, docs/results.md, session 22). False = its own feet
     plant_feet: bool = True
     # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
     # sample after each step (model_core.official.diffusion.arm_guidance), official models only

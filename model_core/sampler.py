@@ -31,7 +31,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from .config import CleanupConfig, SamplerConfig
+from .config import SamplerConfig
 from .devices import native_bfloat16, resolve_device
 from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
@@ -421,7 +421,8 @@ class SamplingRun:
         Window i of variation k draws its noise from seed + k + CONTINUE_SEED_STRIDE * i."""
         W, N = self.sampler.model.window, len(self.actor)
         skel = self.sampler.model.skeleton
-        floor = np.percentile(self.actor[:, skel.indices(skel.feet), UP], CleanupConfig().floor_percentile, axis=0)
+        floor = np.percentile(self.actor[:, skel.indices(skel.feet), UP],
+                              self.sampler.model.config.cleanup.floor_percentile, axis=0)
         out = []
         for k in range(self.variations):
             clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
@@ -502,7 +503,7 @@ class SamplingRun:
                 if cap is not None:
                     world = root_at_most(world, skel.body_root, cap)
                 if plant:
-                    world = hold_planted_feet(world, legs, level, self.continues, CleanupConfig(), model.fps)
+                    world = hold_planted_feet(world, legs, level, self.continues, model.config.cleanup, model.fps)
             if cfg.contact_guidance > 0:
                 world = contact_guidance(world, actor_body_world, skel, cfg.contact_guidance, cfg.contact_threshold)
             if mask[:, bi].any():

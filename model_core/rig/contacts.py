@@ -158,9 +158,10 @@ def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]]
     """Motions x (K, N, J, 3) with each foot the motion plants (within the contact height of its
     floor `level` (joint -> height) and slow, `detect_contacts`) held still on the floor plane
     while planted, eased in and out as the cleanup's lock is, the leg re-solved by two-bone IK
-    on those frames (bones and bend plane kept); a foot the hip leaves beyond REACH of the leg is
-    released (held on, the network's walk dragged its legs behind it at full reach). Frames before `known` (the clip so far)
-    are kept; a contact running on from them stays where they left the foot. The sampler's
+    on those frames (bones kept, the knee bent toward the toes); a foot the hip leaves beyond
+    REACH of the leg is released (held on, the network's walk dragged its legs behind it at full
+    reach). Frames before `known` (the clip so far) are kept; a contact running on from them
+    stays where they left the foot. The sampler's
     network creeps its planted feet by a few mm a frame (4.6 mm/frame beside an actor that stands
     and 1.8 mm/frame real, docs/results.md, session 22): held at every step, the network
     denoises around planted feet."""
