@@ -2,7 +2,7 @@
 jitter and speed come from.
 
     python tools/look_reactor.py CHECKPOINT [--actor walk|demo|pingpong] [--frames 0:120:8]
-                                 [--seeds 2] [--strip out/look.png] [--cleanup] [--strength W]
+                                 [--seeds 2] [--strip out/look.png] [--cleanup] [--strength W] [--no-plant-feet]
 
 It first prints the model's standardization std of the root and a foot (how much of the
 loss a step's leg swing gets). The strip draws the reactor (seed 0) side view with every frame centred on its own root, so
@@ -15,6 +15,7 @@ first. `pingpong` is issue 9's 10 s actor (`a.bvh` forward and back; needs ../sh
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -75,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cleanup", action="store_true", help="look at the pipeline's cleaned output instead")
     p.add_argument("--strength", type=float, default=None,
                    help="sampler.reaction_strength (default: the checkpoint's sampler config)")
+    p.add_argument("--no-plant-feet", action="store_true",
+                   help="continued windows: the network's planted feet as it puts them (sampler.plant_feet off)")
     args = p.parse_args(argv)
     set_threads(0)
     model = load_checkpoint(args.checkpoint)
@@ -83,13 +86,15 @@ def main(argv: list[str] | None = None) -> int:
     sampler_cfg = model.config.sampler
     if args.strength is not None:
         sampler_cfg = sampler_cfg.at_strength(args.strength)
+    if args.no_plant_feet:
+        sampler_cfg = dataclasses.replace(sampler_cfg, plant_feet=False)
     out = ReactionSampler(model, sampler_cfg, device="cpu").run(
         actor, variations=args.seeds, seed=0).run_to_end()
     if args.cleanup:
         out = clean_reaction(out, actor, skel, CleanupConfig(), fps)
     print(f"{args.checkpoint}, actor {args.actor} ({len(actor)} frames at {fps:g} fps), "
           f"{sampler_cfg.method} {sampler_cfg.steps}, reaction strength {sampler_cfg.reaction_strength:g}, "
-          f"{'cleaned' if args.cleanup else 'raw'}")
+          f"{'cleaned' if args.cleanup else 'raw'}{'' if sampler_cfg.plant_feet else ', planted feet not held'}")
     std = model.body_std.numpy()
     layout = "root-relative" if getattr(model, "mixes_joints", lambda _: False)("body") else "window"
     foot = skel.body_names.index("LeftFoot")

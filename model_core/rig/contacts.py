@@ -72,6 +72,17 @@ def detect_contacts(height: np.ndarray, speed: np.ndarray, cfg: CleanupConfig, f
     return planted
 
 
+def _planted(x: np.ndarray, ankle: int, below: list[int], level: dict[int, float], cfg: CleanupConfig,
+             fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """(heights (N,), planted (N,)) of one foot of motion x (N, J, 3): its lowest joint's height
+    above that joint's floor `level`, and `detect_contacts` on it and the ankle's floor-plane speed."""
+    joints = [ankle] + [b for b in below if b in level]
+    heights = np.stack([x[:, j, UP] - level.get(j, level[ankle]) for j in joints], -1).min(-1)
+    step = np.diff(x[:, ankle], axis=0, prepend=x[:1, ankle])
+    step[:, UP] = 0.0
+    return heights, detect_contacts(heights, np.linalg.norm(step, axis=-1) * fps, cfg, fps)
+
+
 def _lock_weights(planted: np.ndarray, blend: int, eases: list[tuple[int, int]] | None = None
                   ) -> list[tuple[int, int, np.ndarray]]:
     """Per contact run: (lo, hi, weight over lo..hi) easing 0 -> 1 -> 0 around the run, over
@@ -169,11 +180,7 @@ def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]]
     blend = round(cfg.blend_seconds * fps)
     for m in out:
         for hip, knee, ankle, below in legs:
-            joints = [ankle] + [b for b in below if b in level]
-            heights = np.stack([m[:, j, UP] - level.get(j, level.get(ankle, 0.0)) for j in joints], -1).min(-1)
-            step = np.diff(m[:, ankle], axis=0, prepend=m[:1, ankle])
-            step[:, UP] = 0.0
-            planted = detect_contacts(heights, np.linalg.norm(step, axis=-1) * fps, cfg, fps)
+            _, planted = _planted(m, ankle, below, level, cfg, fps)
             upper, lower = chain_lengths(m, hip, knee, ankle)
             for _ in range(2):   # a held foot the hip has left out of reach lifts (the spot moves with the run)
                 for start, stop in _runs(planted):
@@ -315,12 +322,7 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
         offsets = x[:, below] - x[:, ankle:ankle + 1]        # the foot below the ankle moves rigidly
         target = x[:, ankle].copy()
     if cfg.lock_feet and plan is None:
-        contact_joints = [ankle] + [b for b in below if b in level]
-        heights = np.stack([x[:, j, UP] - level.get(j, level[ankle]) for j in contact_joints], -1).min(-1)
-        step = np.diff(x[:, ankle], axis=0, prepend=x[:1, ankle])
-        step[:, UP] = 0.0
-        speed = np.linalg.norm(step, axis=-1) * fps
-        planted = detect_contacts(heights, speed, cfg, fps)
+        heights, planted = _planted(x, ankle, below, level, cfg, fps)
         blend = round(cfg.blend_seconds * fps)
         eases = _lock_eases(x, [ankle] + list(below), planted, blend, cfg.release_speed / fps)
         for lo, hi, w in _lock_weights(planted, blend, eases):
