@@ -38,7 +38,7 @@ from .model import ReMoS, interaction_masks
 from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
 from .rig.solve import bone_lengths, continue_from, ease_to_targets, two_bone_ik, with_bone_lengths
-from .rig.contacts import body_leg_chains, hold_planted_feet
+from .rig.contacts import body_floor_levels, body_leg_chains, hold_planted_feet
 from .rig.reach import arm_chains, reach_pins, step_toward_pins
 from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, UP, actor_pace_cap, dilated, follow_at_most, pace, root_at_most
 
@@ -486,9 +486,7 @@ class SamplingRun:
         bones, legs = skel.body_bones, body_leg_chains(skel)
         lengths = bone_lengths(targets[:self.continues, bi], bones) if self.continues else None
         plant = cfg.plant_feet and self.continues is not None and self.floor is not None
-        if plant:   # the floor of each foot joint, as the body array indexes it
-            at = {int(j): i for i, j in enumerate(bi)}
-            level = {at[int(j)]: float(h) for j, h in zip(skel.indices(skel.feet), self.floor) if int(j) in at}
+        level = body_floor_levels(skel, self.floor) if plant else None
 
         def body_fix(world: np.ndarray) -> np.ndarray:
             if self.continues is not None:

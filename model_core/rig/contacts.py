@@ -83,6 +83,16 @@ def _planted(x: np.ndarray, ankle: int, below: list[int], level: dict[int, float
     return heights, detect_contacts(heights, np.linalg.norm(step, axis=-1) * fps, cfg, fps)
 
 
+def _toe_pole(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int], target: np.ndarray,
+              sigma: float) -> np.ndarray:
+    """(N, 3) the direction a locked foot's knee bends toward: where the foot points on the floor
+    plane (toward the ankle's target without toes), plus a little of the motion's own knee
+    direction, smoothed over `sigma` frames (0: not)."""
+    toward = x[:, below[0]] - x[:, ankle] if below else x[:, knee] - 0.5 * (x[:, hip] + target)
+    toward = toward * [1.0 if a != UP else 0.0 for a in range(3)]
+    return smooth_tracks((_unit(toward) + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], sigma)[:, 0]
+
+
 def _lock_weights(planted: np.ndarray, blend: int, eases: list[tuple[int, int]] | None = None
                   ) -> list[tuple[int, int, np.ndarray]]:
     """Per contact run: (lo, hi, weight over lo..hi) easing 0 -> 1 -> 0 around the run, over
@@ -158,10 +168,22 @@ def leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
     return legs
 
 
+def _body_index(skeleton: Skeleton) -> dict[int, int]:
+    """Skeleton joint -> its index in the body array (the sampler's body stage)."""
+    return {int(j): i for i, j in enumerate(skeleton.body_indices)}
+
+
 def body_leg_chains(skeleton: Skeleton) -> list[tuple[int, int, int, list[int]]]:
     """`leg_chains` as indices into the body array (the sampler's body stage)."""
-    at = {int(j): i for i, j in enumerate(skeleton.body_indices)}
+    at = _body_index(skeleton)
     return [(at[h], at[k], at[a], [at[b] for b in below if b in at]) for h, k, a, below in leg_chains(skeleton)]
+
+
+def body_floor_levels(skeleton: Skeleton, floor: np.ndarray) -> dict[int, float]:
+    """The floor height of each of the skeleton's feet joints (floor (F,), `skeleton.feet` order)
+    keyed by its index in the body array, as `hold_planted_feet` takes them."""
+    at = _body_index(skeleton)
+    return {at[int(j)]: float(h) for j, h in zip(skeleton.indices(skeleton.feet), floor) if int(j) in at}
 
 
 def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], level: dict[int, float],
@@ -172,19 +194,20 @@ def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]]
     on those frames (bones kept, the knee bent toward the toes); a foot the hip leaves beyond
     REACH of the leg is released (held on, the network's walk dragged its legs behind it at full
     reach). Frames before `known` (the clip so far) are kept; a contact running on from them
-    stays where they left the foot. The sampler's
-    network creeps its planted feet by a few mm a frame (4.6 mm/frame beside an actor that stands
-    and 1.8 mm/frame real, docs/results.md, session 22): held at every step, the network
-    denoises around planted feet."""
+    stays where they left the foot. The sampler's network creeps its planted feet by a few mm
+    a frame (4.6 mm/frame beside an actor that stands and 1.8 mm/frame real, docs/results.md,
+    session 22): held at every step, the network denoises around planted feet."""
     out = np.array(x, np.float64, copy=True)
     blend = round(cfg.blend_seconds * fps)
     for m in out:
         for hip, knee, ankle, below in legs:
             _, planted = _planted(m, ankle, below, level, cfg, fps)
             upper, lower = chain_lengths(m, hip, knee, ankle)
+            # where a run holds the foot: where the clip so far left it, or its mean over the run
+            spot_of = lambda a, b: m[known - 1, ankle] if a < known < b else m[a:b, ankle].mean(axis=0)  # noqa: E731
             for _ in range(2):   # a held foot the hip has left out of reach lifts (the spot moves with the run)
                 for start, stop in _runs(planted):
-                    spot = m[known - 1, ankle] if start < known <= stop else m[start:stop, ankle].mean(axis=0)
+                    spot = spot_of(start, stop)
                     held = np.broadcast_to(spot, (stop - start, 3)).copy()
                     held[:, UP] = m[start:stop, ankle, UP]
                     far = np.linalg.norm(held - m[start:stop, hip], axis=-1) > REACH * (upper + lower)
@@ -198,7 +221,7 @@ def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]]
             for (start, stop), (lo, hi, w) in zip(_runs(planted), _lock_weights(planted, blend, eases)):
                 if stop <= known:
                     continue
-                spot = m[known - 1, ankle] if start < known else m[start:stop, ankle].mean(axis=0)
+                spot = spot_of(start, stop)
                 target[lo:hi, FLOOR_PLANE] = ((1 - w[:, None]) * target[lo:hi][:, FLOOR_PLANE]
                                               + w[:, None] * spot[FLOOR_PLANE])
             held = np.flatnonzero(np.linalg.norm(target - m[:, ankle], axis=-1) > 1e-9)
@@ -207,9 +230,7 @@ def hold_planted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]]
             # the knee bends toward the toes (and a little toward the network's knee), as for the
             # cleanup's locked foot: the network's own bend plane flips where its leg is nearly
             # straight (the demo's knee jumped 235 mm in a frame)
-            toward = (m[held, below[0]] - m[held, ankle]) if below else m[held, knee] - m[held, hip]
-            toward[:, UP] = 0.0
-            pole = _unit(toward) + 0.3 * _unit(m[held, knee] - m[held, hip])
+            pole = _toe_pole(m, hip, knee, ankle, below, target, 0.0)[held]
             m[held, knee], m[held, ankle] = two_bone_ik(m[held, hip], m[held, knee], m[held, ankle], target[held],
                                                         upper, lower, pole)
             m[held[:, None], below] += (m[held, ankle] - before)[:, None]
@@ -342,9 +363,7 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     # smoothed, as for a planned step: the model's own bend plane turns fast where its knee is
     # nearly straight, and the locked foot's IK flipped the knee with it (143 mm/frame two
     # frames after the demo's key, docs/results.md, session 21)
-    toward = x[:, below[0]] - x[:, ankle] if below else x[:, knee] - 0.5 * (x[:, hip] + target)
-    toward = toward * [1.0 if a != UP else 0.0 for a in range(3)]
-    pole = smooth_tracks((_unit(toward) + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
+    pole = _toe_pole(x, hip, knee, ankle, below, target, 0.15 * fps)
     if plan is not None:
         # a planned step puts the foot where the model's knee did not expect it: bend toward the
         # body's front (and a little toward the model's own knee), never backwards; smoothed: the
