@@ -13,7 +13,7 @@ from torch import nn
 from .config import ConfigError, config_from_dict
 from .limits import checkpoint_payload_problem
 from .model import build_model
-from .safe_io import WeightsFileError, load_weights_only
+from .safe_io import WeightsFileError, atomic_outputs, load_weights_only
 from .skeleton import Skeleton
 
 FORMAT = "remos-checkpoint"
@@ -46,9 +46,9 @@ def save_checkpoint(path: str | Path, model: nn.Module, extra: dict | None = Non
     }
     if getattr(model, "official_specs", None) is not None:  # the released networks' sizes
         payload["official"] = _plain(model.official_specs)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    # a unique temp name beside the file, renamed in only when complete (safe_io's transaction)
+    with atomic_outputs([path]) as (handle,):
+        torch.save(payload, handle)
     return path
 
 

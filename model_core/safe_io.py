@@ -4,19 +4,30 @@
   sit under a file, and its nearest existing folder must be writable.
 - `refuse_overwriting_inputs(inputs, outputs)`: an output that is an input (the same path, or
   the same file through a symlink or hardlink: same st_dev and st_ino) is refused.
-- `atomic_outputs(paths)`: every output is written to a temporary file beside its target,
-  flushed and fsynced, and all are renamed into place only when every one is complete. On any
-  failure (a full disk, a file-size limit, an exception while writing) the earlier files are
-  untouched and the temporary files are removed.
+- `atomic_outputs(paths)`: one transaction for all of a run's outputs. Every output is written
+  to a temporary file beside its target (a unique name of the project's own pattern, see
+  `TEMP_PATTERN`), flushed and fsynced; then, with SIGINT/SIGTERM/SIGHUP deferred, every old
+  file is moved aside, every new one renamed in, and only then are the old ones removed. Any
+  failure (a full disk, a file-size limit, an immutable file, a rename across devices, an
+  exception or a signal) restores every old file and removes the new ones, so the targets are
+  all replaced or none is. A journal beside the first target lets a later run roll back a swap
+  that a kill -9 or a power cut cut short; later runs also remove temporary files of runs that
+  are gone (only names of `TEMP_PATTERN` whose process no longer exists, owned by this user).
+  New files get the mode the umask gives; a replaced file keeps its mode.
 - `open_npz(path, what)`: an .npz input opened without pickles, with a message that says what
   the file really is when it is not an .npz archive.
 """
 from __future__ import annotations
 
 import errno
+import json
 import os
 import pickle
-import tempfile
+import re
+import secrets
+import signal
+import stat as stat_mod
+import threading
 import zipfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -72,15 +83,19 @@ def refuse_overwriting_inputs(inputs: dict[str, str | Path | None], outputs: Seq
                                   "would be overwritten: choose another output name")
 
 
-def _write_failure(path: str, exc: OSError) -> OutputError:
+def _write_failure(path: str, exc: OSError, kept: str = "any earlier file there is untouched") -> OutputError:
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
         why = "the disk is full"
     elif exc.errno == errno.EFBIG:
         why = "the file would exceed the allowed file size"
+    elif exc.errno == errno.EXDEV:
+        why = "it cannot be renamed into place (another file system)"
+    elif exc.errno in (errno.EPERM, errno.EACCES):
+        why = f"it cannot be replaced ({exc.strerror or 'permission denied'})"
     else:
         why = exc.strerror or str(exc)
-    return OutputError(f"could not write {path}: {why}; free some space or choose another --out "
-                       "(any earlier file there is untouched)")
+    fix = "free some space or choose another --out" if "full" in why or "size" in why else "choose another --out"
+    return OutputError(f"could not write {path}: {why}; {fix} ({kept})")
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -96,45 +111,299 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+# ---- temporary names -----------------------------------------------------------------------------
+# .<target name>.<pid>-<12 hex>.remos-<part|old|journal>: new file, the old file moved aside, the
+# journal of a swap. Only names of this pattern are ever removed by a later run.
+TEMP_PATTERN = re.compile(r"^\..{0,100}\.(?P<tx>(?P<pid>[0-9]{1,10})-[0-9a-f]{12})\.remos-(?P<kind>part|old|journal)$")
+_rename = os.replace   # every rename of a transaction goes through here (tests inject failures)
+_committed: list[Path] = []   # outputs this process has replaced (for a true interrupt message)
+
+
+def _temp_name(target: Path, token: str, kind: str) -> Path:
+    return target.with_name(f".{target.name[:100]}.{os.getpid()}-{token}.remos-{kind}")
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True   # someone else's process (or an unknowable one): not ours to judge
+    return True
+
+
+def committed_outputs() -> list[Path]:
+    """The outputs this process has replaced so far (in order)."""
+    return list(_committed)
+
+
+def _same_inode(path: str, ident) -> bool:
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    return ident is not None and [st.st_dev, st.st_ino] == list(ident)
+
+
+def _roll_back_journal(journal: Path) -> bool:
+    """Undo a swap that was cut short: old files back in place, new files that were renamed in
+    removed (only where the file at the target is still the one this swap put there). False
+    (the journal and its files kept) where something could not be put back."""
+    try:
+        entries = json.loads(journal.read_text(encoding="utf-8"))["entries"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False   # unreadable: leave everything as it is
+    complete = True
+    for entry in entries:
+        try:
+            target, part, old, ident = entry["target"], entry["part"], entry.get("old"), entry.get("part_id")
+            at_target_is_new = _same_inode(target, ident)
+            if old and os.path.lexists(old):
+                if at_target_is_new or not os.path.lexists(target):
+                    os.replace(old, target)
+                else:
+                    complete = False   # someone put another file there since: keep both
+            elif not old and at_target_is_new and not os.path.lexists(part):
+                os.unlink(target)
+        except (OSError, KeyError, TypeError):
+            complete = False
+    if complete:
+        journal.unlink(missing_ok=True)
+    return complete
+
+
+def clean_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Roll back and remove what runs that are gone left in `folder` (names of TEMP_PATTERN only,
+    owned by this user, whose process no longer exists); returns what was removed."""
+    folder = Path(folder)
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError:
+        return []
+    stale: list[tuple[str, str, Path]] = []
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    for name in names:
+        match = TEMP_PATTERN.match(name)
+        if match is None or _alive(int(match["pid"])):
+            continue
+        path = folder / name
+        try:
+            st = os.lstat(path)
+        except OSError:
+            continue
+        if not stat_mod.S_ISREG(st.st_mode) or (uid is not None and st.st_uid != uid):
+            continue
+        stale.append((match["kind"], match["tx"], path))
+    keep = set()
+    for kind, tx, path in stale:   # journals first: they may put old files back
+        if kind == "journal" and not _roll_back_journal(path):
+            keep.add(tx)
+    removed = []
+    for kind, tx, path in stale:
+        if kind != "journal" and tx not in keep and path.exists():
+            try:
+                path.unlink()
+                removed.append(path)
+            except OSError:
+                pass
+    return removed
+
+
+# ---- signals -------------------------------------------------------------------------------------
+_DEFERRED = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s is not None)
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT, SIGTERM or SIGHUP arrived while outputs were being written; `signum` says which."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+@contextmanager
+def _signals(defer: bool) -> Iterator[list]:
+    """Within the block, SIGINT/SIGTERM/SIGHUP raise Interrupted (defer=False) or are held until
+    the block ends (defer=True, then raised); off the main thread nothing changes."""
+    arrived: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield arrived
+        return
+
+    def handler(signum, _frame):
+        if defer:
+            arrived.append(signum)
+        else:
+            raise Interrupted(signum)
+
+    previous = {}
+    try:
+        for sig in _DEFERRED:
+            previous[sig] = signal.signal(sig, handler)
+        yield arrived
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+    if arrived:
+        raise Interrupted(arrived[0])
+
+
+class _Output:
+    """A temp output file: writes pass through, an OSError is remembered (torch and numpy wrap it),
+    and once the transaction gave up, every call is a no-op (a writer left behind cannot fail)."""
+
+    def __init__(self, handle):
+        self._handle, self.error, self.abandoned = handle, None, False
+
+    def write(self, data) -> int:
+        """Write bytes; OSErrors are remembered and re-raised."""
+        if self.abandoned:
+            return len(data)
+        try:
+            return self._handle.write(data)
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
+
+    def flush(self) -> None:
+        """Flush (no-op once abandoned)."""
+        if not self.abandoned:
+            try:
+                self._handle.flush()
+            except OSError as exc:
+                self.error = self.error or exc
+                raise
+
+    def __getattr__(self, name):
+        if self.__dict__.get("abandoned"):
+            return lambda *a, **k: 0
+        return getattr(self._handle, name)
+
+
+def _create(path: Path, mode_of: Path | None):
+    """A new temp file at `path` (O_EXCL), mode from the umask, or `mode_of`'s mode if it exists."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+    try:
+        if mode_of is not None:
+            try:
+                keep = stat_mod.S_IMODE(os.stat(mode_of).st_mode)
+            except OSError:
+                keep = None
+            if keep is not None:
+                os.fchmod(fd, keep)
+        return os.fdopen(fd, "wb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _swap(items: list[dict], journal: Path) -> None:
+    """Move the old files aside, rename the new ones in (journalled); on failure undo and raise."""
+    done: list[tuple[str, dict]] = []
+    try:
+        journal_text = json.dumps({"entries": [
+            {"target": str(i["target"]), "part": str(i["part"]), "old": str(i["old"]) if i["old"] else None,
+             "part_id": i["part_id"]} for i in items]})
+        with open(journal, "x", encoding="utf-8") as handle:
+            handle.write(journal_text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        for item in items:
+            if item["old"] is not None:
+                _rename(item["target"], item["old"])
+                done.append(("aside", item))
+        for item in items:
+            _rename(item["part"], item["target"])
+            done.append(("in", item))
+        for folder in {i["target"].parent for i in items}:
+            _fsync_dir(folder)
+    except BaseException:
+        problems = []
+        for step, item in reversed(done):
+            try:
+                if step == "in":
+                    _rename(item["target"], item["part"])
+                else:
+                    _rename(item["old"], item["target"])
+            except OSError as exc:
+                problems.append(f"{item['target']} is at {item['old'] if step == 'aside' else item['part']} "
+                                f"({exc.strerror})")
+        if problems:
+            raise OutputError("could not put every earlier file back: " + "; ".join(problems)
+                              + "; move it back by hand") from None
+        journal.unlink(missing_ok=True)
+        raise
+    journal.unlink(missing_ok=True)   # the commit point: from here on the new files stand
+
+
 @contextmanager
 def atomic_outputs(paths: Sequence[str | Path]) -> Iterator[list]:
-    """Yield one open binary temp file per path; rename them all into place when the block ends.
+    """Yield one open binary temp file per path; replace all targets together when the block ends.
 
-    An exception in the block (or while flushing) removes every temp file and leaves the targets
-    as they were; OSErrors become an OutputError saying what happened.
+    An exception or a signal in the block (or while flushing or renaming) removes every temp
+    file and leaves every target as it was; OSErrors become an OutputError saying what happened.
     """
     paths = [Path(p) for p in paths]
-    files, done = [], False
+    token = secrets.token_hex(6)
+    items: list[dict] = []
+    named = str(paths[0]) + (f" (and {len(paths) - 1} more)" if len(paths) > 1 else "")
+    kept = "every earlier file there is untouched" if len(paths) > 1 else "any earlier file there is untouched"
+    done = False
     try:
-        try:
-            for path in paths:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-                files.append((path, Path(tmp), os.fdopen(fd, "wb")))
-            yield [f for _, _, f in files]
-            for path, _tmp, handle in files:
-                handle.flush()
-                os.fsync(handle.fileno())
-                handle.close()
-            for path, tmp, _ in files:
-                os.replace(tmp, path)
-            for folder in {p.parent for p in paths}:
-                _fsync_dir(folder)
+        with _signals(defer=False):
+            try:
+                for folder in dict.fromkeys(p.parent for p in paths):
+                    folder.mkdir(parents=True, exist_ok=True)
+                    clean_stale_temporaries(folder)
+                for path in paths:
+                    exists = os.path.lexists(path)
+                    part = _temp_name(path, token, "part")
+                    handle = _create(part, path if exists else None)
+                    st = os.fstat(handle.fileno())
+                    items.append({"target": path, "part": part, "handle": handle, "out": _Output(handle),
+                                  "old": _temp_name(path, token, "old") if exists else None,
+                                  "part_id": [st.st_dev, st.st_ino]})
+                yield [i["out"] for i in items]
+                for item in items:
+                    item["out"].flush()
+                    os.fsync(item["handle"].fileno())
+                    item["handle"].close()
+            except OSError as exc:
+                raise _write_failure(named, exc, kept) from None
+            except BaseException as exc:
+                recorded = next((i["out"].error for i in items if i["out"].error is not None), None)
+                if recorded is not None and not isinstance(exc, KeyboardInterrupt):
+                    raise _write_failure(named, recorded, kept) from None   # torch/numpy wrapped it
+                raise
+        with _signals(defer=True):
+            try:
+                _swap(items, _temp_name(paths[0], token, "journal"))
+            except OSError as exc:
+                raise _write_failure(named, exc, kept) from None
             done = True
-        except OSError as exc:
-            named = str(paths[0]) + (f" (and {len(paths) - 1} more)" if len(paths) > 1 else "")
-            raise _write_failure(named, exc) from None
+            _committed.extend(paths)
+            for item in items:
+                if item["old"] is not None:
+                    try:
+                        os.unlink(item["old"])
+                    except OSError:
+                        pass
     finally:
         if not done:
-            for _path, tmp, handle in files:
+            for item in items:
+                item["out"].abandoned = True
                 try:
-                    handle.close()
+                    item["handle"].close()
                 except OSError:
                     pass
                 try:
-                    tmp.unlink()
+                    item["part"].unlink()
                 except FileNotFoundError:
                     pass
+
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:
