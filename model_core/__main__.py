@@ -1,38 +1,61 @@
-"""Command line: python -m model_core {bench,train,evaluate,generate,import-official,quality,set-defaults} ..."""
+"""python -m model_core: the ReMoS command line (also installed as the `remos` command)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+# subcommand -> what it does (one line each in `python -m model_core --help`)
+DESCRIPTIONS = {
+    "generate": "generate a reactor for an actor BVH/.npz clip with the add-on's settings",
+    "train": "train a model (body stage, then hands) from a config",
+    "evaluate": "score a checkpoint against baselines and ablations on held-out windows",
+    "quality": "motion-quality table: the product's pipeline on three actors against real motion",
+    "bench": "sampling speed benchmark (seconds and network calls per clip)",
+    "set-defaults": "store sampler/cleanup defaults in a checkpoint",
+    "import-official": "convert the released ReMoS weights into a checkpoint",
+}
+EPILOG = """Run `python -m model_core COMMAND --help` for a command's options.
+`remos` (installed with the package) is the same program: `remos generate ...`.
+Unexpected errors print one line; `--debug` before the command (or REMOS_DEBUG=1) shows
+the traceback instead."""
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    width = max(map(len, DESCRIPTIONS))
+    listing = "\n".join(f"  {name:<{width}}  {text}" for name, text in DESCRIPTIONS.items())
+    parser = _OneLineParser(prog="python -m model_core", description=__doc__ + "\n\ncommands:\n" + listing,
+                                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
+    parser.add_argument("command", choices=list(DESCRIPTIONS), metavar="COMMAND", help="one of the commands above")
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Dispatch on the first word; each subcommand module owns its own arguments and --help.
+    """Dispatch on the command word; each command module owns its own arguments and --help.
 
     Bad input (a config, input file, checkpoint or limit) exits 2 with one line; anything
-    unexpected exits 1 with one line, and `--debug` anywhere shows the traceback instead.
+    unexpected exits 1 with one line, and `--debug` before the command (or REMOS_DEBUG=1) shows
+    the traceback instead.
     """
     argv = sys.argv[1:] if argv is None else list(argv)
-    debug = "--debug" in argv
-    argv = [a for a in argv if a != "--debug"]
+    debug = os.environ.get("REMOS_DEBUG", "") not in ("", "0")
+    while argv and argv[0] == "--debug":
+        debug, argv = True, argv[1:]
     if not argv or argv[0] not in COMMANDS:
-        parser = argparse.ArgumentParser(prog="python -m model_core", description=__doc__,
-                                         epilog="--debug (anywhere): show the traceback of an unexpected error")
-        parser.add_argument("command", choices=sorted(COMMANDS), help="what to run")
-        parser.parse_args(argv[:1] or ["--help"])
+        _top_parser().parse_args(argv[:1] or ["--help"])
         return 2
-    from .safe_io import committed_outputs
-    already = len(committed_outputs())
     try:
         return COMMANDS[argv[0]](argv[1:])
-    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM/SIGHUP while outputs were written
-        written = committed_outputs()[already:]
-        if written:
-            print(f"{argv[0]}: interrupted after every output was written: "
-                  + ", ".join(str(p) for p in written), file=sys.stderr)
-        else:
-            print(f"{argv[0]}: interrupted; outputs are written only when complete, so none was changed",
-                  file=sys.stderr)
-        return 128 + getattr(exc, "signum", 2)
+    except KeyboardInterrupt:
+        print(f"{argv[0]}: interrupted; outputs are written only when complete, so none was changed",
+              file=sys.stderr)
+        return 130
     except Exception as exc:
         if debug:
             raise

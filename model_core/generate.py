@@ -1,38 +1,40 @@
 """Headless generation: `python -m model_core generate --actor actor.bvh --out reactor.bvh`.
 
-Inputs (actor, --pin-from, --keyframes-from) are BVH files or .npz files:
+The settings are the add-on's, with the panel's words and the same defaults (quality Fast,
+the model's own reaction strength, hand contact and clean up on): the flags and `--set` build one
+`model_core.settings.GenerationSettings`, and `settings.make_pipeline` turns it into the
+`ReactionPipeline` the add-on runs. The CLI takes the whole clip.
+
+Inputs (--actor, --reactor-from) are BVH files or .npz files:
 - BVH: Y-up (the BVH convention), any unit. `--bvh-scale` is metres per file unit; by default
   it is told from the skeleton's height (metres, centimetres, millimetres, inches, CMU units
   (CMU_UNIT_M, 0.0564 m)) and printed; files that key every joint's translation (6 channels
   per joint) collapse in their rest pose, so their skeleton is taken from the first frame.
   A body height outside 0.5-2.6 m is refused (wrong units): pass --bvh-scale.
 - .npz: `positions` (F, J, 3) metres Y-up, `fps`, `skeleton` (JSON of Skeleton.describe()).
-A BVH's joints are mapped onto the checkpoint's skeleton by `model_core.rig.mapping` (as the
-add-on maps an armature): `--mapping auto` (the default) takes the best naming preset and lets the
-structural matcher find what the names do not (so `b00..b30` hierarchies work), `--mapping
-PRESET` forces a preset, `--mapping FILE.json` ({"model joint": "file joint"}) overrides joints
-by hand. Joints the file lacks (CMU LHipJoint, LowerBack, Neck1, fingers) are filled in. .npz
-files name the skeleton's joints directly. The generation itself is `model_core.pipeline.ReactionPipeline`, the same path the Blender add-on
-runs: the clip is resampled to the model's fps (covering the whole clip), sampled, resampled
-back to the actor's fps and frame count, and fitted.
+A BVH's joints are mapped onto the model's skeleton by `model_core.rig.mapping` (as the add-on
+maps an armature): `--mapping auto` takes the best naming preset and lets the structural
+matcher find what the names do not (so `b00..b30` hierarchies work), `--mapping PRESET` forces a
+preset, `--mapping FILE.json` ({"model joint": "file joint"}) overrides joints by hand. Joints the
+file lacks (CMU LHipJoint, LowerBack, Neck1, fingers) are filled in. .npz files name the
+skeleton's joints directly. The clip is resampled to the model's fps, sampled, resampled back
+to the actor's fps and frame count, and fitted.
 
 Outputs:
 - .bvh: the actor file's hierarchy and channel layout (its joint names, OFFSETs, channels): the
   reactor is fitted to its bone lengths (the root height scaled so the feet meet the floor; pins
   and keys met) and retargeted with the add-on's bake solver (`model_core.rig.retarget`), so
-  Blender, Maya or MotionBuilder import it.
-  With --variations K > 1: `<name>_1.bvh`..`<name>_K.bvh`.
+  Blender, Maya or MotionBuilder import it. With --variations K > 1: `<name>_1.bvh`..`<name>_K.bvh`.
 - .npz: `positions` (K, F, J, 3) float32 metres Y-up in the skeleton's joint order (the model's
   own proportions), `fps`, `skeleton` (JSON), `seed` (variation k used seed + k).
-Pins: --pin-joints joints follow their positions in --pin-from on every frame. Keyframes:
---keyframes frames (0-based, the actor file's numbering) take all joints from --keyframes-from.
+Pins: the --pin joints follow their positions in --reactor-from on every frame. Keyframes: the
+--keyframes frames (0-based, the actor file's numbering) take all joints from --reactor-from.
 The sampler meets both at the model's frames (a key at the nearest one); the written positions
 are then set to the targets on every actor frame.
-Progress goes to stderr, written paths to stdout.
-Bad input exits with code 2 and a one-line message saying what to fix, before sampling starts;
-an output that is an input (same path or same file through a link) is refused, and outputs are
-written beside their targets and renamed into place only when all are complete. Limits
-(`model_core/limits.py`): --max-minutes, --max-variations, --max-memory-gb.
+Progress goes to stderr, written paths to stdout. Bad input exits with code 2 and a one-line
+message saying what to fix, before sampling starts; an output that is an input (same path or
+same file through a link) is refused, and outputs are written beside their targets and renamed
+into place only when all are complete.
 """
 from __future__ import annotations
 
@@ -46,8 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .limits import (DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_fps, check_guidance,
-                     check_steps)
+from .config import ConfigError
+from .limits import DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_fps
 from .motion.bvh import CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, format_bvh, forward_kinematics, read_bvh
 from .motion.resample import sample_at
 from .rig.bvh_rig import bvh_hierarchy, bvh_rig, has_position_channels, motion_from_retarget, rest_heads, rest_offsets
@@ -55,10 +57,10 @@ from .rig.mapping import (PRESETS, MappingError, RigMapping, joints_from_bones, 
                           resolve_mapping)
 from .rig.retarget import bone_joint_array, retarget
 from .safe_io import atomic_outputs, check_output_location, open_npz, refuse_overwriting_inputs
+from .settings import DEVICES, QUALITIES, GenerationSettings
 from .skeleton import PRESETS as SKELETON_PRESETS
 from .skeleton import Skeleton, preset
 
-STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"
 # Standing heights (file units) -> metres per unit, for BVH files that do not say.
 _HEIGHT_UNITS = ((0.8, 2.5, 1.0, "metres"), (10.0, 40.0, CMU_UNIT_M, "CMU units"),
                  (40.0, 80.0, 0.0254, "inches"), (80.0, 250.0, 0.01, "centimetres"),
@@ -84,6 +86,7 @@ class Clip:
     frame_time: float | None = None
     offsets: np.ndarray | None = None   # the template's real rest offsets (file units)
     mapping: RigMapping | None = None   # BVH: model joint -> file joint
+    units: str = ""                     # BVH: why `scale` was chosen, when it was guessed
 
     @property
     def frames(self) -> int:
@@ -153,9 +156,10 @@ def guess_bvh_scale(motion: BvhMotion) -> tuple[float, str]:
 
 
 def read_clip(path: Path, bvh_scale: float | None, what: str, limits: Limits = DEFAULT_LIMITS,
-              skeleton: Skeleton | None = None, mapping: str = "auto") -> Clip:
-    """Read an actor/pin/key file (.bvh or .npz); scale None means guess it for a BVH. With a
-    skeleton, a BVH's joints are mapped onto it (`mapping`: auto, a preset name or a .json file)."""
+              skeleton: Skeleton | None = None, mapping: str = "auto", report: bool = True) -> Clip:
+    """Read an actor/reactor file (.bvh or .npz); scale None means guess it for a BVH. With a
+    skeleton, a BVH's joints are mapped onto it (`mapping`: auto, a preset name or a .json file).
+    `report` prints its unit and mapping lines (`report_clip`)."""
     path = Path(path)
     if not path.is_file():
         raise GenerateError(f"{what} file {path} does not exist; check the path")
@@ -168,23 +172,34 @@ def read_clip(path: Path, bvh_scale: float | None, what: str, limits: Limits = D
         if motion.num_frames == 0:
             raise GenerateError(f"{what} file {path} has no frames of motion")
         limits.check_duration(motion.num_frames, motion.fps, f"{what} file {path}")  # before FK allocates
-        scale = bvh_scale
+        scale, units = bvh_scale, ""
         if scale is None:
-            scale, why = guess_bvh_scale(motion)
-            info(f"{path.name}: {scale:g} m per BVH unit ({why}); pass --bvh-scale to override")
+            scale, units = guess_bvh_scale(motion)
         rig_mapping = None
         if skeleton is not None:
             rig_mapping = map_bvh(motion, scale, skeleton, mapping, f"{what} file {path.name}")
-            filled = sorted(rig_mapping.filled)
-            info(f"{path.name}: joints mapped by {rig_mapping.preset!r}"
-                 + (f"; placed from their neighbours: {', '.join(filled)}" if filled else ""))
-        return Clip(path, motion.skeleton.names, forward_kinematics(motion, scale), motion.fps,
-                    motion.skeleton, scale, motion.frame_time, rest_offsets(motion), rig_mapping)
+        clip = Clip(path, motion.skeleton.names, forward_kinematics(motion, scale), motion.fps,
+                    motion.skeleton, scale, motion.frame_time, rest_offsets(motion), rig_mapping, units)
+        if report:
+            report_clip(clip)
+        return clip
     if suffix == ".npz":
         clip = _read_npz(path, what)
         limits.check_duration(clip.frames, clip.fps, f"{what} file {path}")
         return clip
     raise GenerateError(f"{what} file {path} must be a .bvh or .npz file")
+
+
+def report_clip(clip: Clip, read_as: Skeleton | None = None, model: Skeleton | None = None) -> None:
+    """The status lines of a file as it is used: its units (when guessed) and its joint mapping."""
+    if clip.units:
+        info(f"{clip.path.name}: {clip.scale:g} m per BVH unit ({clip.units}); pass --bvh-scale to override")
+    if clip.mapping is not None:
+        filled = sorted(clip.mapping.filled)
+        onto = (f", read as {read_as.name!r} joints and mapped onto the model's {model.name!r} skeleton"
+                if read_as is not None and model is not None and read_as is not model else "")
+        info(f"{clip.path.name}: joints mapped by {clip.mapping.preset!r}{onto}"
+             + (f"; placed from their neighbours: {', '.join(filled)}" if filled else ""))
 
 
 def _read_npz(path: Path, what: str) -> Clip:
@@ -272,32 +287,37 @@ def _at_times(clip: Clip, seconds: np.ndarray, picked: np.ndarray, flag: str, ne
     return sample_at(picked, seconds * clip.fps)
 
 
-def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip, scale: float | None):
-    """Pins and keyframes from the command line at the actor's frames (sampler Constraints), or None."""
+def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip, scale: float | None,
+                      limits: Limits = DEFAULT_LIMITS):
+    """Pins (--pin) and keyframes (--keyframes) from --reactor-from at the actor's frames (sampler
+    Constraints), or None."""
     from .sampler import Constraints
 
+    if (args.pin or args.keyframes) and not args.reactor_from:
+        raise GenerateError("--pin and --keyframes take the reactor's positions from a file: add "
+                            "--reactor-from FILE (.bvh or .npz)")
+    if args.reactor_from and not (args.pin or args.keyframes):
+        raise GenerateError("--reactor-from is read for --pin JOINTS or --keyframes FRAMES: name the joints to "
+                            "pin or the frames to key")
+    if not args.reactor_from:
+        return None
     J = skeleton.num_joints
     mask, positions = np.zeros((actor.frames, J), dtype=bool), np.zeros((actor.frames, J, 3))
     clip_times = np.arange(actor.frames) / actor.fps
-    if bool(args.pin_joints) != bool(args.pin_from):
-        raise GenerateError("--pin-joints and --pin-from go together: name the joints and the file to pin them to")
-    if args.pin_joints:
-        names = _names(args.pin_joints, skeleton, "--pin-joints")
-        joints = skeleton.indices(names)
-        source = read_clip(args.pin_from, scale, "--pin-from", _limits(args), skeleton, args.mapping)
-        picked = source.pick(skeleton, names, " (pins)")
+    pins = _names(args.pin, skeleton, "--pin") if args.pin else []
+    frames = _frames(args.keyframes, actor.frames) if args.keyframes else []
+    source = read_clip(args.reactor_from, scale, "--reactor-from", limits, skeleton, args.mapping)
+    if pins:
+        joints = skeleton.indices(pins)
         mask[:, joints] = True
-        positions[:, joints] = _at_times(source, clip_times, picked, "--pin-from", clip_times[-1])
-    if bool(args.keyframes) != bool(args.keyframes_from):
-        raise GenerateError("--keyframes and --keyframes-from go together: list the frames and the file with the poses")
-    if args.keyframes:
-        frames = _frames(args.keyframes, actor.frames)
-        source = read_clip(args.keyframes_from, scale, "--keyframes-from", _limits(args), skeleton, args.mapping)
+        positions[:, joints] = _at_times(source, clip_times, source.pick(skeleton, pins, " (pins)"),
+                                         "--reactor-from", clip_times[-1])
+    if frames:
         seconds = clip_times[frames]
         mask[frames] = True
         positions[frames] = _at_times(source, seconds, source.pick(skeleton, None, " (keyframes)"),
-                                      "--keyframes-from", float(seconds.max()))
-    return Constraints(mask, positions) if mask.any() else None
+                                      "--reactor-from", float(seconds.max()))
+    return Constraints(mask, positions)
 
 
 # ---- writing -------------------------------------------------------------------------------------
@@ -384,102 +404,121 @@ class ProgressLine:
 
 
 # ---- command -------------------------------------------------------------------------------------
+SET_HELP = """--set KEY=VALUE (repeatable; later ones win, the flags above win over them) reaches every
+setting the panel keeps in Advanced, and the research knobs, with the model's stored value as
+the default; values are read as TOML (20, 0.5, true, fused):
+  threads=N                  torch CPU threads (0: the physical cores but one)
+  sampler.steps=N            denoising steps (the quality's by default); sampler.method=ddim|dpmpp2m|ddpm
+  sampler.guidance=G         spatial guidance strength (paper: 1e-3)
+  sampler.contact_guidance=S share of the hands' gap closed per step where they touch (0 = off)
+  sampler.contact_threshold=M  wrist-to-partner distance (m) below which guidance acts
+  sampler.constraint_falloff=N model frames over which pins and keys ease in and out (key falloff)
+  sampler.relocation_speed=V   m/s the reactor walks over where the model's windows disagree
+  sampler.bound_root_speed=false  the windows' positions cross-faded as they are
+  sampler.long_clips=fused|continue   sampler.plant_feet=false (continued windows: the network's own feet)
+  cleanup.steps=false        no planned foot steps (lock only the model's own foot contacts); cleanup.*
+  limits.max_minutes=M  limits.max_variations=K  limits.max_memory_gb=G (0: 80 % of the free memory)
+--set FILE.toml reads a file of the same keys (top level: quality, seed, threads, ...; tables
+[sampler], [cleanup], [limits]). A full traceback of an unexpected error: python -m model_core
+--debug generate ... (or REMOS_DEBUG=1)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line (`generate: error: ...`), not the usage block."""
+
+    def error(self, message: str):
+        """Print `<command>: error: <message>` and exit 2."""
+        name = self.prog.split()[-1]
+        self.exit(2, f"{name}: error: {message} (see --help)\n")
+
+
+def _strength(text: str) -> float | str:
+    """--reaction-strength: a number, or 'model' for the strengths stored with the model."""
+    if text.strip().lower() == "model":
+        return "model"
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither a number nor 'model'") from None
+
+
 def parser() -> argparse.ArgumentParser:
-    """The `generate` arguments."""
-    p = argparse.ArgumentParser(prog="python -m model_core generate", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--actor", required=True, type=Path, help="actor motion: .bvh or .npz")
-    p.add_argument("--out", required=True, type=Path, help="reactor output: .bvh or .npz")
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help=f"model file (default: the starter model {STARTER.parent.name}/{STARTER.name})")
+    """The `generate` arguments: the panel's settings (no defaults of their own), inputs and outputs."""
+    p = OneLineParser(prog="python -m model_core generate", description=__doc__.split("\n\n")[0],
+                      epilog=SET_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    d = GenerationSettings()
+    p.add_argument("--actor", required=True, type=Path, metavar="FILE", help="actor motion: .bvh or .npz")
+    p.add_argument("--out", required=True, type=Path, metavar="FILE", help="reactor output: .bvh or .npz")
+    p.add_argument("--model", type=Path, default=None, metavar="FILE",
+                   help=f"checkpoint file (default: the bundled starter {d.model_path().name})")
+    p.add_argument("--quality", choices=list(QUALITIES), default=None,
+                   help="sampler and steps: " + ", ".join(f"{q} = {m} {n}" for q, (m, n) in QUALITIES.items())
+                        + f" (default {d.quality})")
+    p.add_argument("--seed", type=int, default=None, metavar="N", help=f"random seed (default {d.seed})")
+    p.add_argument("--variations", type=int, default=None, metavar="K",
+                   help=f"K samples, seeds seed..seed+K-1 (default {d.variations})")
+    p.add_argument("--reaction-strength", type=_strength, default=None, metavar="S",
+                   help="how strongly the reaction follows the actor, for the whole reaction (1 = plain; default "
+                        "'model': the strengths stored with the model)")
+    p.add_argument("--no-hand-contact", action="store_true",
+                   help="do not pull interacting hands together (the model's contact guidance off)")
+    p.add_argument("--no-cleanup", action="store_true",
+                   help="skip the cleanup (smoothing, bone lengths, floor, planted feet): the raw model output")
+    p.add_argument("--device", choices=list(DEVICES), default=None, help=f"default {d.device}")
+    p.add_argument("--pin", default="", metavar="JOINTS",
+                   help="comma-separated joints that follow --reactor-from on every frame, e.g. LeftHand,RightHand")
+    p.add_argument("--keyframes", default="", metavar="FRAMES",
+                   help="comma-separated 0-based actor frames whose pose comes from --reactor-from, e.g. 10,40")
+    p.add_argument("--reactor-from", type=Path, default=None, metavar="FILE",
+                   help=".bvh/.npz reactor motion the pins and keyframes take their positions from")
     p.add_argument("--mapping", default="auto",
                    help="how BVH joints stand for the model's: auto (the best naming preset, then the structure "
                         f"of the hierarchy), a preset ({', '.join(sorted(PRESETS))}), or FILE.json "
                         '{"model joint": "file joint"} overriding auto')
-    p.add_argument("--bvh-scale", type=float, default=None,
+    p.add_argument("--bvh-scale", type=float, default=None, metavar="M",
                    help="metres per BVH unit (default: told from the skeleton's height)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--sampler", choices=("ddim", "ddpm", "dpmpp2m"), default=None,
-                   help="default: the checkpoint's; dpmpp2m (DPM-Solver++ 2M) needs the fewest steps")
-    p.add_argument("--steps", type=int, default=None, help="DDIM/DPM-Solver++ steps (default: the checkpoint's)")
-    p.add_argument("--guidance", type=float, default=None, help="spatial guidance strength (paper: 1e-3)")
-    p.add_argument("--reaction-strength", type=float, default=None,
-                   help="classifier-free guidance on the actor (models with a 'no actor' input): "
-                        "1 = plain conditional (default: the checkpoint's, which may give the hands their "
-                        "own), >1 follows the actor more; given, it is both stages'")
-    p.add_argument("--contact-guidance", type=float, default=None,
-                   help="share of the gap to the actor's nearest hand closed per step where the masks mark "
-                        "contact (0 = off; default: the checkpoint's)")
-    p.add_argument("--key-falloff", type=int, default=None,
-                   help="model frames over which pins and keys ease in and out (default: the checkpoint's)")
-    p.add_argument("--relocation-speed", type=float, default=None,
-                   help="m/s: on long clips the reactor moves no faster than the model's windows move it, "
-                        "or this if more; where they disagree on where it stands it walks over at that pace "
-                        "(default: the checkpoint's)")
-    p.add_argument("--long-clips", choices=["fused", "continue"], default=None,
-                   help="clips longer than the model's window: 'fused', all windows denoised together and "
-                        "cross-faded; 'continue', windows one after another, each continuing the clip so far "
-                        "(default: the checkpoint's)")
-    p.add_argument("--no-plant-feet", action="store_true",
-                   help="continued windows: leave the network's planted feet as it puts them (by default they "
-                        "are held still at every step, the legs re-solved)")
-    p.add_argument("--no-speed-bound", action="store_true",
-                   help="long clips: the windows' positions cross-faded as they are (no speed bound)")
-    p.add_argument("--no-cleanup", action="store_true",
-                   help="skip the cleanup (smoothing, bone lengths, floor, planted feet): the raw sampler output")
-    p.add_argument("--no-steps", action="store_true",
-                   help="cleanup without planned steps: lock only the model's own foot contacts")
-    p.add_argument("--variations", type=int, default=1, help="K samples (seeds seed..seed+K-1)")
-    p.add_argument("--pin-joints", default="", help="comma-separated joints to pin, e.g. LeftHand,RightHand")
-    p.add_argument("--pin-from", type=Path, default=None, help=".bvh/.npz whose joints the pins follow")
-    p.add_argument("--keyframes", default="", help="comma-separated 0-based actor frames to key, e.g. 10,40")
-    p.add_argument("--keyframes-from", type=Path, default=None, help=".bvh/.npz holding the key poses")
-    p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps")
-    p.add_argument("--threads", type=int, default=0,
-                   help="torch CPU threads (default 0: the physical cores but one, which stays fast "
-                        "when the machine is busy)")
-    d = DEFAULT_LIMITS
-    p.add_argument("--max-minutes", type=float, default=d.max_minutes,
-                   help=f"longest actor clip, in minutes (default {d.max_minutes:g})")
-    p.add_argument("--max-variations", type=int, default=d.max_variations,
-                   help=f"most --variations per run (default {d.max_variations})")
-    p.add_argument("--max-memory-gb", type=float, default=d.max_memory_gb,
-                   help="estimated peak memory allowed, GiB (default: 80%% of the memory available)")
-    p.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
+    p.add_argument("--set", dest="assignments", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other setting (repeatable): see below")
     return p
 
 
-def _limits(args: argparse.Namespace) -> Limits:
-    return Limits(max_minutes=args.max_minutes, max_variations=args.max_variations, max_memory_gb=args.max_memory_gb)
+def settings_from(args: argparse.Namespace) -> GenerationSettings:
+    """The GenerationSettings the arguments ask for: the defaults, then --set, then the flags given."""
+    settings = GenerationSettings().with_assignments(args.assignments)
+    given = {"model": str(args.model) if args.model is not None else None, "quality": args.quality,
+             "seed": args.seed, "variations": args.variations, "device": args.device,
+             "hand_contact": False if args.no_hand_contact else None,
+             "clean_up": False if args.no_cleanup else None}
+    if args.reaction_strength is not None:
+        given["reaction_strength"] = None if args.reaction_strength == "model" else args.reaction_strength
+    return dataclasses.replace(settings, **{k: v for k, v in given.items()
+                                            if v is not None or k == "reaction_strength"})
 
 
-def check_arguments(args: argparse.Namespace, limits: Limits) -> None:
+def check_arguments(args: argparse.Namespace, settings: GenerationSettings, limits: Limits) -> None:
     """Every argument that needs no file, and the output location, before anything is read."""
     if args.out.suffix.lower() not in (".bvh", ".npz"):
         raise GenerateError(f"--out {args.out} must end in .bvh or .npz")
-    limits.check_variations(args.variations)
-    limits.check_seed(args.seed, args.variations)
-    if args.guidance is not None:
-        check_guidance(args.guidance)
+    limits.check_variations(settings.variations)
+    limits.check_seed(settings.seed, settings.variations)
     if args.bvh_scale is not None and not 0 < args.bvh_scale < float("inf"):
         raise GenerateError(f"--bvh-scale must be a positive number of metres per unit, got {args.bvh_scale}")
-    outputs = output_paths(args.out, args.variations)
+    outputs = output_paths(args.out, settings.variations)
     for path in outputs:
         check_output_location(path)
-    inputs = {"actor": args.actor, "--pin-from": args.pin_from, "--keyframes-from": args.keyframes_from,
-              "--checkpoint": args.checkpoint or STARTER}
+    inputs = {"actor": args.actor, "--reactor-from": args.reactor_from, "--model": settings.model_path()}
     refuse_overwriting_inputs(inputs, outputs)
 
 
-def _load_model(path: Path | None):
+def _load_model(settings: GenerationSettings):
+    from . import settings as settings_mod
     from .checkpoint import CheckpointError, load_checkpoint
 
-    if path is None:
-        if not STARTER.is_file():
-            raise GenerateError(f"no --checkpoint given and the starter model {STARTER} is not present; pass "
-                                "--checkpoint PATH, or train one with `python -m model_core train --config "
-                                "cmu_starter` and copy its .pt there")
-        path = STARTER
+    path = settings.model_path()
+    if not settings.model and not path.is_file():
+        raise GenerateError(f"no --model given and the starter model {settings_mod.STARTER} is not present; pass "
+                            "--model PATH, or train one with `python -m model_core train --config "
+                            "cmu_starter` and copy its .pt there")
     try:
         return load_checkpoint(path, device="cpu")
     except CheckpointError as exc:
@@ -497,16 +536,17 @@ def _read_actor(args: argparse.Namespace, limits: Limits, skeleton: Skeleton) ->
 
     The file is read as the model's own skeleton unless it lacks that skeleton's finger joints and
     maps completely onto another preset with a skeleton map onto the model's (a CMU actor for a
-    remocap model: its fingers then come from the map's template hand, not from collapsed joints)."""
+    remocap model: its fingers then come from the map's template hand, not from collapsed joints).
+    Its unit and mapping lines are printed once, for the reading that is used."""
     from .rig.skeleton_map import can_map, map_positions
 
     sources = [preset(n) for n in SKELETON_PRESETS if n != skeleton.name and can_map(preset(n), skeleton)]
     first_error: GenerateError | None = None
+    actor = None
     try:
-        actor = read_clip(args.actor, args.bvh_scale, "actor", limits, skeleton, args.mapping)
-        if actor.mapping is not None and (not actor.mapping.missing_optional or not sources):
-            return actor, actor.pick(skeleton), skeleton
-        if actor.mapping is None:  # .npz: by joint name
+        actor = read_clip(args.actor, args.bvh_scale, "actor", limits, skeleton, args.mapping, report=False)
+        if actor.mapping is None or not actor.mapping.missing_optional or not sources:
+            report_clip(actor)
             return actor, actor.pick(skeleton), skeleton
     except GenerateError as exc:
         if not sources:
@@ -514,50 +554,42 @@ def _read_actor(args: argparse.Namespace, limits: Limits, skeleton: Skeleton) ->
         first_error = exc
     for source in sources:
         try:
-            other = read_clip(args.actor, args.bvh_scale, "actor", limits, source, args.mapping)
+            other = read_clip(args.actor, args.bvh_scale, "actor", limits, source, args.mapping, report=False)
             if other.mapping is not None and other.mapping.missing_optional:
                 continue
             joints = other.pick(source)
         except GenerateError:
             continue
-        info(f"{other.path.name}: read as {source.name!r} joints, mapped onto the model's {skeleton.name!r} skeleton")
+        report_clip(other, source, skeleton)
         return other, map_positions(joints, source, skeleton), source
     if first_error is not None:
         raise first_error
+    report_clip(actor)
     return actor, actor.pick(skeleton), skeleton
 
 
-def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
+def reaction(args: argparse.Namespace,
+             settings: GenerationSettings | None = None) -> tuple[np.ndarray, Clip, Skeleton]:
     """Read the inputs and run the pipeline: ((K, F, J, 3) reactor joints, the actor, the skeleton)."""
-    from .pipeline import HeightError, PipelineConfig, PipelineError, ReactionPipeline, ReactionRequest
+    from .pipeline import HeightError, PipelineError, ReactionRequest
+    from .settings import make_pipeline
 
-    limits = _limits(args)
-    check_arguments(args, limits)
-    model = _load_model(args.checkpoint)
-    if model.objective != "regression":
-        check_steps(args.sampler or model.config.sampler.method, args.steps, model.schedule.num_steps)
+    settings = settings or settings_from(args)
+    limits = settings.limits()
+    check_arguments(args, settings, limits)
+    model = _load_model(settings)
+    try:   # every setting is checked against the model before a file is read
+        pipe = make_pipeline(model, settings)
+    except (PipelineError, ValueError) as exc:  # ConfigError, steps past the schedule, unavailable device
+        raise GenerateError(str(exc)) from None
     skeleton = model.skeleton
     actor, actor_world, actor_skeleton = _read_actor(args, limits, skeleton)
     to_bvh = args.out.suffix.lower() == ".bvh"
     if to_bvh:
         _check_bvh_output(actor)
     bvh_scale = actor.scale if actor.path.suffix.lower() == ".bvh" else args.bvh_scale
-    targets = build_constraints(args, skeleton, actor, bvh_scale)
-    overrides = {k: v for k, v in (("method", args.sampler), ("steps", args.steps), ("guidance", args.guidance),
-                                   ("contact_guidance", args.contact_guidance),
-                                   ("constraint_falloff", args.key_falloff),
-                                   ("relocation_speed", args.relocation_speed),
-                                   ("long_clips", args.long_clips),
-                                   ("bound_root_speed", False if args.no_speed_bound else None),
-                                   ("plant_feet", False if args.no_plant_feet else None),
-                                   ("reaction_strength", args.reaction_strength)) if v is not None}
+    targets = build_constraints(args, skeleton, actor, bvh_scale, limits)
     try:
-        sampler = dataclasses.replace(model.config.sampler, **overrides)
-        if args.reaction_strength is not None:   # the user's strength is the whole reaction's
-            sampler = sampler.at_strength(args.reaction_strength)
-        cleanup = dataclasses.replace(model.config.cleanup, enabled=not args.no_cleanup, steps=not args.no_steps)
-        pipe = ReactionPipeline(model, sampler, PipelineConfig(variations=args.variations, seed=args.seed,
-                                                               device=args.device), limits, cleanup=cleanup)
         # a BVH keeps the actor file's bones: fit to its lengths (a rigid clip's first frame has them)
         request = ReactionRequest(actor_world, actor.fps, targets, actor_world[0] if to_bvh else None,
                                   first_frame=0, frame_label="file frame")
@@ -565,11 +597,12 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     except HeightError as exc:
         raise GenerateError(f"{args.actor}: {exc}; pass --bvh-scale METRES_PER_UNIT (0.01 for centimetres, "
                             "0.0254 for inches, 0.001 for millimetres)") from None
-    except (PipelineError, ValueError) as exc:  # ConfigError, unavailable device, bad constraints
+    except (PipelineError, ValueError) as exc:  # bad constraints, a limit
         raise GenerateError(str(exc)) from None
+    config = pipe.sampler.config
     info(f"actor {actor.path.name}: {actor.frames} frames at {actor.fps:g} fps -> {job.model_frames} frames at "
-         f"{model.fps:g} fps; {sampler.method} {pipe.sampler.steps_per_stage()} steps, {args.variations} "
-         f"variation(s), seed {args.seed}, device {pipe.sampler.device}")
+         f"{model.fps:g} fps; quality {settings.quality} ({config.method} {pipe.sampler.steps_per_stage()} steps), "
+         f"{settings.variations} variation(s), seed {settings.seed}, device {pipe.sampler.device}")
     bar = ProgressLine()
     try:
         for progress in job:
@@ -582,32 +615,37 @@ def reaction(args: argparse.Namespace) -> tuple[np.ndarray, Clip, Skeleton]:
     return job.result, actor, skeleton
 
 
-def run(args: argparse.Namespace) -> list[Path]:
+def run(args: argparse.Namespace, settings: GenerationSettings | None = None) -> list[Path]:
     """Everything after argument parsing; raises GenerateError for bad input."""
     started = time.perf_counter()
-    results, actor, skeleton = reaction(args)
-    paths = write_result(args.out, results, actor, skeleton, args.seed)
+    settings = settings or settings_from(args)
+    results, actor, skeleton = reaction(args, settings)
+    paths = write_result(args.out, results, actor, skeleton, settings.seed)
     info(f"generated in {time.perf_counter() - started:.1f} s")
     return paths
+
+
+def _error(exc: Exception) -> int:
+    print(f"generate: error: {' '.join(str(exc).split())}", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m model_core generate ...`; returns the exit code (2 for bad input)."""
     try:
         args = parser().parse_args(argv)
-    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, message already printed)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, its one line already printed)
         return int(exc.code or 0)
     from .threads import set_threads
     try:
-        threads_before = set_threads(args.threads)
-    except ValueError as exc:
-        print(f"generate: error: --threads: {exc}", file=sys.stderr)
-        return 2
+        settings = settings_from(args)
+        threads_before = set_threads(settings.threads)
+    except (ValueError, InputError) as exc:  # ConfigError: a bad --set
+        return _error(exc)
     try:
-        paths = run(args)
-    except (InputError, BvhError) as exc:  # GenerateError is an InputError
-        print(f"generate: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+        paths = run(args, settings)
+    except (InputError, BvhError, ConfigError) as exc:  # GenerateError is an InputError
+        return _error(exc)
     finally:
         set_threads(threads_before)  # an in-process caller keeps its own thread count
     for path in paths:

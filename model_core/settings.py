@@ -20,6 +20,8 @@ from typing import Any
 from .config import CleanupConfig, ConfigError, SamplerConfig, build_section
 from .limits import DEFAULT_LIMITS, Limits
 
+STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"   # model ""
+
 # quality -> (sampler method, denoising steps per stage)
 QUALITIES: dict[str, tuple[str, int]] = {
     "fast": ("dpmpp2m", 5),        # DPM-Solver++ 2M: the fewest network calls for a usable reaction
@@ -61,23 +63,42 @@ class GenerationSettings:
             raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if self.reaction_strength is not None and not 0.0 <= float(self.reaction_strength) <= 10.0:
             raise ConfigError(f"reaction strength must lie in 0-10, got {self.reaction_strength}")
+        for name, low in (("seed", 0), ("variations", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(f"{name} must be a whole number of at least {low}, got {value!r}")
+        if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
+            raise ConfigError(f"threads must be a whole number >= 0 (0: all physical cores but one), "
+                              f"got {self.threads!r}")
         for key, _ in self.overrides:
-            section = key.split(".", 1)[0]
-            if "." not in key or section not in OVERRIDE_SECTIONS:
+            section, _sep, name = key.partition(".")
+            if section not in OVERRIDE_SECTIONS or not name:
                 raise ConfigError(f"--set {key}: name a setting as SECTION.KEY with SECTION one of "
                                   f"{', '.join(OVERRIDE_SECTIONS)} (e.g. sampler.steps=20), or a setting "
                                   f"of its own ({', '.join(_OWN_FIELDS)})")
+            allowed = {f.name for f in dataclasses.fields(_SECTION_TYPES[section])}
+            if name not in allowed:
+                raise ConfigError(f"--set {key}: {section} has no key {name!r}; its keys: {', '.join(sorted(allowed))}")
 
     def with_assignments(self, assignments: list[str]) -> "GenerationSettings":
-        """These settings with `key=value` assignments applied (`--set`; own fields or SECTION.KEY)."""
+        """These settings with `--set` items applied, in order: `KEY=VALUE` (a setting of its own, e.g.
+        threads=4, or SECTION.KEY, e.g. sampler.steps=20) or a FILE.toml of such settings."""
         own, overrides = {}, list(self.overrides)
         for text in assignments:
             key, sep, value = text.partition("=")
             key = key.strip()
+            if not sep and key.lower().endswith(".toml"):
+                file_own, file_overrides = _toml_settings(key)
+                own.update(file_own)
+                overrides += file_overrides
+                continue
             if not sep or not key:
-                raise ConfigError(f"--set {text!r}: write KEY=VALUE, e.g. sampler.steps=20")
+                raise ConfigError(f"--set {text!r}: write KEY=VALUE (e.g. sampler.steps=20) or a FILE.toml")
             if key in _OWN_FIELDS:
                 own[key] = _own_value(key, _parse_value(value.strip()))
+            elif key == "overrides" or "." not in key:
+                raise ConfigError(f"--set {key}: not a setting; name one of {', '.join(_OWN_FIELDS)} or "
+                                  f"SECTION.KEY with SECTION one of {', '.join(OVERRIDE_SECTIONS)}")
             else:
                 overrides.append((key, _parse_value(value.strip())))
         return dataclasses.replace(self, **own, overrides=tuple(overrides))
@@ -85,24 +106,41 @@ class GenerationSettings:
     @classmethod
     def from_toml(cls, path: str | Path) -> "GenerationSettings":
         """Settings from a TOML file: top-level keys are the settings, [sampler]/[cleanup]/[limits] overrides."""
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"settings file {path}: {exc}") from None
-        own = {k: _own_value(k, v) for k, v in data.items() if not isinstance(v, dict)}
-        unknown = sorted(set(own) - set(_OWN_FIELDS))
-        if unknown:
-            raise ConfigError(f"settings file {path}: unknown setting(s) {unknown}; allowed: {list(_OWN_FIELDS)}")
-        overrides = tuple((f"{section}.{k}", v) for section, table in data.items() if isinstance(table, dict)
-                          for k, v in table.items())
-        return cls(**own, overrides=overrides)
+        own, overrides = _toml_settings(path)
+        return cls(**own, overrides=tuple(overrides))
 
     def section_overrides(self, section: str) -> dict[str, Any]:
         """The overrides of one section ({key: value}); later assignments win."""
         return {key.split(".", 1)[1]: value for key, value in self.overrides if key.split(".", 1)[0] == section}
 
+    def limits(self) -> Limits:
+        """The resource limits of this run: the defaults with the `limits.*` overrides."""
+        return _apply(DEFAULT_LIMITS, "limits", self.section_overrides("limits"))
+
+    def model_path(self) -> Path:
+        """The checkpoint file this run loads (`model`, or the bundled starter when it is empty)."""
+        return Path(self.model).expanduser() if self.model else STARTER
+
 
 _OWN_FIELDS = tuple(f.name for f in dataclasses.fields(GenerationSettings) if f.name != "overrides")
+_SECTION_TYPES = {"sampler": SamplerConfig, "cleanup": CleanupConfig, "limits": Limits}
+
+
+def _toml_settings(path: str | Path) -> tuple[dict[str, Any], list[tuple[str, Any]]]:
+    """(own settings, overrides) of a settings TOML file; ConfigError names the file and the key."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"settings file {path}: {exc}") from None
+    own_keys = [k for k, v in data.items() if not isinstance(v, dict)]
+    unknown = sorted(set(own_keys) - set(_OWN_FIELDS))
+    if unknown:
+        raise ConfigError(f"settings file {path}: unknown setting(s) {unknown}; allowed: {list(_OWN_FIELDS)}, "
+                          f"and the tables {list(OVERRIDE_SECTIONS)}")
+    own = {k: _own_value(k, data[k]) for k in own_keys}
+    overrides = [(f"{section}.{k}", v) for section, table in data.items() if isinstance(table, dict)
+                 for k, v in table.items()]
+    return own, overrides
 
 
 def _own_value(key: str, value: Any) -> Any:
@@ -160,17 +198,8 @@ def build_configs(settings: GenerationSettings, model, *, window_batch: int | No
         sampler = dataclasses.replace(sampler, window_batch=max(1, min(sampler.window_batch, window_batch)))
     cleanup = dataclasses.replace(model.config.cleanup, enabled=settings.clean_up)
     cleanup = _apply(cleanup, "cleanup", settings.section_overrides("cleanup"))
-    limit_values = settings.section_overrides("limits")
-    if limit_values:
-        allowed = {f.name for f in dataclasses.fields(Limits)}
-        unknown = sorted(set(limit_values) - allowed)
-        if unknown:
-            raise ConfigError(f"--set limits: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
-        limits = dataclasses.replace(DEFAULT_LIMITS, **{k: type(getattr(DEFAULT_LIMITS, k))(v)
-                                                        for k, v in limit_values.items()})
-    else:
-        limits = DEFAULT_LIMITS
-    return GenerationConfigs(sampler, cleanup, settings.variations, settings.seed, settings.device, limits)
+    return GenerationConfigs(sampler, cleanup, settings.variations, settings.seed, settings.device,
+                             settings.limits())
 
 
 def make_pipeline(model, settings: GenerationSettings | None = None, *, window_batch: int | None = None):

@@ -36,8 +36,8 @@ def tiny_checkpoint(tmp_path_factory):
 def runs(cmu_pair_dir, tiny_checkpoint, tmp_path_factory):
     """One BVH run and one npz run (two variations, the first with the BVH run's seed)."""
     out = tmp_path_factory.mktemp("gen")
-    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--checkpoint", str(tiny_checkpoint),
-              "--steps", "1", "--seed", "5", "--device", "cpu"]
+    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--model", str(tiny_checkpoint),
+              "--set", "sampler.steps=1", "--seed", "5", "--device", "cpu"]
     assert generate.main(common + ["--out", str(out / "reactor.bvh")]) == 0
     assert generate.main(common + ["--out", str(out / "reactor.npz"), "--variations", "2"]) == 0
     return out
@@ -98,10 +98,9 @@ def test_npz_output_layout(runs):
 def test_pins_and_keyframes_are_honoured(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
     partner = cmu_pair_dir / "b.bvh"
     out = tmp_path / "pinned.npz"
-    code = generate.main(["--actor", str(cmu_pair_dir / "a.bvh"), "--checkpoint", str(tiny_checkpoint),
-                          "--steps", "1", "--out", str(out), "--pin-joints", "LeftHand,RightHand",
-                          "--pin-from", str(partner), "--keyframes", "40,200",
-                          "--keyframes-from", str(partner), "--no-cleanup"])  # the sampler's own keys
+    code = generate.main(["--actor", str(cmu_pair_dir / "a.bvh"), "--model", str(tiny_checkpoint),
+                          "--set", "sampler.steps=1", "--out", str(out), "--pin", "LeftHand,RightHand",
+                          "--keyframes", "40,200", "--reactor-from", str(partner), "--no-cleanup"])  # the sampler's own keys
     err = capsys.readouterr().err
     assert code == 0, err
     got = np.load(out)["positions"][0].astype(np.float64)
@@ -129,9 +128,8 @@ def test_model_rate_constraints(cmu_pair_dir, tiny_checkpoint):
     nearest model frame."""
     partner = cmu_pair_dir / "b.bvh"
     actor = generate.read_clip(cmu_pair_dir / "a.bvh", CMU_UNIT_M, "actor")
-    args = generate.parser().parse_args(["--actor", "x.bvh", "--out", "y.npz", "--pin-joints", "RightHand",
-                                         "--pin-from", str(partner), "--keyframes", "41",
-                                         "--keyframes-from", str(partner)])
+    args = generate.parser().parse_args(["--actor", "x.bvh", "--out", "y.npz", "--pin", "RightHand",
+                                         "--keyframes", "41", "--reactor-from", str(partner)])
     targets = generate.build_constraints(args, SKEL, actor, CMU_UNIT_M)
     truth = joint_positions_for(SKEL, read_bvh(partner), CMU_UNIT_M)
     c, rh = model_constraints(targets, actor.fps, 30.0), SKEL.index("RightHand")
@@ -153,7 +151,7 @@ def test_npz_actor_to_bvh_variations(cmu_pair_dir, tiny_checkpoint, tmp_path):
     clip = tmp_path / "actor.npz"
     np.savez(clip, positions=positions, fps=actor.fps, skeleton=json.dumps(SKEL.describe()))
     base = tmp_path / "out" / "reactor.bvh"
-    assert generate.main(["--actor", str(clip), "--checkpoint", str(tiny_checkpoint), "--steps", "1",
+    assert generate.main(["--actor", str(clip), "--model", str(tiny_checkpoint), "--set", "sampler.steps=1",
                           "--variations", "2", "--out", str(base)]) == 0
     assert not base.exists()
     for k in (1, 2):
@@ -180,7 +178,7 @@ def _fails(capsys, argv) -> str:
 
 def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
     actor = str(cmu_pair_dir / "a.bvh")
-    ck = ["--checkpoint", str(tiny_checkpoint)]
+    ck = ["--model", str(tiny_checkpoint)]
     out = ["--out", str(tmp_path / "r.bvh")]
 
     assert "does not exist" in _fails(capsys, ["--actor", str(tmp_path / "nope.bvh")] + ck + out)
@@ -200,29 +198,30 @@ def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
     msg = _fails(capsys, ["--actor", actor, "--mapping", str(bad_map)] + ck + out)
     assert "has no bone(s) ['LeftElbowo']" in msg
 
-    msg = _fails(capsys, ["--actor", actor, "--keyframes", "10,304", "--keyframes-from", actor] + ck + out)
+    msg = _fails(capsys, ["--actor", actor, "--keyframes", "10,304", "--reactor-from", actor] + ck + out)
     assert "bad frame numbers [304]" in msg and "0 to 303" in msg
     assert "whole frame numbers" in _fails(capsys, ["--actor", actor, "--keyframes", "ten",
-                                                    "--keyframes-from", actor] + ck + out)
+                                                    "--reactor-from", actor] + ck + out)
 
     renamed = tmp_path / "renamed.bvh"   # a joint no preset names: the mapping finds it by structure
     renamed.write_text((cmu_pair_dir / "a.bvh").read_text().replace("JOINT LeftForeArm", "JOINT LeftElbow"))
-    assert generate.main(["--actor", str(renamed), "--steps", "1"] + ck + ["--out", str(tmp_path / "ok.npz")]) == 0
+    assert generate.main(["--actor", str(renamed), "--set", "sampler.steps=1"] + ck + ["--out", str(tmp_path / "ok.npz")]) == 0
     assert "joints mapped by" in capsys.readouterr().err
 
-    msg = _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand,LeftPinky", "--pin-from", actor] + ck + out)
+    msg = _fails(capsys, ["--actor", actor, "--pin", "LeftHand,LeftPinky", "--reactor-from", actor] + ck + out)
     assert "unknown joint names ['LeftPinky']" in msg
-    assert "go together" in _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand"] + ck + out)
+    assert "add --reactor-from FILE" in _fails(capsys, ["--actor", actor, "--pin", "LeftHand"] + ck + out)
+    assert "--pin JOINTS or --keyframes FRAMES" in _fails(capsys, ["--actor", actor, "--reactor-from", actor] + ck + out)
 
     short = tmp_path / "short.npz"
     np.savez(short, positions=joint_positions_for(SKEL, read_bvh(actor), CMU_UNIT_M)[:50], fps=120.0,
              skeleton=json.dumps(SKEL.describe()))
-    assert "as long as the actor's" in _fails(capsys, ["--actor", actor, "--pin-joints", "LeftHand",
-                                                       "--pin-from", str(short)] + ck + out)
+    assert "as long as the actor's" in _fails(capsys, ["--actor", actor, "--pin", "LeftHand",
+                                                       "--reactor-from", str(short)] + ck + out)
 
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    msg = _fails(capsys, ["--actor", actor, "--checkpoint", str(junk)] + out)
+    msg = _fails(capsys, ["--actor", actor, "--model", str(junk)] + out)
     assert f"checkpoint {junk}" in msg and "not a readable ReMoS checkpoint" in msg
 
     assert "must end in .bvh or .npz" in _fails(capsys, ["--actor", actor] + ck + ["--out", str(tmp_path / "r.fbx")])
@@ -231,9 +230,10 @@ def test_errors(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
 
 
 def test_missing_default_checkpoint(cmu_pair_dir, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(generate, "STARTER", tmp_path / "checkpoints" / "remos_cmu_starter.pt")
+    from model_core import settings
+    monkeypatch.setattr(settings, "STARTER", tmp_path / "checkpoints" / "remos_cmu_starter.pt")
     msg = _fails(capsys, ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.bvh")])
-    assert "--checkpoint PATH" in msg and "python -m model_core train" in msg
+    assert "--model PATH" in msg and "python -m model_core train" in msg
 
 
 def test_bvh_units_are_told_from_the_height(cmu_pair_dir, tmp_path):
@@ -269,8 +269,8 @@ def test_six_channel_centimetre_bvh_round_trip(cmu_pair_dir, tiny_checkpoint, tm
     clip = tmp_path / "studio.bvh"
     write_bvh(clip, source)
     assert np.ptp(rest_heads(source.skeleton, np.zeros_like(source.skeleton.offsets)), axis=0).max() == 0
-    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint",
-                                         str(tiny_checkpoint), "--steps", "1"])
+    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--model",
+                                         str(tiny_checkpoint), "--set", "sampler.steps=1"])
     results, actor, skel = generate.reaction(args)
     assert "0.01 m per BVH unit (first frame's skeleton" in capsys.readouterr().err
     [path] = generate.write_result(args.out, results, actor, skel, 0)
@@ -291,7 +291,7 @@ def test_six_channel_centimetre_bvh_round_trip(cmu_pair_dir, tiny_checkpoint, tm
 def test_implausible_body_height_is_refused_with_the_flag(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
     """A CMU file read as metres (a 23 m actor) or as millimetres is refused, naming --bvh-scale."""
     for scale in ("1.0", "0.001"):
-        msg = _fails(capsys, ["--actor", str(cmu_pair_dir / "a.bvh"), "--bvh-scale", scale, "--checkpoint",
+        msg = _fails(capsys, ["--actor", str(cmu_pair_dir / "a.bvh"), "--bvh-scale", scale, "--model",
                               str(tiny_checkpoint), "--out", str(tmp_path / "r.bvh")])
         assert "m tall" in msg and "outside the plausible 0.5-2.6 m" in msg and "--bvh-scale" in msg
     assert not list(tmp_path.glob("r.*"))
@@ -314,7 +314,7 @@ def test_studio_and_numbered_bvh_map_without_typing(cmu_pair_dir, tiny_checkpoin
         clip = tmp_path / f"{name}.bvh"
         write_bvh(clip, motion)
         args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / f"{name}_r.bvh"),
-                                             "--checkpoint", str(tiny_checkpoint), "--steps", "1"])
+                                             "--model", str(tiny_checkpoint), "--set", "sampler.steps=1"])
         results, actor, skel = generate.reaction(args)
         mapping = actor.mapping
         assert not mapping.missing_required and {j: mapping.joint_to_bone[j] for j in want} == want, name
@@ -330,54 +330,107 @@ def test_studio_and_numbered_bvh_map_without_typing(cmu_pair_dir, tiny_checkpoin
         np.testing.assert_allclose(again, own, atol=1e-6)
 
 
-def test_root_speed_bound_flags_reach_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_path):
-    """--no-speed-bound gives the windows' cross-faded positions; a relocation pace no cross-fade
-    reaches gives the same; the default bound shortens the random model's wandering root path."""
-    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.npz"), "--checkpoint",
-              str(tiny_checkpoint), "--steps", "1", "--seed", "5", "--device", "cpu", "--no-cleanup"]
+def test_root_speed_bound_settings_reach_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_path):
+    """--set sampler.bound_root_speed=false gives the windows' cross-faded positions; a relocation pace
+    no cross-fade reaches gives the same; the default bound shortens the random model's wandering root path."""
+    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.npz"), "--model",
+              str(tiny_checkpoint), "--set", "sampler.steps=1", "--seed", "5", "--device", "cpu", "--no-cleanup"]
 
     def root_path(*extra):
         joints = generate.reaction(generate.parser().parse_args(common + list(extra)))[0][0]
         return joints[:, SKEL.index(SKEL.root)][:, [0, 2]]
 
-    bounded, free = root_path(), root_path("--no-speed-bound")
-    np.testing.assert_allclose(root_path("--relocation-speed", "1000"), free, atol=1e-6)
+    bounded, free = root_path(), root_path("--set", "sampler.bound_root_speed=false")
+    np.testing.assert_allclose(root_path("--set", "sampler.relocation_speed=1000"), free, atol=1e-6)
     travelled = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=-1).sum()
     assert np.abs(bounded - free).max() > 1e-3 and travelled(bounded) < travelled(free)
 
 
-def test_long_clips_flag_reaches_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_path, monkeypatch):
-    """--long-clips continue samples the windows one after another (the sampler's mode), fused by default."""
-    from model_core import sampler as sampler_mod
-    modes = []
-    real = sampler_mod.SamplingRun.__init__
-
-    def spy(self, *a, **k):
-        real(self, *a, **k)
-        modes.append(self.continuing)
-    monkeypatch.setattr(sampler_mod.SamplingRun, "__init__", spy)
-    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.npz"), "--checkpoint",
-              str(tiny_checkpoint), "--steps", "1", "--device", "cpu", "--no-cleanup"]
-    fused = generate.reaction(generate.parser().parse_args(common))[0]
-    assert modes == [False]
-    continued = generate.reaction(generate.parser().parse_args(common + ["--long-clips", "continue"]))[0]
-    assert modes[1] is True and len(modes) > 2 and not any(modes[2:])   # then one run per window
-    assert continued.shape == fused.shape and np.isfinite(continued).all()
+# ---- the settings: flags and --set build one GenerationSettings, the configs come from it ------------
+def _settings(*argv: str):
+    from model_core.settings import GenerationSettings
+    args = generate.parser().parse_args(["--actor", "a.bvh", "--out", "r.npz", *argv])
+    settings = generate.settings_from(args)
+    assert isinstance(settings, GenerationSettings)
+    return settings
 
 
-def test_no_plant_feet_flag_reaches_the_sampler(cmu_pair_dir, tiny_checkpoint, tmp_path, monkeypatch):
-    """Continued windows hold the network's planted feet by default; --no-plant-feet leaves them."""
-    from model_core import sampler as sampler_mod
-    calls = []
-    real = sampler_mod.hold_planted_feet
+def test_flags_are_the_panel_settings_with_its_defaults(tiny_checkpoint):
+    from model_core.checkpoint import load_checkpoint
+    from model_core.settings import GenerationSettings, build_configs
 
-    def spy(*a, **k):
-        calls.append(1)
-        return real(*a, **k)
-    monkeypatch.setattr(sampler_mod, "hold_planted_feet", spy)
-    common = ["--actor", str(cmu_pair_dir / "a.bvh"), "--out", str(tmp_path / "r.npz"), "--checkpoint",
-              str(tiny_checkpoint), "--steps", "1", "--device", "cpu", "--no-cleanup", "--long-clips", "continue"]
-    generate.reaction(generate.parser().parse_args(common))
-    held = len(calls)
-    generate.reaction(generate.parser().parse_args(common + ["--no-plant-feet"]))
-    assert held > 0 and len(calls) == held
+    assert _settings() == GenerationSettings()          # no defaults of the CLI's own
+    s = _settings("--model", str(tiny_checkpoint), "--quality", "best", "--seed", "3", "--variations", "2",
+                  "--reaction-strength", "0.8", "--no-hand-contact", "--no-cleanup", "--device", "cpu")
+    assert s == GenerationSettings(model=str(tiny_checkpoint), quality="best", seed=3, variations=2,
+                                   reaction_strength=0.8, hand_contact=False, clean_up=False, device="cpu")
+    assert _settings("--set", "reaction_strength=2", "--reaction-strength", "model").reaction_strength is None
+    # the old research flags are --set keys; the flags win over --set
+    s = _settings("--set", "sampler.steps=1", "--set", "sampler.guidance=0", "--set", "sampler.long_clips=continue",
+                  "--set", "sampler.plant_feet=false", "--set", "cleanup.steps=false", "--set", "threads=1",
+                  "--set", "seed=9", "--seed", "4", "--set", "sampler.constraint_falloff=3")
+    assert s.threads == 1 and s.seed == 4
+    cfg = build_configs(s, load_checkpoint(tiny_checkpoint, device="cpu"))
+    assert (cfg.sampler.steps, cfg.sampler.guidance, cfg.sampler.long_clips, cfg.sampler.plant_feet) == \
+        (1, 0.0, "continue", False)
+    assert cfg.sampler.constraint_falloff == 3 and cfg.cleanup.steps is False and cfg.seed == 4
+
+
+def test_at_most_fifteen_flags_none_alike():
+    flags = [o for a in generate.parser()._actions for o in a.option_strings
+             if o.startswith("--") and o not in ("--help", "--set")]
+    assert len(flags) <= 15, flags
+    assert set(flags) == {"--actor", "--out", "--model", "--quality", "--seed", "--variations",
+                          "--reaction-strength", "--no-hand-contact", "--no-cleanup", "--device", "--pin",
+                          "--keyframes", "--reactor-from", "--mapping", "--bvh-scale"}
+    words = [f.removeprefix("--no-").removeprefix("--") for f in flags]
+    assert len(set(words)) == len(words)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--out", "r.bvh"], "the following arguments are required: --actor"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--quality", "draft"], "argument --quality: invalid choice: 'draft'"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--seed", "x"], "argument --seed: invalid int value: 'x'"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--reaction-strength", "lots"], "neither a number nor 'model'"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--steps", "5"], "unrecognized arguments: --steps 5"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--set", "sampler.stepz=5"], "sampler has no key 'stepz'"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--set", "threads=-1"], "threads must be a whole number >= 0"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--set", "limits.max_minutes=0"], "--max-minutes must be a positive"),
+])
+def test_usage_errors_are_one_line(capsys, argv, needle):
+    assert generate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("generate: error: ") and needle in err, err
+
+
+def test_unit_and_mapping_lines_print_once(cmu_pair_dir, tiny_checkpoint, tmp_path, capsys):
+    assert generate.main(["--actor", str(cmu_pair_dir / "a.bvh"), "--model", str(tiny_checkpoint), "--out",
+                          str(tmp_path / "r.npz"), "--set", "sampler.steps=1", "--device", "cpu"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("m per BVH unit") == 1 and err.count("joints mapped by") == 1, err
+    assert "quality fast (dpmpp2m" in err, err
+
+
+def test_top_level_help_describes_each_command(capsys):
+    from model_core import __main__ as cli
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    out = capsys.readouterr().out
+    for name, text in cli.DESCRIPTIONS.items():
+        assert name in cli.COMMANDS and f"{name}  " in out and text in out
+    assert set(cli.DESCRIPTIONS) == set(cli.COMMANDS)
+    assert "`remos`" in out and "REMOS_DEBUG" in out
+
+
+def test_debug_is_a_top_level_flag(monkeypatch, capsys):
+    from model_core import __main__ as cli
+
+    def broken(_argv):
+        raise RuntimeError("deep")
+    monkeypatch.setitem(cli.COMMANDS, "generate", broken)
+    assert cli.main(["generate"]) == 1 and "rerun with --debug" in capsys.readouterr().err
+    with pytest.raises(RuntimeError, match="deep"):
+        cli.main(["--debug", "generate"])
+    monkeypatch.setenv("REMOS_DEBUG", "1")
+    with pytest.raises(RuntimeError, match="deep"):
+        cli.main(["generate"])
