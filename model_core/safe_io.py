@@ -115,7 +115,8 @@ def _fsync_dir(folder: Path) -> None:
 # .<target name>.<pid>-<12 hex>.remos-<part|old|journal>: new file, the old file moved aside, the
 # journal of a swap. Only names of this pattern are ever removed by a later run.
 TEMP_PATTERN = re.compile(r"^\..{0,100}\.(?P<tx>(?P<pid>[0-9]{1,10})-[0-9a-f]{12})\.remos-(?P<kind>part|old|journal)$")
-_rename = os.replace   # every rename of a transaction goes through here (tests inject failures)
+def _rename(source, target) -> None:
+    os.replace(source, target)   # looked up at each call, so a test can make any one of them fail
 _committed: list[Path] = []   # outputs this process has replaced (for a true interrupt message)
 
 
@@ -283,6 +284,17 @@ class _Output:
         return getattr(self._handle, name)
 
 
+def _disarm_zip_writers(exc: BaseException, outs: list) -> None:
+    """A zip writer (np.savez) that failed on one of `outs` stays alive in the traceback and would
+    write its end record from `__del__` after the file is gone: detach it from the file."""
+    tb = exc.__traceback__
+    while tb is not None:
+        for value in list(tb.tb_frame.f_locals.values()):
+            if isinstance(value, zipfile.ZipFile) and any(value.fp is out for out in outs):
+                value.fp = None
+        tb = tb.tb_next
+
+
 def _create(path: Path, mode_of: Path | None):
     """A new temp file at `path` (O_EXCL), mode from the umask, or `mode_of`'s mode if it exists."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
@@ -372,8 +384,10 @@ def atomic_outputs(paths: Sequence[str | Path]) -> Iterator[list]:
                     os.fsync(item["handle"].fileno())
                     item["handle"].close()
             except OSError as exc:
+                _disarm_zip_writers(exc, [i["out"] for i in items])
                 raise _write_failure(named, exc, kept) from None
             except BaseException as exc:
+                _disarm_zip_writers(exc, [i["out"] for i in items])
                 recorded = next((i["out"].error for i in items if i["out"].error is not None), None)
                 if recorded is not None and not isinstance(exc, KeyboardInterrupt):
                     raise _write_failure(named, recorded, kept) from None   # torch/numpy wrapped it

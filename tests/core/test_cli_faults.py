@@ -15,6 +15,7 @@ import resource
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ import torch
 
 from model_core import __main__ as cli
 from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
-from model_core.safe_io import atomic_outputs
+from model_core.safe_io import OutputError, atomic_outputs
 from model_core.skeleton import preset
 
 REPO = Path(__file__).resolve().parents[2]
@@ -89,8 +90,20 @@ def _in_process(argv: list[str], capsys) -> Ran:
     return Ran(code, captured.err, captured.out)
 
 
-def _child(argv: list[str], tmp_path: Path, file_size: int | None = None, timeout: float = 120) -> Ran:
-    """Run `python -m model_core ARGV` in a child; returns its exit code, output and peak RSS."""
+def _spawn(command: list[str], **kwargs) -> subprocess.Popen:
+    """Popen, retried while the machine is too busy to fork (EAGAIN), as on a loaded CI runner."""
+    for attempt in range(60):
+        try:
+            return subprocess.Popen(command, **kwargs)
+        except BlockingIOError:
+            time.sleep(min(0.05 * 2 ** attempt, 1.0))
+    return subprocess.Popen(command, **kwargs)
+
+
+def _child(argv: list[str], tmp_path: Path, file_size: int | None = None, timeout: float = 120,
+           script: str | None = None) -> Ran:
+    """Run `python -m model_core ARGV` (or `python -c SCRIPT ARGV`) in a child; returns its exit code,
+    output and peak RSS."""
     def limits():
         resource.setrlimit(resource.RLIMIT_AS, (CHILD_ADDRESS_SPACE, CHILD_ADDRESS_SPACE))
         if file_size is not None:
@@ -100,8 +113,8 @@ def _child(argv: list[str], tmp_path: Path, file_size: int | None = None, timeou
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
     out_path, err_path = tmp_path / "child.out", tmp_path / "child.err"
     with open(out_path, "wb") as out, open(err_path, "wb") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "model_core"] + argv, stdout=out, stderr=err,
-                                env=env, cwd=tmp_path, preexec_fn=limits)
+        command = [sys.executable, "-m", "model_core"] if script is None else [sys.executable, "-c", script]
+        proc = _spawn(command + argv, stdout=out, stderr=err, env=env, cwd=tmp_path, preexec_fn=limits)
         try:
             _pid, status, usage = os.wait4(proc.pid, 0)
         finally:
@@ -124,10 +137,37 @@ def _assert_one_line_failure(ran: Ran, code: int, *needles: str, sampled: bool =
         assert "window 1/" not in ran.err, "sampling started before the bad input was noticed"
 
 
+# the settings that are no flags of their own: `--set KEY=VALUE`
+_AS_SETTINGS = {"--steps": "sampler.steps", "--sampler": "sampler.method", "--guidance": "sampler.guidance",
+                "--key-falloff": "sampler.constraint_falloff", "--threads": "threads",
+                "--max-minutes": "limits.max_minutes", "--max-variations": "limits.max_variations",
+                "--max-memory-gb": "limits.max_memory_gb"}
+_RENAMED = {"--checkpoint": "--model", "--pin-joints": "--pin", "--pin-from": "--reactor-from"}
+
+
+def _cli_words(argv: list[str]) -> list[str]:
+    """Old-style flags in the words of the generate parser in use (`--set KEY=VALUE` where it has it)."""
+    from model_core.generate import parser
+
+    known = parser()._option_string_actions
+    if "--set" not in known:
+        return argv
+    out, i = [], 0
+    while i < len(argv):
+        word = argv[i]
+        if word in _AS_SETTINGS and word not in known and i + 1 < len(argv):
+            out += ["--set", f"{_AS_SETTINGS[word]}={argv[i + 1]}"]
+            i += 2
+            continue
+        out.append(_RENAMED.get(word, word) if word not in known else word)
+        i += 1
+    return out
+
+
 def _generate(inputs, tmp_path, *extra: str, actor: Path | None = None, out: Path | None = None) -> list[str]:
     """generate argv; later repeats of an option (e.g. --steps) win, as in argparse."""
-    return ["generate", "--actor", str(actor or inputs["bvh"]), "--out", str(out or tmp_path / "reactor.bvh"),
-            "--steps", "1", "--device", "cpu", *extra]
+    return _cli_words(["generate", "--actor", str(actor or inputs["bvh"]), "--out",
+                       str(out or tmp_path / "reactor.bvh"), "--steps", "1", "--device", "cpu", *extra])
 
 
 # ---- every case: the exit code, one line, nothing changed --------------------------------------
@@ -361,3 +401,178 @@ def test_atomic_outputs_leave_targets_untouched_on_failure(tmp_path):
         assert a.read_text() == "old a"      # nothing is in place until every file is complete
     assert a.read_text() == "new a" and b.read_text() == "new b"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bvh", "b.bvh"]
+
+
+# ---- outputs: all replaced or none ----------------------------------------------------------------
+def _listing(folder: Path) -> list[str]:
+    return sorted(os.listdir(folder))
+
+
+def _old_outputs(folder: Path) -> dict[Path, tuple[bytes, int]]:
+    """Three targets: two earlier files (modes 0644 and 0640) and one that does not exist yet."""
+    a, b = folder / "out_1.bvh", folder / "out_2.bvh"
+    a.write_bytes(b"old 1")
+    b.write_bytes(b"old 2")
+    os.chmod(a, 0o644)
+    os.chmod(b, 0o640)
+    return {a: (b"old 1", 0o644), b: (b"old 2", 0o640)}
+
+
+def _unchanged(folder: Path, old: dict[Path, tuple[bytes, int]], listing: list[str]) -> None:
+    assert _listing(folder) == listing, "a file was added or left behind"
+    for path, (data, mode) in old.items():
+        assert path.read_bytes() == data and (path.stat().st_mode & 0o777) == mode, path
+
+
+@pytest.mark.parametrize("fail_at", range(1, 6))
+def test_a_failed_rename_at_any_point_replaces_no_output(fail_at, tmp_path, monkeypatch):
+    """The n-th rename of a 3-output transaction fails (an immutable file, a rename across devices):
+    every earlier file is back, byte for byte and mode, no new file stands, no temp file is left."""
+    old = _old_outputs(tmp_path)
+    targets = [tmp_path / f"out_{k}.bvh" for k in (1, 2, 3)]
+    listing = _listing(tmp_path)
+    real, calls = os.replace, []
+
+    def replace(source, target):
+        calls.append((source, target))
+        if len(calls) == fail_at:
+            raise OSError(18, "Invalid cross-device link")
+        return real(source, target)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(OutputError) as info:
+        with atomic_outputs(targets) as handles:
+            for handle in handles:
+                handle.write(b"new")
+    assert "untouched" in str(info.value)
+    _unchanged(tmp_path, old, listing)
+    monkeypatch.setattr(os, "replace", real)
+    with atomic_outputs(targets) as handles:   # and the same transaction, unhindered, replaces all
+        for handle in handles:
+            handle.write(b"new")
+    assert [t.read_bytes() for t in targets] == [b"new"] * 3
+
+
+def test_new_outputs_follow_the_umask_and_replaced_ones_keep_their_mode(tmp_path):
+    old = _old_outputs(tmp_path)
+    previous = os.umask(0o022)
+    try:
+        with atomic_outputs([tmp_path / f"out_{k}.bvh" for k in (1, 2, 3)]) as handles:
+            for handle in handles:
+                handle.write(b"new")
+    finally:
+        os.umask(previous)
+    assert [(p.stat().st_mode & 0o777) for p in old] == [0o644, 0o640]
+    assert (tmp_path / "out_3.bvh").stat().st_mode & 0o777 == 0o644
+
+
+_SWAP_CHILD = """
+import os, signal, sys
+from pathlib import Path
+from model_core import safe_io
+folder, action, at = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+real, calls = os.replace, [0]
+def replace(source, target):
+    calls[0] += 1
+    if calls[0] == at:
+        os.kill(os.getpid(), getattr(signal, action))
+    return real(source, target)
+os.replace = replace
+try:
+    with safe_io.atomic_outputs([folder / f"out_{k}.bvh" for k in (1, 2, 3)]) as handles:
+        for handle in handles:
+            handle.write(b"new")
+except KeyboardInterrupt:
+    print("interrupted after", [(folder / f"out_{k}.bvh").read_bytes() for k in (1, 2)])
+    sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("action,at", [("SIGINT", 2), ("SIGTERM", 2), ("SIGINT", 4), ("SIGTERM", 5)])
+def test_a_signal_during_the_renames_waits_until_all_are_in_place(action, at, tmp_path):
+    """SIGINT/SIGTERM while the outputs are renamed into place: all three are replaced, then the
+    signal takes effect (never 2 of 3)."""
+    _old_outputs(tmp_path)
+    ran = _child([str(tmp_path), action, str(at)], tmp_path, script=_SWAP_CHILD)
+    assert ran.code == 130, (ran.code, ran.err)
+    assert [(tmp_path / f"out_{k}.bvh").read_bytes() for k in (1, 2, 3)] == [b"new"] * 3
+    assert _listing(tmp_path) == ["out_1.bvh", "out_2.bvh", "out_3.bvh"]
+
+
+@pytest.mark.parametrize("at", range(1, 6))
+def test_a_kill_during_the_renames_is_rolled_back_by_the_next_run(at, tmp_path):
+    """kill -9 at the n-th rename: the next run into that folder puts every earlier file back and
+    removes what the killed run left (and only that: the user's look-alike files stay)."""
+    old = _old_outputs(tmp_path)
+    mine = {".out_1.bvh.tmp": b"user 1", ".out_1.bvh.x1y2z3w4.part": b"user 2", "out_1.bvh.remos-old": b"user 3"}
+    for name, data in mine.items():
+        (tmp_path / name).write_bytes(data)
+    listing = _listing(tmp_path)
+    ran = _child([str(tmp_path), "SIGKILL", str(at)], tmp_path, script=_SWAP_CHILD)
+    assert ran.code == -signal.SIGKILL, (ran.code, ran.err)
+    with atomic_outputs([tmp_path / "other.bvh"]) as (handle,):   # a later run, another output
+        handle.write(b"other")
+    _unchanged(tmp_path, old, sorted(listing + ["other.bvh"]))
+    assert all((tmp_path / name).read_bytes() == data for name, data in mine.items())
+
+
+def test_kill_after_the_temp_file_appears_leaves_nothing_a_later_run_keeps(tmp_path):
+    """A run killed while writing leaves hidden temp files; the next run into that folder removes them."""
+    _old_outputs(tmp_path)
+    script = _SWAP_CHILD.replace("handle.write(b\"new\")", "handle.write(b\"new\"); handle.flush(); "
+                                 "os.kill(os.getpid(), signal.SIGKILL)")
+    ran = _child([str(tmp_path), "SIGKILL", "99"], tmp_path, script=script)
+    assert ran.code == -signal.SIGKILL
+    assert len(_listing(tmp_path)) > 2, "the killed run left no temp file: the test tests nothing"
+    with atomic_outputs([tmp_path / "out_1.bvh"]) as (handle,):
+        handle.write(b"later")
+    assert _listing(tmp_path) == ["out_1.bvh", "out_2.bvh"]
+    assert (tmp_path / "out_1.bvh").read_bytes() == b"later"
+
+
+def test_set_defaults_never_touches_a_users_tmp_file_and_says_a_full_disk(tmp_path):
+    """`set-defaults` writes through a unique temp name: a user's `<checkpoint>.tmp` stays, and on a
+    full disk it exits 2 with one line, the checkpoint byte-identical, nothing left."""
+    ck = tmp_path / "model.pt"
+    ck.write_bytes(STARTER.read_bytes())
+    os.chmod(ck, 0o640)
+    users = tmp_path / "model.pt.tmp"
+    users.write_bytes(b"the user's own file")
+    before = _tree_hashes(tmp_path)
+    ran = _child(["set-defaults", str(ck), "--sampler", "reaction_strength=0.5"], tmp_path,
+                 file_size=ck.stat().st_size // 2)
+    _assert_one_line_failure(ran, 2, "could not write", "model.pt", "untouched", sampled=True)
+    assert _tree_hashes(tmp_path) == before and _listing(tmp_path) == ["model.pt", "model.pt.tmp"]
+    ran = _child(["set-defaults", str(ck), "--sampler", "reaction_strength=0.5"], tmp_path)
+    assert ran.code == 0, ran.err
+    assert users.read_bytes() == b"the user's own file" and ck.stat().st_mode & 0o777 == 0o640
+    assert _listing(tmp_path) == ["model.pt", "model.pt.tmp"]
+
+
+def test_npz_output_on_a_full_disk_is_one_line(inputs, tmp_path):
+    out = tmp_path / "reactor.npz"
+    out.write_bytes(b"earlier")
+    ran = _child(_generate(inputs, tmp_path, "--variations", "4", out=out), tmp_path, file_size=20_000)
+    _assert_one_line_failure(ran, 2, "could not write", "reactor.npz", sampled=True)
+    assert "Exception ignored" not in ran.err and "ValueError" not in ran.err, ran.err
+    assert out.read_bytes() == b"earlier" and _listing(tmp_path) == ["reactor.npz"]
+
+
+def test_interrupt_during_the_renames_of_a_run_says_what_was_written(inputs, tmp_path, capsys, monkeypatch):
+    """Ctrl+C while a 3-variation run renames its outputs: all three are written and the message says so."""
+    for k in (1, 2, 3):
+        (tmp_path / f"reactor_{k}.bvh").write_text("earlier\n")
+    real, calls = os.replace, []
+
+    def replace(source, target):
+        calls.append(target)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(source, target)
+
+    monkeypatch.setattr(os, "replace", replace)
+    ran = _in_process(_generate(inputs, tmp_path, "--variations", "3"), capsys)
+    assert ran.code == 130, ran.err
+    assert all(read_bvh(tmp_path / f"reactor_{k}.bvh").num_frames == 40 for k in (1, 2, 3))
+    assert "interrupted after every output was written" in ran.error_line and "none was changed" not in ran.err
+    assert _listing(tmp_path) == ["reactor_1.bvh", "reactor_2.bvh", "reactor_3.bvh"]
