@@ -22,6 +22,51 @@ class ConfigError(ValueError):
     """A configuration file or value is wrong; the message says what to fix."""
 
 
+INF = math.inf
+
+
+def check_ranges(obj, section: str) -> None:
+    """Every numeric field of a config section lies in its RANGES entry (NaN never does)."""
+    for name, (low, high) in RANGES.get(section, {}).items():
+        value = getattr(obj, name)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{section}.{name} must be a number, not {value!r}")
+        if not low <= value <= high:
+            raise ConfigError(f"{section}.{name} = {value!r} is outside its range {low:g} to {high:g}")
+
+
+# the plausible range of every numeric setting: a value beyond it is a typo or a damaged file, and
+# would otherwise be taken (memory, time) before anything noticed
+RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "model": {"d_model": (1, 8192), "decoder_layers": (1, 64), "encoder_layers": (0, 64), "heads": (1, 128),
+              "ffn": (1, 65536), "dropout": (0.0, 1.0), "skip_sigma": (0.0, 100.0), "known_frames": (0.0, 1.0)},
+    "diffusion": {"steps": (2, 100_000), "beta_start": (0.0, 1.0), "beta_end": (0.0, 1.0)},
+    "sampler": {"steps": (1, 100_000), "eta": (0.0, 1.0), "guidance": (0.0, 100.0),
+                "contact_threshold": (0.0, 10.0), "window_overlap": (0, 1024), "window_batch": (1, 4096),
+                "relocation_speed": (0.0, 20.0), "actor_pace_factor": (0.0, 100.0),
+                "constraint_falloff": (0, 240), "contact_guidance": (0.0, 1.0), "reaction_strength": (0.0, 10.0),
+                "hand_reaction_strength": (0.0, 10.0), "continue_context": (1, 1024)},
+    "cleanup": {"smooth_seconds": (0.0, 5.0), "step_start_speed": (0.0, 20.0), "step_adjust_distance": (0.0, 5.0),
+                "step_height": (0.0, 2.0), "contact_height": (0.0, 1.0), "release_height": (0.0, 2.0),
+                "contact_speed": (0.0, 20.0), "release_speed": (0.0, 50.0), "min_contact_seconds": (0.0, 10.0),
+                "blend_seconds": (0.0, 10.0), "floor_percentile": (0.0, 50.0), "max_airborne_seconds": (0.0, 60.0),
+                "reach_drop_speed": (0.0, INF)},   # inf: no limit
+    "loss": {"reconstruction": (0.0, 1e6), "reaction": (0.0, 1e6), "kinematic": (0.0, 1e6), "velocity": (0.0, 1e6),
+             "acceleration": (0.0, 1e6), "bone": (0.0, 1e6), "foot": (0.0, 1e6), "foot_start_epoch": (0, 10 ** 9),
+             "foot_contact_speed": (0.0, 10.0)},
+    "data": {"fps": (1.0, 1000.0), "window": (4, 1024), "stride": (1, 1024), "holdout_fraction": (0.0, 1.0),
+             "holdout_start": (0.0, 1.0), "time_warp": (0.0, 0.9), "yaw_degrees": (0.0, 360.0),
+             "time_reverse": (0.0, 1.0), "bvh_scale": (1e-6, 1e3), "seed": (0, 2 ** 63 - 1), "solo_offset": (0.0, 100.0)},
+    "train": {"lr": (0.0, 10.0), "batch_size": (1, 65536), "steps": (0, 10 ** 9), "lr_step_epochs": (1, 10 ** 9),
+              "lr_gamma": (0.0, 1.0), "grad_clip": (0.0, 1e9), "log_every": (1, 10 ** 9),
+              "validate_every": (1, 10 ** 9), "checkpoint_every": (1, 10 ** 9), "seed": (0, 2 ** 63 - 1),
+              "pretrain_steps": (0, 10 ** 9), "solo_rate": (0.0, 1.0), "actor_dropout": (0.0, 1.0),
+              "time_budget_minutes": (0.0, 10 ** 7)},
+}
+
+
 FAMILIES = ("remos", "official")
 GUIDANCE_KINDS = ("remos", "official")
 
@@ -109,6 +154,7 @@ class ModelConfig:
                 raise ConfigError(f"model.{name} must be at least 1")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError("model.dropout must be in [0, 1)")
+        check_ranges(self, "model")
 
 
 @dataclass(frozen=True)
@@ -127,6 +173,7 @@ class DiffusionConfig:
             raise ConfigError(f"diffusion.schedule must be 'linear' or 'cosine', not {self.schedule!r}")
         if not 0 < self.beta_start < self.beta_end < 1:
             raise ConfigError("diffusion betas need 0 < beta_start < beta_end < 1")
+        check_ranges(self, "diffusion")
 
 
 @dataclass(frozen=True)
@@ -231,6 +278,7 @@ class SamplerConfig:
                               f"(= reaction_strength), not {hand!r}")
         if not 0.0 <= self.contact_guidance <= 1.0:
             raise ConfigError("sampler.contact_guidance must be in [0, 1] (share of the hand gap closed per step)")
+        check_ranges(self, "sampler")
 
     def at_strength(self, strength: float) -> "SamplerConfig":
         """This config with one reaction strength for both stages (a user's explicit choice)."""
@@ -288,6 +336,7 @@ class CleanupConfig:
             raise ConfigError("cleanup.reach_drop_speed must be > 0 (m/s; inf = no limit)")
         if not 0.0 <= self.floor_percentile < 50.0:
             raise ConfigError("cleanup.floor_percentile must be in [0, 50)")
+        check_ranges(self, "cleanup")
 
 
 @dataclass(frozen=True)
@@ -312,6 +361,7 @@ class LossConfig:
         if self.noise_weighted not in ("reconstruction", "squared"):
             raise ConfigError("loss.noise_weighted must be 'reconstruction' or 'squared', "
                               f"not {self.noise_weighted!r}")
+        check_ranges(self, "loss")
 
 
 @dataclass(frozen=True)
@@ -345,6 +395,10 @@ class DataConfig:
     solo_root: str = ""
     solo_holdout: tuple[str, ...] = ()  # held-out trials (file stems, e.g. "002_02"), whole
     solo_offset: float = 1.0            # metres: random ground-plane placement of solo windows
+
+    def __post_init__(self) -> None:
+        check_ranges(self, "data")
+
 
 
 # [data] fields that only change how training windows are drawn, not what the model sees: a
@@ -407,6 +461,7 @@ class TrainConfig:
         unknown = sorted(set(self.stages) - {"body", "hand"})
         if unknown or not self.stages:
             raise ConfigError(f"train.stages must be a non-empty subset of ['body', 'hand'], got {list(self.stages)}")
+        check_ranges(self, "train")
 
 
 @dataclass(frozen=True)

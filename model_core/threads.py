@@ -41,12 +41,32 @@ def default_threads() -> int:
     return max(1, min(MAX_DEFAULT_THREADS, physical_cores() - 1))
 
 
+def max_threads() -> int:
+    """The most CPU threads a run may ask for: the CPUs this process may run on (>= 1)."""
+    cpus = _usable_cpus()
+    return max(1, len(cpus) if cpus else (os.cpu_count() or 1), physical_cores())
+
+
+def check_threads(requested) -> int:
+    """A requested thread count as an int: 0 (automatic) to `max_threads()`; ValueError otherwise."""
+    most = max_threads()
+    if isinstance(requested, bool) or not isinstance(requested, int) or not 0 <= requested <= most:
+        raise ValueError(f"threads must be a whole number from 0 (automatic) to {most} (the CPU cores this "
+                         f"machine gives the process), got {requested!r}")
+    return requested
+
+
+_held_before: set[int] = set()   # counts this process had before a set_threads: always allowed back
+
+
 def set_threads(requested: int = 0) -> int:
-    """Apply a torch intra-op thread count (0: `default_threads()`); returns the previous count."""
+    """Apply a torch intra-op thread count (0: `default_threads()`, at most `max_threads()`, checked
+    before torch is touched); returns the previous count, which may always be set back."""
     import torch
-    if requested < 0:
-        raise ValueError(f"threads must be 0 (automatic) or a positive count, got {requested}")
     previous = torch.get_num_threads()
+    if requested not in _held_before:
+        check_threads(requested)
+    _held_before.add(previous)
     n = requested or default_threads()
     if previous != n:
         torch.set_num_threads(n)
