@@ -1,6 +1,11 @@
 """Training: one stage at a time (body, then hands), CPU or GPU, torchrun/DDP ready.
 
     python -m model_core train --config cmu_starter [--stage body] [--steps N] [--minutes M] [--resume]
+    python -m model_core train --config cmu_starter_recipe [--out DIR] [--set SECTION.KEY=VALUE ...]
+
+A recipe (a TOML file with `[[run]]` tables, e.g. `configs/cmu_starter_recipe.toml`, the shipped
+starter's) chains runs: each run changes the sections it names, keeps what the runs before it
+set and starts from the weights of the run before it; `--set` applies to every run.
 
 Per stage: `train.pretrain_steps` on single-person windows only (`data.solo_root`, the actor
 "absent"), then `train.steps` on the pairs with `train.solo_rate` of each batch taken from the
@@ -20,13 +25,17 @@ import dataclasses
 import os
 import sys
 import time
+import tomllib
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch.utils.data import DataLoader
 
 from .checkpoint import load_checkpoint, read_payload, save_checkpoint
-from .config import BODY_LAYOUT_FIELDS, DATA_AUGMENTATIONS, MODEL_REPARAMETRIZATIONS, RemosConfig, load_config
+from .config import (BODY_LAYOUT_FIELDS, CONFIG_DIR, DATA_AUGMENTATIONS, MODEL_REPARAMETRIZATIONS, ConfigError,
+                     RemosConfig, config_from_dict, load_config)
 from .model import ReMoS
 from .devices import resolve_device
 from .skeleton import preset
@@ -334,20 +343,131 @@ def _prior_parameters(model, stage: str) -> list[torch.nn.Parameter]:
     return [p for p in model.stage_parameters(stage) if id(p) not in actor and p.requires_grad]
 
 
+@dataclass(frozen=True)
+class RecipeRun:
+    """One training run of a recipe: its name and its whole config (out_dir and init_from unset)."""
+
+    name: str
+    config: RemosConfig
+
+
+def _merged(base: dict, over: dict) -> dict:
+    """`base` with `over`'s keys replacing its own, tables merged key by key."""
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _config_path(name_or_path: str | Path) -> Path:
+    """A config name ('cmu_starter_recipe') or a TOML path -> the file."""
+    path = Path(name_or_path)
+    return CONFIG_DIR / f"{name_or_path}.toml" if not path.suffix else path
+
+
+def is_recipe(name_or_path: str | Path) -> bool:
+    """Whether the config file holds `[[run]]` tables (a recipe) rather than one config."""
+    path = _config_path(name_or_path)
+    try:
+        return "run" in tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False   # load_config reports what is wrong with it
+
+
+def load_recipe(name_or_path: str | Path, assignments: dict[str, dict[str, Any]] | None = None) -> list[RecipeRun]:
+    """The runs of a recipe, each with its cumulative config; `assignments` ({section: {key: value}}) apply to all."""
+    path = _config_path(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"recipe {path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"recipe {path}: not valid TOML: {exc}") from None
+    runs = data.pop("run", None)
+    if not isinstance(runs, list) or not runs or not all(isinstance(r, dict) for r in runs):
+        raise ConfigError(f"recipe {path}: needs one or more [[run]] tables")
+    base = data.pop("base", None)
+    current: dict = {}
+    if base is not None:
+        beside = path.parent / str(base)
+        current = load_config(beside if beside.suffix and beside.exists() else base).to_dict()
+    current = _merged(current, data)
+    out, names = [], set()
+    for index, run in enumerate(runs, 1):
+        run = dict(run)
+        name = run.pop("name", None)
+        if not isinstance(name, str) or not name or "/" in name or name in names:
+            raise ConfigError(f"recipe {path}: run {index} needs a name of its own (a folder name)")
+        names.add(name)
+        if "init_from" in run.get("train", {}) or "out_dir" in run.get("train", {}):
+            raise ConfigError(f"recipe {path}: run {name!r} sets train.init_from/out_dir; a recipe chains its "
+                              "runs itself (each starts from the one before it, in <out>/<name>)")
+        current = _merged(current, run)
+        settings = _merged(current, assignments or {})
+        out.append(RecipeRun(name, config_from_dict(settings, where=f"{path} run {name!r}")))
+    return out
+
+
+def train_recipe(runs: list[RecipeRun], out_dir: str | Path, resume: bool = False) -> Path:
+    """Train the runs in order, each from the one before it; a run whose final.pt exists is kept."""
+    previous = ""
+    for index, run in enumerate(runs, 1):
+        out = Path(out_dir) / run.name
+        final = out / "final.pt"
+        if final.exists():
+            _log(f"== recipe run {index}/{len(runs)} {run.name}: {final} exists, kept")
+        else:
+            _log(f"== recipe run {index}/{len(runs)} {run.name}" + (f", from {previous}" if previous else ""))
+            config = dataclasses.replace(run.config, train=dataclasses.replace(
+                run.config.train, init_from=previous, out_dir=str(out)))
+            final = train(config, resume=resume and (out / "last.pt").exists())
+        previous = str(final)
+    return Path(previous)
+
+
+def _assignments(texts: list[str]) -> dict[str, dict[str, Any]]:
+    """`--set SECTION.KEY=VALUE` texts -> {section: {key: value}} (values read as TOML)."""
+    out: dict[str, dict[str, Any]] = {}
+    for text in texts:
+        key, sep, value = text.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name:
+            raise ConfigError(f"--set {text!r}: write SECTION.KEY=VALUE, e.g. train.steps=10")
+        try:
+            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value.strip()
+        out.setdefault(section, {})[name] = parsed
+    return out
+
+
 def main(argv: list[str]) -> int:
     """CLI entry: python -m model_core train --config NAME_OR_TOML [...]."""
     p = argparse.ArgumentParser(prog="python -m model_core train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", required=True, help="shipped config name or a TOML file")
-    p.add_argument("--stage", choices=["body", "hand"], help="train only this stage")
+    p.add_argument("--config", required=True, help="shipped config or recipe name, or a TOML file")
+    p.add_argument("--stage", choices=["body", "hand"], help="train only this stage (not for a recipe)")
     p.add_argument("--steps", type=int, help="override train.steps (per stage)")
-    p.add_argument("--out", help="override train.out_dir")
+    p.add_argument("--out", help="override train.out_dir (a recipe: the folder of its runs)")
     p.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
     p.add_argument("--minutes", type=float, help="override train.time_budget_minutes (0 = no budget)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one config key (every run of a recipe), e.g. train.pretrain_steps=10")
     args = p.parse_args(argv)
-    config = load_config(args.config)
+    assignments = _assignments(args.set)
+    if args.steps is not None:
+        assignments.setdefault("train", {})["steps"] = args.steps
     if args.minutes is not None:
-        config = dataclasses.replace(config, train=dataclasses.replace(config.train, time_budget_minutes=args.minutes))
-    train(config, stages=(args.stage,) if args.stage else None, resume=args.resume,
-          steps=args.steps, out_dir=args.out)
+        assignments.setdefault("train", {})["time_budget_minutes"] = args.minutes
+    if is_recipe(args.config):
+        if args.stage:
+            raise ConfigError("--stage is for one config; a recipe's runs name their own stages")
+        runs = load_recipe(args.config, assignments)
+        final = train_recipe(runs, args.out or f"runs/{_config_path(args.config).stem}", resume=args.resume)
+        _log(f"recipe done: {final}")
+        return 0
+    config = load_config(args.config)
+    if assignments:
+        config = config_from_dict(_merged(config.to_dict(), assignments), where="--set")
+    train(config, stages=(args.stage,) if args.stage else None, resume=args.resume, out_dir=args.out)
     return 0

@@ -1,8 +1,8 @@
 """Build the Blender extension zip: `python tools/build_extension.py [--out dist/]` (or `make extension`).
 
 Stages `remos_blender/` as the package root, copies `model_core/` into it as the subpackage
-the add-on's import shim expects (`<addon>/model_core`: python files, configs/*.toml,
-checkpoints/*.pt and MODEL_CARD.md), writes `addon_manifest.toml` as `blender_manifest.toml`,
+the add-on's import shim expects (`<addon>/model_core`: python files, configs/*.toml, the
+shipped starter checkpoint and MODEL_CARD.md), writes `addon_manifest.toml` as `blender_manifest.toml`,
 then builds and validates the zip with Blender's own extension tool: `blender --command
 extension build|validate` when a `blender` binary is on PATH, else the `blender_ext.py` that
 ships inside the `bpy` wheel, run with this Python.
@@ -23,8 +23,10 @@ REPO = Path(__file__).resolve().parents[1]
 MANIFEST = "addon_manifest.toml"
 ADDON_DIR = "remos_blender"
 CORE_DIR = "model_core"
-# What goes into the staged model_core besides its python files (paths relative to model_core).
-CORE_DATA = ("configs/*.toml", "checkpoints/*.pt", "checkpoints/MODEL_CARD.md")
+# What goes into the staged model_core besides its python files (paths relative to model_core):
+# the one shipped checkpoint by name, so that a model trained into the folder stays out.
+SHIPPED_CHECKPOINT = "checkpoints/remos_cmu_starter.pt"
+CORE_DATA = ("configs/*.toml", SHIPPED_CHECKPOINT, "checkpoints/MODEL_CARD.md")
 SKIP_DIRS = {"__pycache__", "tests", ".pytest_cache"}
 LICENSE_FILES = ("LICENSE", "LICENSE.txt", "COPYING")
 

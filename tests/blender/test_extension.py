@@ -64,7 +64,7 @@ SESSION = textwrap.dedent(r'''
     s = scene.remos
     s.actor, s.reactor = actor, reactor
     s.checkpoint = ""                      # the default installed model
-    s.sampler, s.steps, s.seed, s.variations, s.device = "DDIM", 3, 7, 1, "CPU"
+    s.quality, s.steps, s.seed, s.variations, s.device = "BEST", 3, 7, 1, "CPU"
     report["default_checkpoint"] = str(addon.model_bridge.default_checkpoint())
     report["generate"] = sorted(bpy.ops.remos.generate_reaction())
     report["status"] = s.status
@@ -116,8 +116,15 @@ def test_zip_layout(built_zip):
             "model_core/configs/cpu.toml"} <= names
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc") or n.startswith("tests/")]
     assert not [n for n in names if n.startswith("remos_blender/")], "the add-on must be the zip's root"
-    for ckpt in sorted((REPO / "model_core" / "checkpoints").glob("*.pt")):
-        assert f"model_core/checkpoints/{ckpt.name}" in names
+    assert [n for n in names if n.endswith(".pt")] == ["model_core/checkpoints/remos_cmu_starter.pt"]
+
+
+def test_zip_holds_one_checkpoint_and_stays_small(built_zip):
+    """The extension carries the shipped starter alone and stays at most 3 MB."""
+    with zipfile.ZipFile(built_zip) as archive:
+        checkpoints = [i for i in archive.infolist() if i.filename.endswith(".pt")]
+    assert len(checkpoints) == 1 and checkpoints[0].filename.endswith("/remos_cmu_starter.pt")
+    assert built_zip.stat().st_size <= 3_000_000, f"{built_zip.stat().st_size / 1e6:.2f} MB"
 
 
 def test_validator_rejects_a_bad_manifest(tmp_path):

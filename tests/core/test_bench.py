@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -5,6 +7,8 @@ from model_core import bench
 from model_core.config import ConfigError, ModelConfig, SamplerConfig, load_config
 from model_core.model import ReMoS
 from model_core.skeleton import preset
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_sampler_specs_parse_and_bad_ones_say_how_to_write_them():
@@ -75,7 +79,7 @@ def test_window_flops_count_the_no_actor_pass_of_a_guided_stage():
 
 
 def test_the_attention_floor_follows_the_models_attention_layout():
-    cfg = load_config("experiments/cpu_factorized")
+    cfg = load_config(REPO / "experiments" / "configs" / "cpu_factorized.toml")
     model = ReMoS.from_config(cfg, preset("cmu"), window=10)
     j = preset("cmu").num_body
     # per decoder layer: self (frames of joints, joints of frames), then cross (the same)

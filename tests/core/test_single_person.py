@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from model_core.checkpoint import load_checkpoint
-from model_core.config import ConfigError, load_config
+from model_core.config import ConfigError, SamplerConfig
 from model_core.model import ReMoS
 from model_core.motion.asfamc import (AsfAmcError, bone_end_positions, joint_positions_from_amc, parse_amc,
                                       parse_asf, read_amc, read_asf)
@@ -18,7 +18,12 @@ from model_core.normalization import to_model, to_world, window_frame
 from model_core.prior_eval import knee_angles, seed_spread
 from model_core.sampler import ReactionSampler
 from model_core.skeleton import CMU_REST_OFFSETS_M, preset, rest_positions
-from model_core.train import train
+from model_core.train import load_recipe, train
+
+
+def starter_first_run():
+    """The config of the shipped starter's first run (its single-person prior and pair phase)."""
+    return load_recipe("cmu_starter_recipe")[0].config
 
 TWO_BONES = """:version 1.10
 :units
@@ -107,7 +112,7 @@ def test_asf_amc_and_cc_bvh_of_one_trial_agree_on_the_cmu_skeleton(cmu_single_di
 
 def test_solo_trials_load_grounded_and_held_out_whole(cmu_single_dir):
     sk = preset("cmu")
-    cfg = load_config("cmu_starter_v2").data
+    cfg = starter_first_run().data
     cfg = dataclasses.replace(cfg, solo_root=str(cmu_single_dir))
     train_set, val_set = solo_datasets(cfg, sk)
     train_trials = {trial_key(s.take) for s in train_set.segments}
@@ -138,7 +143,8 @@ def test_first_frame_ground_origin_keeps_heights_and_the_actors_path():
 
 
 def _null_model(**model):
-    cfg = load_config("cmu_starter_v2")
+    # the sampler fused over 8-frame windows (the starter's continued windows need longer ones)
+    cfg = dataclasses.replace(starter_first_run(), sampler=SamplerConfig())
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=16, heads=2, ffn=32, **model))
     torch.manual_seed(0)
     return ReMoS.from_config(cfg, preset("cmu"), window=8)
@@ -210,7 +216,7 @@ def _tiny_run(cfg, cmu_single_dir, cmu_pair_dir, tmp_path, **train_options):
 def test_both_phases_of_both_stages_train_from_the_shared_single_person_data(cmu_single_dir, cmu_pair_dir, tmp_path):
     """pretrain on single-person windows, then pair + single windows with actor dropout."""
     torch.set_num_threads(1)
-    cfg = _tiny_run(load_config("cmu_starter_v2"), cmu_single_dir, cmu_pair_dir, tmp_path, steps=2)
+    cfg = _tiny_run(starter_first_run(), cmu_single_dir, cmu_pair_dir, tmp_path, steps=2)
     model = load_checkpoint(train(cfg))
     info = model.checkpoint_extra["train"]
     assert set(info["stages"]) == {"body", "hand"} and info["stages"]["body"]["steps"] == 4
@@ -227,8 +233,8 @@ def test_pair_steps_that_train_the_actor_pathway_keep_the_single_person_prior(cm
     """pair_trains = "actor": after pretraining only the actor encoder, cross-attention and
     "no actor" memory change; the prior is saved on its own at the phase switch."""
     torch.set_num_threads(1)
-    cfg = _tiny_run(load_config("experiments/cmu_starter_v4_frozen_prior"), cmu_single_dir, cmu_pair_dir,
-                    tmp_path, steps=3, stages=("body",))
+    cfg = _tiny_run(starter_first_run(), cmu_single_dir, cmu_pair_dir, tmp_path, steps=3, stages=("body",),
+                    pair_trains="actor")
     assert cfg.train.pair_trains == "actor"
     final = load_checkpoint(train(cfg))
     prior = load_checkpoint(tmp_path / "pretrained_body.pt")

@@ -10,14 +10,10 @@ from model_core.choreography import handshake_actor
 from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
 from model_core.motion.resample import resample
 from model_core.sampler import ReactionSampler
+from model_core.train import load_recipe
 
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints"
 STARTER = CHECKPOINTS / "remos_cmu_starter.pt"
-STARTER_V1 = CHECKPOINTS / "remos_cmu_starter_v1.pt"
-STARTER_V2 = CHECKPOINTS / "remos_cmu_starter_v2.pt"
-STARTER_V3 = CHECKPOINTS / "remos_cmu_starter_v3.pt"
-STARTER_V31 = CHECKPOINTS / "remos_cmu_starter_v31.pt"
-STARTER_V32 = CHECKPOINTS / "remos_cmu_starter_v32.pt"
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +25,7 @@ def plausible(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
     assert np.isfinite(reactor).all()
     bones = [(j, p) for j, p in enumerate(skeleton.parents) if p >= 0]
     lengths = np.array([[np.linalg.norm(f[j] - f[p]) for j, p in bones] for f in reactor])
-    # bones keep their length (m) in the raw output, roughly: v3's foot-toe bone drifts by up
-    # to 5 cm (std) on the pair's parting (MODEL_CARD.md); the pipeline's cleanup restores them
+    # bones keep their length (m) in the raw output, roughly; the pipeline's cleanup restores them
     assert lengths.std(axis=0).max() < 0.06
     height = reactor[:, :, 1].max(axis=1) - reactor[:, :, 1].min(axis=1)
     assert 1.0 < np.median(height) < 2.0                        # a standing person
@@ -53,61 +48,62 @@ def on_the_floor(reactor: np.ndarray, actor: np.ndarray, skeleton) -> None:
 def test_starter_metadata(starter):
     assert starter.skeleton.name == "cmu" and starter.fps == 30.0 and starter.window == 24
     assert starter.checkpoint_extra["train"]["stages"].keys() == {"body", "hand"}
-    # v3: a single-person motion prior, a "no actor" input, floor-relative windows, the body
-    # fed to the network relative to its root, fine-tuned with a stronger acceleration loss
+    # a single-person motion prior, a "no actor" input, floor-relative windows, the body fed to
+    # the network relative to its root, a strong acceleration loss, half the pair windows
+    # played backwards, 2 heads of 32, the feet in window space as per-frame steps, a 400x bone
+    # loss, and known frames clean in half of the body windows (so that windows sampled one
+    # after another continue the clip)
     assert starter.config.data.origin == "first_frame_ground" and set(starter.null_actor) == {"body", "hand"}
     assert starter.checkpoint_extra["train"]["solo_train_windows"] > 10000
     assert starter.config.model.root_relative and starter.config.loss.acceleration == 20.0
-    # v3.1: v3's body stage continued with half the pair windows played backwards
-    assert starter.config.data.time_reverse == 0.5
-    # v3.2: v3.1 split into 2 heads of 32, retrained, then its body given a single-person phase again
-    assert starter.config.model.heads == 2
-    # v12: v3.2's body continued with the feet in the window's input and output (v9), a 400x bone
-    # loss (v9), the foot velocity loss (v10), then a share of windows with known frames clean
-    # in the network's input (v12), so that windows sampled one after another continue the clip
+    assert starter.config.data.time_reverse == 0.5 and starter.config.model.heads == 2
     m = starter.config.model
     assert m.window_feet and m.foot_velocity and m.known_frames == 0.5 and starter.config.loss.bone == 400.0
-    chain, record = [], starter.checkpoint_extra["train"]
-    while "fine_tuned_from" in record:
-        chain.append(record["fine_tuned_from"]["path"])
-        record = record["fine_tuned_from"]["train"]
-    assert [Path(p).parent.name for p in chain[:3]] == ["cmu_starter_v10_foot_steps", "cmu_starter_v9_window_feet_bone400",
-                                                        "cmu_starter_v9_window_feet"]
-    assert chain[3].endswith("remos_cmu_starter.pt")                 # v3.2, shipped under that name then
     sampler = starter.config.sampler
     assert sampler.long_clips == "continue" and sampler.continue_context == 8
     assert sampler.relocation_speed == 0.45 and (sampler.reaction_strength, sampler.hand_reaction_strength) == (0.5, 1)
 
 
-def test_the_previous_starters_stay_loadable_by_path():
-    v32 = load_checkpoint(STARTER_V32)
-    assert v32.config.model.heads == 2 and not v32.config.model.known_frames
-    assert v32.config.sampler.long_clips == "fused" and v32.config.sampler.relocation_speed == 0.45
-    assert v32.checkpoint_extra["train"]["pretrain_steps"] == 1500
-    v31 = load_checkpoint(STARTER_V31)
-    assert v31.config.model.heads == 4 and v31.config.data.time_reverse == 0.5
-    assert v31.checkpoint_extra["train"]["fine_tuned_from"]["path"].endswith("remos_cmu_starter_v3.pt")
+def _lineage(train_record: dict) -> list[dict]:
+    """The training records of a checkpoint's runs, first run first."""
+    chain = [train_record]
+    while "fine_tuned_from" in chain[-1]:
+        chain.append(chain[-1]["fine_tuned_from"]["train"])
+    return chain[::-1]
 
 
-def _moves_in(model, actor: np.ndarray) -> float:
-    """Metres the reactor's root walks toward the actor's first-frame root in one raw window (2 seeds)."""
-    cfg = dataclasses.replace(model.config.sampler, steps=20)
-    out = ReactionSampler(model, cfg, device="cpu").run(actor, variations=2, seed=0).run_to_end()
-    root = model.skeleton.index(model.skeleton.root)
-    gap = lambda r: np.linalg.norm((r - actor[0, root])[:, [0, 2]], axis=-1)   # noqa: E731
-    return float(np.mean(gap(out[:, 0, root]) - gap(out[:, -1, root])))
+def test_the_recipe_is_the_starters_config_and_its_runs_are_the_recorded_ones(starter):
+    """configs/cmu_starter_recipe.toml: its last run's config is the one stored with the starter
+    (but where the runs wrote), and its runs are the ten recorded in the starter's lineage, with
+    their stages, step counts and data."""
+    runs = load_recipe("cmu_starter_recipe")
+    unset = {"out_dir": "", "init_from": ""}
+    stored = dataclasses.replace(starter.config, train=dataclasses.replace(starter.config.train, **unset))
+    last = runs[-1].config
+    assert dataclasses.replace(last, train=dataclasses.replace(last.train, **unset)) == stored
+    records = _lineage(starter.checkpoint_extra["train"])
+    assert len(records) == len(runs) == 10
+    for run, record in zip(runs, records):
+        train_cfg = run.config.train
+        assert record["pretrain_steps"] == train_cfg.pretrain_steps, run.name
+        for stage in train_cfg.stages:
+            assert record["stages"][stage]["steps"] == train_cfg.pretrain_steps + train_cfg.steps, (run.name, stage)
+        data = dataclasses.asdict(run.config.data)
+        assert {k: (list(v) if isinstance(v, tuple) else v) for k, v in data.items() if k in record["data"]} == \
+            record["data"], run.name
+    assert [bool("fine_tuned_from" in r) for r in records] == [False] + [True] * 9
+
+
+def test_one_starter_ships():
+    assert sorted(p.name for p in CHECKPOINTS.glob("*.pt")) == ["remos_cmu_starter.pt"]
 
 
 def test_the_starter_walks_in_once_on_an_actor_who_stands(starter):
-    """v3 learned from one take that only approaches: it walked in 0.3 m in any window, here
-    beside the demo actor standing with its hand out (so overlapping windows averaged to a
-    reactor that kept its distance and backed away from an actor who walks up). v12's windows
-    continue the clip so far, so a window that walked in as v3's did would add up (one walks
-    in about 0.2 m): beside the actor standing still for 4 s the reactor walks in over the first
-    second, then holds its distance. v3 stays loadable by path."""
+    """The one pair take only approaches; a model that learned "always walk in" walks in about
+    0.2 m in every window, and windows that continue the clip add that up. Beside the demo actor
+    standing still for 4 s with its hand out, the reactor walks in over the first second, then
+    holds its distance."""
     actor, _ = handshake_actor(fps=30.0, seconds=6.0)
-    v3 = load_checkpoint(STARTER_V3)
-    assert not v3.config.data.time_reverse and _moves_in(v3, actor[60:84]) > 0.25
     still = np.repeat(actor[72:73], 120, axis=0)
     cfg = dataclasses.replace(starter.config.sampler, method="dpmpp2m", steps=5)
     assert cfg.long_clips == "continue"
@@ -116,24 +112,6 @@ def test_the_starter_walks_in_once_on_an_actor_who_stands(starter):
     gap = np.linalg.norm((out[:, :, root] - still[None, :, root])[..., [0, 2]], axis=-1)
     assert np.ptp(gap[:, 30:], axis=1).max() < 0.2, gap[:, ::15]
     assert gap[:, 30:].min() > 0.6                                 # beside the actor, not on it
-
-
-def test_the_second_starter_stays_loadable_by_path():
-    v2 = load_checkpoint(STARTER_V2)
-    assert v2.config.data.origin == "first_frame_ground" and not v2.config.model.root_relative
-    actor, skel = handshake_actor(fps=30.0, seconds=1.0)
-    cfg = dataclasses.replace(v2.config.sampler, steps=5)
-    out = ReactionSampler(v2, cfg, device="cpu").run(actor, seed=0).run_to_end()
-    assert out.shape == (1, 30, skel.num_joints, 3) and np.isfinite(out).all()
-
-
-def test_the_first_starter_stays_loadable_by_path():
-    v1 = load_checkpoint(STARTER_V1)
-    assert v1.config.data.origin == "per_frame" and not len(v1.null_actor)
-    actor, skel = handshake_actor(fps=30.0, seconds=1.0)
-    cfg = dataclasses.replace(v1.config.sampler, steps=5)
-    out = ReactionSampler(v1, cfg, device="cpu").run(actor, seed=0).run_to_end()
-    assert out.shape == (1, 30, skel.num_joints, 3) and np.isfinite(out).all()
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from model_core.checkpoint import load_checkpoint, read_payload
-from model_core.config import load_config
+from model_core.config import ConfigError, load_config
 from model_core.motion.dataset import build_datasets
 from model_core.skeleton import preset
 from model_core.train import train, validation_loss
@@ -153,3 +153,57 @@ def test_a_time_budget_ends_the_run_early_and_saves_it(cmu_pair_dir, tmp_path):
     body = final.checkpoint_extra["train"]["stages"]["body"]
     assert body["seconds"] < 30 and body["budget_stops"][0]["phase"] == "pair"
     assert body["budget_stops"][0]["at_step"] < 600
+
+
+def test_a_recipe_chains_its_runs_each_from_the_one_before(cmu_pair_dir, tmp_path, capsys):
+    """A [[run]] changes what it names and keeps the rest; each run starts from the weights of
+    the one before it; a finished run is kept when the recipe starts again; --set applies to all."""
+    from model_core.__main__ import main as cli
+    from model_core.train import is_recipe, load_recipe
+
+    torch.set_num_threads(1)
+    recipe = tmp_path / "recipe.toml"
+    recipe.write_text(f'''base = "cmu_starter"
+[data]
+root = "{cmu_pair_dir.parent}"
+[train]
+batch_size = 4
+log_every = 1
+validate_every = 1000000
+checkpoint_every = 1000000
+stages = ["body"]
+[[run]]
+name = "first"
+[run.train]
+steps = 2
+[[run]]
+name = "second"
+[run.model]
+heads = 2
+[run.loss]
+bone = 400.0
+''')
+    assert is_recipe(recipe) and not is_recipe("cmu_starter")
+    runs = load_recipe(recipe, {"train": {"steps": 1}})
+    assert [r.name for r in runs] == ["first", "second"]
+    assert (runs[0].config.model.heads, runs[1].config.model.heads) == (4, 2)
+    assert runs[1].config.loss.bone == 400.0 and runs[1].config.train.batch_size == 4
+    assert runs[0].config.train.steps == runs[1].config.train.steps == 1      # the assignment wins
+    out = tmp_path / "runs"
+    assert cli(["train", "--config", str(recipe), "--out", str(out), "--set", "model.d_model=16",
+                "--set", "model.ffn=32"]) == 0
+    final = load_checkpoint(out / "second" / "final.pt")
+    assert final.config.model.heads == 2 and final.config.model.d_model == 16
+    record = final.checkpoint_extra["train"]
+    assert record["fine_tuned_from"]["path"] == str(out / "first" / "final.pt")
+    assert record["stages"]["body"]["steps"] == 2 and "fine_tuned_from" not in record["fine_tuned_from"]["train"]
+    first_written = (out / "first" / "final.pt").stat().st_mtime_ns
+    (out / "second" / "final.pt").unlink()
+    assert cli(["train", "--config", str(recipe), "--out", str(out), "--set", "model.d_model=16",
+                "--set", "model.ffn=32"]) == 0
+    assert (out / "first" / "final.pt").stat().st_mtime_ns == first_written and (out / "second" / "final.pt").exists()
+    assert "first: " in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text('base = "cmu_starter"\n[[run]]\nname = "a"\n[run.train]\ninit_from = "x.pt"\n')
+    with pytest.raises(ConfigError, match="chains its runs"):
+        load_recipe(bad)
