@@ -68,6 +68,8 @@ def read_payload(path: str | Path) -> dict:
                        f"code?) and was refused for safety: {exc.detail}",
             "unreadable": f"checkpoint {path} is not a readable ReMoS checkpoint (corrupt or not a torch "
                           f"file): {exc.detail}",
+            "too_large": f"checkpoint {path} cannot be used: {exc.detail}; the file is damaged or not a "
+                         "ReMoS checkpoint",
         }[exc.kind]) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is a torch file but not a ReMoS checkpoint (format tag missing)")
@@ -95,6 +97,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
         if skeleton.name != name or (want and want.joint_names != skeleton.joint_names):
             raise CheckpointError(f"{path} was trained for skeleton {skeleton.name!r} but "
                                   f"{name!r} is needed; choose a checkpoint for that skeleton")
+    _check_declared_model(path, config, skeleton, payload)
     try:
         model = build_model(config, skeleton, payload["fps"], payload["window"], payload.get("official"))
     except (TypeError, ValueError) as exc:
@@ -107,6 +110,33 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
     model.checkpoint_extra = payload.get("extra", {})
     model.checkpoint_path = str(path)
     return model.to(device).eval()
+
+
+def _check_declared_model(path: Path, config, skeleton: Skeleton, payload: dict) -> None:
+    """Build the declared model on the meta device (no memory) and refuse it before the real build when
+    its weights' names or shapes are not the file's, or it would not fit the memory budget."""
+    from .limits import DEFAULT_LIMITS, GIB, model_bytes
+
+    try:
+        with torch.device("meta"):
+            shell = build_model(config, skeleton, payload["fps"], payload["window"], payload.get("official"))
+    except (TypeError, ValueError, RuntimeError, NotImplementedError) as exc:
+        raise CheckpointError(f"{path}: stored {config.model.family!r} model cannot be built: {exc}") from None
+    state = payload["state_dict"]
+    wanted = {k: tuple(v.shape) for k, v in shell.state_dict().items()}
+    have = {k: tuple(v.shape) for k, v in state.items()}
+    missing = [k for k in wanted if k not in have]
+    wrong = [k for k in wanted if k in have and have[k] != wanted[k]]
+    if missing or wrong:
+        first = missing[0] if missing else f"{wrong[0]} {list(have[wrong[0]])} (the config makes {list(wanted[wrong[0]])})"
+        raise CheckpointError(f"{path}: weights do not fit the stored skeleton/config: {len(missing)} missing, "
+                              f"{len(wrong)} of another shape, e.g. {first}; the file is damaged or from another "
+                              "model") from None
+    need = 2 * model_bytes(shell)   # the model, and the loaded weights copied into it
+    budget = DEFAULT_LIMITS.memory_budget()
+    if need > budget:
+        raise CheckpointError(f"{path}: its model needs about {need / GIB:.3g} GiB, over the "
+                              f"{budget / GIB:.3g} GiB of memory allowed")
 
 
 def describe_checkpoint(path: str | Path) -> dict:

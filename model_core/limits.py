@@ -30,6 +30,9 @@ class Limits:
     max_fps: float = 1000.0
     max_window: int = 1024         # a checkpoint's window (frames per denoising pass)
     max_seed: int = 2 ** 63 - 1    # torch generators take 64-bit seeds; seed + k must fit
+    max_input_mb: float = 1024.0   # an .npz input's arrays, decompressed (a 30 min clip at 120 fps: ~160 MB)
+    max_checkpoint_mb: float = 4096.0   # a checkpoint's contents, decompressed
+    max_diffusion_steps: int = 10_000   # a schedule longer than this is a damaged file (the paper's: 500)
 
     def __post_init__(self) -> None:
         if not (self.max_minutes > 0 and math.isfinite(self.max_minutes)):
@@ -193,15 +196,45 @@ def checkpoint_payload_problem(payload: dict, limits: Limits = DEFAULT_LIMITS) -
             return f"its config declares model.{key} = {value} (at most {cap} is plausible): the file is damaged"
     diffusion = sections.get("diffusion", {}) if isinstance(sections.get("diffusion", {}), dict) else {}
     steps = diffusion.get("steps")
-    if isinstance(steps, int) and not isinstance(steps, bool) and steps > 100_000:
-        return f"its config declares {steps} diffusion steps (at most 100000 is plausible): the file is damaged"
+    if isinstance(steps, int) and not isinstance(steps, bool) and steps > limits.max_diffusion_steps:
+        return (f"its config declares {steps} diffusion steps (at most {limits.max_diffusion_steps} is "
+                "plausible; sampling them all would take hours): the file is damaged")
     state = payload.get("state_dict")
-    if isinstance(state, dict):
-        for name, tensor in state.items():
-            if getattr(tensor, "is_floating_point", lambda: False)() and not bool(tensor.isfinite().all()):
-                return (f"its weights hold NaN or inf ({name}), e.g. from a training run that diverged; "
-                        "re-train it or use another checkpoint")
+    if not isinstance(state, dict) or not state:
+        return (f"its weights are a {type(state).__name__}, not a table of named tensors: the file is damaged "
+                "or not a ReMoS checkpoint")
+    import torch
+    for name, tensor in state.items():
+        if not isinstance(name, str) or not isinstance(tensor, torch.Tensor):
+            return f"its weights hold {name!r}: {type(tensor).__name__}, not a named tensor: the file is damaged"
+        if tensor.is_floating_point() and not bool(tensor.isfinite().all()):
+            return (f"its weights hold NaN or inf ({name}), e.g. from a training run that diverged; "
+                    "re-train it or use another checkpoint")
+    return statistics_problem(state)
+
+
+# metres: the mean and spread of a joint's coordinate in the training windows
+_STAT_RANGES = {"_mean": (-100.0, 100.0), "_std": (1e-6, 100.0)}
+
+
+def statistics_problem(state: dict) -> str | None:
+    """Why a state_dict's normalization statistics (`*_mean`, `*_std`: metres) are implausible, or None."""
+    for name, tensor in state.items():
+        if "." in name or not tensor.is_floating_point():
+            continue
+        for suffix, (low, high) in _STAT_RANGES.items():
+            if name.endswith(suffix) and tensor.numel():
+                lo, hi = float(tensor.min()), float(tensor.max())
+                if lo < low or hi > high:
+                    return (f"its statistics {name} range from {lo:.3g} to {hi:.3g}, outside the plausible "
+                            f"{low:g} to {high:g} m: the file is damaged; re-export or re-train it")
     return None
+
+
+def model_bytes(model) -> int:
+    """Bytes of a (meta-device) model's parameters and buffers."""
+    tensors = list(model.parameters()) + list(model.buffers())
+    return int(sum(t.numel() * t.element_size() for t in tensors))
 
 
 def estimate_sampling_bytes(model, model_frames: int, actor_frames: int, variations: int) -> int:

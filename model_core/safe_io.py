@@ -444,12 +444,52 @@ def _looks_like(path: Path) -> str:
     return "is not an .npz archive"
 
 
-def open_npz(path: str | Path, what: str):
-    """np.load of an .npz input (no pickles), or an InputError naming what the file really is."""
+def archive_bytes(path: str | Path) -> int:
+    """The uncompressed size an archive's central directory declares for all its members (nothing
+    decompressed); zipfile never inflates a member past its declared size."""
+    with zipfile.ZipFile(path) as archive:
+        return int(sum(info.file_size for info in archive.infolist()))
+
+
+def npz_array_bytes(path: str | Path) -> dict[str, tuple[tuple[int, ...], int]]:
+    """{member: (shape, bytes)} from each .npy header of an .npz (a few hundred bytes inflated each)."""
+    out = {}
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            with archive.open(info) as member:
+                version = np.lib.format.read_magic(member)
+                reader = {(1, 0): np.lib.format.read_array_header_1_0,
+                          (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+                if reader is None:
+                    raise ValueError(f"member {info.filename} has .npy format version {version}")
+                shape, _fortran, dtype = reader(member, max_header_size=10_000)
+            out[name] = (tuple(shape), int(np.prod(shape, dtype=np.float64)) * dtype.itemsize)
+    return out
+
+
+def open_npz(path: str | Path, what: str, limits=None):
+    """np.load of an .npz input (no pickles), or an InputError naming what the file really is; the
+    sizes its headers declare are checked against `limits` (max_input_mb) before anything is inflated."""
+    from .limits import DEFAULT_LIMITS, GIB
+
+    limits = limits or DEFAULT_LIMITS
     path = Path(path)
     if not zipfile.is_zipfile(path):
         raise InputError(f"{what} file {path} {_looks_like(path)}; write it with numpy.savez "
                          "(positions, fps, skeleton)")
+    cap = limits.max_input_mb * 2 ** 20
+    try:
+        declared = archive_bytes(path)
+        arrays = npz_array_bytes(path)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(f"{what} file {path} is not a readable .npz clip: {type(exc).__name__}: {exc}") from None
+    biggest = max(declared, sum(b for _s, b in arrays.values()))
+    if biggest > cap:
+        shapes = ", ".join(f"{k} {list(s)}" for k, (s, _b) in arrays.items())
+        raise InputError(f"{what} file {path} declares {biggest / GIB:.3g} GiB of arrays ({shapes}) "
+                         f"({path.stat().st_size / 2 ** 20:.3g} MB on disk), over the {limits.max_input_mb:g} MB "
+                         "input limit; cut the clip, or raise limits.max_input_mb")
     try:
         return np.load(path, allow_pickle=False)
     except Exception as exc:  # a zip whose members are not .npy arrays
@@ -457,7 +497,8 @@ def open_npz(path: str | Path, what: str):
 
 
 class WeightsFileError(Exception):
-    """A torch file could not be loaded weights-only; `kind` is 'not_zip', 'pickled' or 'unreadable'."""
+    """A torch file could not be loaded weights-only; `kind` is 'not_zip', 'pickled', 'unreadable' or
+    'too_large' (its declared contents are over the limit, nothing inflated)."""
 
     def __init__(self, kind: str, detail: str = ""):
         self.kind, self.detail = kind, detail
@@ -469,8 +510,19 @@ def load_weights_only(path: Path) -> object:
     every caller refuses pickled code the same way and words the message for its own file."""
     import torch
 
+    from .limits import DEFAULT_LIMITS
+
     if not zipfile.is_zipfile(path):
         raise WeightsFileError("not_zip")
+    try:
+        declared = archive_bytes(path)
+    except (OSError, zipfile.BadZipFile, ValueError) as exc:
+        raise WeightsFileError("unreadable", f"{type(exc).__name__}: {exc}") from None
+    cap = DEFAULT_LIMITS.max_checkpoint_mb * 2 ** 20
+    if declared > min(cap, DEFAULT_LIMITS.memory_budget()):
+        raise WeightsFileError("too_large", f"its archive declares {declared / 2 ** 30:.3g} GiB of contents "
+                                            f"({path.stat().st_size / 2 ** 20:.3g} MB on disk), over the "
+                                            f"{min(cap, DEFAULT_LIMITS.memory_budget()) / 2 ** 30:.3g} GiB allowed")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:

@@ -274,7 +274,15 @@ def _cases(inputs, tmp_path) -> dict:
             ("fps nan", setter("fps", float("nan")), ["fps must be a finite number"]),
             ("window 100000", setter("window", 100_000), ["window is 100000"]),
             ("d_model huge", lambda p: p["config"]["model"].__setitem__("d_model", 10 ** 7), ["model.d_model"]),
-            ("NaN weights", nan_weight, ["weights hold NaN"])):
+            ("NaN weights", nan_weight, ["weights hold NaN"]),
+            ("state_dict a list", setter("state_dict", [1, 2, 3]), ["weights are a list, not a table"]),
+            ("body_std 1e30", lambda p: p["state_dict"]["body_std"].fill_(1e30), ["statistics body_std", "1e+30"]),
+            ("body_mean inf", lambda p: p["state_dict"]["body_mean"].fill_(float("inf")), ["weights hold NaN or inf"]),
+            ("DDPM 100000 steps", lambda p: (p["config"]["diffusion"].__setitem__("steps", 100_000),
+                                             p["config"]["sampler"].__setitem__("method", "ddpm")),
+             ["100000 diffusion steps"]),
+            ("falloff 1e9", lambda p: p["config"]["sampler"].__setitem__("constraint_falloff", 10 ** 9),
+             ["sampler.constraint_falloff", "outside its range"])):
         add(f"checkpoint {name}", (lambda n, e: lambda: _generate(inputs, tmp_path, "--checkpoint", str(
             _checkpoint(tmp_path, f"ck_{n.replace(' ', '_')}.pt", e))))(name, edit), needles)
     return cases
@@ -286,7 +294,9 @@ CASE_NAMES = ["out is the actor", "out is a symlink to the actor", "out is a har
               "max minutes", *[f"Frame Time {v}" for v in ("nan", "inf", "-0.01", "0", "1000000", "1000")],
               "NaN at file frame 100", "frames 0", "channel count", "BVH scaled x1000", "npz fps nan", "npz fps inf",
               "npz fps 0", "npz 0 frames", "npz NaN at file frame 30", "npz that is text", "checkpoint fps thirty", "checkpoint fps 0",
-              "checkpoint fps nan", "checkpoint window 100000", "checkpoint d_model huge", "checkpoint NaN weights"]
+              "checkpoint fps nan", "checkpoint window 100000", "checkpoint d_model huge", "checkpoint NaN weights",
+              "checkpoint state_dict a list", "checkpoint body_std 1e30", "checkpoint body_mean inf",
+              "checkpoint DDPM 100000 steps", "checkpoint falloff 1e9"]
 
 
 def test_case_table_is_complete(inputs, tmp_path):
@@ -576,3 +586,68 @@ def test_interrupt_during_the_renames_of_a_run_says_what_was_written(inputs, tmp
     assert all(read_bvh(tmp_path / f"reactor_{k}.bvh").num_frames == 40 for k in (1, 2, 3))
     assert "interrupted after every output was written" in ran.error_line and "none was changed" not in ran.err
     assert _listing(tmp_path) == ["reactor_1.bvh", "reactor_2.bvh", "reactor_3.bvh"]
+
+
+# ---- resources checked before they are taken: child processes, peak memory bounded ---------------
+REFUSED_PEAK_MB = 1536    # every refused input: under 1.5 GiB at its peak
+
+
+def _huge_npz(path: Path, frames: int) -> None:
+    """A real .npz whose `positions` (frames, 31, 3) float64 inflate to frames * 744 bytes (zeros:
+    a few MB on disk), written in chunks so the test never holds the array."""
+    import zipfile
+
+    header = {"descr": "<f8", "fortran_order": False, "shape": (frames, SKEL.num_joints, 3)}
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+        with archive.open("positions.npy", "w", force_zip64=True) as member:
+            np.lib.format.write_array_header_1_0(member, header)
+            chunk = bytes(SKEL.num_joints * 3 * 8 * 10_000)
+            for _ in range(frames // 10_000):
+                member.write(chunk)
+        for name, value in (("fps", np.float64(120.0)), ("skeleton", np.array(json.dumps(SKEL.describe())))):
+            with archive.open(f"{name}.npy", "w") as member:
+                np.lib.format.write_array(member, np.asanyarray(value))
+
+
+def test_an_npz_that_inflates_past_the_limit_is_refused_from_its_headers(inputs, tmp_path):
+    """2.2 GB of positions in a few MB: refused from the zip and .npy headers, nothing inflated."""
+    actor = tmp_path / "bomb.npz"
+    _huge_npz(actor, 3_000_000)
+    assert actor.stat().st_size < 20 * 2 ** 20
+    ran = _child(_generate(inputs, tmp_path, actor=actor, out=tmp_path / "r.npz"), tmp_path)
+    _assert_one_line_failure(ran, 2, "bomb.npz declares", "GiB", "input limit")
+    assert ran.peak_mb < 600, f"peak {ran.peak_mb:.0f} MB: the archive was inflated"
+
+
+def test_a_tiny_checkpoint_declaring_the_largest_model_is_refused_before_building_it(inputs, tmp_path):
+    def largest(payload):
+        payload["config"]["model"].update(d_model=8192, decoder_layers=64, encoder_layers=64, heads=128, ffn=65536)
+    ck = _checkpoint(tmp_path, "largest.pt", largest)
+    ran = _child(_generate(inputs, tmp_path, "--checkpoint", str(ck)), tmp_path, timeout=300)
+    _assert_one_line_failure(ran, 2, "largest.pt", "weights do not fit")
+    assert ran.peak_mb < REFUSED_PEAK_MB, f"peak {ran.peak_mb:.0f} MB"
+
+
+def test_a_checkpoint_archive_declaring_more_than_the_limit_is_refused_unread(inputs, tmp_path, monkeypatch):
+    """The .pt's zip directory declares more than the checkpoint limit: refused before torch inflates it."""
+    import zipfile
+
+    from model_core import limits, safe_io
+    ck = tmp_path / "padded.pt"
+    ck.write_bytes(STARTER.read_bytes())
+    with zipfile.ZipFile(ck, "a", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+        with archive.open("remos_cmu_starter/padding", "w", force_zip64=True) as member:
+            for _ in range(64):
+                member.write(bytes(2 ** 20))
+    monkeypatch.setattr(safe_io, "DEFAULT_LIMITS", limits.Limits(max_checkpoint_mb=32), raising=False)
+    monkeypatch.setattr(limits, "DEFAULT_LIMITS", limits.Limits(max_checkpoint_mb=32))
+    with pytest.raises(safe_io.WeightsFileError) as info:
+        safe_io.load_weights_only(ck)
+    assert info.value.kind == "too_large" and "declares" in info.value.detail
+
+
+@pytest.mark.parametrize("value", ["100000", "1000000000"])
+def test_threads_past_the_cores_are_refused_in_one_line(value, inputs, tmp_path):
+    ran = _child(_generate(inputs, tmp_path, "--threads", value), tmp_path)
+    _assert_one_line_failure(ran, 2, "threads must be a whole number from 0")
+    assert ran.peak_mb < REFUSED_PEAK_MB
