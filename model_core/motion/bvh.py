@@ -27,6 +27,9 @@ _CHANNELS = {f"{a}{kind}".lower(): f"{a}{kind}" for a in "XYZ" for kind in ("pos
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
+MAX_DEPTH = 256   # joints nested deeper than this are no body (a hand's finger tip is ~30 deep)
+
+
 class BvhError(ValueError):
     """A BVH file cannot be read or written; the message names the file and the problem."""
 
@@ -97,14 +100,15 @@ def read_bvh(path: str | Path) -> BvhMotion:
     if not path.is_file():
         raise BvhError(f"BVH file {path} does not exist")
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        text = path.read_text(encoding="utf-8-sig", errors="replace")   # -sig: a UTF-8 BOM is no token
     except OSError as exc:
         raise BvhError(f"cannot read BVH file {path}: {exc}") from None
     return parse_bvh(text, source=str(path))
 
 
 def parse_bvh(text: str, source: str = "<string>") -> BvhMotion:
-    """Parse BVH text (HIERARCHY + MOTION)."""
+    """Parse BVH text (HIERARCHY + MOTION); joints nested deeper than MAX_DEPTH are refused."""
+    text = text.removeprefix("\ufeff")
     head, sep, tail = text.partition("MOTION")
     if not sep:
         raise BvhError(f"{source}: no MOTION section; is this a BVH file?")
@@ -140,6 +144,9 @@ def parse_bvh(text: str, source: str = "<string>") -> BvhMotion:
                 if name in names:
                     raise BvhError(f"{source}: joint name {name!r} appears twice")
             i += 2
+            if len(stack) >= MAX_DEPTH:
+                raise BvhError(f"{source}: joint {name!r} is nested {len(stack) + 1} deep, deeper than the "
+                               f"{MAX_DEPTH} any body needs; the hierarchy is damaged")
             if need(1)[0] != "{":
                 raise BvhError(f"{source}: expected '{{' after {tok} {name}")
             i += 1
@@ -239,9 +246,17 @@ def format_bvh(motion: BvhMotion) -> str:
         raise BvhError(f"motion has shape {motion.motion.shape}, the skeleton needs "
                        f"(frames, {sk.num_channels})")
     out = ["HIERARCHY"]
-
-    def emit(j: int, depth: int) -> None:
+    children: dict[int, list[int]] = {}
+    for j, p in enumerate(sk.parents):
+        children.setdefault(p, []).append(j)
+    # depth first with an explicit stack (no recursion: any depth writes); ("close", j) ends a block
+    todo: list[tuple[str, int, int]] = [("open", 0, 0)]
+    while todo:
+        what, j, depth = todo.pop()
         pad = "\t" * depth
+        if what == "close":
+            out.append(pad + "}")
+            continue
         if sk.end_sites[j]:
             out.append(f"{pad}End Site")
         else:
@@ -250,11 +265,8 @@ def format_bvh(motion: BvhMotion) -> str:
         out.append(f"{pad}\tOFFSET " + " ".join(repr(float(v)) for v in sk.offsets[j]))
         if not sk.end_sites[j]:
             out.append(f"{pad}\tCHANNELS {len(sk.channels[j])} " + " ".join(sk.channels[j]))
-        for c in sk.children(j):
-            emit(c, depth + 1)
-        out.append(pad + "}")
-
-    emit(0, 0)
+        todo.append(("close", j, depth))
+        todo.extend(("open", c, depth + 1) for c in reversed(children.get(j, [])))
     out.append("MOTION")
     out.append(f"Frames: {motion.num_frames}")
     out.append(f"Frame Time: {float(motion.frame_time)!r}")

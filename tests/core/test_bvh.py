@@ -260,3 +260,39 @@ def test_bad_files_give_clear_errors(tmp_path):
         parse_bvh(SYNTHETIC.replace("Yrotation Xrotation Zrotation", "Wrotation Xrotation Zrotation"))
     with pytest.raises(BvhError, match="no MOTION"):
         parse_bvh("HIERARCHY ROOT a { OFFSET 0 0 0 }")
+
+
+def _chain_bvh(depth: int) -> str:
+    """A BVH of one joint chain `depth` joints deep (one frame)."""
+    lines = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0", "CHANNELS 6 Xposition Yposition Zposition "
+             "Zrotation Yrotation Xrotation"]
+    for k in range(1, depth):
+        lines += [f"JOINT j{k}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Yrotation Xrotation"]
+    lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * depth
+    values = " ".join(["0"] * (6 + 3 * (depth - 1)))
+    return "\n".join(lines + ["MOTION", "Frames: 1", "Frame Time: 0.0333333", values]) + "\n"
+
+
+def test_deep_hierarchies_are_refused_when_read_and_written_without_recursion():
+    """A 1500-deep chain: the reader refuses it in one line (before any sampling); the writer has no
+    recursion to run out of (it used to die with RecursionError after sampling)."""
+    from model_core.motion.bvh import MAX_DEPTH, BvhMotion, BvhSkeleton
+
+    with pytest.raises(BvhError, match=f"nested {MAX_DEPTH + 1} deep"):
+        parse_bvh(_chain_bvh(1500))
+    shallow = parse_bvh(_chain_bvh(MAX_DEPTH - 1))
+    again = parse_bvh(format_bvh(shallow)).skeleton
+    assert again.names == shallow.skeleton.names and again.parents == shallow.skeleton.parents
+    names = tuple(f"j{k}" for k in range(1500))
+    deep = BvhMotion(BvhSkeleton(names, tuple(range(-1, 1499)), np.tile([0.0, 1.0, 0.0], (1500, 1)),
+                                 (("Zrotation", "Yrotation", "Xrotation"),) * 1500, (False,) * 1500),
+                     1 / 30, np.zeros((2, 4500)))
+    text = format_bvh(deep)
+    assert text.count("JOINT ") == 1499 and text.count("}") == 1500
+
+
+def test_a_utf8_bom_is_read(tmp_path):
+    plain = _chain_bvh(3)
+    path = tmp_path / "bom.bvh"
+    path.write_bytes(b"\xef\xbb\xbf" + plain.encode())
+    assert read_bvh(path).skeleton.names == parse_bvh(plain).skeleton.names

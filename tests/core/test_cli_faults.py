@@ -191,6 +191,16 @@ def _bvh_with_nan(text: str, frame: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _deep_bvh(depth: int) -> str:
+    lines = ["HIERARCHY", "ROOT Hips", "{", "OFFSET 0 0 0", "CHANNELS 6 Xposition Yposition Zposition "
+             "Zrotation Yrotation Xrotation"]
+    for k in range(1, depth):
+        lines += [f"JOINT j{k}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Yrotation Xrotation"]
+    lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * depth
+    return "\n".join(lines + ["MOTION", "Frames: 2", "Frame Time: 0.0333333"]
+                     + [" ".join(["0"] * (6 + 3 * (depth - 1)))] * 2) + "\n"
+
+
 def _cases(inputs, tmp_path) -> dict:
     """name -> (make argv (creates its files in tmp_path), exit code, words the message must contain)."""
     text, bvh = inputs["text"], inputs["bvh"]
@@ -246,6 +256,8 @@ def _cases(inputs, tmp_path) -> dict:
     add("frames 0", lambda: _generate(inputs, tmp_path, actor=bvh_file("f0.bvh", _cut_bvh(text, 0))), ["no frames"])
     add("channel count", lambda: _generate(inputs, tmp_path, actor=bvh_file(
         "chan.bvh", _cut_bvh(text, 8).replace("CHANNELS 6", "CHANNELS 60", 1))), ["declares 60 channels"])
+    add("BVH 1500 deep", lambda: _generate(inputs, tmp_path, actor=bvh_file("deep.bvh", _deep_bvh(1500))),
+        ["nested 257 deep", "damaged"])
     add("BVH scaled x1000", lambda: _generate(inputs, tmp_path, actor=bvh_file(
         "km.bvh", _bvh_scaled(_cut_bvh(text, 8), 1000.0))), ["m tall", "--bvh-scale"])
     # .npz fields
@@ -292,7 +304,7 @@ CASE_NAMES = ["out is the actor", "out is a symlink to the actor", "out is a har
               "out is a directory", "out under a file", "steps 501", "steps 0", "ddpm with steps", "seed 2^63", "seed -1",
               "guidance nan", "guidance inf", "guidance -1", "variations 1000", "variations 0", "memory limit",
               "max minutes", *[f"Frame Time {v}" for v in ("nan", "inf", "-0.01", "0", "1000000", "1000")],
-              "NaN at file frame 100", "frames 0", "channel count", "BVH scaled x1000", "npz fps nan", "npz fps inf",
+              "NaN at file frame 100", "frames 0", "channel count", "BVH 1500 deep", "BVH scaled x1000", "npz fps nan", "npz fps inf",
               "npz fps 0", "npz 0 frames", "npz NaN at file frame 30", "npz that is text", "checkpoint fps thirty", "checkpoint fps 0",
               "checkpoint fps nan", "checkpoint window 100000", "checkpoint d_model huge", "checkpoint NaN weights",
               "checkpoint state_dict a list", "checkpoint body_std 1e30", "checkpoint body_mean inf",
@@ -651,3 +663,11 @@ def test_threads_past_the_cores_are_refused_in_one_line(value, inputs, tmp_path)
     ran = _child(_generate(inputs, tmp_path, "--threads", value), tmp_path)
     _assert_one_line_failure(ran, 2, "threads must be a whole number from 0")
     assert ran.peak_mb < REFUSED_PEAK_MB
+
+
+def test_a_bvh_with_a_utf8_bom_is_read(inputs, tmp_path, capsys):
+    actor = tmp_path / "bom.bvh"
+    actor.write_bytes(b"\xef\xbb\xbf" + inputs["bvh"].read_bytes())
+    ran = _in_process(_generate(inputs, tmp_path, actor=actor), capsys)
+    assert ran.code == 0, ran.err
+    assert read_bvh(tmp_path / "reactor.bvh").num_frames == 40
