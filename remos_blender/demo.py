@@ -1,8 +1,9 @@
-"""The demo (README's first command): python -m remos_blender.demo [--out out] [--steps 50]
+"""The demo (README's first command): python -m remos_blender.demo [--out out] [--quality fast]
 
 Builds a scene with two CMU-named rigs, keys an actor performance made by the project's own
 code (walk up, reach out, shake hands, step back), generates the reaction with the starter
-model through the add-on's operator, bakes it, gives both rigs a simple body mesh skinned to
+model through the add-on's operator at the panel's defaults (model_core.settings.GenerationSettings),
+bakes it, gives both rigs a simple body mesh skinned to
 their bones (Armature modifier, one vertex group per bone), a floor and a camera, and writes
 out/demo.blend. Blender itself (Workbench, headless) then renders from that scene
 out/demo.png (a strip of frames) and out/demo.mp4 (the whole clip, small and at half rate).
@@ -31,8 +32,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m remos_blender.demo", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="out", help="output folder (default: out)")
-    p.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50)")
-    p.add_argument("--seed", type=int, default=7)
+    from remos_blender._core import core_module
+    settings_mod = core_module("settings")
+    QUALITIES, defaults = settings_mod.QUALITIES, settings_mod.GenerationSettings()
+    p.add_argument("--quality", choices=list(QUALITIES), default=defaults.quality,
+                   help=f"the panel's Quality (default {defaults.quality})")
+    p.add_argument("--seed", type=int, default=7, help="the take's seed (default 7)")
     p.add_argument("--seconds", type=float, default=6.0, help="length of the actor performance")
     p.add_argument("--checkpoint", default="", help="checkpoint (default: the bundled starter)")
     p.add_argument("--strip", type=int, default=6, help="frames in the picture strip")
@@ -74,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         reactor = settings.reactor
         if args.checkpoint:
             settings.checkpoint = args.checkpoint
-        settings.sampler, settings.steps, settings.seed = "DDIM", args.steps, args.seed
+        settings.quality, settings.seed = args.quality.upper(), args.seed
         result = bpy.ops.remos.generate_reaction()
         if result != {"FINISHED"}:
             print(f"generation did not finish: {settings.status}", file=sys.stderr)

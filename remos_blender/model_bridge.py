@@ -19,6 +19,7 @@ from ._core import core, core_module  # the one model_core import shim
 
 if TYPE_CHECKING:  # model_core's torch-importing modules load on the first generation only
     from model_core.pipeline import Constraints, PipelineRun, ReactionPipeline, ReactionRequest
+    from model_core.settings import GenerationSettings
 
     from .rig_mapping import RigMapping
 
@@ -171,51 +172,74 @@ def model_skeleton(text: str, device: str = "cpu"):
 
 
 # ---- one generation ---------------------------------------------------------------------------
+# Advanced panel settings -> the GenerationSettings override each one sets, when the user set it
+ADVANCED_OVERRIDES = {
+    "guidance": "sampler.guidance",
+    "contact_guidance": "sampler.contact_guidance",
+    "contact_threshold": "sampler.contact_threshold",
+    "key_falloff": "sampler.constraint_falloff",
+    "relocation_speed": "sampler.relocation_speed",
+    "long_clips": "sampler.long_clips",
+    "plan_steps": "cleanup.steps",
+    "steps": "sampler.steps",
+}
+
+
+def generation_settings(s, threads: int = 0) -> GenerationSettings:
+    """The GenerationSettings of scene.remos `s`: its main settings, and the Advanced ones the user set
+    (`is_property_set`); untouched ones keep the model's stored value, as the CLI's defaults do."""
+    overrides = []
+    for prop, key in ADVANCED_OVERRIDES.items():
+        if not s.is_property_set(prop):
+            continue
+        if (prop == "long_clips" and s.long_clips == "MODEL") or (prop == "contact_guidance" and not s.hand_contact) \
+                or (prop == "plan_steps" and not s.cleanup):
+            continue
+        value = getattr(s, prop)
+        overrides.append((key, value.lower() if isinstance(value, str) else value))
+    settings = core_module("settings")
+    return settings.GenerationSettings(
+        model=s.checkpoint, quality=s.quality.lower(), seed=s.seed, variations=s.variations,
+        reaction_strength=None if s.reaction_from_model else s.reaction_strength,
+        hand_contact=s.hand_contact, clean_up=s.cleanup, device=s.device.lower(), threads=threads,
+        overrides=tuple(overrides))
+
+
 @dataclass(frozen=True)
 class Request:
     """What the user asked for, copied out of scene.remos (so later edits do not race a run)."""
 
     actor: str
     reactor: str
-    checkpoint: str
-    method: str = "ddim"
-    steps: int = 50
-    guidance: float = 1e-3
-    reaction_strength: float | None = None   # None: the model's own (its sampler config)
-    contact_guidance: float = 0.4
-    key_falloff: int = 8
-    bound_root_speed: bool = True
-    relocation_speed: float = 0.5
-    long_clips: str = "MODEL"            # MODEL: the checkpoint's sampler.long_clips; FUSED / CONTINUE
-    cleanup: bool = True
-    plan_steps: bool = True              # cleanup: the feet walk with the travelling body
-    contact_threshold: float = 0.45
-    seed: int = 0
-    variations: int = 1
-    device: str = "AUTO"
+    settings: GenerationSettings | None = None   # None: GenerationSettings() (the product's defaults)
     frame_range: str = "CUSTOM"          # ACTOR: prepare() sets frame_start/end to the actor's animation
     frame_start: int = 1
     frame_end: int = 60
     pins: tuple[str, ...] = ()
     inbetween: bool = False
-    cpu_threads: int = 0                 # 0: all cores but one
+
+    def __post_init__(self) -> None:
+        if self.settings is None:
+            object.__setattr__(self, "settings", core_module("settings").GenerationSettings())
+
+    @property
+    def seed(self) -> int:
+        """The first variation's seed."""
+        return self.settings.seed
+
+    @property
+    def checkpoint(self) -> str:
+        """The checkpoint path as the panel holds it ('' for the default installed model)."""
+        return self.settings.model
 
     @classmethod
     def from_scene(cls, scene, inbetween: bool = False) -> "Request":
         """Copy the settings in scene.remos."""
         s = scene.remos
         f0, f1 = (scene.frame_start, scene.frame_end) if s.frame_range == "SCENE" else (s.frame_start, s.frame_end)
-        return cls(
-            actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
-            checkpoint=s.checkpoint, method=s.sampler.lower(), steps=s.steps, guidance=s.guidance,
-            contact_guidance=s.contact_guidance, key_falloff=s.key_falloff, cleanup=s.cleanup,
-            bound_root_speed=s.bound_root_speed, relocation_speed=s.relocation_speed,
-            long_clips=s.long_clips, plan_steps=s.plan_steps,
-            reaction_strength=None if s.reaction_from_model else s.reaction_strength,
-            contact_threshold=s.contact_threshold, seed=s.seed, variations=s.variations,
-            device=s.device, frame_range=s.frame_range, frame_start=f0, frame_end=f1,
-            pins=tuple(p.bone for p in s.pins), inbetween=inbetween,
-            cpu_threads=_cpu_threads_setting())
+        return cls(actor=s.actor.name if s.actor else "", reactor=s.reactor.name if s.reactor else "",
+                   settings=generation_settings(s, _cpu_threads_setting()), frame_range=s.frame_range,
+                   frame_start=f0, frame_end=f1, pins=tuple(p.bone for p in s.pins), inbetween=inbetween)
 
 
 def frame_range(scene) -> tuple[int, int]:
@@ -396,7 +420,7 @@ def prepare(context, request: Request) -> Plan:
     if f1 < f0:
         raise GenerationError(f"the frame range {f0}-{f1} is empty: set End to at least Start")
     try:
-        device = device_name(request.device)
+        device = device_name(request.settings.device)
     except ValueError as exc:
         raise GenerationError(str(exc)) from None
     model = load_model(checkpoint_path(request.checkpoint), device)
@@ -418,24 +442,15 @@ def prepare(context, request: Request) -> Plan:
     pipeline_mod = core_module("pipeline")
     inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest,
                                           first_frame=f0, frame_label="scene frame")
+    settings_mod = core_module("settings")
     try:
-        sampler = dataclasses.replace(model.config.sampler, method=request.method, steps=request.steps,
-                                      guidance=request.guidance, contact_threshold=request.contact_threshold,
-                                      contact_guidance=request.contact_guidance,
-                                      constraint_falloff=request.key_falloff,
-                                      bound_root_speed=request.bound_root_speed,
-                                      relocation_speed=request.relocation_speed)
-        if request.long_clips != "MODEL":
-            sampler = dataclasses.replace(sampler, long_clips=request.long_clips.lower())
-        if request.reaction_strength is not None:   # the panel's own strength: the whole reaction's
-            sampler = sampler.at_strength(request.reaction_strength)
-        if device == "cpu":   # one network call per UI tick stays short (docs/results.md, issue 12)
+        settings = dataclasses.replace(request.settings, device=device)
+        batch = None
+        if device == "cpu":   # one network call per UI tick stays short; the batch changes no result
             # a reaction strength other than 1 runs the network twice per call: half the windows
-            batch = CPU_WINDOW_BATCH if sampler.reaction_strength == 1.0 else max(1, CPU_WINDOW_BATCH // 2)
-            sampler = dataclasses.replace(sampler, window_batch=min(sampler.window_batch, batch))
-        config = pipeline_mod.PipelineConfig(variations=request.variations, seed=request.seed, device=device)
-        cleanup = dataclasses.replace(model.config.cleanup, enabled=request.cleanup, steps=request.plan_steps)
-        pipeline = pipeline_mod.ReactionPipeline(model, sampler, config, cleanup=cleanup)
+            strength = settings_mod.build_configs(settings, model).sampler.reaction_strength
+            batch = CPU_WINDOW_BATCH if strength == 1.0 else max(1, CPU_WINDOW_BATCH // 2)
+        pipeline = settings_mod.make_pipeline(model, settings, window_batch=batch)
         pipeline.check(inputs)
     except pipeline_mod.HeightError as exc:
         rig = actor if exc.role == "actor" else reactor
@@ -447,7 +462,7 @@ def prepare(context, request: Request) -> Plan:
         raise GenerationError(f"sampler settings: {exc}") from None
     threads = None
     if device == "cpu":  # fewer threads than cores keeps each step (and each UI tick) short
-        threads = torch_env.set_cpu_threads(request.cpu_threads)
+        threads = torch_env.set_cpu_threads(request.settings.threads)
     return Plan(request=request, pipeline=pipeline, inputs=inputs, actor_mapping=actor_mapping,
                 reactor_mapping=reactor_mapping, threads_before=threads, reactor_uid=reactor.session_uid)
 

@@ -67,10 +67,10 @@ def _list_rig(context) -> None:
     mapping_list.fill_mapping_rows(context)
 
 
-SAMPLERS = [
-    ("DDIM", "DDIM", "Deterministic sampler with the given number of steps (fast)"),
-    ("DDPM", "DDPM", "All diffusion steps, as in the paper (slow)"),
-    ("DPMPP2M", "DPM-Solver++", "Second-order deterministic solver: DDIM's quality in fewer steps (10-20)"),
+QUALITIES = [   # model_core.settings.QUALITIES: a sampler and its denoising steps
+    ("FAST", "Fast", "DPM-Solver++ with 5 steps: a usable reaction with the fewest network calls"),
+    ("BALANCED", "Balanced", "DPM-Solver++ with 10 steps"),
+    ("BEST", "Best", "DDIM with 50 steps, the schedule the model card measures"),
 ]
 FRAME_RANGES = [
     ("ACTOR", "Actor's animation", "The frames the actor's action keys (or its NLA strips) span"),
@@ -89,22 +89,41 @@ DEVICES = [
     ("CUDA", "CUDA", "Run on an NVIDIA GPU"),
     ("MPS", "MPS", "Run on Apple silicon"),
 ]
+OTHER_FILE = "FILE"   # the model list's last item: a checkpoint file of the user's own
 
 
-def _checkpoint_items(_self, _context):
+def _model_items(_self, _context):
     from . import model_bridge
-    items = [(str(p), model_bridge.checkpoint_label(p),
-              f"{model_bridge.checkpoint_summary(p)} ({p})") for p in
-             model_bridge.installed_checkpoints()]
-    _checkpoint_items.cache = items or [("NONE", "No installed checkpoints", "")]
-    return _checkpoint_items.cache  # Blender needs the strings kept alive
+    items = [(str(p), model_bridge.checkpoint_label(p), f"{model_bridge.checkpoint_summary(p)} ({p})", i)
+             for i, p in enumerate(model_bridge.installed_checkpoints())]
+    items.append((OTHER_FILE, "Other file...", "A ReMoS checkpoint (.pt) of your own, chosen below", len(items)))
+    _model_items.cache = items   # Blender needs the strings kept alive
+    return items
 
 
-def _installed_chosen(self, _context) -> None:
-    if self.installed_checkpoint != "NONE":
-        self.checkpoint = self.installed_checkpoint
+def _get_model(self) -> int:
+    """The model list shows what `checkpoint` holds: '' is the first installed model, an installed
+    file its item, any other file (or Other file chosen) the Other file item."""
+    items = _model_items(self, None)
+    if not self.use_model_file:
+        if not self.checkpoint:
+            return 0
+        for identifier, _name, _desc, number in items[:-1]:
+            if identifier == self.checkpoint:
+                return number
+    return items[-1][3]
 
 
+def _set_model(self, value: int) -> None:
+    items = _model_items(self, None)
+    identifier = next((i for i, _n, _d, number in items if number == value), OTHER_FILE)
+    self.use_model_file = identifier == OTHER_FILE
+    if identifier != OTHER_FILE:
+        self.checkpoint = identifier
+
+
+# Advanced settings the user has not touched keep the model's stored value (or the quality's
+# steps): model_bridge passes one only where `is_property_set` says it was set.
 class REMOS_PG_settings(PropertyGroup):
     """Everything the ReMoS panel edits."""
 
@@ -114,37 +133,30 @@ class REMOS_PG_settings(PropertyGroup):
     reactor: PointerProperty(name="Reactor", type=bpy.types.Object, poll=_is_armature,
                              update=_rig_changed("reactor"),
                              description="Armature that receives the generated reaction")
-    checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
+    model: EnumProperty(name="Model", items=_model_items, get=_get_model, set=_set_model,
+                        description="The installed model (checkpoint) to generate with, or a file of your own")
+    use_model_file: BoolProperty(name="Other model file", default=False,
+                                 description="The model is the file below, not an installed one")
+    checkpoint: StringProperty(name="Model file", subtype="FILE_PATH",
                                description="ReMoS checkpoint (.pt); empty uses the bundled starter model")
-    installed_checkpoint: EnumProperty(name="Installed", items=_checkpoint_items,
-                                       update=_installed_chosen,
-                                       description="Checkpoints found in the add-on and user folders")
-    sampler: EnumProperty(name="Sampler", items=SAMPLERS, default="DPMPP2M")
-    steps: IntProperty(name="Steps", default=5, min=1, max=1000,
-                       description="DDIM / DPM-Solver++ denoising steps (DDPM always runs every diffusion step)")
-    guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
-                            description="Spatial guidance strength pulling hands into contact")
-    contact_guidance: FloatProperty(name="Contact guidance", default=0.4, min=0.0, max=1.0,
-                                    description="Share of the gap to the actor's nearest hand closed per "
-                                                "denoising step where the hands interact (0 = off)")
-    key_falloff: IntProperty(name="Key falloff", default=8, min=0, max=60,
-                             description="Model frames over which pins and keys ease in and out")
-    bound_root_speed: BoolProperty(name="Bound root speed", default=True,
-                                   description="Long clips: the reactor moves no faster than the model's "
-                                               "windows move it; where they disagree on where it stands it "
-                                               "walks over (off: their positions cross-faded as they are)")
-    relocation_speed: FloatProperty(name="Relocation speed", default=0.5, min=0.0, soft_max=3.0, precision=2,
-                                    description="m/s: the slowest pace at which the reactor walks over to where "
-                                                "the model's windows put it (faster where they move it faster)")
-    long_clips: EnumProperty(name="Long clips", items=LONG_CLIPS, default="MODEL",
-                             description="Clips longer than the model's window (0.8 s for the starter)")
+    quality: EnumProperty(name="Quality", items=QUALITIES, default="FAST",
+                          description="Sampler and denoising steps: Fast, Balanced or Best")
+    hand_contact: BoolProperty(name="Hand contact", default=True,
+                               description="Pull the reactor's hand to the actor's where the model says "
+                                           "they touch (the model's contact guidance)")
     cleanup: BoolProperty(name="Clean up", default=True,
                           description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
                                       "feet; off gives the raw model output")
-    plan_steps: BoolProperty(name="Plan steps", default=True,
-                             description="Clean up: where the body travels the feet take planned steps "
-                                         "(one planted, one swinging); off locks only the model's own "
-                                         "foot contacts, so a gliding model glides")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (reuse it to repeat a result)")
+    variations: IntProperty(name="Variations", default=1, min=1, max=16,
+                            description="Samples generated at once, one action each")
+    frame_range: EnumProperty(name="Frames", items=FRAME_RANGES, default="ACTOR",
+                              description="Which frames to generate")
+    frame_start: IntProperty(name="Start", default=1, description="First frame (custom range)")
+    frame_end: IntProperty(name="End", default=120, description="Last frame (custom range)")
+
+    # ---- Advanced (a closed sub-panel); untouched, each is the model's own (or the quality's)
+    device: EnumProperty(name="Device", items=DEVICES, default="AUTO")
     reaction_from_model: BoolProperty(name="Model's reaction strength", default=True,
                                       description="Use the reaction strengths stored with the model (the starter's "
                                                   "body 0.5, measured closest to real reactions, and hands 1); off: "
@@ -154,17 +166,30 @@ class REMOS_PG_settings(PropertyGroup):
                                                  "guidance; 1 = plain, more = follows the actor more, less = more "
                                                  "like the model's single-person motion; any value but 1 runs the "
                                                  "network twice per step; models without a 'no actor' input ignore it)")
+    guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
+                            description="Spatial guidance strength pulling hands into contact "
+                                        "(untouched: the model's)")
+    contact_guidance: FloatProperty(name="Contact guidance", default=0.4, min=0.0, max=1.0,
+                                    description="Share of the gap to the actor's nearest hand closed per "
+                                                "denoising step where the hands interact (untouched: the model's)")
     contact_threshold: FloatProperty(name="Contact threshold", default=0.45, min=0.01, soft_max=1.0,
                                      unit="LENGTH",
-                                     description="Wrist-to-partner distance below which guidance acts")
-    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (reuse it to repeat a result)")
-    variations: IntProperty(name="Variations", default=1, min=1, max=16,
-                            description="Samples generated at once, one action each")
-    device: EnumProperty(name="Device", items=DEVICES, default="AUTO")
-    frame_range: EnumProperty(name="Frames", items=FRAME_RANGES, default="ACTOR",
-                              description="Which frames to generate")
-    frame_start: IntProperty(name="Start", default=1, description="First frame (custom range)")
-    frame_end: IntProperty(name="End", default=120, description="Last frame (custom range)")
+                                     description="Wrist-to-partner distance below which guidance acts "
+                                                 "(untouched: the model's)")
+    key_falloff: IntProperty(name="Key falloff", default=8, min=0, max=60,
+                             description="Model frames over which pins and keys ease in and out "
+                                         "(untouched: the model's)")
+    relocation_speed: FloatProperty(name="Relocation speed", default=0.5, min=0.0, soft_max=3.0, precision=2,
+                                    description="m/s: the slowest pace at which the reactor walks over to where "
+                                                "the model's windows put it (untouched: the model's)")
+    long_clips: EnumProperty(name="Long clips", items=LONG_CLIPS, default="MODEL",
+                             description="Clips longer than the model's window (0.8 s for the starter)")
+    plan_steps: BoolProperty(name="Plan steps", default=True,
+                             description="Clean up: where the body travels the feet take planned steps "
+                                         "(one planted, one swinging); off locks only the model's own "
+                                         "foot contacts, so a gliding model glides (untouched: the model's)")
+    steps: IntProperty(name="Denoising steps", default=5, min=1, max=1000,
+                       description="Denoising steps per stage (untouched: the quality's; DDPM runs every step)")
 
     pins: CollectionProperty(type=REMOS_PG_pin)
     pins_index: IntProperty()

@@ -47,8 +47,25 @@ class REMOS_UL_pins(UIList):
         layout.label(text=item.bone, icon="PINNED")
 
 
+MAIN_SETTINGS = ("actor", "reactor", "model", "quality", "hand_contact", "cleanup", "seed", "variations",
+                 "frame_range")
+# the closed Advanced sub-panel, in its order; untouched, each keeps the model's (or the quality's) value
+ADVANCED_SETTINGS = ("device", "reaction_from_model", "reaction_strength", "guidance", "contact_guidance",
+                     "contact_threshold", "key_falloff", "relocation_speed", "long_clips", "plan_steps", "steps")
+
+
+def visible_settings(s) -> list[str]:
+    """The settings the main panel lays out for scene.remos `s`, in order (its draw() iterates this)."""
+    names = list(MAIN_SETTINGS)
+    if s.model == "FILE":
+        names.insert(names.index("model") + 1, "checkpoint")
+    if s.frame_range == "CUSTOM":
+        names += ["frame_start", "frame_end"]
+    return names
+
+
 class REMOS_PT_main(_Tab, Panel):
-    """Actor, reactor and generation."""
+    """Actor, reactor, the main settings and generation."""
 
     bl_label = "ReMoS"
     bl_idname = "REMOS_PT_main"
@@ -57,9 +74,21 @@ class REMOS_PT_main(_Tab, Panel):
         s = context.scene.remos
         layout = self.layout
         col = layout.column(align=True)
-        col.prop(s, "actor")
-        col.prop(s, "reactor")
-        layout.operator("remos.create_reactor", icon="ARMATURE_DATA")
+        col.use_property_split = True
+        for name in visible_settings(s):
+            row = col.row()
+            if name in ("frame_start", "frame_end"):
+                row = col.row(align=True)
+            row.prop(s, name)
+            if name == "reactor":
+                col.operator("remos.create_reactor", icon="ARMATURE_DATA")
+                col.separator()
+        if s.frame_range != "CUSTOM":
+            try:
+                f0, f1 = model_bridge.frame_range(context.scene)
+                col.label(text=f"Frames {f0}-{f1}")
+            except model_bridge.GenerationError as exc:
+                col.label(text=str(exc).split(":")[0], icon="ERROR")
 
         ok, _v, _d, reason = torch_env.torch_status()
         col = layout.column()
@@ -110,18 +139,31 @@ class REMOS_PT_mapping(_Tab, Panel):
         layout.template_list("REMOS_UL_mapping", "", s, "mapping_rows", s, "mapping_index", rows=6)
 
 
-class REMOS_PT_model(_Tab, Panel):
-    """Checkpoint and sampler settings."""
+class REMOS_OT_use_model_values(bpy.types.Operator):
+    """Forget the Advanced settings you changed: the model's stored values (and the quality's steps) again"""
 
-    bl_label = "Model"
+    bl_idname = "remos.use_model_values"
+    bl_label = "Use model's values"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        s = context.scene.remos
+        for name in ADVANCED_SETTINGS:
+            s.property_unset(name)
+        return {"FINISHED"}
+
+
+class REMOS_PT_advanced(_Tab, Panel):
+    """Device, reaction strength and the sampler and cleanup knobs; untouched ones are the model's."""
+
+    bl_label = "Advanced"
     bl_parent_id = "REMOS_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.remos
         layout = self.layout
         layout.use_property_split = True
-        layout.prop(s, "installed_checkpoint")
-        layout.prop(s, "checkpoint")
         try:
             path = model_bridge.checkpoint_path(s.checkpoint)
             info = (model_bridge.cached_model_info(path) or model_bridge.checkpoint_summary(path)
@@ -130,44 +172,22 @@ class REMOS_PT_model(_Tab, Panel):
         except model_bridge.GenerationError as exc:
             info, stored = str(exc), ""
         row = layout.row()
-        row.label(text=info or "not loaded yet")
+        row.label(text=info or "model not loaded yet")
         row.operator("remos.load_checkpoint", text="", icon="FILE_REFRESH")
-        layout.prop(s, "sampler")
-        steps = layout.row()
-        steps.enabled = s.sampler != "DDPM"   # DDPM always runs every diffusion step
-        steps.prop(s, "steps")
-        layout.prop(s, "guidance")
+        layout.prop(s, "device")
         layout.prop(s, "reaction_from_model",
                     text="Model's reaction strength" + (f" ({stored})" if stored else ""))
         strength = layout.row()
         strength.enabled = not s.reaction_from_model
         strength.prop(s, "reaction_strength")
-        layout.prop(s, "contact_guidance")
-        layout.prop(s, "key_falloff")
-        layout.prop(s, "bound_root_speed")
-        pace = layout.row()
-        pace.enabled = s.bound_root_speed
-        pace.prop(s, "relocation_speed")
-        layout.prop(s, "long_clips")
-        layout.prop(s, "cleanup")
-        planned = layout.row()
-        planned.enabled = s.cleanup
-        planned.prop(s, "plan_steps")
-        layout.prop(s, "contact_threshold")
-        layout.prop(s, "seed")
-        layout.prop(s, "variations")
-        layout.prop(s, "device")
-        layout.prop(s, "frame_range")
-        if s.frame_range == "CUSTOM":
-            col = layout.column(align=True)
-            col.prop(s, "frame_start")
-            col.prop(s, "frame_end")
-        else:
-            try:
-                f0, f1 = model_bridge.frame_range(context.scene)
-                layout.label(text=f"Frames {f0}-{f1}")
-            except model_bridge.GenerationError as exc:
-                layout.label(text=str(exc).split(":")[0], icon="ERROR")
+        layout.label(text="Greyed: the model's own value (the quality's steps)")
+        for name in ADVANCED_SETTINGS[3:]:
+            row = layout.row()
+            row.active = s.is_property_set(name) and not (name == "long_clips" and s.long_clips == "MODEL")
+            row.enabled = not ((name == "contact_guidance" and not s.hand_contact)
+                               or (name == "plan_steps" and not s.cleanup))
+            row.prop(s, name)
+        layout.operator("remos.use_model_values", icon="LOOP_BACK")
 
 
 class REMOS_PT_pins(_Tab, Panel):
@@ -189,8 +209,8 @@ class REMOS_PT_pins(_Tab, Panel):
             layout.label(text="No pins: select reactor pose bones and Pin selected")
 
 
-CLASSES = (REMOS_UL_mapping, REMOS_UL_pins, REMOS_PT_main, REMOS_PT_mapping, REMOS_PT_model,
-           REMOS_PT_pins)
+CLASSES = (REMOS_UL_mapping, REMOS_UL_pins, REMOS_OT_use_model_values, REMOS_PT_main, REMOS_PT_mapping,
+           REMOS_PT_pins, REMOS_PT_advanced)
 
 
 def register() -> None:

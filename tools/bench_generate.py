@@ -1,6 +1,6 @@
 """Generation benchmark (real bpy): UI tick times of the modal job and generate-to-baked seconds.
 
-Usage: .venv/bin/python tools/bench_generate.py [--seconds 10] [--sampler DPMPP2M] [--steps 5]
+Usage: .venv/bin/python tools/bench_generate.py [--seconds 10] [--quality FAST] [--steps 5]
        [--checkpoint PATH] [--threads N] [--reaction-strength W] [--json]
 A keyed CMU-named actor and a reactor made by Create reactor; the job is ticked exactly as the
 modal operator ticks it (budget 0.08 s per tick), then baked. Without --checkpoint it uses the
@@ -52,9 +52,9 @@ def main(argv=None) -> None:
     """Run the benchmark and print a small table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="clip length at 30 fps")
-    ap.add_argument("--sampler", default=None, choices=["DDIM", "DDPM", "DPMPP2M"],
-                    help="default: the add-on's default")
-    ap.add_argument("--steps", type=int, default=None, help="DDIM / DPM-Solver++ steps (default: the add-on's)")
+    ap.add_argument("--quality", default=None, choices=["FAST", "BALANCED", "BEST"],
+                    help="the panel's Quality (default: the add-on's)")
+    ap.add_argument("--steps", type=int, default=None, help="the Advanced denoising steps (default: the quality's)")
     ap.add_argument("--threads", type=int, default=0, help="CPU threads (0: the add-on's default)")
     ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
     ap.add_argument("--checkpoint", default=None)
@@ -82,8 +82,8 @@ def main(argv=None) -> None:
     bpy.ops.remos.create_reactor()
     ckpt = _checkpoint(args.checkpoint)
     s.checkpoint, s.device = str(ckpt), args.device
-    if args.sampler is not None:
-        s.sampler = args.sampler
+    if args.quality is not None:
+        s.quality = args.quality
     if args.steps is not None:
         s.steps = args.steps
     if args.reaction_strength is not None:
@@ -112,7 +112,7 @@ def main(argv=None) -> None:
     actions = job.finish(bpy.context)
     t_bake = time.perf_counter() - t0
     ticks = np.array(job.tick_seconds)
-    label = f"{s.sampler}-{job._run.sampling.sampler.steps_per_stage()}"
+    label = f"{s.quality} ({job._run.sampling.sampler.config.method}-{job._run.sampling.sampler.steps_per_stage()})"
     strength = job._run.sampling.sampler.config.reaction_strength
     if args.json:
         sys.stdout.flush()

@@ -55,8 +55,8 @@ def random_checkpoint(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def settings(scene, random_checkpoint):
-    """scene.remos set for a quick run: the random checkpoint, DDIM with 4 steps."""
+    """scene.remos set for a quick run: the random checkpoint, DDIM (quality Best) with 4 steps."""
     s = scene.remos
     s.checkpoint = str(random_checkpoint)
-    s.sampler, s.steps, s.seed, s.variations, s.device = "DDIM", 4, 42, 1, "CPU"
+    s.quality, s.steps, s.seed, s.variations, s.device = "BEST", 4, 42, 1, "CPU"
     return s

@@ -50,8 +50,8 @@ def test_blender_imports_the_cli_bvh(scene, cmu_pair_dir, random_checkpoint, tmp
     clip = tmp_path / "actor.bvh"
     write_bvh(clip, make(read_bvh(cmu_pair_dir / "a.bvh")))
     source = read_bvh(clip)   # as the file lists its joints
-    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint",
-                                         str(random_checkpoint), "--steps", "1", "--device", "cpu"])
+    args = generate.parser().parse_args(["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--model",
+                                         str(random_checkpoint), "--set", "sampler.steps=1", "--device", "cpu"])
     results, actor, skel = generate.reaction(args)
     assert not actor.mapping.missing_required
     [path] = generate.write_result(args.out, results, actor, skel, 0)

@@ -81,10 +81,10 @@ def test_converted_model_output_bakes_moving_fingers(scene, release, models, cmu
     assert cli(["import-official", "--body", str(release / "exp_4_body_000600.p"),
                 "--hands", str(release / "exp_35_hand_000700.p"), "--out", str(converted)]) == 0
     out = tmp_path / "reactor.npz"
-    assert cli(["generate", "--checkpoint", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
-                "--out", str(out), "--sampler", "ddim", "--steps", "3"]) == 0
-    assert cli(["generate", "--checkpoint", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
-                "--out", str(tmp_path / "reactor.bvh"), "--sampler", "ddim", "--steps", "3"]) == 0
+    assert cli(["generate", "--model", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
+                "--out", str(out), "--quality", "best", "--set", "sampler.steps=3"]) == 0
+    assert cli(["generate", "--model", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
+                "--out", str(tmp_path / "reactor.bvh"), "--quality", "best", "--set", "sampler.steps=3"]) == 0
     with np.load(out) as data:
         joints = zup_from_yup(data["positions"][0][::4])     # (F, 49, 3) Blender world
     assert joints.shape[1] == REMOCAP.num_joints
@@ -133,7 +133,7 @@ def test_generate_reaction_in_blender_with_a_converted_model(scene, release, mod
     assert bpy.ops.remos.add_model(directory=str(release), files=[
         {"name": "exp_4_body_000600.p"}, {"name": "exp_35_hand_000700.p"}]) == {"FINISHED"}
     s = scene.remos
-    s.sampler, s.steps, s.seed, s.variations, s.device = "DDIM", 3, 1, 1, "CPU"
+    s.quality, s.steps, s.seed, s.variations, s.device = "BEST", 3, 1, 1, "CPU"
     actor = actor_builder("Actor")
     rigs.key_actor_motion(actor, [1, 24])
     reactor = rigs.build_rigify_rig("Reactor", location=(0.0, 1.2, 0.0))

@@ -21,26 +21,25 @@ def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, rando
                                             plan_steps):
     """The real CMU actor (0.5 s after the calibration pose) as a BVH file through the CLI, and
     imported by Blender's own BVH importer through the add-on onto a copy of its rig; with the
-    cleanup's planned steps (the default) and without (--no-steps / Plan steps off)."""
+    cleanup's planned steps (the default) and without (--set cleanup.steps=false / Plan steps off)."""
     full = read_bvh(cmu_pair_dir / "a.bvh")
     clip = tmp_path / "actor.bvh"
     write_bvh(clip, BvhMotion(full.skeleton, full.frame_time, full.motion[1:61]))
-    args_list = ["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--checkpoint", str(random_checkpoint),
-                 "--steps", "1", "--seed", "5", "--device", "cpu"]
-    args = generate.parser().parse_args(args_list + ([] if plan_steps else ["--no-steps"]))
+    args_list = ["--actor", str(clip), "--out", str(tmp_path / "r.bvh"), "--model", str(random_checkpoint),
+                 "--quality", "best", "--set", "sampler.steps=1", "--seed", "5", "--device", "cpu"]
+    no_steps = ["--set", "cleanup.steps=false"]
+    args = generate.parser().parse_args(args_list + ([] if plan_steps else no_steps))
     cli, _actor, _skel = generate.reaction(args)
 
     bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=CMU_UNIT_M, frame_start=1, update_scene_fps=True,
                             update_scene_duration=True)
     settings.actor = bpy.context.active_object
     assert bpy.ops.remos.create_reactor() == {"FINISHED"}
-    sampler = model_bridge.load_model(random_checkpoint).config.sampler
-    settings.sampler, settings.steps, settings.seed = "DDIM", 1, 5
-    settings.guidance, settings.contact_threshold = sampler.guidance, sampler.contact_threshold
+    settings.quality, settings.steps, settings.seed = "BEST", 1, 5   # the Advanced rest: the model's
     settings.frame_range = "ACTOR"   # the default: the imported action's 60 frames
     settings.plan_steps = plan_steps
     request = model_bridge.Request.from_scene(scene)
-    assert request.plan_steps is plan_steps
+    assert request.settings.section_overrides("cleanup")["steps"] is plan_steps
     plan = model_bridge.prepare(bpy.context, request)
     # on the CPU the add-on runs few windows per network call, so a UI tick stays short
     assert plan.pipeline.sampler.config.window_batch == model_bridge.CPU_WINDOW_BATCH
@@ -53,7 +52,7 @@ def test_cli_and_addon_give_the_same_joints(settings, scene, cmu_pair_dir, rando
     gap = np.abs(cli - addon).max()
     print(f"\nCLI vs add-on: {gap:.2e} m at most")
     assert gap <= 1e-5, f"the CLI and the add-on differ by {gap:.2e} m"
-    other = generate.parser().parse_args(args_list + (["--no-steps"] if plan_steps else []))
+    other = generate.parser().parse_args(args_list + (no_steps if plan_steps else []))
     assert np.abs(generate.reaction(other)[0] - cli).max() > 1e-3   # the setting reaches the cleanup
 
 
@@ -112,7 +111,7 @@ def test_the_reaction_strength_comes_from_the_model_unless_set(settings, scene, 
     assert bpy.ops.remos.create_reactor() == {"FINISHED"}
     assert settings.reaction_from_model
     request = model_bridge.Request.from_scene(scene)
-    assert request.reaction_strength is None
+    assert request.settings.reaction_strength is None
     plan = model_bridge.prepare(bpy.context, request)
     try:
         cfg = plan.pipeline.sampler.config

@@ -15,9 +15,9 @@ from remos_blender import preferences, torch_env
 
 OPERATORS = ("generate_reaction", "pin_selected", "unpin_selected", "clear_pins", "inbetween_keyed",
              "create_reactor", "detect_mapping")
-SETTINGS = ("actor", "reactor", "checkpoint", "sampler", "steps", "guidance", "contact_threshold",
-            "seed", "variations", "device", "frame_range", "frame_start", "frame_end", "progress",
-            "status", "last_seed", "last_seconds", "pins")
+SETTINGS = ("actor", "reactor", "model", "checkpoint", "quality", "hand_contact", "cleanup", "steps", "guidance",
+            "contact_threshold", "seed", "variations", "device", "frame_range", "frame_start", "frame_end",
+            "progress", "status", "last_seed", "last_seconds", "pins")
 
 
 def _registered() -> bool:
@@ -54,36 +54,62 @@ def test_public_surface(scene):
         assert hasattr(s, name), name
     assert bpy.types.REMOS_PT_main.bl_category == "ReMoS"
     assert bpy.types.REMOS_PT_main.bl_space_type == "VIEW_3D"
-    items = {i.identifier for i in s.bl_rna.properties["sampler"].enum_items}
-    assert items == {"DDIM", "DDPM", "DPMPP2M"}
+    from model_core.settings import QUALITIES
+    items = {i.identifier for i in s.bl_rna.properties["quality"].enum_items}
+    assert {i.lower() for i in items} == set(QUALITIES)
     devices = {i.identifier for i in s.bl_rna.properties["device"].enum_items}
     assert devices == {"AUTO", "CPU", "CUDA", "MPS"}
     assert "UNDO" in bpy.types.REMOS_OT_generate_reaction.bl_options
 
 
-def test_panel_sampler_defaults_are_the_model_librarys(scene):
-    """The panel's sampler settings start where model_core's SamplerConfig does, and a request
-    copies them (the root speed bound and its pace included)."""
+def test_panel_defaults_are_the_settings_defaults(scene):
+    """At its defaults the panel asks for GenerationSettings() (the CLI's defaults) with no overrides:
+    the checkpoint's stored config at quality Fast. An Advanced setting the user sets becomes an
+    override; untouched ones start where model_core's SamplerConfig does."""
     from model_core.config import SamplerConfig
+    from model_core.settings import GenerationSettings
     from remos_blender import model_bridge
 
-    core, props = SamplerConfig(), scene.remos.bl_rna.properties
+    s, core, props = scene.remos, SamplerConfig(), scene.remos.bl_rna.properties
+    assert model_bridge.Request.from_scene(scene).settings == dataclasses.replace(
+        GenerationSettings(), threads=preferences.cpu_threads())
     for panel, field in (("guidance", "guidance"), ("contact_threshold", "contact_threshold"),
                          ("contact_guidance", "contact_guidance"), ("key_falloff", "constraint_falloff"),
-                         ("reaction_strength", "reaction_strength"), ("bound_root_speed", "bound_root_speed"),
-                         ("relocation_speed", "relocation_speed")):
+                         ("reaction_strength", "reaction_strength"), ("relocation_speed", "relocation_speed")):
         assert props[panel].default == pytest.approx(getattr(core, field)), panel
-    scene.remos.bound_root_speed, scene.remos.relocation_speed = False, 1.25
-    request = model_bridge.Request.from_scene(scene)
-    assert request.bound_root_speed is False and request.relocation_speed == pytest.approx(1.25)
-    # long clips: the checkpoint's own mode unless the user picks one of SamplerConfig's
-    assert props["long_clips"].default == "MODEL" and request.long_clips == "MODEL"
+    s.relocation_speed, s.plan_steps, s.long_clips, s.steps = 1.25, False, "CONTINUE", 12
+    settings = model_bridge.Request.from_scene(scene).settings
+    assert dict(settings.overrides) == {"sampler.relocation_speed": 1.25, "cleanup.steps": False,
+                                        "sampler.long_clips": "continue", "sampler.steps": 12}
+    s.long_clips = "MODEL"                                  # the model's own mode: no override
+    assert "sampler.long_clips" not in dict(model_bridge.Request.from_scene(scene).settings.overrides)
     modes = {i.identifier for i in props["long_clips"].enum_items} - {"MODEL"}
-    assert {m.lower() for m in modes} == {"fused", "continue"}
     for mode in modes:
         dataclasses.replace(core, long_clips=mode.lower())          # each is a valid sampler mode
-    scene.remos.long_clips = "CONTINUE"
-    assert model_bridge.Request.from_scene(scene).long_clips == "CONTINUE"
+    assert bpy.ops.remos.use_model_values() == {"FINISHED"}
+    assert model_bridge.Request.from_scene(scene).settings.overrides == ()
+    s.quality, s.hand_contact, s.cleanup, s.seed, s.variations = "BEST", False, False, 3, 2
+    s.reaction_from_model, s.reaction_strength, s.device = False, 0.75, "CPU"
+    assert model_bridge.Request.from_scene(scene).settings == GenerationSettings(
+        quality="best", hand_contact=False, clean_up=False, seed=3, variations=2, reaction_strength=0.75,
+        device="cpu", threads=preferences.cpu_threads())
+
+
+def test_model_list_follows_the_checkpoint(scene, tmp_path):
+    """The Model list shows the installed model the checkpoint names (the first for ''), and Other
+    file for any other path, with its file field shown."""
+    from remos_blender import model_bridge, ui
+
+    s = scene.remos
+    installed = model_bridge.installed_checkpoints()
+    assert installed and s.model == str(installed[0]) and s.checkpoint == ""
+    assert "checkpoint" not in ui.visible_settings(s)
+    s.model = "FILE"
+    assert s.model == "FILE" and "checkpoint" in ui.visible_settings(s)
+    s.model = str(installed[0])
+    assert s.checkpoint == str(installed[0]) and s.model == str(installed[0])
+    s.checkpoint = str(tmp_path / "mine.pt")
+    assert s.model == "FILE"
 
 
 def test_actor_picker_takes_armatures_only(scene):

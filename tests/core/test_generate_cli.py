@@ -341,7 +341,7 @@ def test_root_speed_bound_settings_reach_the_sampler(cmu_pair_dir, tiny_checkpoi
         return joints[:, SKEL.index(SKEL.root)][:, [0, 2]]
 
     bounded, free = root_path(), root_path("--set", "sampler.bound_root_speed=false")
-    np.testing.assert_allclose(root_path("--set", "sampler.relocation_speed=1000"), free, atol=1e-6)
+    np.testing.assert_allclose(root_path("--set", "sampler.relocation_speed=20"), free, atol=1e-6)
     travelled = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=-1).sum()
     assert np.abs(bounded - free).max() > 1e-3 and travelled(bounded) < travelled(free)
 

@@ -167,14 +167,14 @@ def test_sampler_drives_the_official_model(converted, cmu_pair_dir):
 
 def test_generate_cli_with_a_cmu_actor(converted, cmu_pair_dir, tmp_path):
     out = tmp_path / "reactor.bvh"
-    assert cli(["generate", "--checkpoint", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
-                "--out", str(out), "--sampler", "ddim", "--steps", "3"]) == 0
+    assert cli(["generate", "--model", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
+                "--out", str(out), "--quality", "best", "--set", "sampler.steps=3"]) == 0
     from model_core.motion.bvh import read_bvh
     motion = read_bvh(out)
     assert motion.num_frames == 304 and "LThumbEnd" in motion.skeleton.names
     npz = tmp_path / "reactor.npz"
-    assert cli(["generate", "--checkpoint", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
-                "--out", str(npz), "--sampler", "ddim", "--steps", "3"]) == 0
+    assert cli(["generate", "--model", str(converted), "--actor", str(cmu_pair_dir / "a.bvh"),
+                "--out", str(npz), "--quality", "best", "--set", "sampler.steps=3"]) == 0
     with np.load(npz) as data:
         assert data["positions"].shape == (1, 304, preset("remocap").num_joints, 3)
 
