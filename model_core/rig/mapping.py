@@ -50,6 +50,10 @@ class RigMapping:
     stale_overrides: dict[str, str] = field(default_factory=dict)  # override -> absent bone
     filled: set[str] = field(default_factory=set)          # unmapped joints placed from mapped ones
     finger_bones: dict[tuple[str, str], tuple[str, ...]] = field(default_factory=dict)
+    # rest-pose points (rig space) of the mapped joints, and the skeleton's body landmarks
+    # (root, left_hip, right_hip, head, feet): what `require_complete` checks the body against
+    points: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    body: dict[str, object] = field(default_factory=dict, repr=False)
 
     def bone_joints(self) -> dict[str, str]:
         """Rig bone -> the model joint at its head (first joint in mapping order wins)."""
@@ -288,12 +292,31 @@ def resolve_mapping(rig: RigHierarchy, skeleton: Skeleton, preset: str = "auto",
             fingers[key] = bones
     fingers = {k: fingers[k] for k in sorted(fingers, key=lambda k: (k[0] != "left",
                                                                       FINGERS.index(k[1])))}
+    points = {}
+    for joint, bone in joint_to_bone.items():
+        b = rig.index(bone)
+        points[joint] = np.array(rig.tails[b] if joint in tails and rig.tails is not None else rig.heads[b])
+    body = {"root": skeleton.root, "left_hip": skeleton.left_hip, "right_hip": skeleton.right_hip,
+            "feet": tuple(skeleton.feet), "head": "Head" if "Head" in skeleton.joint_names else None,
+            # an armature's rest pose is a pose; a BVH's offsets are one only without position channels
+            "pose_known": rig.tails is not None, "outside": []}
+    root_bone = joint_to_bone.get(skeleton.root)
+    if root_bone is not None:
+        top = rig.index(root_bone)
+        for joint in [body["head"], skeleton.left_hip, skeleton.right_hip, *skeleton.feet]:
+            if joint in joint_to_bone:
+                b = rig.index(joint_to_bone[joint])
+                while b >= 0 and b != top:
+                    b = rig.parents[b]
+                if b != top:
+                    body["outside"].append(joint)
     return RigMapping(
         joint_to_bone=joint_to_bone, tail_joints=tails, preset=used_name,
         missing_required=[j for j in unmapped if specs[j].required and j not in ok],
         missing_optional=[j for j in unmapped if not (specs[j].required and j not in ok)],
         coincident={j for j in unmapped if specs[j].coincident},
-        stale_overrides=stale, filled={j for j in unmapped if j in ok}, finger_bones=fingers)
+        stale_overrides=stale, filled={j for j in unmapped if j in ok}, finger_bones=fingers,
+        points=points, body=body)
 
 
 def finger_bone_names(rig: RigHierarchy, mapping: RigMapping | None = None
@@ -308,9 +331,60 @@ DEFAULT_FIX = ("map them (the ReMoS panel's bone mapping list in Blender, --mapp
                "the command line) or rename the bones to a supported convention, and try again")
 
 
+def shared_bones(mapping: RigMapping) -> dict[str, list[str]]:
+    """{bone point: the model joints it stands for} where one bone's head (or tail) stands for several."""
+    users: dict[str, list[str]] = {}
+    for joint, bone in mapping.joint_to_bone.items():
+        users.setdefault(f"the {'tail' if joint in mapping.tail_joints else 'head'} of {bone!r}", []).append(joint)
+    return {point: joints for point, joints in users.items() if len(joints) > 1}
+
+
+def body_problem(mapping: RigMapping) -> str | None:
+    """Why the mapping makes no plausible body, or None: the head, hips and feet must hang below the
+    root's bone in the hierarchy, the left and right hips must be apart, and where the rig's rest
+    pose is a real pose (an armature) the head and the feet lie on opposite sides of the hips, each
+    foot on the feet's side (sign-free, so any up axis)."""
+    points, body = mapping.points, mapping.body
+    root, head = body.get("root"), body.get("head")
+    if body.get("outside"):
+        outside = body["outside"]
+        return (f"{', '.join(outside)} {'is' if len(outside) == 1 else 'are'} mapped to bones that do not hang below "
+                f"{root}'s bone {mapping.joint_to_bone.get(root)!r} in the hierarchy: is {root} (or "
+                f"{outside[0]}) mapped to the right bone?")
+    if root not in points or len(points) < 2:
+        return None
+    hips = points[root]
+    size = float(np.ptp(np.array(list(points.values())), axis=0).max())
+    left, right = body.get("left_hip"), body.get("right_hip")
+    if left in points and right in points and np.linalg.norm(points[left] - points[right]) < 1e-3 * size:
+        return f"{left} and {right} are at one point of the rest pose: map them to the two hip (thigh) bones"
+    feet = [f for f in body.get("feet", ()) if f in points]
+    if not body.get("pose_known") or head not in points or not feet:
+        return None
+    up = points[head] - hips
+    down = np.mean([points[f] for f in feet], axis=0) - hips
+    if float(up @ down) > -0.3 * np.linalg.norm(up) * np.linalg.norm(down):
+        return (f"in the rest pose {head} and the feet ({', '.join(feet)}) are not on opposite sides of "
+                f"{root}: are {root} and {head} (or the legs) mapped to the right bones?")
+    above = [f for f in feet if float((points[f] - hips) @ up) >= 0]
+    if above:
+        return f"in the rest pose {', '.join(above)} {'is' if len(above) == 1 else 'are'} not below {root}"
+    return None
+
+
 def require_complete(mapping: RigMapping, rig_label: str, how_to_fix: str = DEFAULT_FIX) -> None:
-    """Raise MappingError naming the rig and its unmapped required joints, if any."""
+    """Raise MappingError naming the rig and its unmapped required joints, the joints that share one
+    bone, or what makes its mapped rest pose no plausible body (the same rule in the CLI and add-on)."""
     if not mapping.missing_required:
+        shared = shared_bones(mapping)
+        if shared:
+            raise MappingError(f"{rig_label}: a bone stands for at most one model joint, but " + "; ".join(
+                f"{point} stands for {', '.join(joints)}" for point, joints in shared.items())
+                + f". {how_to_fix[:1].upper()}{how_to_fix[1:]}.")
+        problem = body_problem(mapping)
+        if problem:
+            raise MappingError(f"{rig_label}: the mapping makes no plausible body: {problem}. "
+                               f"{how_to_fix[:1].upper()}{how_to_fix[1:]}.")
         return
     msg = (f"{rig_label}: no bone is mapped to the required joint(s) "
            f"{', '.join(mapping.missing_required)} (naming preset {mapping.preset!r}). "
@@ -347,7 +421,15 @@ def load_mapping_file(path, skeleton: Skeleton | None = None, rig: RigHierarchy 
     if not path.is_file():
         raise MappingError(f"mapping file {path} does not exist")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8-sig")
+        if len(text) > MAX_MAPPING_CHARS:
+            raise MappingError(f"mapping file {path} holds {len(text)} characters; a mapping of a body's joints "
+                               f"is a few kB (at most {MAX_MAPPING_CHARS})")
+        depth = _nesting(text)
+        if depth > 2:
+            raise MappingError(f"mapping file {path} nests {depth} levels deep; it must hold one flat JSON "
+                               'object {"model joint": "bone", ...}')
+        data = json.loads(text)
     except (OSError, UnicodeDecodeError) as exc:
         raise MappingError(f"cannot read mapping file {path}: {exc}") from None
     except json.JSONDecodeError as exc:
@@ -376,6 +458,31 @@ def load_mapping_file(path, skeleton: Skeleton | None = None, rig: RigHierarchy 
             raise MappingError(f"mapping file {path}: the rig has no bone(s) {absent}"
                                f"{_close(absent[0], rig.names)}")
     return out
+
+
+MAX_MAPPING_CHARS = 1_000_000
+
+
+def _nesting(text: str) -> int:
+    """The deepest nesting of JSON brackets in `text` (outside strings), counted without recursion."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
 
 
 def _close(name: str, choices) -> str:

@@ -514,3 +514,56 @@ def test_presets_name_only_known_landmarks():
                 known.add(lm[:-2] + ".S" if lm[-2:] in (".L", ".R") else lm)
     for name, table in PRESETS.items():
         assert set(table) <= known, (name, set(table) - known)
+
+
+# ---- mappings that make no body are refused, naming the joints ---------------------------------
+def _refused(overrides: dict[str, str], *needles: str) -> str:
+    rig = from_layout(rig_layouts.mixamo_layout())
+    mapping = resolve_mapping(rig, CMU, overrides=overrides)
+    with pytest.raises(MappingError) as err:
+        require_complete(mapping, "actor.bvh")
+    for needle in needles:
+        assert needle in str(err.value), (needle, str(err.value))
+    return str(err.value)
+
+
+def test_every_shipped_style_rig_maps_to_a_plausible_body():
+    for convention in ("mixamo", "unreal", "smplx"):
+        rig = renamed_mixamo(convention) if convention != "mixamo" else from_layout(rig_layouts.mixamo_layout())
+        mapping = resolve_mapping(rig, CMU)
+        if not mapping.missing_required:
+            require_complete(mapping, convention)
+    require_complete(resolve_mapping(rig_from_bvh(read_bvh(CMU_BVH)), CMU), "the CMU file")
+
+
+def test_one_bone_for_two_joints_is_refused_naming_both():
+    _refused({"LeftForeArm": "mixamorig:LeftArm"}, "stands for", "LeftArm, LeftForeArm", "mixamorig:LeftArm")
+
+
+def test_six_joints_on_the_hips_bone_are_refused():
+    message = _refused({j: "mixamorig:Hips" for j in ("Spine", "Spine1", "LeftUpLeg", "RightUpLeg", "Neck")},
+                       "mixamorig:Hips", "stands for")
+    assert all(j in message for j in ("Hips", "Spine", "Spine1", "LeftUpLeg", "RightUpLeg", "Neck"))
+
+
+def test_hips_and_head_swapped_are_refused():
+    _refused({"Hips": "mixamorig:Head", "Head": "mixamorig:Hips"}, "no plausible body", "Hips")
+
+
+def test_feet_above_the_hips_are_refused_in_an_armatures_rest_pose():
+    rig = from_layout(rig_layouts.mixamo_layout())
+    flipped = RigHierarchy(rig.names, rig.parents, rig.heads * [1, 1, -1], rig.tails * [1, 1, -1])
+    require_complete(resolve_mapping(flipped, CMU), "upside down")   # upside down is still a body
+    mixed = {"LeftFoot": "mixamorig:LeftArm", "LeftToeBase": "mixamorig:LeftForeArm",
+             "LeftArm": "mixamorig:LeftFoot", "LeftForeArm": "mixamorig:LeftToeBase"}
+    _refused(mixed, "no plausible body")
+
+
+def test_a_mapping_file_nested_100000_deep_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(MappingError, match="nests 100000 levels deep"):
+        load_mapping_file(path, CMU)
+    bom = tmp_path / "bom.json"
+    bom.write_bytes(b"\xef\xbb\xbf" + json.dumps({"Head": "mixamorig:Head"}).encode())
+    assert load_mapping_file(bom, CMU) == {"Head": "mixamorig:Head"}
