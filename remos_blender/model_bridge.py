@@ -292,9 +292,8 @@ class Plan:
 
     def release(self) -> None:
         """Give torch its previous CPU thread count back (after finishing or cancelling)."""
-        if self.threads_before is not None:
-            import torch
-            torch.set_num_threads(self.threads_before)
+        if self.threads_before is not None:   # the count before the first of overlapping runs comes back
+            torch_env.restore_cpu_threads(self.threads_before)
             self.threads_before = None
 
     def start(self) -> PipelineRun:
@@ -483,21 +482,25 @@ def finish(context, plan: Plan, result: np.ndarray) -> list:
         result = result[None]
     previous = reactor.animation_data.action if reactor.animation_data else None
     previous_slot = getattr(reactor.animation_data, "action_slot", None) if previous else None
+    previous_fake = previous.use_fake_user if previous is not None else None
     created = []
     try:
         for k in range(result.shape[0]):
             name = action_name(plan.request.seed, k)
             action = _bake(context, reactor, plan, result[k], name)
+            created.append(action)   # from here on a failure removes it
             if plan.targets is not None:
-                action = _refine_constraints(context, reactor, plan, action, name)
-            action.use_fake_user = True   # unassigned variations must survive save/reload
-            created.append(action)
+                created[-1] = _refine_constraints(context, reactor, plan, action, name, created)
+            created[-1].use_fake_user = True   # unassigned variations must survive save/reload
         _restore_assignment(reactor, previous, previous_slot)
         bake.assign_result(reactor, created[0], keep_previous=True)
-    except Exception as exc:
+    except BaseException as exc:   # an error, or Ctrl+C: nothing of this run stays in the file
         _restore_assignment(reactor, previous, previous_slot)
+        if previous is not None and previous_fake is not None and previous.use_fake_user != previous_fake:
+            previous.use_fake_user = previous_fake
         for action in created:
-            bpy.data.actions.remove(action)
+            if action is not None:   # every entry is alive: a removed one is set to None first
+                bpy.data.actions.remove(action)
         if isinstance(exc, (ValueError, KeyError)):  # MappingError is a ValueError
             raise GenerationError(f"baking onto {reactor.name!r} failed: {exc}") from exc
         raise
@@ -523,19 +526,25 @@ def _baked_joints(context, reactor, plan: Plan, action) -> np.ndarray:
 PIN_TOLERANCE_M = 5e-4
 
 
-def _refine_constraints(context, reactor, plan: Plan, action, name: str, rounds: int = 3):
+def _refine_constraints(context, reactor, plan: Plan, action, name: str, created: list | None = None,
+                        rounds: int = 3):
     """Re-bake until pinned/keyed joints land on target as the rig really evaluates them
-    (`model_core.rig.fit.refit_constrained` decides what to change)."""
+    (`model_core.rig.fit.refit_constrained` decides what to change). `created[-1]` always holds the
+    action that stands now (None between removing one and baking its replacement), so a failure
+    part-way leaves the caller exactly the action to remove."""
     import bpy
     refit = core_module("rig.fit").refit_constrained
     mask, targets = plan.targets.mask, plan.targets.positions
+    created = created if created is not None else [action]
     for _ in range(rounds):
         baked = _baked_joints(context, reactor, plan, action)
         if np.linalg.norm(baked[mask] - targets[mask], axis=-1).max() < PIN_TOLERANCE_M:
             break
         joints = refit(baked, plan.inputs.rest, plan.skeleton, (mask, targets))
+        created[-1] = None
         bpy.data.actions.remove(action)  # frees the name for its replacement
         action = _bake(context, reactor, plan, joints, name)
+        created[-1] = action
     return action
 
 

@@ -77,6 +77,8 @@ class _Generate:
             actions, seconds = model_bridge.generate(context, request)
         except model_bridge.GenerationError as exc:
             return self._fail(context, str(exc))
+        except KeyboardInterrupt:  # Ctrl+C in a script or --background run: one line, not a traceback
+            return self._fail(context, "generation interrupted (Ctrl+C); nothing was baked, the scene is unchanged")
         except Exception as exc:  # never a bare traceback: the status line says what broke
             return self._fail(context, _unexpected(exc))
         self._done(context, actions, seconds, request)

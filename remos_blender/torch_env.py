@@ -49,10 +49,37 @@ def default_cpu_threads() -> int:
     return core_module("threads").default_threads()
 
 
+_holders = 0                 # generations that hold torch's thread count now
+_count_before: int | None = None   # torch's count before the first of them took it
+
+
 def set_cpu_threads(requested: int = 0) -> int:
-    """Apply a torch intra-op thread count (0: the default above); returns the previous count."""
+    """Apply a torch intra-op thread count for one generation (0: the default above; more than the
+    machine's CPUs: all of them); returns the previous count. Give it back with
+    `restore_cpu_threads`: when overlapping generations end, in any order, torch has the count it
+    had before the first began."""
+    global _holders, _count_before
     from ._core import core_module
-    return core_module("threads").set_threads(max(0, requested))
+    threads = core_module("threads")
+    requested = min(max(0, int(requested)), threads.max_threads())
+    previous = threads.set_threads(requested)
+    if _holders == 0:
+        _count_before = previous
+    _holders += 1
+    return previous
+
+
+def restore_cpu_threads(previous: int) -> None:
+    """One generation gives its thread count back; the last one restores the count from before the first."""
+    global _holders, _count_before
+    import torch
+    if _holders <= 0:   # not taken through set_cpu_threads: put back what the caller had
+        torch.set_num_threads(previous)
+        return
+    _holders -= 1
+    if _holders == 0:
+        torch.set_num_threads(_count_before if _count_before is not None else previous)
+        _count_before = None
 
 
 def add_site_packages(path: str) -> bool:

@@ -178,3 +178,89 @@ def test_reactor_deleted_mid_run_is_reported_and_nothing_is_written(settings, sc
         job.finish(bpy.context)
     assert animation_hash() == before
     assert impostor.animation_data is None or impostor.animation_data.action is None
+
+
+# ---- nothing of a failed or cancelled generation stays in the file -----------------------------
+def _prepared(settings, scene, pins=()):
+    _actor, reactor = _pair(scene, settings)
+    for bone in pins:
+        settings.pins.add().bone = bone
+    scene.frame_set(scene.frame_current)
+    return reactor
+
+
+def test_a_failure_during_pin_refinement_leaves_no_orphan_action(settings, scene, monkeypatch):
+    """The refit after the first bake fails: the half-made action goes too (it was `ReMoS_seed42`)."""
+    from remos_blender._core import core_module
+
+    _prepared(settings, scene, pins=("LeftHand",))
+    monkeypatch.setattr(model_bridge, "PIN_TOLERANCE_M", -1.0)    # every round refits
+    fit = core_module("rig.fit")
+
+    def broken(*_args, **_kwargs):
+        raise RuntimeError("injected refit failure")
+
+    monkeypatch.setattr(fit, "refit_constrained", broken)
+    actions_before = sorted(a.name for a in bpy.data.actions)
+    with pytest.raises(RuntimeError):
+        bpy.ops.remos.generate_reaction()
+    assert sorted(a.name for a in bpy.data.actions) == actions_before, "an action of the failed run stayed"
+
+
+def test_a_failure_at_the_final_assignment_keeps_the_users_fake_user_flag(settings, scene, monkeypatch):
+    from remos_blender import bake
+
+    reactor = _prepared(settings, scene)
+    users_action = reactor.animation_data.action
+    users_action.use_fake_user = False
+
+    def broken(*_args, **_kwargs):
+        raise RuntimeError("injected assignment failure")
+
+    monkeypatch.setattr(bake, "assign_action", broken)
+    _fails_cleanly(settings, "injected assignment failure")
+    assert users_action.use_fake_user is False
+    assert not any(a.name.startswith("ReMoS_seed") for a in bpy.data.actions)
+
+
+def test_two_generations_at_once_give_torch_its_thread_count_back(settings, scene):
+    """Two plans overlap (a modal run and a scripted one): whichever ends last, torch has the count
+    it had before the first began (it was left at the second one's 1)."""
+    from remos_blender import torch_env
+
+    _prepared(settings, scene)
+    before = torch.get_num_threads()
+    start = 2 if torch_env.default_cpu_threads() != 2 else 1
+    torch.set_num_threads(start)
+    try:
+        for order in ((0, 1), (1, 0)):
+            plans = [model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene)) for _ in range(2)]
+            assert torch.get_num_threads() == torch_env.default_cpu_threads() != start
+            for k in order:
+                plans[k].release()
+            assert torch.get_num_threads() == start, order
+            plans[0].release()          # a second release changes nothing
+            assert torch.get_num_threads() == start
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_ctrl_c_during_a_scripted_generation_is_one_line(settings, scene, monkeypatch):
+    """A real SIGINT while a script's generation samples: one error line, the scene and torch's
+    thread count as they were."""
+    import os
+    import signal
+
+    _prepared(settings, scene)
+    threads = torch.get_num_threads()
+    start = model_bridge.Plan.start
+
+    def interrupted(plan):
+        run = start(plan)
+        os.kill(os.getpid(), signal.SIGINT)   # Python's handler raises KeyboardInterrupt right here
+        return run
+
+    monkeypatch.setattr(model_bridge.Plan, "start", interrupted)
+    message = _fails_cleanly(settings, "interrupted")
+    assert "Traceback" not in message and torch.get_num_threads() == threads
+    assert not any(a.name.startswith("ReMoS_seed") for a in bpy.data.actions)
