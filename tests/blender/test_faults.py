@@ -264,3 +264,15 @@ def test_ctrl_c_during_a_scripted_generation_is_one_line(settings, scene, monkey
     message = _fails_cleanly(settings, "interrupted")
     assert "Traceback" not in message and torch.get_num_threads() == threads
     assert not any(a.name.startswith("ReMoS_seed") for a in bpy.data.actions)
+
+
+@pytest.mark.parametrize("overrides,needles", [
+    ({"Hips": "Head", "Head": "Hips"}, ["no plausible body", "Hips"]),
+    ({"LeftForeArm": "LeftArm"}, ["stands for", "LeftArm, LeftForeArm"]),
+], ids=["hips-head-swapped", "one-bone-two-joints"])
+def test_a_mapping_that_makes_no_body_is_refused_as_on_the_command_line(overrides, needles, settings, scene):
+    import json
+
+    _actor, reactor = _pair(scene, settings)
+    reactor["remos_mapping"] = json.dumps(overrides)
+    _fails_cleanly(settings, "reactor", *needles)

@@ -231,22 +231,23 @@ def _cases(inputs, tmp_path) -> dict:
     add("out is a hardlink to the actor", lambda: _generate(inputs, tmp_path, actor=linked("hardlink"), out=bvh),
         ["is the actor file"])
     add("out is the pin file", g("--pin-joints", "LeftHand", "--pin-from", str(inputs["npz"]), out=inputs["npz"]),
-        ["is the --pin-from file"])
+        ["is the --reactor-from file"])
     add("out is a directory", lambda: (tmp_path / "folder.bvh").mkdir() or _generate(
         inputs, tmp_path, out=tmp_path / "folder.bvh"), ["is a directory"])
     add("out under a file", g(out=bvh / "reactor.bvh"), ["is a file, not a folder"])
     # arguments
-    add("steps 501", g("--steps", "501"), ["--steps must be from 1 to 500"])
-    add("steps 0", g("--steps", "0"), ["--steps must be from 1 to 500"])
-    add("ddpm with steps", g("--sampler", "ddpm", "--steps", "7"), ["ddpm always runs all 500 steps", "--steps 7"])
+    add("steps 501", g("--steps", "501"), ["sampler.steps (denoising steps) must be from 1 to 500"])
+    add("steps 0", g("--steps", "0"), ["sampler.steps must be at least 1"])
+    add("ddpm with steps", g("--sampler", "ddpm", "--steps", "7"), ["ddpm always runs all 500 steps",
+                                                                    "sampler.steps=7"])
     add("seed 2^63", g("--seed", str(2 ** 63)), ["--seed must be a whole number from 0"])
     add("seed -1", g("--seed", "-1"), ["--seed must be a whole number from 0"])
     for value in ("nan", "inf", "-1"):
         add(f"guidance {value}", g("--guidance", value), ["--guidance must be a finite number >= 0"])
-    add("variations 1000", g("--variations", "1000"), ["--variations 1000", "--max-variations"])
+    add("variations 1000", g("--variations", "1000"), ["--variations 1000", "--set limits.max_variations=K"])
     add("variations 0", g("--variations", "0"), ["--variations must be a whole number of at least 1"])
-    add("memory limit", g("--max-memory-gb", "0.0001"), ["GiB of memory", "--max-memory-gb"])
-    add("max minutes", g("--max-minutes", "0.001"), ["over the 0.001 min limit", "--max-minutes"])
+    add("memory limit", g("--max-memory-gb", "0.0001"), ["GiB of memory", "--set limits.max_memory_gb=G"])
+    add("max minutes", g("--max-minutes", "0.001"), ["over the 0.001 min limit", "--set limits.max_minutes=M"])
     # BVH fields
     for value in ("nan", "inf", "-0.01", "0", "1000000", "1000"):
         add(f"Frame Time {value}", (lambda v: lambda: _generate(inputs, tmp_path, actor=bvh_file(
@@ -258,6 +259,15 @@ def _cases(inputs, tmp_path) -> dict:
         "chan.bvh", _cut_bvh(text, 8).replace("CHANNELS 6", "CHANNELS 60", 1))), ["declares 60 channels"])
     add("BVH 1500 deep", lambda: _generate(inputs, tmp_path, actor=bvh_file("deep.bvh", _deep_bvh(1500))),
         ["nested 257 deep", "damaged"])
+    for name, mapping, needles in (
+            ("mapping Hips and Head swapped", {"Hips": "Head", "Head": "Hips"}, ["no plausible body", "Hips"]),
+            ("mapping one bone two joints", {"LeftForeArm": "LeftArm"}, ["stands for", "LeftArm, LeftForeArm"]),
+            ("mapping six joints on Hips", {j: "Hips" for j in ("Spine", "Spine1", "LeftUpLeg", "RightUpLeg", "Neck")},
+             ["the head of 'Hips' stands for"])):
+        add(name, (lambda n, m: lambda: (tmp_path / f"{n}.json").write_text(json.dumps(m)) and _generate(
+            inputs, tmp_path, "--mapping", str(tmp_path / f"{n}.json")))(name.replace(" ", "_"), mapping), needles)
+    add("mapping nested 100000 deep", lambda: (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+        and _generate(inputs, tmp_path, "--mapping", str(tmp_path / "deep.json")), ["nests 100000 levels deep"])
     add("BVH scaled x1000", lambda: _generate(inputs, tmp_path, actor=bvh_file(
         "km.bvh", _bvh_scaled(_cut_bvh(text, 8), 1000.0))), ["m tall", "--bvh-scale"])
     # .npz fields
@@ -304,7 +314,8 @@ CASE_NAMES = ["out is the actor", "out is a symlink to the actor", "out is a har
               "out is a directory", "out under a file", "steps 501", "steps 0", "ddpm with steps", "seed 2^63", "seed -1",
               "guidance nan", "guidance inf", "guidance -1", "variations 1000", "variations 0", "memory limit",
               "max minutes", *[f"Frame Time {v}" for v in ("nan", "inf", "-0.01", "0", "1000000", "1000")],
-              "NaN at file frame 100", "frames 0", "channel count", "BVH 1500 deep", "BVH scaled x1000", "npz fps nan", "npz fps inf",
+              "NaN at file frame 100", "frames 0", "channel count", "BVH 1500 deep", "mapping Hips and Head swapped", "mapping one bone two joints",
+              "mapping six joints on Hips", "mapping nested 100000 deep", "BVH scaled x1000", "npz fps nan", "npz fps inf",
               "npz fps 0", "npz 0 frames", "npz NaN at file frame 30", "npz that is text", "checkpoint fps thirty", "checkpoint fps 0",
               "checkpoint fps nan", "checkpoint window 100000", "checkpoint d_model huge", "checkpoint NaN weights",
               "checkpoint state_dict a list", "checkpoint body_std 1e30", "checkpoint body_mean inf",
@@ -358,7 +369,7 @@ def test_huge_requests_are_refused_in_bounded_memory(what, inputs, tmp_path):
         ck = _checkpoint(tmp_path, "wide.pt", lambda p: p.__setitem__("window", 100_000))
         argv, needle = _generate(inputs, tmp_path, "--checkpoint", str(ck)), "window is 100000"
     else:
-        argv, needle = _generate(inputs, tmp_path, "--variations", "1000", out=tmp_path / "r.bvh"), "--max-variations"
+        argv, needle = _generate(inputs, tmp_path, "--variations", "1000", out=tmp_path / "r.bvh"), "limits.max_variations"
     ran = _child(argv, tmp_path)
     _assert_one_line_failure(ran, 2, needle)
     assert ran.peak_mb < CHILD_PEAK_RSS_MB, f"peak {ran.peak_mb:.0f} MB"
@@ -403,7 +414,7 @@ def test_unexpected_errors_exit_1_with_a_debug_hint(monkeypatch, capsys):
     assert ran.error_line == ("generate: unexpected error: RuntimeError: something deep broke "
                               "(rerun with --debug for the traceback)")
     with pytest.raises(RuntimeError, match="something deep"):
-        cli.main(["generate", "--debug"])
+        cli.main(["--debug", "generate"])
 
 
 # ---- the mechanisms directly -------------------------------------------------------------------
