@@ -50,12 +50,19 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] not in COMMANDS:
         _top_parser().parse_args(argv[:1] or ["--help"])
         return 2
+    from .safe_io import committed_outputs
+    already = len(committed_outputs())
     try:
         return COMMANDS[argv[0]](argv[1:])
-    except KeyboardInterrupt:
-        print(f"{argv[0]}: interrupted; outputs are written only when complete, so none was changed",
-              file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM/SIGHUP while outputs were written
+        written = committed_outputs()[already:]
+        if written:
+            print(f"{argv[0]}: interrupted after every output was written: "
+                  + ", ".join(str(p) for p in written), file=sys.stderr)
+        else:
+            print(f"{argv[0]}: interrupted; outputs are written only when complete, so none was changed",
+                  file=sys.stderr)
+        return 128 + getattr(exc, "signum", 2)
     except Exception as exc:
         if debug:
             raise
