@@ -231,7 +231,7 @@ class SamplerConfig:
     continue_context: int = 8        # frames of the clip so far each continuing window is keyed on
     # continued windows: feet the network plants (the model's [cleanup] contact thresholds, the
     # actor's floor) are held still at every step and the legs re-solved, so the network
-    # denoises around planted feet (`rig.contacts.hold_planted_feet`; its feet crept at 4.6
+    # denoises around planted feet (`repairs.feet.HoldPlantedFeet`; its feet crept at 4.6
     # mm/frame beside an actor that stands, docs/results.md, session 22). False = its own feet
     plant_feet: bool = True
     # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
@@ -293,7 +293,7 @@ class SamplerConfig:
 
 @dataclass(frozen=True)
 class CleanupConfig:
-    """The cleanup after sampling (rig/contacts.py): smoothing, bones, floor, planted feet.
+    """The cleanup after sampling (repairs/cleanup.py): smoothing, bones, floor, planted feet.
 
     Heights are metres above the floor level of each foot joint (the actor's, see
     metrics.floor_height); times are seconds and speeds metres per second, so the settings
@@ -305,7 +305,7 @@ class CleanupConfig:
     keep_bones: bool = True        # every bone back to its median length over the clip
     ground: bool = True            # put the reactor on the actor's floor; no foot under it
     lock_feet: bool = True         # planted feet stay put (two-bone leg IK, knee direction kept)
-    steps: bool = True             # with lock_feet: feet step with the travelling body (rig/gait.py)
+    steps: bool = True             # with lock_feet: feet step with the travelling body (repairs/gait.py)
     step_start_speed: float = 0.2  # m/s of the pelvis above which the feet walk (they stop at half)
     step_adjust_distance: float = 0.2  # m a standing foot may be from where the body wants it
     step_height: float = 0.12      # m the ankle swings up on a 0.4 m step (more on longer ones)

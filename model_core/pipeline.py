@@ -8,7 +8,9 @@ around the denoising loop, `sampler.ReactionSampler` owns the loop. The stages, 
    frame may sit just past the clip's end, clamped), so no actor frame is left out.
 2. `model_constraints`: pins and keys at the actor's frames -> model frames (a pin stays on
    every model frame inside its run, a key moves whole to the nearest model frame).
-3. `run`: the sampler's generator (Progress per denoising step; close it to cancel).
+3. `run`: the sampler's generator (Progress per denoising step; close it to cancel), with the
+   repairs the sampler config asks for attached (`repairs.attached_repairs`: bone lengths,
+   continued-window join, root pace, planted feet, contact guidance, reach to pins).
 4. `resample_out`: model frames -> the actor's frames (same fps, same frame count).
 5. `cleanup`: each callable in `cleanup_stages`, in order, on (K, F, J, 3) joints at the
    actor's frames (contact, floor and key-easing passes plug in here).
@@ -28,7 +30,8 @@ from .config import CleanupConfig, ConfigError, SamplerConfig
 from .limits import (DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_finite_result, check_steps,
                      estimate_sampling_bytes, model_frame_count)
 from .motion.resample import frame_times, resample_constraints, sample_at
-from .rig.contacts import contact_cleanup
+from .repairs import RootPace, attached_repairs
+from .repairs.cleanup import contact_cleanup
 from .rig.fit import body_height, fit_to_rig
 from .sampler import Constraints, Progress, ReactionSampler, SamplingRun
 from .skeleton import Skeleton
@@ -103,19 +106,18 @@ class ReactionPipeline:
         self.config = config or PipelineConfig()
         self.limits = limits or DEFAULT_LIMITS
         sampler = sampler or model.config.sampler
+        cleanup = model.config.cleanup if cleanup is None else cleanup
         try:
             if sampler.method == "ddim" and model.objective != "regression":
                 check_steps("ddim", sampler.steps, model.schedule.num_steps)
-            self.sampler = ReactionSampler(model, sampler, device=self.config.device)
+            self.sampler = ReactionSampler(model, sampler, device=self.config.device,
+                                           repairs=attached_repairs(sampler, cleanup))
         except ValueError as exc:  # steps past the schedule, unavailable device, overlap >= window
             raise PipelineError(str(exc)) from None
         self.cleanup_stages: list[CleanupStage] = []
-        cleanup = model.config.cleanup if cleanup is None else cleanup
         if cleanup.enabled:  # smoothing, bones, floor, planted feet, eased pins/keys
-            falloff = self.sampler.config.constraint_falloff / self.fps
-            bound = self.sampler.config
-            pace = (bound.actor_pace_factor, bound.relocation_speed) if bound.bound_root_speed else None
-            self.cleanup_stages.append(contact_cleanup(cleanup, falloff, pace))
+            falloff = sampler.constraint_falloff / self.fps
+            self.cleanup_stages.append(contact_cleanup(cleanup, falloff, RootPace.from_config(sampler)))
 
     @property
     def skeleton(self) -> Skeleton:

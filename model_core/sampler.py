@@ -1,32 +1,32 @@
-"""Cascaded sampling: body (with guidance) -> interaction masks -> hands.
+"""Cascaded sampling: body (with guidance) -> interaction masks -> hands. The denoising loop only.
 
-`ReactionSampler.run` returns a `SamplingRun`: iterate it to advance the denoising (it
-yields `Progress`), stop iterating to cancel, read `.result` when it is exhausted.
+`ReactionSampler.run` returns a `SamplingRun`: iterate it to advance the denoising (it yields
+`Progress`), stop iterating to cancel, read `.result` when it is exhausted.
+
 Clips longer than the model's window are cut into overlapping windows that are denoised
 together (MultiDiffusion-style): at every step each window's x0 estimate is taken to world
 space (every window has its own normalization frame), the estimates are cross-faded on the
-overlaps into one clip, and every window continues from that shared estimate, so the
-windows agree while they are denoised and no seam is left. Windows can still disagree on
-where the reactor stands (each places it from its own first actor frame); on the floor plane
-the fused root therefore moves no faster than the windows covering each frame move it on
-average, weighted as in the cross-fade (or a slow walk), instead of being carried between
-their spots by the cross-fade. The network runs on at most `window_batch` windows at a time,
-which bounds memory on long clips. With `sampler.long_clips = "continue"` the windows are
-sampled one after another instead, each keyed on the frames it shares with the clip so far
-(`continue_context`); a model trained with known frames (`model.known_frames`) takes those
-frames, and any full-pose key, into its input clean instead of forward-noised.
-On the shared world estimate each body step then applies contact guidance (the reactor's
-hand pulled toward the actor's nearest hand where the masks mark contact, arm IK keeping
-the bones) and both stages apply the constraints: pins and keys (world model space) replace
-their entries and their residual eases into the neighbouring frames, so the free frames are
-denoised in agreement with them (a cheap form of reconstruction guidance); x_t gets the
-forward-noised targets (appendix A.4). Pins and keys are met exactly.
+overlaps into one clip, and every window continues from that shared estimate, so the windows
+agree while they are denoised and no seam is left. The network runs on at most `window_batch`
+windows at a time, which bounds memory on long clips. With `sampler.long_clips = "continue"`
+the windows are sampled one after another instead, each keyed on the frames it shares with the
+clip so far (`continue_context`); a model trained with known frames (`model.known_frames`)
+takes those frames, and any full-pose key, into its input clean instead of forward-noised.
+
+The loop applies the model's own guidance (spatial guidance on x0, Eq. 11, or the released
+networks' guidance on the sample; classifier-free guidance on the actor) and, at every body
+step, hands the shared world estimate to the repairs it was given (`model_core.repairs`: named
+steps such as the root pace or the reach to pins, attached by the pipeline), in order. Then both
+stages apply the constraints: pins and keys (world model space) replace their entries and their
+residual eases into the neighbouring frames, so the free frames are denoised in agreement with
+them (a cheap form of reconstruction guidance); x_t gets the forward-noised targets (appendix
+A.4). Pins and keys are met exactly.
 """
 from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, replace
-from typing import Iterator
+from typing import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -37,10 +37,8 @@ from .diffusion import make_scheduler
 from .model import ReMoS, interaction_masks
 from .networks import ActorMemory
 from .normalization import check_positions, to_model, window_frame
-from .rig.solve import bone_lengths, continue_from, ease_to_targets, two_bone_ik, with_bone_lengths
-from .rig.contacts import body_floor_levels, body_leg_chains, hold_planted_feet
-from .rig.reach import arm_chains, reach_pins, step_toward_pins
-from .rig.tracks import FLOOR_PLANE, PACE_SECONDS, UP, actor_pace_cap, dilated, follow_at_most, pace, root_at_most
+from .repairs.base import Repair, RunContext
+from .rig.solve import ease_to_targets
 
 
 @dataclass(frozen=True)
@@ -111,8 +109,10 @@ def window_starts(frames: int, window: int, overlap: int) -> list[int]:
 class ReactionSampler:
     """Drives a ReMoS model: one object per model/config/device, reusable across runs."""
 
-    def __init__(self, model: ReMoS, config: SamplerConfig | None = None, device: str = "auto"):
+    def __init__(self, model: ReMoS, config: SamplerConfig | None = None, device: str = "auto",
+                 repairs: Sequence[Repair] = ()):
         self.config = config or model.config.sampler
+        self.repairs = tuple(repairs)   # run in order on the body estimate at every step
         self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
         if self.config.guidance_kind == "official" and not hasattr(model, "guide_sample"):
@@ -123,9 +123,8 @@ class ReactionSampler:
                           "units: sampling runs several times slower than float32; set precision = 'float32'",
                           RuntimeWarning, stacklevel=2)
         # At least two thirds of the window: where two windows' motions differ, the cross-fade is
-        # the transition, and a short overlap squeezes it into a visible jump (measured on the
-        # starter without the root speed bound: overlap 8 of 24 frames left 0.13 m/frame root
-        # steps, 16 left 0.05; with it, overlap 8 still doubles the demo actor's jitter).
+        # the transition, and a short overlap squeezes it into a visible jump (on the starter, an
+        # overlap of 8 of 24 frames leaves 0.13 m/frame root steps, 16 leaves 0.05).
         self.overlap = min(max(self.config.window_overlap, 2 * model.window // 3), model.window - 1)
         if self.config.long_clips == "continue" and self.config.continue_context >= model.window:
             raise ValueError(f"sampler.continue_context = {self.config.continue_context} frames leaves "
@@ -150,9 +149,6 @@ class ReactionSampler:
         return SamplingRun(self, actor_world, constraints, int(variations), int(seed))
 
 
-HAND_CONTACT_GAP = 0.08  # m: wrist-to-wrist distance of two hands that touch; guidance stops there
-
-
 def _pad_end(clip: np.ndarray, frames: int) -> np.ndarray:
     """`frames` frames to follow the clip: it played backward from its end (no stop, no jump)."""
     if frames <= 0:
@@ -175,12 +171,8 @@ class ClipWindows:
     """
 
     def __init__(self, actor: np.ndarray, skeleton, window: int, overlap: int, canonical_yaw: bool = True,
-                 origin: str = "per_frame", relocation_step: float | None = None, *, pace_span: int,
-                 pace_cap: np.ndarray | None = None):
+                 origin: str = "per_frame"):
         self.frames, self.size = actor.shape[0], window
-        self.relocation_step = relocation_step   # None: the root's speed is not bounded
-        self.pace_span = pace_span               # frames each side over which a window's pace is measured
-        self.pace_cap = pace_cap                 # (N,) m/frame the bound never allows more than (or None)
         self.starts = window_starts(self.frames, window, overlap)
         self.lengths = [min(window, self.frames - s) for s in self.starts]
         bodies, hands, rots, origins = [], [], [], []
@@ -211,11 +203,10 @@ class ClipWindows:
                 weight[i] *= _smoothstep((size - local) / trail)
         return weight
 
-    def fuse(self, x: np.ndarray, relative: bool = False, root: int | None = None) -> np.ndarray:
+    def fuse(self, x: np.ndarray, relative: bool = False) -> np.ndarray:
         """Per-window model-space estimates (K, Wn, W, J, 3) -> one world clip (K, N, J, 3).
 
-        relative: hand joints (wrist-relative), which are only rotated. root: the joint whose
-        floor-plane speed is bounded (`relocation_step`; the body stage)."""
+        relative: hand joints (wrist-relative), which are only rotated."""
         out = np.zeros((x.shape[0], self.frames) + x.shape[3:])
         total = np.zeros(self.frames)
         for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
@@ -226,43 +217,6 @@ class ClipWindows:
             out[:, s0:s0 + length] += w[None, :, None, None] * world
             total[s0:s0 + length] += w
         out /= total[None, :, None, None]
-        if root is not None and not relative and self.relocation_step is not None and len(self.starts) > 1:
-            out = self._bound_root_speed(x, out, root)
-        return out
-
-    def _bound_root_speed(self, x: np.ndarray, fused: np.ndarray, root: int) -> np.ndarray:
-        """The fused clip shifted on the floor plane so that its root moves, on each frame, no
-        faster than the windows covering that frame move it on average (weighted like their
-        positions in the cross-fade), or `relocation_step` metres per frame if that is more,
-        following the cross-faded root wherever that is slower.
-
-        Two windows can agree on how the reactor moves but not on where it stands (each places
-        it from its own first actor frame); the cross-fade then carries it from one spot to the
-        other within the overlap, faster than either window moves it. Bounded, it walks over
-        at the windows' pace (at least a walk: windows that stand still cannot hold it back for
-        ever) and catches up with the cross-faded path where that slows. The pace is the same
-        weighted mean as the position, not the fastest window: one window striding where the
-        others stand still is an outlier, and under the fastest-window bound the starter's
-        reactor swept sideways at its stride (docs/results.md, "One pace for the fused root").
-        A window's pace onto each frame is its displacement over `pace_span` frames each side
-        (per frame): a root that jitters in place does not license a fast relocation. Where
-        `pace_cap` is lower than that pace (windows that inpaint a pin can move the body at a
-        run) the cap bounds it (`tracks.actor_pace_cap`: never below `relocation_step`)."""
-        moved = np.zeros((x.shape[0], self.frames))
-        total = np.zeros(self.frames)
-        for i, (s0, length) in enumerate(zip(self.starts, self.lengths)):
-            path = (x[:, i, :length, root] @ self.rotation[i] + self.origin[i, :length])[..., FLOOR_PLANE]
-            own = pace(path, self.pace_span)                          # onto frames s0+1 .. s0+length-1
-            w = self.weight[i, 1:length]
-            moved[:, s0 + 1:s0 + length] += w * own
-            total[s0 + 1:s0 + length] += w
-        speed = np.maximum(moved / np.maximum(total, 1e-12), float(self.relocation_step))
-        if self.pace_cap is not None:
-            speed = np.minimum(speed, self.pace_cap)
-        faded = fused[:, :, root][..., FLOOR_PLANE]                       # (K, N, 2)
-        bounded = np.stack([follow_at_most(path, limit) for path, limit in zip(faded, speed)])
-        out = fused.copy()
-        out[..., FLOOR_PLANE] += (bounded - faded)[:, :, None]
         return out
 
     def split(self, world: np.ndarray, own: np.ndarray, relative: bool = False) -> np.ndarray:
@@ -315,13 +269,12 @@ class SamplingRun:
     """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
 
     def __init__(self, sampler: ReactionSampler, actor: np.ndarray, constraints: Constraints | None,
-                 variations: int, seed: int, continues: int | None = None, floor: np.ndarray | None = None):
+                 variations: int, seed: int, continues: int | None = None, clip_actor: np.ndarray | None = None):
         self.sampler, self.actor, self.constraints = sampler, actor, constraints
         # a window of a continued clip (`_continue`): the leading frames it continues (0: the first)
         self.continues = continues
-        # the clip's floor (height of each of the skeleton's feet joints; a continued window's
-        # actor is one window of it): where the feet plant (`sampler.plant_feet`)
-        self.floor = floor
+        # the whole clip's actor (a continued window's actor is one window of it), for the repairs
+        self.clip_actor = actor if clip_actor is None else clip_actor
         self.variations, self.seed = variations, seed
         model = sampler.model
         # A window's first and last frames come out worst (the clip's ends have no neighbour to
@@ -330,7 +283,7 @@ class SamplingRun:
         N, W = actor.shape[0], model.window
         # windows one after another (sampler.long_clips = "continue"): each is a run of its own.
         # Not with pins: the body walks over to a pinned wrist in the frames before the pin, which
-        # a continuing window has already fixed (beside the demo actor the forearm stretched 0.47 m)
+        # a continuing window has already fixed (the forearm would stretch to reach it)
         pinned = constraints is not None and bool((constraints.mask.any(-1) & ~constraints.mask.all(-1)).any())
         self.continuing = sampler.config.long_clips == "continue" and N > W and not pinned
         if sampler.config.long_clips == "continue" and N > W and pinned:
@@ -345,11 +298,7 @@ class SamplingRun:
             self.starts = [s0 for s0, _ in self.spans]
         else:
             self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
-                                       getattr(model, "canonical_yaw", True), model.config.data.origin,
-                                       sampler.config.relocation_speed / model.fps
-                                       if sampler.config.bound_root_speed else None,
-                                       pace_span=max(1, round(PACE_SECONDS * model.fps)),
-                                       pace_cap=self._pace_cap())
+                                       getattr(model, "canonical_yaw", True), model.config.data.origin)
             self.starts = self.windows.starts
         stages = 2 if model.hand is not None else 1
         self.total = len(self.starts) * stages * sampler.steps_per_stage()
@@ -385,20 +334,12 @@ class SamplingRun:
             mask[frames], targets[frames] = self.constraints.mask, self.constraints.positions
         return mask, targets
 
-    def _pace_cap(self) -> np.ndarray | None:
-        """The root speed bound's cap per padded frame (`tracks.actor_pace_cap`), or None when off;
-        on a pin or key and its easing the constraint sets the pace (no cap)."""
-        cfg, model = self.sampler.config, self.sampler.model
-        if not cfg.bound_root_speed or cfg.actor_pace_factor <= 0:
-            return None
-        root = model.skeleton.index(model.skeleton.root)
-        mask, targets = self._padded_constraints()
-        mask[:self.continues or 0] = False           # the clip so far is no key to reach
-        cap = actor_pace_cap(self.padded[:, root][:, FLOOR_PLANE], cfg.actor_pace_factor, model.fps,
-                             cfg.relocation_speed / model.fps, mask[:, root], targets[:, root][:, FLOOR_PLANE])
-        cap[dilated(mask.any(-1), cfg.constraint_falloff)] = np.inf
-        cap[:self.continues or 0] = np.inf           # ... nor moved
-        return cap
+    def _begin_repairs(self, mask: np.ndarray, targets: np.ndarray) -> list:
+        """The step functions of the sampler's repairs for this run (those with work in it)."""
+        model = self.sampler.model
+        run = RunContext(model.skeleton, float(model.fps), self.padded, mask, targets,
+                         self.sampler.config.constraint_falloff, self.continues, self.clip_actor, self.windows)
+        return [fix for fix in (repair.begin(run) for repair in self.sampler.repairs) if fix is not None]
 
     def _generators(self) -> list[torch.Generator]:
         dev = self.sampler.device
@@ -420,9 +361,6 @@ class SamplingRun:
         pins is fused).
         Window i of variation k draws its noise from seed + k + CONTINUE_SEED_STRIDE * i."""
         W, N = self.sampler.model.window, len(self.actor)
-        skel = self.sampler.model.skeleton
-        floor = np.percentile(self.actor[:, skel.indices(skel.feet), UP],
-                              self.sampler.model.config.cleanup.floor_percentile, axis=0)
         out = []
         for k in range(self.variations):
             clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
@@ -437,7 +375,7 @@ class SamplingRun:
                     mask[:known], positions[:known] = True, clip[s0:made]
                 keys = Constraints(mask, positions) if mask.any() else None
                 sub = SamplingRun(self.sampler, self.actor[s0:s0 + W], keys, 1,
-                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=known, floor=floor)
+                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=known, clip_actor=self.actor)
                 for p in sub:
                     self._counter += 1
                     yield Progress(p.stage, self._counter, self.total, i, len(self.starts))
@@ -477,42 +415,13 @@ class SamplingRun:
         gens = self._generators()
         mask, targets = self._padded_constraints()
         bi, hi = skel.body_indices, skel.hand_indices
-        actor_body_world = self.padded[:, bi]
-        arms = arm_chains(skel, body_only=True)
-        cap = self.windows.pace_cap
-        # a continuing window's bones keep the lengths of the clip so far: the network's feet
-        # stray from its knees by a few cm a window, and carried on as known frames that added
-        # up (a shin of 0.98 m after 5 s beside the demo actor, docs/results.md, session 21)
-        bones, legs = skel.body_bones, body_leg_chains(skel)
-        lengths = bone_lengths(targets[:self.continues, bi], bones) if self.continues else None
-        plant = cfg.plant_feet and self.continues is not None and self.floor is not None
-        level = body_floor_levels(skel, self.floor) if plant else None
+        repairs = self._begin_repairs(mask, targets)
 
-        def body_fix(world: np.ndarray) -> np.ndarray:
-            if self.continues is not None:
-                # a continuing window is one window long: no padding, its known frames come first;
-                # then its root keeps to the actor's pace (the windows' x0 walks the body to where
-                # it would stand beside the actor: dashes at 3 m/s beside a 1.1 m/s walk), the
-                # first window's too
-                if lengths is not None:
-                    world = with_bone_lengths(world, bones, lengths, legs)
-                world = continue_from(world, self.continues, targets[:, bi], cfg.constraint_falloff, skel.body_root,
-                                      cfg.relocation_speed / model.fps if cfg.bound_root_speed else 0.0)
-                if cap is not None:
-                    world = root_at_most(world, skel.body_root, cap)
-                if plant:
-                    world = hold_planted_feet(world, legs, level, self.continues, model.config.cleanup, model.fps)
-            if cfg.contact_guidance > 0:
-                world = contact_guidance(world, actor_body_world, skel, cfg.contact_guidance, cfg.contact_threshold)
-            if mask[:, bi].any():
-                # pinned wrists are reached by the arm (the body steps toward them), so the pin
-                # does not stretch the forearm; then every constraint is met and eased
-                pins, goals = mask[:, bi], targets[:, bi]
-                falloff = cfg.constraint_falloff
-                release = None if cap is None else (skel.body_root, cap)
-                world = np.stack([reach_pins(step_toward_pins(w, arms, pins, goals, model.fps, falloff, release),
-                                             arms, pins, goals, falloff) for w in world])
-                world = ease_to_targets(world, pins, goals, falloff)
+        def body_fix(world: np.ndarray, x0: np.ndarray) -> np.ndarray:
+            for repair in repairs:
+                world = repair(world, x0)
+            if mask[:, bi].any():   # constraint inpainting: every pin and key met, its residual eased
+                world = ease_to_targets(world, mask[:, bi], targets[:, bi], cfg.constraint_falloff)
             return world
 
         a_body = torch.as_tensor(ws.actor_body, device=dev)
@@ -526,7 +435,7 @@ class SamplingRun:
             wrists = body_world[:, :, skel.hand_wrist_in_body]                     # (K, N, J_H, 3)
             rel_targets = targets[None, :, hi] - wrists
 
-            def hand_fix(world: np.ndarray) -> np.ndarray:
+            def hand_fix(world: np.ndarray, x0: np.ndarray) -> np.ndarray:
                 if mask[:, hi].any():
                     world = ease_to_targets(world, mask[:, hi], rel_targets, cfg.constraint_falloff)
                 return world
@@ -591,7 +500,7 @@ class SamplingRun:
             if guide and cfg.guidance_kind == "remos":
                 x0 = spatial_guidance(x0, actor_m.flatten(0, 1), model.skeleton, cfg.guidance, cfg.contact_threshold)
             x0 = x0.reshape(x_t.shape).cpu().numpy().astype(np.float64)
-            world = fix(ws.fuse(x0, relative, None if relative else model.skeleton.body_root))
+            world = fix(ws.fuse(x0, relative), x0)
             fused = ws.split(world, x0, relative)
             return world, fused
 
@@ -632,41 +541,6 @@ class SamplingRun:
         # per-variation generators keep variation k equal to a single run with seed + k
         prevs = [sched.step(x0[k], t, x_t[k], generator=g)[0] for k, g in enumerate(gens)]
         return torch.stack(prevs)
-
-
-def contact_guidance(body: np.ndarray, actor_body: np.ndarray, skeleton, strength: float,
-                     threshold: float) -> np.ndarray:
-    """Pull each interacting reactor hand toward the actor's nearest interacting hand.
-
-    body (K, N, J_B, 3) world reactor body joints, actor_body (N, J_B, 3). On frames where the
-    interaction masks flag a reactor wrist and an actor wrist, the reactor wrist's gap to the
-    nearest flagged actor wrist (beyond HAND_CONTACT_GAP) shrinks by `strength`; the arm follows
-    by two-bone IK (shoulder fixed, elbow direction and both bone lengths kept).
-    """
-    actor_k = np.broadcast_to(actor_body, body.shape)
-    a_flag, r_flag = (f.numpy() > 0.5 for f in interaction_masks(
-        torch.from_numpy(np.array(actor_k)), torch.from_numpy(body), skeleton, threshold))
-    wrists = skeleton.wrists_in_body
-    rw, aw = body[:, :, wrists], actor_k[:, :, wrists]                        # (K, N, 2, 3)
-    dist = np.linalg.norm(rw[:, :, :, None] - aw[:, :, None], axis=-1)       # (K, N, 2r, 2a)
-    dist = np.where(a_flag[:, :, None, :], dist, np.inf)
-    partner = dist.argmin(axis=-1)
-    near = np.take_along_axis(dist, partner[..., None], -1)[..., 0]           # (K, N, 2)
-    out = body.copy()
-    for side in range(2):
-        active = r_flag[:, :, side] & np.isfinite(near[:, :, side]) & (near[:, :, side] > HAND_CONTACT_GAP)
-        if not active.any():
-            continue
-        shoulder, elbow, wrist = skeleton.arms_in_body[side][-3:]
-        goal = np.take_along_axis(aw, partner[:, :, side, None, None].repeat(3, -1), 2)[:, :, 0]
-        gap = np.where(active, near[:, :, side], HAND_CONTACT_GAP)[..., None]
-        pull = strength * (gap - HAND_CONTACT_GAP) / np.maximum(gap, 1e-9)
-        target = body[:, :, wrist] + pull * (goal - body[:, :, wrist])
-        new_elbow, new_wrist = two_bone_ik(body[:, :, shoulder], body[:, :, elbow], body[:, :, wrist], target)
-        sel = active[..., None]
-        out[:, :, elbow] = np.where(sel, new_elbow, body[:, :, elbow])
-        out[:, :, wrist] = np.where(sel, new_wrist, body[:, :, wrist])
-    return out
 
 
 def spatial_guidance(x0: torch.Tensor, actor: torch.Tensor, skeleton, strength: float,

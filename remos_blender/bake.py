@@ -18,7 +18,7 @@ from ._core import core_module
 RigRest = core_module("rig.rest").RigRest
 _retarget = core_module("rig.retarget")
 retarget, bone_joint_array = _retarget.retarget, _retarget.bone_joint_array
-_rotations = core_module("rig.rotations")
+_rotations = core_module("rotations")
 Skeleton = core_module("skeleton").Skeleton
 
 from .anim_compat import assign_action, current_action, new_action_for, new_fcurve

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..limits import DEFAULT_LIMITS
-from ..rig.rotations import best_rotation, euler_to_matrix, matrix_between, matrix_to_euler
+from ..rotations import best_rotation, euler_to_matrix, matrix_between, matrix_to_euler
 from ..safe_io import write_text_atomic
 from ..skeleton import CMU_UNIT_M, Skeleton  # noqa: F401  (CMU_UNIT_M re-exported)
 

@@ -16,7 +16,7 @@ import numpy as np
 from ..motion.bvh import BvhError, BvhMotion, BvhSkeleton
 from .hierarchy import RigHierarchy
 from .rest import FingerChain, RetargetResult, RigRest
-from .rotations import matrix_to_euler, qmatrix
+from ..rotations import matrix_to_euler, qmatrix
 
 TAIL_FALLBACK = 0.1  # of the rig's size: the bone length given to a bone with no child offset
 _AXIS = {"X": 0, "Y": 1, "Z": 2}

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..skeleton import Skeleton
 from .rest import SIDES, FingerChain, RigRest
-from .rotations import sin_between
+from ..rotations import sin_between
 
 COINCIDENT_FRACTION = 0.02  # of the model leg length: a joint nearer its parent is "on" it
 LIMB_BEND_RAMP = (np.sin(np.radians(10.0)), np.sin(np.radians(25.0)))  # sin(bend): plane twist fades in

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .rest import RetargetResult, RigRest
-from .rotations import qmatrix
+from ..rotations import qmatrix
 
 
 def _rest_matrices(rest: RigRest) -> np.ndarray:

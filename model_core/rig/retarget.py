@@ -43,7 +43,7 @@ from .joints import joint_specs
 from .mapping import MappingError, RigMapping
 from .planner import BonePlan, ModelTopology, Planner, aim_target
 from .rest import FingerChain, RetargetResult, RigRest
-from .rotations import (make_compatible, qaxis_angle, qbetween, qconj, qfrom_matrix, qmul, qrot, sin_between,
+from ..rotations import (make_compatible, qaxis_angle, qbetween, qconj, qfrom_matrix, qmul, qrot, sin_between,
                         smoothstep, unit)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 from ..skeleton import FINGERS
 from .rest import FingerChain, RigRest
 from .retarget import retarget
-from .rotations import qaxis_angle, qmul, qrot
+from ..rotations import qaxis_angle, qmul, qrot
 
 
 def bench_case(frames: int, seed: int = 0):

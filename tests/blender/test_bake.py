@@ -8,7 +8,7 @@ import pytest
 from mathutils import Euler, Quaternion
 
 import rigs
-from model_core.rig.rotations import EULER_ORDERS, quaternion_to_axis_angle, quaternion_to_euler
+from model_core.rotations import EULER_ORDERS, quaternion_to_axis_angle, quaternion_to_euler
 from model_core.skeleton import preset
 from remos_blender import anim_compat, bake, scene_io
 from remos_blender.rig_mapping import MappingError, RigMapping, resolve_mapping

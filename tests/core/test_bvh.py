@@ -10,7 +10,7 @@ from model_core.motion.bvh import (
     CMU_UNIT_M, BvhError, format_bvh, forward_kinematics, joint_positions_for, motion_from_positions,
     parse_bvh, read_bvh, write_bvh,
 )
-from model_core.rig.rotations import euler_to_matrix, matrix_to_euler
+from model_core.rotations import euler_to_matrix, matrix_to_euler
 from model_core.skeleton import preset
 
 

@@ -44,8 +44,8 @@ def run(model, actor, constraints=None, variations=2, seed=3, **over):
 def test_caching_on_and_off_agree(model, actor, targets, method):
     """Two windows, both stages (H-XA masks, body context), guidance, pins, two variations."""
     pins = Constraints.pins([SKEL.index("LeftHand")], targets)
-    on = run(model, actor, pins, method=method, cache=True, guidance=0.05, contact_threshold=50.0)
-    off = run(model, actor, pins, method=method, cache=False, guidance=0.05, contact_threshold=50.0)
+    on = run(model, actor, pins, method=method, cache=True, guidance=0.05, contact_threshold=10.0)
+    off = run(model, actor, pins, method=method, cache=False, guidance=0.05, contact_threshold=10.0)
     assert np.abs(on - off).max() <= 1e-5
     assert np.abs(on[0] - on[1]).mean() > 1e-3          # not a trivially constant output
 
@@ -66,7 +66,7 @@ def guided():
 def test_caching_on_and_off_agree_under_reaction_strength(guided, actor, targets):
     """Classifier-free guidance on the actor: the "no actor" pass is cached beside the actor's."""
     pins = Constraints.pins([SKEL.index("LeftHand")], targets)
-    over = dict(method="dpmpp2m", reaction_strength=0.5, hand_reaction_strength=0.7, contact_threshold=50.0)
+    over = dict(method="dpmpp2m", reaction_strength=0.5, hand_reaction_strength=0.7, contact_threshold=10.0)
     on = run(guided, actor, pins, cache=True, **over)
     off = run(guided, actor, pins, cache=False, **over)
     assert np.abs(on - off).max() <= 1e-5
@@ -149,7 +149,7 @@ def test_changed_weights_are_never_served_from_a_cache():
 def test_dpm_solver_meets_pins_and_keys_exactly_over_windows(model, actor, targets):
     pins = Constraints.pins([SKEL.index("LeftHand"), SKEL.index("RightHandIndex1End")], targets)
     both = pins.merged(Constraints.keyframes([0, 13, 27], targets))
-    out = run(model, actor, both, method="dpmpp2m", steps=5, guidance=0.05, contact_threshold=50.0)
+    out = run(model, actor, both, method="dpmpp2m", steps=5, guidance=0.05, contact_threshold=10.0)
     err = np.linalg.norm(out[:, both.mask] - targets[both.mask], axis=-1)
     assert err.max() < 1e-4, err.max()
     free = ~both.mask

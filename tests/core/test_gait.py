@@ -1,4 +1,4 @@
-"""The cleanup's planned steps (model_core/rig/gait.py): a gliding body walks, a standing one stays."""
+"""The cleanup's planned steps (model_core/repairs/gait.py): a gliding body walks, a standing one stays."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,8 +9,9 @@ from model_core.choreography import walking_actor
 from model_core.config import CleanupConfig
 from model_core.normalization import facing_direction
 from model_core.prior_eval import knee_angles, step_rate
-from model_core.rig.contacts import _runs, clean_reaction, leg_chains
-from model_core.rig.gait import FootPlan, cadence, heel_off, plan_steps, reach_drop
+from model_core.repairs.cleanup import clean_reaction
+from model_core.repairs.feet import _runs, leg_chains
+from model_core.repairs.gait import FootPlan, cadence, heel_off, plan_steps, reach_drop
 from model_core.rig.tracks import rate_limited_above
 
 FPS = 30.0
@@ -307,7 +308,7 @@ def test_a_released_lock_catches_up_with_a_foot_that_moved_on():
     """The lock eases out over as long as it takes to catch up with the foot's own track at
     about the release speed, counting how far that track moves on during the ease (sized from
     the gap at the release alone, the demo's foot caught up at 145 mm/frame after a key)."""
-    from model_core.rig.contacts import _eased_peak, _lock_eases
+    from model_core.repairs.cleanup import _eased_peak, _lock_eases
 
     n, blend, max_step = 90, 4, 0.04
     track = np.zeros((n, 1, 3))

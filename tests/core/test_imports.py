@@ -8,9 +8,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 # remos_blender -> model_core: the generation path, checkpoints, the rig wing (rig.*), and
-# skeleton (the joint-set type the mapping speaks), normalization (the Y-up/Z-up axis
-# convention), devices (the one device resolver), threads (the one CPU-thread default).
-ALLOWED_CORE = {"pipeline", "checkpoint", "skeleton", "normalization", "devices", "threads"}
+# settings (the one settings object the CLI shares), skeleton (the joint-set type the mapping
+# speaks), normalization (the Y-up/Z-up axis convention), devices (the one device resolver),
+# threads (the one CPU-thread default), rotations (the quaternion and Euler math the bake writes).
+ALLOWED_CORE = {"pipeline", "settings", "checkpoint", "skeleton", "normalization", "rotations", "devices", "threads"}
 # Checkpoint import of the authors' released weights (Add model... in the preferences).
 ALLOWED_MODULES = {"model_core.official.importer", "model_core.official.release"}
 
@@ -94,6 +95,33 @@ def test_the_addon_reaches_model_core_only_through_the_pipeline_checkpoints_and_
                 used.add(top)
                 assert top == "rig" or top in ALLOWED_CORE or dep in ALLOWED_MODULES, f"{module} reaches {dep}"
     assert {"pipeline", "checkpoint", "rig"} <= used
+
+
+def _folder(module: str) -> str:
+    """model_core.rig.fit -> 'rig'; model_core.sampler -> '' (the package's top floor)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 else ""
+
+
+def test_the_denoising_loop_imports_no_repair():
+    """sampler.py is the loop only: the repairs are attached by the pipeline."""
+    deps = _imports("model_core")["model_core.sampler"]
+    repairs = {d for d in deps if d.startswith("model_core.repairs") and d != "model_core.repairs.base"}
+    assert not repairs, f"the sampler imports repairs {sorted(repairs)}"
+    assert not {d for d in deps if d.startswith("model_core.rig.") and d != "model_core.rig.solve"}
+
+
+def test_model_core_folders_import_one_way():
+    """Folder to folder the imports form no loop (rig <-> motion, rig <-> repairs, ...)."""
+    edges: dict[str, set[str]] = {}
+    for module, deps in _imports("model_core").items():
+        here = _folder(module)
+        for dep in deps:
+            if dep.startswith("model_core.") and here and _folder(dep) and _folder(dep) != here:
+                edges.setdefault(here, set()).add(_folder(dep))
+    cycle = _cycle(edges)
+    assert cycle is None, f"model_core folders import in a loop: {' -> '.join(cycle)}"
+    assert "repairs" not in edges.get("rig", set())
 
 
 def test_the_parser_sees_lazy_and_shim_imports():

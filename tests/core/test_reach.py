@@ -1,4 +1,4 @@
-"""Pinned wrists reached with the arm's bones kept (model_core.rig.reach), and through the pipeline."""
+"""Pinned wrists reached with the arm's bones kept (model_core.repairs.reach), and through the pipeline."""
 import dataclasses
 import sys
 from pathlib import Path
@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model_core.rig.reach import APPROACH_SPEED, arm_chains, reach_pins, step_toward_pins
+from model_core.repairs.reach import APPROACH_SPEED, arm_chains, reach_pins, step_toward_pins
 from model_core.skeleton import preset
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -150,7 +150,7 @@ def test_a_pin_below_the_arms_reach_is_reached_by_bending_the_knees():
     drop speed, and its leg IK bends the knees with the feet on the floor, so the pin is met with
     the forearm's length kept (it stretched 24 mm before)."""
     from model_core.config import CleanupConfig
-    from model_core.rig.contacts import clean_reaction
+    from model_core.repairs.cleanup import clean_reaction
 
     pose = standing_pose()
     for shoulder, elbow, wrist in arm_chains(SKEL, body_only=False):   # human-size arms, both (bones are

@@ -7,7 +7,7 @@ import pytest
 from model_core.rig.posed import posed_heads, posed_matrices
 from model_core.rig.rest import FingerChain, RetargetResult, RigRest
 from model_core.rig.retarget import retarget
-from model_core.rig.rotations import make_compatible
+from model_core.rotations import make_compatible
 from model_core.skeleton import preset
 from retarget_rigs import (chest_twist_poses, cmu_offsets, cmu_rig, mixamo_branch_rig,
                            random_poses, remocap_offsets, remocap_rig, rest_positions,

@@ -6,6 +6,7 @@ import torch
 
 from model_core.config import ConfigError, load_config
 from model_core.model import ReMoS
+from model_core.repairs import attached_repairs
 from model_core.sampler import Constraints, ReactionSampler, spatial_guidance, window_starts
 from model_core.skeleton import preset
 
@@ -43,8 +44,9 @@ def actor():
 
 
 def sampler(model, **over):
+    """The sampler as the pipeline builds it: the config's repairs attached."""
     cfg = dataclasses.replace(model.config.sampler, steps=8, **over)
-    return ReactionSampler(model, cfg, device="cpu")
+    return ReactionSampler(model, cfg, device="cpu", repairs=attached_repairs(cfg, model.config.cleanup))
 
 
 def test_pins_and_keyframes_are_met_in_world_space(model, actor):
@@ -132,8 +134,8 @@ def test_guidance_in_the_sampler_lowers_the_arm_distance(model, actor):
     def arm_dist(out):
         return np.linalg.norm(out[0][:, arms][:, :, None] - actor[:16][:, arms][:, None], axis=-1).min(-1).mean()
 
-    plain = sampler(model, guidance=0.0, contact_threshold=50.0).run(actor[:16], seed=4).run_to_end()
-    guided = sampler(model, guidance=0.2, contact_threshold=50.0).run(actor[:16], seed=4).run_to_end()
+    plain = sampler(model, guidance=0.0, contact_threshold=10.0).run(actor[:16], seed=4).run_to_end()
+    guided = sampler(model, guidance=0.2, contact_threshold=10.0).run(actor[:16], seed=4).run_to_end()
     assert arm_dist(guided) < arm_dist(plain)
 
 
@@ -274,10 +276,30 @@ def _walking_actor(frames=120):
     return clip
 
 
-def _windows(actor, relocation_step, pace_span=0):
-    from model_core.sampler import ClipWindows
-    return ClipWindows(actor, SKEL, 24, 16, origin="first_frame_ground", relocation_step=relocation_step,
-                       pace_span=pace_span)
+class _Fused:
+    """A walking actor's windows whose fuse bounds the root's pace (`repairs.pace.bound_fused_root`)
+    at `relocation_step` m/frame, measured over `pace_span` frames each side (None: unbounded)."""
+
+    def __init__(self, actor, relocation_step, pace_span=0):
+        from model_core.sampler import ClipWindows
+        self.windows = ClipWindows(actor, SKEL, 24, 16, origin="first_frame_ground")
+        self.step, self.span, self.starts = relocation_step, pace_span, self.windows.starts
+
+    def __len__(self):
+        return len(self.windows)
+
+    def split(self, world, own):
+        return self.windows.split(world, own)
+
+    def fuse(self, x, root):
+        from model_core.repairs.pace import bound_fused_root
+        fused = self.windows.fuse(x)
+        if self.step is None:
+            return fused
+        return bound_fused_root(self.windows, x, fused, root, self.step, self.span, None)
+
+
+_windows = _Fused
 
 
 def test_root_speed_bound_changes_nothing_where_the_windows_agree():
@@ -425,8 +447,10 @@ def test_short_pinned_clip_samples_with_the_pace_cap():
     model = ReMoS.from_config(load_config("cpu"), preset("cmu"), window=16)
     actor = np.repeat(standing_pose()[None], 16, axis=0)
     pins = Constraints.pins([preset("cmu").index("LeftHand")], actor + [0.0, 0.0, 0.5])
+    from model_core.repairs import attached_repairs
     cfg = dataclasses.replace(model.config.sampler, steps=2)
-    out = ReactionSampler(model, cfg, device="cpu").run(actor, pins).run_to_end()
+    sampler = ReactionSampler(model, cfg, device="cpu", repairs=attached_repairs(cfg, model.config.cleanup))
+    out = sampler.run(actor, pins).run_to_end()
     assert out.shape[1] == 16 and np.isfinite(out).all()
 
 
@@ -602,7 +626,7 @@ def test_a_model_trained_on_known_frames_sees_its_keys_clean(model, actor, monke
 def test_bones_kept_with_the_feet_where_they_are():
     """`with_bone_lengths` with legs: every bone at its length, each ankle where it was (the leg
     bends to reach it) and the toes carried with it; without legs the foot hangs off the knee."""
-    from model_core.rig.contacts import body_leg_chains
+    from model_core.repairs.feet import body_leg_chains
     from model_core.rig.solve import bone_lengths, with_bone_lengths
 
     body = standing_pose()[SKEL.body_indices][None].repeat(3, axis=0)
@@ -625,7 +649,7 @@ def test_planted_feet_are_held_still_where_the_network_creeps_them():
     to it, bones kept) while a swinging foot is left alone; the known frames are not touched and
     a contact running on from them stays where they left the foot."""
     from model_core.config import CleanupConfig
-    from model_core.rig.contacts import body_leg_chains, hold_planted_feet
+    from model_core.repairs.feet import body_leg_chains, hold_planted_feet
 
     n, known, fps = 40, 8, 30.0
     body = np.repeat(standing_pose()[SKEL.body_indices][None], n, axis=0)
@@ -652,7 +676,7 @@ def test_a_held_foot_bends_its_knee_toward_the_toes():
     """A held foot's leg bends its knee toward the toes, not the way the network's knee leaned
     (nearly straight, its bend plane flips: the demo's knee jumped 235 mm in a frame)."""
     from model_core.config import CleanupConfig
-    from model_core.rig.contacts import body_leg_chains, hold_planted_feet
+    from model_core.repairs.feet import body_leg_chains, hold_planted_feet
 
     n, known, fps = 30, 4, 30.0
     body = np.repeat(standing_pose()[SKEL.body_indices][None], n, axis=0)

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .solve import chain_lengths, soft_limit
-from .tracks import UP, rate_limited_above, smooth_tracks
+from ..rig.solve import chain_lengths, soft_limit
+from ..rig.tracks import UP, rate_limited_above, smooth_tracks
 
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
 SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)

@@ -1,22 +1,25 @@
-"""Pinned wrists reached with the arm's bones kept (numpy): the sampler's and the cleanup's.
+"""Pinned wrists reached with the arm's bones kept (numpy): the sampler's repair and the cleanup's.
 
-A pin (say, the reactor's wrist on the partner's hand) used to be met by moving the wrist
-alone: where the body stood farther away than an arm, the forearm stretched (the arm chain
-measured up to 2.1 m beside the ping-pong actor, docs/results.md). `step_toward_pins` moves
-the whole body on the floor plane toward pinned wrists it cannot reach, walking over in time
-to be there; `reach_pins` then bends each pinned arm onto its pin by two-bone IK, the
-hand's joints carried with the wrist.
+A pin (say, the reactor's wrist on the partner's hand) met by moving the wrist alone stretches
+the forearm wherever the body stands farther away than an arm. `step_toward_pins` moves the
+whole body on the floor plane toward pinned wrists it cannot reach, walking over in time to be
+there; `reach_pins` then bends each pinned arm onto its pin by two-bone IK, the hand's joints
+carried with the wrist. `ReachPins` runs both on the sampler's estimate at every body step.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from ..rig.solve import chain_lengths, ease_to_targets, two_bone_ik
+from ..rig.tracks import FLOOR_PLANE, UP, dilated, follow_at_most, rate_limited_above, smooth_tracks
 from ..skeleton import Skeleton
-from .solve import chain_lengths, ease_to_targets, two_bone_ik
-from .tracks import FLOOR_PLANE, UP, dilated, follow_at_most, rate_limited_above, smooth_tracks
+from .base import RunContext, StepFix
+from .pace import RootPace
 
 ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
-APPROACH_SPEED = 0.5    # m/s: the body walks over to (and back from) a pin it cannot reach at this pace
+APPROACH_SPEED = RootPace().approach   # m/s: the body walks over to (and back from) a pin out of reach
 EASE_SECONDS = 0.1      # the walk's start and end eased over about this (a Gaussian sigma)
 
 
@@ -47,20 +50,21 @@ def _goals(x: np.ndarray, arm: tuple[int, int, int], mask: np.ndarray, targets: 
 
 
 def step_toward_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray, targets: np.ndarray,
-                     fps: float, falloff: int, release: tuple[int, np.ndarray] | None = None) -> np.ndarray:
+                     fps: float, falloff: int, release: tuple[int, np.ndarray] | None = None,
+                     speed: float = APPROACH_SPEED) -> np.ndarray:
     """One motion x (N, J, 3) shifted on the floor plane, all joints alike, so that each pinned
     wrist (mask (N, J), targets (N, J, 3)) is within reach of its shoulder, on its pin and on
-    the `falloff` frames it is eased there. The shift grows and shrinks at APPROACH_SPEED
+    the `falloff` frames it is eased there. The shift grows and shrinks at `speed` m/s
     (`tracks.rate_limited_above`), so the body walks over instead of jumping. Frames whose shoulder is
     constrained too (a keyed pose) are the constraint's, not the arm's. release (root joint,
     cap (N,) m/frame): after each pin the root moves no faster than the cap (`release_at_most`):
-    the shift shrinking adds to the body's own pace, and together they turned the walk back
+    the shift shrinking adds to the body's own pace, and together they would turn a walk back
     into a run."""
     pinned = _pinned(arms, mask)
     if release is not None and pinned:
         held = np.any([_held(mask, s, w) for s, _, w in pinned], axis=0)
-        return release_at_most(_step_toward(x, arms, mask, targets, fps, falloff), held, falloff, *release)
-    return _step_toward(x, arms, mask, targets, fps, falloff)
+        return release_at_most(_step_toward(x, arms, mask, targets, fps, falloff, speed), held, falloff, *release)
+    return _step_toward(x, arms, mask, targets, fps, falloff, speed)
 
 
 def release_at_most(x: np.ndarray, held: np.ndarray, falloff: int, root: int, cap: np.ndarray) -> np.ndarray:
@@ -87,7 +91,8 @@ def release_at_most(x: np.ndarray, held: np.ndarray, falloff: int, root: int, ca
     return out
 
 
-def _step_toward(x: np.ndarray, arms, mask: np.ndarray, targets: np.ndarray, fps: float, falloff: int) -> np.ndarray:
+def _step_toward(x: np.ndarray, arms, mask: np.ndarray, targets: np.ndarray, fps: float, falloff: int,
+                 speed: float) -> np.ndarray:
     gaps = []                                   # per pinned arm: (frames, floor-plane gap, allowed)
     need = np.zeros((len(x), 2))
     for shoulder, elbow, wrist in _pinned(arms, mask):
@@ -116,7 +121,7 @@ def _step_toward(x: np.ndarray, arms, mask: np.ndarray, targets: np.ndarray, fps
         size = np.maximum(size, np.where(held & (rest > 0), np.maximum(go, 0.0), 0.0))
     # the walk's start eased; where easing would cut a corner short of the need, the need wins
     # (both change by at most the pace per frame, so their maximum does too)
-    walk = rate_limited_above(size, APPROACH_SPEED / fps)
+    walk = rate_limited_above(size, RootPace.per_frame(speed, fps))
     size = np.maximum(smooth_tracks(walk[:, None, None], EASE_SECONDS * fps)[:, 0, 0], walk)
     out = x.copy()
     out[..., FLOOR_PLANE] += (size[:, None] * heading)[:, None]
@@ -169,3 +174,29 @@ def hand_joints_by_wrist(skeleton: Skeleton) -> dict[int, np.ndarray]:
     """Full-array wrist index -> the full-array indices of its hand's joints."""
     wrists = skeleton.body_indices[skeleton.hand_wrist_in_body]
     return {int(w): skeleton.hand_indices[wrists == w] for w in np.unique(wrists)}
+
+
+@dataclass(frozen=True)
+class ReachPins:
+    """Pinned wrists reached at every body step: the body walks over to a pin out of reach at the
+    pace's `approach` speed and, after the pin, no faster than the pace allows; the arm bends onto
+    the pin (`step_toward_pins`, then `reach_pins`)."""
+
+    pace: RootPace
+    name: str = "reach to pins"
+
+    def begin(self, run: RunContext) -> StepFix | None:
+        """The reach of one run (None without a pin or key on the body)."""
+        pins, goals = run.body_mask, run.body_targets
+        if not pins.any():
+            return None
+        arms = arm_chains(run.skeleton, body_only=True)
+        cap = self.pace.run_cap(run) if self.pace.bounded else None
+        release = None if cap is None else (run.skeleton.body_root, cap)
+        fps, falloff, speed = run.fps, run.falloff, self.pace.approach
+
+        def reach(world, x0):
+            return np.stack([reach_pins(step_toward_pins(w, arms, pins, goals, fps, falloff, release, speed),
+                                        arms, pins, goals, falloff) for w in world])
+        return reach
+

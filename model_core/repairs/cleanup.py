@@ -1,0 +1,205 @@
+"""Contact cleanup of a generated reactor (numpy): floor, planted feet, eased constraints.
+
+`clean_reaction` runs after sampling, on world joint tracks (Y-up metres, any fps):
+1. smooth: a light Gaussian low-pass of every joint track (sampler jitter; the hand joints
+   about their wrist twice as wide), then every bone back to its median length over the clip,
+   a left bone and its right mirror to the same length (parent first, directions kept);
+2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
+   actor's floor (per-foot-joint levels estimated from the actor's feet), then bring down a
+   body whose feet stay off the floor longer than a jump (`max_airborne_seconds`, eased);
+3. feet: with `steps` (the default) the feet walk with the travelling body, a gait planned
+   from the pelvis path (`gait`: one foot planted, the other swinging to where the body will
+   be), the pelvis lowered where a planted foot is out of reach; without it, foot contacts
+   are detected on the reactor (low and slow, with hysteresis) and each planted foot is
+   locked at one spot on the floor, eased in and out over a few frames;
+4. solve every frame's legs with analytic two-bone IK (hip fixed, knee bend direction kept,
+   or toward the body's front for planned steps, the clip's median thigh/shin lengths), so
+   feet reach their targets, no foot joint goes under the floor and stretched shins (e.g. on
+   frame 0) get their length back;
+5. put pins and keys back: their residual eased over `falloff` frames, exact on their frames;
+   a pinned wrist is first reached by the arm (`reach`: the body steps toward a wrist pin it
+   cannot reach before the feet are planned, then two-bone arm IK), so the arm keeps its bones.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import CleanupConfig
+from ..rig.solve import bone_lengths, chain_lengths, ease_to_targets, two_bone_ik, with_bone_lengths
+from ..rig.tracks import FLOOR_PLANE, UP, smooth_tracks
+from ..skeleton import Skeleton
+from .feet import _lock_eases, _lock_weights, _planted, _runs, _toe_pole, _unit, leg_chains
+from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
+from .pace import RootPace
+from .reach import arm_chains, hand_joints_by_wrist, pin_drop_need, reach_pins, step_toward_pins
+
+def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...], mirror: np.ndarray | None = None) -> np.ndarray:
+    """(N, J, 3) tracks with every bone at its median length, directions kept (parents first).
+
+    mirror (J,): the joint on the other side (`Skeleton.mirror_permutation`); a bone and its
+    mirror image then share the mean of their medians (a generated body's shins can differ
+    by 7 cm, and a short leg cannot stand on the floor beside a long one)."""
+    bones = np.array([(j, p) for j, p in enumerate(parents) if p >= 0], dtype=np.int64).reshape(-1, 2)
+    median = np.zeros(len(parents))
+    median[bones[:, 0]] = bone_lengths(x, bones)
+    if mirror is not None:
+        median = 0.5 * (median + median[np.asarray(mirror)])
+    return with_bone_lengths(x, bones, median[bones[:, 0]])
+
+
+def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
+                   fps: float, mask: np.ndarray | None = None, targets: np.ndarray | None = None,
+                   falloff: int = 0, pace: RootPace | None = None) -> np.ndarray:
+    """The cleaned reactor (..., N, J, 3) at `fps` (see the module docstring); the input is not changed.
+
+    actor (N, J, 3) gives the floor; mask/targets (N, J)/(N, J, 3) are the pins and keys,
+    met exactly after cleanup with their residual eased over `falloff` frames. pace: the body
+    walks over to a pin at its approach speed and away from a released pin no faster than its
+    actor cap allows (`RootPace.actor_cap`); None: at the default approach speed, uncapped.
+    """
+    reactor = np.asarray(reactor, np.float64)
+    if not cfg.enabled:
+        return reactor.copy()
+    lead = reactor.shape[:-3]
+    flat = reactor.reshape((-1,) + reactor.shape[-3:]).copy()
+    feet = skeleton.indices(skeleton.feet)
+    floor = np.percentile(np.asarray(actor, np.float64)[:, feet, UP], cfg.floor_percentile, axis=0)
+    level = dict(zip(feet.tolist(), floor.tolist()))
+    pinned = mask is not None and bool(mask.any())
+    release = bound = None
+    root = skeleton.index(skeleton.root)
+    if pace is not None:
+        walk = np.asarray(actor, np.float64)[:, root][:, FLOOR_PLANE]
+        keyed = (mask[:, root], np.asarray(targets, np.float64)[:, root][:, FLOOR_PLANE]) if pinned else (None, None)
+        bound = pace.actor_cap(walk, fps, *keyed)
+        release = None if bound is None or not pinned else (root, bound)
+    arms = arm_chains(skeleton, body_only=False)
+    legs = leg_chains(skeleton)
+    for i in range(len(flat)):
+        sigma = cfg.smooth_seconds * fps
+        flat[i] = smooth_tracks(flat[i], sigma)
+        if skeleton.num_hand:  # the hand stage's fingers flicker about the wrist: smooth them more
+            hands, wrists = skeleton.hand_indices, skeleton.body_indices[skeleton.hand_wrist_in_body]
+            rel = smooth_tracks(flat[i][:, hands] - flat[i][:, wrists], 2 * sigma)
+            flat[i][:, hands] = flat[i][:, wrists] + rel
+        if cfg.keep_bones:
+            flat[i] = keep_bone_lengths(flat[i], skeleton.parents, skeleton.mirror_permutation)
+        x = flat[i]
+        if cfg.ground:   # first: a pin's reach depends on the shoulder's height
+            own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
+            x[..., UP] += float(np.median(floor - own))
+            x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
+        if pinned:   # before the feet: they step with the body
+            x[:] = step_toward_pins(x, arms, mask, targets, fps, falloff, release,
+                                    RootPace().approach if pace is None else pace.approach)
+        plans = [None] * len(legs)
+        if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (gait.py)
+            plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
+                               cfg.step_height, _foot_keys(x, legs, mask, targets))
+        if pinned or any(p is not None for p in plans):   # legs and low pins in reach: the body comes down
+            low = pin_drop_need(x, arms, mask, targets, falloff) if pinned and cfg.ground else None
+            speed = cfg.reach_drop_speed if bound is None else _drop_speed(x[:, root], bound, fps, cfg.reach_drop_speed)
+            x[..., UP] -= reach_drop(x, legs, plans, fps, speed, low)[:, None]
+        for (hip, knee, ankle, below), plan in zip(legs, plans):
+            _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
+    if pinned:
+        hands = hand_joints_by_wrist(skeleton)
+        flat = np.stack([reach_pins(x, arms, mask, targets, falloff, hands) for x in flat])
+        flat = ease_to_targets(flat, mask, targets, falloff)
+    return flat.reshape(lead + flat.shape[-3:])
+
+
+def _drop_speed(root: np.ndarray, bound: np.ndarray, fps: float, speed: float) -> np.ndarray:
+    """(N,) m/s the reach drop may change at onto each frame: `speed`, or what the root's own
+    step (root (N, 3)) leaves of its pace bound (bound (N,) m/frame, `tracks.actor_pace_cap`),
+    at least a quarter of `speed`: a reactor walking at the bound while its pelvis comes up out
+    of a drop would otherwise step past the bound."""
+    step = np.diff(root, axis=0, prepend=root[:1])
+    flat, rise = np.linalg.norm(step[:, FLOOR_PLANE], axis=-1), np.abs(step[:, UP])
+    room = (np.sqrt(np.maximum(bound ** 2 - flat ** 2, 0.0)) - rise) * fps
+    return np.clip(room, 0.25 * speed, speed)
+
+
+def _foot_keys(x: np.ndarray, legs: list, mask: np.ndarray | None, targets: np.ndarray | None
+               ) -> list[FootKeys] | None:
+    """Per leg, the frames its ankle is keyed or pinned on and the keyed foot (for the gait)."""
+    if mask is None or not mask.any():
+        return None
+    out = []
+    for _, _, ankle, below in legs:
+        feet = np.where(mask[:, below, None], targets[:, below], x[:, below])
+        ankle_at = np.where(mask[:, ankle, None], targets[:, ankle], x[:, ankle])
+        out.append(FootKeys(mask[:, ankle].copy(), ankle_at, feet - ankle_at[:, None]))
+    return out
+
+
+def sustained_lift(heights: np.ndarray, span: int, sigma: float) -> np.ndarray:
+    """(N,) how far to lower each frame: the height the lowest foot joint (heights (N, F) above
+    their floors) never comes under within +-span frames, so a body floating longer than a jump
+    comes down while steps and short jumps are kept; smoothed so it eases in and out."""
+    low = np.maximum(heights.min(axis=1), 0.0)
+    if span < 1 or len(low) == 0:
+        return np.zeros(len(low))
+    padded = np.pad(low, span, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * span + 1)
+    return smooth_tracks(windows.min(axis=1)[:, None, None], max(sigma, span / 2.0))[:, 0, 0]
+
+
+def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int], level: dict,
+               cfg: CleanupConfig, fps: float, plan: FootPlan | None = None) -> None:
+    """Lock (or follow the planned gait), ground and IK one leg of one motion x (N, J, 3) in place."""
+    if plan is not None:
+        target, offsets = plan.ankle.copy(), plan.offsets.copy()
+    else:
+        offsets = x[:, below] - x[:, ankle:ankle + 1]        # the foot below the ankle moves rigidly
+        target = x[:, ankle].copy()
+    if cfg.lock_feet and plan is None:
+        heights, planted = _planted(x, ankle, below, level, cfg, fps)
+        blend = round(cfg.blend_seconds * fps)
+        eases = _lock_eases(x, [ankle] + list(below), planted, blend, cfg.release_speed / fps)
+        for lo, hi, w in _lock_weights(planted, blend, eases):
+            core = slice(lo + int(np.argmax(w >= 1.0)), hi - int(np.argmax(w[::-1] >= 1.0)))
+            spot = x[core, ankle].mean(axis=0)
+            # planted on the floor: the lowest foot joint at its floor level
+            spot[UP] -= heights[core].mean()
+            target[lo:hi] = (1 - w[:, None]) * target[lo:hi] + w[:, None] * spot
+            held = offsets[core].mean(axis=0)                  # the toes stay put too
+            offsets[lo:hi] = (1 - w[:, None, None]) * offsets[lo:hi] + w[:, None, None] * held
+    if cfg.ground:  # no foot joint under its floor level
+        low = np.stack([target[:, UP] + offsets[:, i, UP] - level[j] if j in level else np.full(len(x), np.inf)
+                        for i, j in enumerate(below)] + [target[:, UP] - level[ankle]], -1).min(-1)
+        target[:, UP] -= np.minimum(low, 0.0)
+    upper, lower = chain_lengths(x, hip, knee, ankle)
+    # the knee bends toward where the foot points (and a little toward the model's knee),
+    # smoothed, as for a planned step: the model's own bend plane turns fast where its knee is
+    # nearly straight, and the locked foot's IK would flip the knee with it
+    pole = _toe_pole(x, hip, knee, ankle, below, target, 0.15 * fps)
+    if plan is not None:
+        # a planned step puts the foot where the model's knee did not expect it: bend toward the
+        # body's front (and a little toward the model's own knee), never backwards; smoothed: the
+        # model's knee direction can turn fast, and a turning bend plane swings the knee about a
+        # planted foot
+        pole = smooth_tracks((plan.knee_pole + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
+        # a foot behind the hip (planted, or just lifted off) may roll up off its toe
+        behind = heel_roll_weight(x[:, hip], target, plan.knee_pole, upper + lower)
+        target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), behind,
+                                  HEEL_OFF_SOFT * (upper + lower))
+    # soft IK for a locked foot too: where the eased body of a key pulls the hip away from it,
+    # hard IK snapped the knee straight in a frame (101 mm/frame on the demo, 4 frames after a key)
+    soft = (1 - REACH) * (upper + lower)
+    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole, soft)
+    x[:, below] = x[:, ankle:ankle + 1] + offsets
+
+
+def contact_cleanup(cfg: CleanupConfig, falloff_seconds: float, pace: RootPace | None = None):
+    """A ReactionPipeline cleanup stage running `clean_reaction` at the request's fps, with its
+    pins/keys and the sampler's root pace (walking over to and away from a pin)."""
+
+    def stage(joints: np.ndarray, request, skeleton: Skeleton) -> np.ndarray:
+        targets = request.targets
+        mask = None if targets is None else np.asarray(targets.mask)
+        positions = None if targets is None else np.asarray(targets.positions, np.float64)
+        return clean_reaction(joints, request.actor, skeleton, cfg, request.fps, mask, positions,
+                              int(round(falloff_seconds * request.fps)), pace)
+
+    return stage
