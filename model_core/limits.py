@@ -1,7 +1,7 @@
 """Sanity limits and field checks for everything a run reads, applied before any big allocation.
 
-`Limits` holds the one default of every resource limit (the CLI's --max-minutes,
---max-variations and --max-memory-gb override them). The check functions raise `InputError`
+`Limits` holds the one default of every resource limit (the CLI's `--set limits.max_minutes=M`,
+`limits.max_variations=K` and `limits.max_memory_gb=G` override them). The check functions raise `InputError`
 with one line that says what is wrong and what to do; the CLI turns it into exit code 2.
 """
 from __future__ import annotations
@@ -36,11 +36,11 @@ class Limits:
 
     def __post_init__(self) -> None:
         if not (self.max_minutes > 0 and math.isfinite(self.max_minutes)):
-            raise InputError(f"--max-minutes must be a positive number, got {self.max_minutes}")
+            raise InputError(f"limits.max_minutes must be a positive number, got {self.max_minutes}")
         if self.max_variations < 1:
-            raise InputError(f"--max-variations must be at least 1, got {self.max_variations}")
+            raise InputError(f"limits.max_variations must be at least 1, got {self.max_variations}")
         if not (self.max_memory_gb >= 0 and math.isfinite(self.max_memory_gb)):
-            raise InputError(f"--max-memory-gb must be a positive number (0: automatic), got {self.max_memory_gb}")
+            raise InputError(f"limits.max_memory_gb must be a positive number (0: automatic), got {self.max_memory_gb}")
 
     def check_duration(self, frames: int, fps: float, what: str = "the actor clip") -> None:
         """Refuse a clip longer than max_minutes (checked before it is resampled or even FK'd)."""
@@ -48,7 +48,7 @@ class Limits:
         if minutes > self.max_minutes:
             raise InputError(f"{what} lasts {minutes:.3g} min ({frames} frames at {fps:g} fps), over the "
                              f"{self.max_minutes:g} min limit; check its frame time, cut it, or raise the "
-                             "limit with --max-minutes")
+                             "limit with --set limits.max_minutes=M")
 
     def check_variations(self, variations: int) -> None:
         """Refuse fewer than one or more than max_variations samples."""
@@ -56,7 +56,7 @@ class Limits:
             raise InputError(f"--variations must be a whole number of at least 1, got {variations!r}")
         if variations > self.max_variations:
             raise InputError(f"--variations {variations} is over the limit of {self.max_variations} samples per "
-                             "run (each writes its own output); use fewer, or raise it with --max-variations")
+                             "run (each writes its own output); use fewer, or raise it with --set limits.max_variations=K")
 
     def check_seed(self, seed: int, variations: int = 1) -> None:
         """Seeds seed..seed+variations-1 must be 64-bit generator seeds."""
@@ -78,7 +78,7 @@ class Limits:
         if estimate > budget:
             raise InputError(f"{what} would need about {estimate / GIB:.3g} GiB of memory, over the "
                              f"{budget / GIB:.3g} GiB allowed; use fewer variations or a shorter clip, "
-                             "or set --max-memory-gb")
+                             "or raise it with --set limits.max_memory_gb=G")
 
 
 DEFAULT_LIMITS = Limits()
@@ -139,12 +139,12 @@ def check_steps(method: str, steps: int | None, diffusion_steps: int) -> None:
         return
     if method == "ddpm":
         if steps != diffusion_steps:
-            raise InputError(f"--sampler ddpm always runs all {diffusion_steps} steps of the checkpoint's "
-                             f"schedule; drop --steps {steps} or use --sampler ddim --steps {steps}")
+            raise InputError(f"sampler.method ddpm always runs all {diffusion_steps} steps of the checkpoint's "
+                             f"schedule; drop sampler.steps={steps} or use sampler.method=ddim with it")
         return
     if not 1 <= steps <= diffusion_steps:
-        raise InputError(f"--steps must be from 1 to {diffusion_steps} (the checkpoint's diffusion steps) "
-                         f"for DDIM, got {steps}")
+        raise InputError(f"sampler.steps (denoising steps) must be from 1 to {diffusion_steps} (the checkpoint's "
+                         f"diffusion steps) for DDIM and DPM-Solver++, got {steps}")
 
 
 def check_finite_positions(positions: np.ndarray, joint_names, what: str, first_frame: int = 0,

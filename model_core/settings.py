@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import CleanupConfig, ConfigError, SamplerConfig, build_section
-from .limits import DEFAULT_LIMITS, Limits
+from .limits import DEFAULT_LIMITS, Limits, check_steps
 
 STARTER = Path(__file__).resolve().parent / "checkpoints" / "remos_cmu_starter.pt"   # model ""
 
@@ -63,10 +63,7 @@ class GenerationSettings:
             raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if self.reaction_strength is not None and not 0.0 <= float(self.reaction_strength) <= 10.0:
             raise ConfigError(f"reaction strength must lie in 0-10, got {self.reaction_strength}")
-        for name, low in (("seed", 0), ("variations", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError(f"{name} must be a whole number of at least {low}, got {value!r}")
+        # seed and variations: Limits.check_seed / check_variations (the run's limits may raise them)
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
             raise ConfigError(f"threads must be a whole number >= 0 (0: all physical cores but one), "
                               f"got {self.threads!r}")
@@ -193,7 +190,10 @@ def build_configs(settings: GenerationSettings, model, *, window_batch: int | No
         sampler = dataclasses.replace(sampler, contact_guidance=0.0)
     if settings.reaction_strength is not None:   # the user's strength is the whole reaction's
         sampler = sampler.at_strength(settings.reaction_strength)
-    sampler = _apply(sampler, "sampler", settings.section_overrides("sampler"))
+    sampler_values = settings.section_overrides("sampler")
+    sampler = _apply(sampler, "sampler", sampler_values)
+    if "steps" in sampler_values and getattr(model, "objective", "") != "regression":   # asked for by name
+        check_steps(sampler.method, sampler.steps, model.schedule.num_steps)
     if window_batch is not None:
         sampler = dataclasses.replace(sampler, window_batch=max(1, min(sampler.window_batch, window_batch)))
     cleanup = dataclasses.replace(model.config.cleanup, enabled=settings.clean_up)

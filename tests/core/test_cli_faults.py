@@ -243,7 +243,7 @@ def _cases(inputs, tmp_path) -> dict:
     add("seed 2^63", g("--seed", str(2 ** 63)), ["--seed must be a whole number from 0"])
     add("seed -1", g("--seed", "-1"), ["--seed must be a whole number from 0"])
     for value in ("nan", "inf", "-1"):
-        add(f"guidance {value}", g("--guidance", value), ["--guidance must be a finite number >= 0"])
+        add(f"guidance {value}", g("--guidance", value), ["sampler.guidance must be a finite number >= 0"])
     add("variations 1000", g("--variations", "1000"), ["--variations 1000", "--set limits.max_variations=K"])
     add("variations 0", g("--variations", "0"), ["--variations must be a whole number of at least 1"])
     add("memory limit", g("--max-memory-gb", "0.0001"), ["GiB of memory", "--set limits.max_memory_gb=G"])

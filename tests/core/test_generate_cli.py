@@ -395,7 +395,7 @@ def test_at_most_fifteen_flags_none_alike():
     (["--actor", "a.bvh", "--out", "r.bvh", "--steps", "5"], "unrecognized arguments: --steps 5"),
     (["--actor", "a.bvh", "--out", "r.bvh", "--set", "sampler.stepz=5"], "sampler has no key 'stepz'"),
     (["--actor", "a.bvh", "--out", "r.bvh", "--set", "threads=-1"], "threads must be a whole number >= 0"),
-    (["--actor", "a.bvh", "--out", "r.bvh", "--set", "limits.max_minutes=0"], "--max-minutes must be a positive"),
+    (["--actor", "a.bvh", "--out", "r.bvh", "--set", "limits.max_minutes=0"], "limits.max_minutes must be a positive"),
 ])
 def test_usage_errors_are_one_line(capsys, argv, needle):
     assert generate.main(argv) == 2

@@ -49,8 +49,6 @@ def test_unknown_quality_and_device_are_refused():
         GenerationSettings(device="tpu")
     with pytest.raises(ConfigError, match="reaction strength must lie in 0-10"):
         GenerationSettings(reaction_strength=11.0)
-    with pytest.raises(ConfigError, match="variations must be a whole number of at least 1"):
-        GenerationSettings(variations=0)
 
 
 def test_set_assignments_are_typed_as_toml_reads_them(starter):
@@ -106,6 +104,18 @@ def test_reaction_strength_is_the_whole_reactions(starter):
     assert cfg.sampler.stage_reaction_strength("body") == cfg.sampler.stage_reaction_strength("hand") == 0.75
 
 
+def test_steps_asked_for_are_checked_against_the_schedule(starter):
+    T = starter.schedule.num_steps
+    for method, steps, message in (("ddim", T + 1, "sampler.steps .* must be from 1 to"),
+                                   ("dpmpp2m", 0, "sampler.steps must be at least 1"),
+                                   ("ddpm", 7, f"ddpm always runs all {T} steps")):
+        with pytest.raises(ValueError, match=message):
+            build_configs(GenerationSettings().with_assignments([f"sampler.method={method}", f"sampler.steps={steps}"]),
+                          starter)
+    ddpm = build_configs(GenerationSettings().with_assignments(["sampler.method=ddpm"]), starter)
+    assert ddpm.sampler.method == "ddpm"        # the quality's steps are no request: DDPM runs every step
+
+
 def test_clean_up_off(starter):
     cfg = build_configs(GenerationSettings(clean_up=False), starter)
     assert cfg.cleanup == dataclasses.replace(starter.config.cleanup, enabled=False)
@@ -116,7 +126,7 @@ def test_limits_overrides(starter):
     limits = s.limits()
     assert limits.max_minutes == 2.0 and isinstance(limits.max_minutes, float) and limits.max_variations == 3
     assert build_configs(s, starter).limits == limits
-    with pytest.raises(InputError, match="--max-minutes must be a positive number"):
+    with pytest.raises(InputError, match="limits.max_minutes must be a positive number"):
         GenerationSettings().with_assignments(["limits.max_minutes=-1"]).limits()
     with pytest.raises(ConfigError, match="limits has no key 'minutes'"):
         GenerationSettings().with_assignments(["limits.minutes=2"])
