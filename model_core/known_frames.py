@@ -6,7 +6,7 @@ after another) or scattered keys (in-betweening). Sampling then puts the poses i
 those frames in clean instead of forward-noised, and the network continues them instead of
 denoising its own motion beside them (forward-noised replacement leaves the free frames to be
 pulled onto the keys afterwards: at every join of windows sampled in order the starter's legs
-switched stance within two frames; docs/results.md, session 19).
+switch stance within two frames).
 """
 from __future__ import annotations
 

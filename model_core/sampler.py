@@ -388,7 +388,7 @@ class SamplingRun:
         """(window start, end of the frames kept from it) of each continuing window. A key just
         after a window's end would be reached in the next window's first free frames: its network
         keeps to its own pose until then and the whole residual is eased in over the falloff (the
-        demo's raised-arm key: fingertip steps of 104 mm/frame, docs/results.md, session 21). So a
+        demo's raised-arm key gives fingertip steps of 104 mm/frame that way). So a
         window that would end within `lead` frames before a key ends `lead` frames before it,
         and the next one approaches the key over all its new frames but one: lead = W - context -
         2 (the key on its last-but-one frame), at least `constraint_falloff` while the key stays

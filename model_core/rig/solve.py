@@ -64,8 +64,7 @@ def with_bone_lengths(x: np.ndarray, bones: np.ndarray, lengths: np.ndarray,
     direction kept: each child is re-placed from its already re-placed parent. legs (hip,
     knee, ankle, joints below the ankle): each ankle stays where x has it (within the leg's
     reach) and the knee is solved by two-bone IK, the foot below carried with the ankle, so a
-    planted foot stays planted (re-placed from the knee, the feet slid with it: raw foot
-    sliding 1.10x the real motion's became 1.27x, session 21)."""
+    planted foot stays planted (re-placed from the knee, the feet would slide with it)."""
     out = np.array(x, dtype=np.float64, copy=True)
     for (c, p), length in zip(bones, lengths):
         d = x[..., c, :] - x[..., p, :]
@@ -87,10 +86,10 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
     leading axes. The residual (target - x) of each constrained joint spreads to the same
     joint on nearby unconstrained frames with a raised-cosine weight of the distance to the
     nearest constrained frame (1 at the key, 0 at `falloff` frames away); the residuals of the
-    keys within reach are averaged with the same weights. (Normalizing by the summed weights
-    alone held a long run of keys' residual at full strength for half the falloff and dropped
-    it within the last few frames: the continuation after 16 keyed frames jumped up to 165
-    mm/frame², docs/results.md, session 19.)
+    keys within reach are averaged with the same weights, and scaled by the nearest key's weight:
+    normalized by the summed weights alone, a long run of keys' residual stays at full strength
+    for half the falloff and drops within the last few frames (a jump of up to 165 mm/frame²
+    after 16 keyed frames).
     """
     m = mask[..., None] * 1.0
     if hasattr(x, "new_tensor"):

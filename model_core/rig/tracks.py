@@ -37,7 +37,7 @@ def rate_limited_above(values: np.ndarray, max_step: float | np.ndarray) -> np.n
 
 
 # a root's pace is measured over this long each side of a frame (0.1 s: 3 frames at 30 fps);
-# one-frame steps let a root's jitter pass for speed (docs/results.md, session 15)
+# one-frame steps let a root's jitter pass for speed
 PACE_SECONDS = 0.1
 # the actor's pace that licenses the reactor's is its fastest within this long each side
 ACTOR_PACE_SECONDS = 0.5
@@ -81,8 +81,8 @@ def root_at_most(x: np.ndarray, root: int, cap: np.ndarray) -> np.ndarray:
     """Motions x (K, N, J, 3) shifted on the floor plane, all joints alike, so that the root
     moves at most cap[t] onto frame t (`follow_at_most`: on its own path wherever it is slower),
     its rise and fall included: the floor-plane step gets what the vertical one leaves of the
-    cap, at least half of it (the bob of a reactor walking in at the cap took the demo's root
-    steps to 18.3 mm/frame against the 18.0 bound, docs/results.md, session 21)."""
+    cap, at least half of it (a reactor walking in at the cap bobs, and the bob alone would take
+    its root's steps past the cap)."""
     out = np.array(x, np.float64, copy=True)
     cap = np.asarray(cap, np.float64)
     for k in range(len(out)):

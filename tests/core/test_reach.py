@@ -129,8 +129,7 @@ def test_the_reactor_does_not_dash_away_from_a_released_handshake_pin(starter):
         assert floor_step(out)[149:].max() <= limit, (cleanup, floor_step(out)[149:].max(), limit)
     # cleaned (bones kept), while the pin holds its pace is the pin's: the hand withdraws faster
     # than a body walks over and the forearm stretches 33 mm on frames 122-124 (60 with the actor's
-    # pace capping it there; 27 before the easing of runs of constraints was mended in session 19,
-    # which took away the 5-6 mm stretches after the release: docs/results.md)
+    # pace capping it there)
     forearm = np.linalg.norm(out[:, rw] - out[:, elbow], axis=-1)
     assert np.ptp(forearm) < 0.036, (forearm.min(), forearm.max())
 
