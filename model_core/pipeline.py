@@ -33,7 +33,7 @@ from .motion.resample import frame_times, resample_constraints, sample_at
 from .repairs import RootPace, attached_repairs
 from .repairs.cleanup import contact_cleanup
 from .rig.fit import body_height, fit_to_rig
-from .sampler import Constraints, Progress, ReactionSampler, SamplingRun
+from .sampler import Constraints, ContinuedRun, Progress, ReactionSampler, SamplingRun
 from .skeleton import Skeleton
 
 
@@ -241,7 +241,7 @@ class PipelineRun:
 
     pipeline: ReactionPipeline
     request: ReactionRequest
-    sampling: SamplingRun
+    sampling: SamplingRun | ContinuedRun
     model_frames: int
     result: np.ndarray | None = None       # (K, F, J, 3) once the iteration has ended
     _steps: Iterator[Progress] | None = field(default=None, repr=False)

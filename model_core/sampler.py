@@ -137,8 +137,9 @@ class ReactionSampler:
         return self.model.schedule.num_steps if self.config.method == "ddpm" else self.config.steps
 
     def run(self, actor_world: np.ndarray, constraints: Constraints | None = None,
-            variations: int = 1, seed: int = 0) -> "SamplingRun":
-        """Prepare a run for an actor clip (N, J, 3) at the model's fps (nothing runs yet)."""
+            variations: int = 1, seed: int = 0) -> "SamplingRun | ContinuedRun":
+        """Prepare a run for an actor clip (N, J, 3) at the model's fps (nothing runs yet): its
+        windows fused, or one after another (`sampler.long_clips = "continue"`)."""
         skel = self.model.skeleton
         actor_world = np.asarray(actor_world, dtype=np.float64)
         check_positions(actor_world, skel, "actor")
@@ -146,6 +147,14 @@ class ReactionSampler:
             constraints.validate(actor_world.shape[0], skel.num_joints)
         if not isinstance(variations, (int, np.integer)) or variations < 1:
             raise ValueError(f"variations must be a positive integer, got {variations!r}")
+        if self.config.long_clips == "continue" and actor_world.shape[0] > self.model.window:
+            # Not with pins: the body walks over to a pinned wrist in the frames before the pin,
+            # which a continuing window has already fixed (the forearm would stretch to reach it)
+            if constraints is None or not (constraints.mask.any(-1) & ~constraints.mask.all(-1)).any():
+                return ContinuedRun(self, actor_world, constraints, int(variations), int(seed))
+            warnings.warn("sampler.long_clips = 'continue' does not take pins: this clip's windows are "
+                          "fused (all denoised together) so the body can walk over to the pinned joints "
+                          "in time", RuntimeWarning, stacklevel=2)
         return SamplingRun(self, actor_world, constraints, int(variations), int(seed))
 
 
@@ -265,48 +274,11 @@ class BatchMemories:
         return memory
 
 
-class SamplingRun:
-    """An in-progress sampling: iterate for Progress, then read `.result` (K, N, J, 3)."""
+class _Steps:
+    """A run's iteration: iterate for Progress, close() to cancel, then read `.result` (K, N, J, 3)."""
 
-    def __init__(self, sampler: ReactionSampler, actor: np.ndarray, constraints: Constraints | None,
-                 variations: int, seed: int, continues: int | None = None, clip_actor: np.ndarray | None = None):
-        self.sampler, self.actor, self.constraints = sampler, actor, constraints
-        # a window of a continued clip (`_continue`): the leading frames it continues (0: the first)
-        self.continues = continues
-        # the whole clip's actor (a continued window's actor is one window of it), for the repairs
-        self.clip_actor = actor if clip_actor is None else clip_actor
-        self.variations, self.seed = variations, seed
-        model = sampler.model
-        # A window's first and last frames come out worst (the clip's ends have no neighbour to
-        # fade with): the actor is played backward for `pad` frames beyond each end, then cropped
-        # (a clip that fits one window is padded only as far as that window reaches).
-        N, W = actor.shape[0], model.window
-        # windows one after another (sampler.long_clips = "continue"): each is a run of its own.
-        # Not with pins: the body walks over to a pinned wrist in the frames before the pin, which
-        # a continuing window has already fixed (the forearm would stretch to reach it)
-        pinned = constraints is not None and bool((constraints.mask.any(-1) & ~constraints.mask.all(-1)).any())
-        self.continuing = sampler.config.long_clips == "continue" and N > W and not pinned
-        if sampler.config.long_clips == "continue" and N > W and pinned:
-            warnings.warn("sampler.long_clips = 'continue' does not take pins: this clip's windows are "
-                          "fused (all denoised together) so the body can walk over to the pinned joints "
-                          "in time", RuntimeWarning, stacklevel=3)
-        self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
-        self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
-        if self.continuing:   # each window shares `continue_context` frames with the clip so far
-            self.windows = None
-            self.spans = self._continued_spans()
-            self.starts = [s0 for s0, _ in self.spans]
-        else:
-            self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
-                                       getattr(model, "canonical_yaw", True), model.config.data.origin)
-            self.starts = self.windows.starts
-        stages = 2 if model.hand is not None else 1
-        self.total = len(self.starts) * stages * sampler.steps_per_stage()
-        if self.continuing:   # variations run one after another (each window's keys are its own)
-            self.total *= variations
-        self.result: np.ndarray | None = None
-        self._counter = 0
-        self._iter = self._continue() if self.continuing else self._generate()
+    result: np.ndarray | None
+    _iter: Iterator[Progress]
 
     def __iter__(self) -> Iterator[Progress]:
         return self._iter
@@ -323,6 +295,36 @@ class SamplingRun:
         for _ in self._iter:
             pass
         return self.result
+
+
+class SamplingRun(_Steps):
+    """One sampling of a clip's windows denoised together (fused), or of one continued window."""
+
+    continuing = False
+
+    def __init__(self, sampler: ReactionSampler, actor: np.ndarray, constraints: Constraints | None,
+                 variations: int, seed: int, continues: int | None = None, clip_actor: np.ndarray | None = None):
+        self.sampler, self.actor, self.constraints = sampler, actor, constraints
+        # a window of a continued clip (`ContinuedRun`): the leading frames it continues (0: the first)
+        self.continues = continues
+        # the whole clip's actor (a continued window's actor is one window of it), for the repairs
+        self.clip_actor = actor if clip_actor is None else clip_actor
+        self.variations, self.seed = variations, seed
+        model = sampler.model
+        # A window's first and last frames come out worst (the clip's ends have no neighbour to
+        # fade with): the actor is played backward for `pad` frames beyond each end, then cropped
+        # (a clip that fits one window is padded only as far as that window reaches).
+        N, W = actor.shape[0], model.window
+        self.pad = W // 4 if N > W else min(W // 4, (W - N) // 2)
+        self.padded = np.concatenate([_pad_end(actor[::-1], self.pad)[::-1], actor, _pad_end(actor, self.pad)])
+        self.windows = ClipWindows(self.padded, model.skeleton, model.window, sampler.overlap,
+                                   getattr(model, "canonical_yaw", True), model.config.data.origin)
+        self.starts = self.windows.starts
+        stages = 2 if model.hand is not None else 1
+        self.total = len(self.starts) * stages * sampler.steps_per_stage()
+        self.result: np.ndarray | None = None
+        self._counter = 0
+        self._iter = self._generate()
 
     # ---- internals -----------------------------------------------------------------------
     def _padded_constraints(self) -> tuple[np.ndarray, np.ndarray]:
@@ -354,59 +356,6 @@ class SamplingRun:
         ws = self.windows
         clip = self._randn(gens, (max(ws.frames, ws.size), joints, 3))
         return torch.stack([clip[:, s0:s0 + ws.size] for s0 in ws.starts], dim=1)
-
-    def _continue(self) -> Iterator[Progress]:
-        """Windows in order: each a run of its own on its actor frames, keyed (all joints) on
-        the frames it shares with the clip made so far, plus the user's keys there (a clip with
-        pins is fused).
-        Window i of variation k draws its noise from seed + k + CONTINUE_SEED_STRIDE * i."""
-        W, N = self.sampler.model.window, len(self.actor)
-        out = []
-        for k in range(self.variations):
-            clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
-            made = 0
-            for i, (s0, end) in enumerate(self.spans):
-                mask = np.zeros((W, self.actor.shape[1]), dtype=bool)
-                positions = np.zeros((W, self.actor.shape[1], 3))
-                if self.constraints is not None:
-                    mask[:], positions[:] = self.constraints.mask[s0:s0 + W], self.constraints.positions[s0:s0 + W]
-                known = made - s0                          # frames of this window already made (>= 0)
-                if known > 0:
-                    mask[:known], positions[:known] = True, clip[s0:made]
-                keys = Constraints(mask, positions) if mask.any() else None
-                sub = SamplingRun(self.sampler, self.actor[s0:s0 + W], keys, 1,
-                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=known, clip_actor=self.actor)
-                for p in sub:
-                    self._counter += 1
-                    yield Progress(p.stage, self._counter, self.total, i, len(self.starts))
-                clip[made:end] = sub.result[0, made - s0:end - s0]
-                made = end
-            out.append(clip)
-        self.result = np.stack(out)
-
-    def _continued_spans(self) -> list[tuple[int, int]]:
-        """(window start, end of the frames kept from it) of each continuing window. A key just
-        after a window's end would be reached in the next window's first free frames: its network
-        keeps to its own pose until then and the whole residual is eased in over the falloff (the
-        demo's raised-arm key gives fingertip steps of 104 mm/frame that way). So a
-        window that would end within `lead` frames before a key ends `lead` frames before it,
-        and the next one approaches the key over all its new frames but one: lead = W - context -
-        2 (the key on its last-but-one frame), at least `constraint_falloff` while the key stays
-        within the window."""
-        W, N = self.sampler.model.window, len(self.actor)
-        falloff, context = self.sampler.config.constraint_falloff, self.sampler.config.continue_context
-        lead = min(max(falloff, W - context - 2), W - context - 1)
-        keyed = np.flatnonzero(self.constraints.mask.any(-1)) if self.constraints is not None else np.zeros(0, int)
-        spans, made = [], 0
-        while made < N:
-            s0 = min(max(made - context, 0), N - W)
-            end = s0 + W
-            late = keyed[(keyed >= end) & (keyed < end + lead)]
-            if len(late) and end < N and late[0] - lead > made:
-                end = int(late[0]) - lead
-            spans.append((s0, end))
-            made = end
-        return spans
 
     def _generate(self) -> Iterator[Progress]:
         model, cfg = self.sampler.model, self.sampler.config
@@ -541,6 +490,77 @@ class SamplingRun:
         # per-variation generators keep variation k equal to a single run with seed + k
         prevs = [sched.step(x0[k], t, x_t[k], generator=g)[0] for k, g in enumerate(gens)]
         return torch.stack(prevs)
+
+
+class ContinuedRun(_Steps):
+    """A long clip's windows sampled one after another (`sampler.long_clips = "continue"`): each
+    a `SamplingRun` of its own on its actor frames, keyed (all joints) on the frames it shares
+    with the clip made so far, plus the user's keys there. Variations run one after another
+    (each window's keys are its own)."""
+
+    continuing = True
+
+    def __init__(self, sampler: ReactionSampler, actor: np.ndarray, constraints: Constraints | None,
+                 variations: int, seed: int):
+        self.sampler, self.actor, self.constraints = sampler, actor, constraints
+        self.variations, self.seed = variations, seed
+        self.spans = self._continued_spans()
+        self.starts = [s0 for s0, _ in self.spans]
+        stages = 2 if sampler.model.hand is not None else 1
+        self.total = len(self.starts) * stages * sampler.steps_per_stage() * variations
+        self.result: np.ndarray | None = None
+        self._counter = 0
+        self._iter = self._continue()
+
+    def _continue(self) -> Iterator[Progress]:
+        """Windows in order; window i of variation k draws its noise from seed + k + CONTINUE_SEED_STRIDE * i."""
+        W, N = self.sampler.model.window, len(self.actor)
+        out = []
+        for k in range(self.variations):
+            clip = np.zeros((N,) + self.actor.shape[1:], dtype=np.float32)
+            made = 0
+            for i, (s0, end) in enumerate(self.spans):
+                mask = np.zeros((W, self.actor.shape[1]), dtype=bool)
+                positions = np.zeros((W, self.actor.shape[1], 3))
+                if self.constraints is not None:
+                    mask[:], positions[:] = self.constraints.mask[s0:s0 + W], self.constraints.positions[s0:s0 + W]
+                known = made - s0                          # frames of this window already made (>= 0)
+                if known > 0:
+                    mask[:known], positions[:known] = True, clip[s0:made]
+                keys = Constraints(mask, positions) if mask.any() else None
+                sub = SamplingRun(self.sampler, self.actor[s0:s0 + W], keys, 1,
+                                  self.seed + k + CONTINUE_SEED_STRIDE * i, continues=known, clip_actor=self.actor)
+                for p in sub:
+                    self._counter += 1
+                    yield Progress(p.stage, self._counter, self.total, i, len(self.starts))
+                clip[made:end] = sub.result[0, made - s0:end - s0]
+                made = end
+            out.append(clip)
+        self.result = np.stack(out)
+
+    def _continued_spans(self) -> list[tuple[int, int]]:
+        """(window start, end of the frames kept from it) of each continuing window. A key just
+        after a window's end would be reached in the next window's first free frames: its network
+        keeps to its own pose until then and the whole residual is eased in over the falloff (the
+        demo's raised-arm key gives fingertip steps of 104 mm/frame that way). So a
+        window that would end within `lead` frames before a key ends `lead` frames before it,
+        and the next one approaches the key over all its new frames but one: lead = W - context -
+        2 (the key on its last-but-one frame), at least `constraint_falloff` while the key stays
+        within the window."""
+        W, N = self.sampler.model.window, len(self.actor)
+        falloff, context = self.sampler.config.constraint_falloff, self.sampler.config.continue_context
+        lead = min(max(falloff, W - context - 2), W - context - 1)
+        keyed = np.flatnonzero(self.constraints.mask.any(-1)) if self.constraints is not None else np.zeros(0, int)
+        spans, made = [], 0
+        while made < N:
+            s0 = min(max(made - context, 0), N - W)
+            end = s0 + W
+            late = keyed[(keyed >= end) & (keyed < end + lead)]
+            if len(late) and end < N and late[0] - lead > made:
+                end = int(late[0]) - lead
+            spans.append((s0, end))
+            made = end
+        return spans
 
 
 def spatial_guidance(x0: torch.Tensor, actor: torch.Tensor, skeleton, strength: float,
