@@ -2,7 +2,9 @@
 
 For random-weight models (speed does not depend on the weights) it prints, per config and
 sampler: seconds per window (body + hands; the minimum of --repeats runs), milliseconds per
-denoising step of each stage, the model's FLOPs per step (counted with
+denoising step of each stage, the network calls each stage made (counted as they run: a stage
+under classifier-free guidance, reaction strength other than 1, calls its network twice per
+step), the model's FLOPs per step (counted with
 torch.utils.flop_counter), the achieved GFLOP/s and its fraction of this machine's fp32
 matmul peak (a large torch.mm timed in the same run), the seconds the window's FLOPs take at
 that peak (bf16 rows: the faster of the fp32 and bf16 peaks; no implementation of the row
@@ -21,7 +23,9 @@ import os
 import platform
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -156,15 +160,36 @@ def row_peak(cfg: SamplerConfig, peak: float, peak_bf16: float) -> float:
     return max(peak, peak_bf16) if cfg.precision == "bfloat16" else peak
 
 
-def window_flops(model: ReMoS, cfg: SamplerConfig, flops: dict[str, int]) -> float:
-    """FLOPs of one window's denoising network calls: steps x per-stage calls (a stage under
-    guidance runs its network twice per step, with the actor and the "no actor" memory)."""
-    steps = ReactionSampler(model, cfg, "cpu").steps_per_stage()
-    total = 0.0
+@contextmanager
+def counting_network_calls(model) -> Iterator[dict[str, dict[str, int]]]:
+    """While inside, count each stage network's denoising calls and the windows they carry:
+    {"body": {"calls": n, "windows": w}, "hand": {...}} (every real call, guided passes included)."""
+    counts: dict[str, dict[str, int]] = {}
+    wrapped = []
     for stage in ("body", "hand"):
-        guided = cfg.stage_reaction_strength(stage) != 1.0 and stage in model.null_actor
-        total += flops[stage] * steps * (2 if guided else 1)
-    return total
+        net = getattr(model, stage, None)
+        if net is None or not hasattr(net, "denoise"):
+            continue
+        tally = counts[stage] = {"calls": 0, "windows": 0}
+
+        def counted(x_t, *args, _denoise=net.denoise, _tally=tally, **kwargs):
+            _tally["calls"] += 1
+            _tally["windows"] += int(x_t.shape[0])
+            return _denoise(x_t, *args, **kwargs)
+
+        net.denoise = counted   # an instance attribute: every caller's `net.denoise` goes through it
+        wrapped.append(net)
+    try:
+        yield counts
+    finally:
+        for net in wrapped:
+            del net.denoise
+
+
+def window_flops(flops: dict[str, int], calls: dict[str, dict[str, int]]) -> float:
+    """FLOPs of the denoising network calls counted over one window: the per-call FLOPs of each
+    stage (`step_flops`) times the windows its counted calls carried."""
+    return float(sum(flops.get(stage, 0) * c["windows"] for stage, c in calls.items()))
 
 
 def attention_calls(model: ReMoS, frames: int) -> list[tuple[int, int]]:
@@ -224,22 +249,27 @@ def time_sampling(model: ReMoS, method: str, steps: int, frames: int, device: st
     warm = ReactionSampler(model, dataclasses.replace(cfg, method="ddim", steps=2), device)
     warm.run(actor, seed=0).run_to_end()
     _reset_peak()
-    best, best_steps = float("inf"), {}
+    best, best_steps, best_calls = float("inf"), {}, {}
     for i in range(max(1, repeats)):
         if i and best > LONG_RUN_S:   # repeats are for short runs, where load spikes matter most
             break
         per_step: dict[str, list[float]] = {"body": [], "hand": []}
-        start = last = time.perf_counter()
-        for progress in sampler.run(actor, seed=0):
-            _sync(sampler.device)
-            now = time.perf_counter()
-            per_step[progress.stage].append(now - last)
-            last = now
-        seconds = (time.perf_counter() - start) * scale
+        with counting_network_calls(model) as calls:
+            start = last = time.perf_counter()
+            for progress in sampler.run(actor, seed=0):
+                _sync(sampler.device)
+                now = time.perf_counter()
+                per_step[progress.stage].append(now - last)
+                last = now
+            seconds = (time.perf_counter() - start) * scale
         if seconds < best:
-            best, best_steps = seconds, per_step
+            best, best_steps, best_calls = seconds, per_step, calls
     ms = {f"{stage}_ms_per_step": float(np.median(v) * 1000) if v else 0.0 for stage, v in best_steps.items()}
-    return {"seconds": best, "peak_mib": _peak_mib(sampler.device), "extrapolated": scale != 1.0, **ms}
+    # an extrapolated row's calls are scaled as its seconds are (each step calls alike)
+    counted = {stage: {k: int(round(v * scale)) for k, v in c.items()} for stage, c in best_calls.items()}
+    steps = {f"{stage}_steps": int(round(len(v) * scale)) for stage, v in best_steps.items()}
+    return {"seconds": best, "peak_mib": _peak_mib(sampler.device), "extrapolated": scale != 1.0, **ms, **steps,
+            "network_calls": counted, **{f"{stage}_calls": c["calls"] for stage, c in counted.items()}}
 
 
 # ---- sampler parity on the starter ------------------------------------------------------------
@@ -370,22 +400,30 @@ def run_bench(configs: list[str], frames: int, device: str, full: bool,
                           "load_average_start": _load()},
               "frames": frames, "repeats": repeats, "rows": []}
     for name in configs:
-        config = load_config(name)
-        skel = preset(SKELETON_FOR.get(name, config.data.skeleton))
-        model = ReMoS.from_config(config, skel, window=frames)
+        if name == "starter":   # the shipped weights and sampler settings, at their own window
+            from .checkpoint import load_checkpoint
+            model = load_checkpoint(STARTER, dev)
+            config, skel, window = model.config, model.skeleton, model.window
+        else:
+            config = load_config(name)
+            skel = preset(SKELETON_FOR.get(name, config.data.skeleton))
+            model, window = ReMoS.from_config(config, skel, window=frames), frames
         counts = model.parameter_counts()
-        flops = step_flops(model, frames, dev)
-        per_step = (flops["body"] + flops["hand"]) / 1e9
-        result.setdefault("attention", {})[name] = attention_floor(model, frames, dev)
+        flops = step_flops(model, window, dev)
+        result.setdefault("attention", {})[name] = attention_floor(model, window, dev)
         for spec in samplers:
             cfg = parse_sampler(spec, config.sampler)
-            slow = name != "cpu" and cfg.method == "ddpm" and dev.type == "cpu" and not full
-            m = time_sampling(model, cfg.method, cfg.steps, frames, device, max_steps=40 if slow else None,
+            slow = name not in ("cpu", "starter") and cfg.method == "ddpm" and dev.type == "cpu" and not full
+            m = time_sampling(model, cfg.method, cfg.steps, window, device, max_steps=40 if slow else None,
                               precision=cfg.precision, repeats=1 if slow else repeats)
+            calls = m.pop("network_calls")
+            # a step's FLOPs: every counted call of each stage, spread over that stage's steps
+            per_step = sum(flops[stage] * c["windows"] / max(m.get(f"{stage}_steps", 0), 1)
+                           for stage, c in calls.items()) / 1e9
             step_s = (m["body_ms_per_step"] + m["hand_ms_per_step"]) / 1000
             gflops = per_step / step_s if step_s > 0 else 0.0
-            window_gflop = window_flops(model, cfg, flops) / 1e9
-            result["rows"].append({"config": name, "skeleton": skel.name, "body_params": counts["body"],
+            window_gflop = window_flops(flops, calls) / 1e9
+            result["rows"].append({"config": name, "frames": window, "skeleton": skel.name, "body_params": counts["body"],
                                    "hand_params": counts["hand"], "sampler": sampler_label(cfg), **m,
                                    "precision": cfg.precision, "gflop_per_step": per_step,
                                    "gflops": gflops, "peak_fraction": gflops / peak,
@@ -408,13 +446,15 @@ def format_table(result: dict) -> str:
              f"(bf16 {mach['matmul_peak_bf16_gflops']:.0f}); load average {mach['load_average_start']} -> "
              f"{mach['load_average_end']}.", "",
              "| config | skeleton | body params | hand params | sampler | s / window | body ms/step | "
-             "hand ms/step | GFLOP/step | GFLOP/s | of fp32 peak | s at peak | peak MiB |",
-             "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "hand ms/step | network calls (body + hand) | GFLOP/step | GFLOP/s | of fp32 peak | s at peak | "
+             "peak MiB |",
+             "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in result["rows"]:
         mark = " (extrapolated)" if r["extrapolated"] else ""
         lines.append(f"| {r['config']} | {r['skeleton']} | {r['body_params'] / 1e6:.2f}M | "
                      f"{r['hand_params'] / 1e6:.2f}M | {r['sampler']} | {r['seconds']:.2f}{mark} | "
-                     f"{r['body_ms_per_step']:.1f} | {r['hand_ms_per_step']:.1f} | {r['gflop_per_step']:.2f} | "
+                     f"{r['body_ms_per_step']:.1f} | {r['hand_ms_per_step']:.1f} | "
+                     f"{r.get('body_calls', 0)} + {r.get('hand_calls', 0)} | {r['gflop_per_step']:.2f} | "
                      f"{r['gflops']:.0f} | {r['peak_fraction']:.0%} | {r['at_peak_s']:.2f} | {r['peak_mib']:.0f} |")
     speedups = []
     for cfg in dict.fromkeys(r["config"] for r in result["rows"]):
@@ -463,7 +503,9 @@ def main(argv: list[str]) -> int:
     """CLI entry."""
     p = argparse.ArgumentParser(prog="python -m model_core bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--configs", default="cpu,paper", help="comma-separated config names")
+    p.add_argument("--configs", default="cpu,paper",
+                   help="comma-separated config names; 'starter': the shipped checkpoint with its own sampler "
+                        "settings (reaction strength included) at its own window")
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--device", default="auto")
     p.add_argument("--full", action="store_true", help="run the paper DDPM-500 to the end on CPU")

@@ -25,11 +25,12 @@ import numpy as np
 import torch
 
 from . import metrics as M
-from .baselines import NearestNeighbour, Predictor, SamplerPredictor, StaticMeanPose, identity_frame
+from .baselines import NearestNeighbour, Predictor, StaticMeanPose, identity_frame
 from .config import ConfigError, DataConfig, build_section, load_config
 from .features import VERSION as FEATURES_VERSION
 from .features import FeatureConfig, FeatureEncoder, dataset_arrays, train_feature_encoder
 from .normalization import WindowFrame, to_model, to_world, window_frame
+from .settings import GenerationSettings, make_pipeline
 from .skeleton import Skeleton
 
 
@@ -165,9 +166,11 @@ def plain_windows(dataset, skeleton: Skeleton) -> dict[str, np.ndarray]:
         return dataset_arrays(dataset)
     out: dict[str, list] = {k: [] for k in ("actor_body", "actor_hands", "reactor_body",
                                             "reactor_hands", "origin", "yaw")}
+    # the dataset's own window frame (its data.origin), so these windows are exactly its items
+    origin = getattr(getattr(dataset, "cfg", None), "origin", "per_frame")
     for i in range(len(dataset)):
         actor, reactor = dataset.world_window(i)
-        frame = window_frame(actor, skeleton)
+        frame = window_frame(actor, skeleton, origin)
         for prefix, person in (("actor", actor), ("reactor", reactor)):
             body, hands = to_model(person, frame, skeleton)
             out[f"{prefix}_body"].append(body)
@@ -177,6 +180,63 @@ def plain_windows(dataset, skeleton: Skeleton) -> dict[str, np.ndarray]:
     if not out["yaw"]:
         raise ValueError("the dataset has no windows")
     return {k: np.asarray(v, np.float64 if k in ("origin", "yaw") else np.float32) for k, v in out.items()}
+
+
+class PipelinePredictor:
+    """A checkpoint driven by the product's ReactionPipeline (resampling, the sampler and its
+    repairs, the cleanup): each window is put back into the world by its frame, generated and
+    normalized back. make(seed, variations) builds the pipeline of one window."""
+
+    takes_frame = True  # predict() accepts the window's world frame
+
+    def __init__(self, model, make: Callable[[int, int], object], label: str | None = None):
+        from .baselines import trained_stages
+
+        self.model, self.skeleton, self._make = model, model.skeleton, make
+        probe = make(0, 1)
+        self.sampler, self.config = probe.sampler, probe.sampler.config
+        self.stochastic = model.objective != "regression"
+        self.hands = model.hand is not None and "hand" in trained_stages(model)
+        self._label = label
+
+    @property
+    def label(self) -> str:
+        """How this predictor samples, e.g. 'DPMPP2M-5' or 'one forward pass'."""
+        if self._label:
+            return self._label
+        if not self.stochastic:
+            return "one forward pass"
+        return f"{self.config.method.upper()}-{self.sampler.steps_per_stage()}"
+
+    def predict(self, actor_body, actor_hands, samples=1, seed=0, frame: WindowFrame | None = None):
+        """K pipeline variations for the window (seeded), in normalized model space."""
+        from .pipeline import ReactionRequest
+
+        skel = self.skeleton
+        a_body = np.asarray(actor_body, np.float32).reshape(-1, skel.num_body, 3)
+        a_hands = np.asarray(actor_hands, np.float32).reshape(a_body.shape[0], skel.num_hand, 3)
+        frame = frame or identity_frame(a_body.shape[0])
+        actor_world = to_world(a_body, a_hands, frame, skel)
+        pipe = self._make(seed, samples if self.stochastic else 1)
+        out = np.asarray(pipe(ReactionRequest(actor_world, float(self.model.fps))))
+        body, hands = to_model(out, frame, skel)
+        if not self.stochastic and samples > 1:
+            body, hands = np.repeat(body, samples, axis=0), np.repeat(hands, samples, axis=0)
+        return body, hands
+
+
+def sampler_pipelines(model, sampler, device: str, clean_up: bool = True) -> Callable[[int, int], object]:
+    """make(seed, variations) -> a ReactionPipeline of `model` with this SamplerConfig (research rows)."""
+    from .pipeline import PipelineConfig, ReactionPipeline
+
+    cleanup = replace(model.config.cleanup, enabled=clean_up)
+    return lambda seed, variations: ReactionPipeline(
+        model, sampler, PipelineConfig(variations=variations, seed=seed, device=device), cleanup=cleanup)
+
+
+def product_pipelines(model, settings: GenerationSettings) -> Callable[[int, int], object]:
+    """make(seed, variations) -> the product's pipeline (`make_pipeline`) at these settings."""
+    return lambda seed, variations: make_pipeline(model, replace(settings, seed=seed, variations=variations))
 
 
 def evenly_spaced(total: int, limit: int) -> np.ndarray:
@@ -424,6 +484,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
                                   "(default: the checkpoint's own data config)")
     p.add_argument("--samples", type=int, default=d.samples, help="K samples per window")
     p.add_argument("--ddim-steps", type=int, default=d.ddim_steps)
+    p.add_argument("--quality", choices=("fast", "balanced", "best"), default=GenerationSettings.quality,
+                   help="the product row's quality, as the panel's (default: %(default)s)")
+    p.add_argument("--no-clean-up", action="store_true",
+                   help="generate without the pipeline's cleanup (the raw sampler's windows)")
     p.add_argument("--ablation-sampler", choices=("ddpm", "ddim"), default=d.ablation_method)
     p.add_argument("--skip-ddpm", action="store_true", help="leave out the DDPM row (slow on CPU)")
     p.add_argument("--max-windows", type=int, default=d.max_windows, help="0 = all validation windows")
@@ -508,16 +572,24 @@ def _main(argv: list[str] | None) -> int:
         base = model.config.sampler
         ddim = replace(base, method="ddim", steps=cfg.ddim_steps)
         abl = ddim if cfg.ablation_method == "ddim" else replace(base, method="ddpm")
+        clean = not args.no_clean_up
+
+        def row(m, sampler):   # every generation row runs the product's pipeline
+            return PipelinePredictor(m, sampler_pipelines(m, sampler, cfg.device, clean))
+
         predictors: list[tuple[str, Predictor]] = []
+        settings = GenerationSettings(quality=args.quality, clean_up=clean, device=cfg.device)
+        p = PipelinePredictor(model, product_pipelines(model, settings))
+        predictors.append((f"ReMoS, the product's settings (quality {args.quality}: {p.label})", p))
         if not cfg.skip_ddpm:
-            p = SamplerPredictor(None, replace(base, method="ddpm"), cfg.device, model=model)
+            p = row(model, replace(base, method="ddpm"))
             predictors.append((f"ReMoS {p.label}", p))
-        p = SamplerPredictor(None, ddim, cfg.device, model=model)
+        p = row(model, ddim)
         predictors.append((f"ReMoS {p.label}", p))
         if cfg.reaction_strengths and not getattr(model, "null_actor", None):
             raise ConfigError(f"{args.checkpoint} has no 'no actor' memory: --reaction-strengths needs one")
         for w in cfg.reaction_strengths:
-            p = SamplerPredictor(None, ddim.at_strength(w), cfg.device, model=model)
+            p = row(model, ddim.at_strength(w))
             predictors.append((f"ReMoS {p.label}, reaction strength {w:g}", p))
         predictors.append(("nearest neighbour", NearestNeighbour(arrays=bank)))
         others = []
@@ -528,13 +600,12 @@ def _main(argv: list[str] | None) -> int:
             diff = split_mismatch(other.config.data, data)
             if diff and not args.allow_split_mismatch:
                 raise ConfigError(f"ablation {name!r} ({path}) was trained on another split: " + "; ".join(diff))
-            p = SamplerPredictor(None, replace(other.config.sampler, method=abl.method, steps=abl.steps),
-                                 cfg.device, model=other)
+            p = row(other, replace(other.config.sampler, method=abl.method, steps=abl.steps))
             label = name if not p.stochastic else f"{name} ({p.label})"
             (predictors if name == "w/o diffusion" else others).append((label, p))
         predictors.append(("static mean pose", StaticMeanPose(arrays=bank)))
         predictors += others
-        p = SamplerPredictor(None, replace(abl, guidance=0.0), cfg.device, model=model)
+        p = row(model, replace(abl, guidance=0.0))
         predictors.append((f"w/o spatial guidance ({p.label})", p))
     except (ConfigError, CheckpointError, ValueError, FileNotFoundError) as exc:
         _log(f"error: {exc}")

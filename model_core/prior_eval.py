@@ -20,7 +20,10 @@ real motion:
   between the feet along the facing direction crosses +-STEP_LEAD metres. A walker alternates
   (about 2 steps/s); a body gliding in a held stance scores ~0 even when its knees flex.
 "Real" is the recorded motion of the held-out trials (the actor of that clip); the procedural
-actor is compared with the mean of the held-out walking trials.
+actor is compared with the mean of the held-out walking trials. Every reactor comes from the
+product's pipeline (`settings.make_pipeline`: the add-on's and the CLI's settings, `--quality`
+and `--reaction-strength` as the panel's), without its cleanup stage, and with it under
+`--cleanup` (the same seeds, so the same samples before the cleanup).
 """
 from __future__ import annotations
 
@@ -34,6 +37,7 @@ import numpy as np
 
 from . import metrics as M
 from .quality import posture
+from .settings import GenerationSettings, make_pipeline
 from .skeleton import Skeleton
 
 MOVING_SPEED = 0.3   # m/s of the root: the person is stepping
@@ -155,13 +159,14 @@ def actor_clips(skeleton: Skeleton, fps: float, solo_root: str, holdout: tuple[s
     return clips
 
 
-def _generate(model, actor: np.ndarray, samples: int, seed: int, strength: float | None) -> np.ndarray:
-    from .sampler import ReactionSampler
+def generate(model, actor: np.ndarray, samples: int, seed: int, strength: float | None = None,
+             clean_up: bool = False, quality: str = GenerationSettings.quality) -> np.ndarray:
+    """(K, F, J, 3) reactors to `actor` (at the model's fps) from the product's pipeline."""
+    from .pipeline import ReactionRequest
 
-    config = model.config.sampler
-    if strength is not None:
-        config = config.at_strength(strength)
-    return ReactionSampler(model, config, device="cpu").run(actor, variations=samples, seed=seed).run_to_end()
+    settings = GenerationSettings(quality=quality, seed=seed, variations=samples, reaction_strength=strength,
+                                  clean_up=clean_up, device="cpu")
+    return np.asarray(make_pipeline(model, settings)(ReactionRequest(actor, float(model.fps))))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -172,21 +177,23 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m model_core.prior_eval", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", action="append", required=True, metavar="NAME=PATH")
-    p.add_argument("--data", default="cmu_starter_v2", help="config whose data.solo_root/solo_holdout name the trials")
+    p.add_argument("--data", default=None, help="config whose data.solo_root/solo_holdout name the trials "
+                                                "(default: the first checkpoint's own data config)")
     p.add_argument("--samples", type=int, default=5)
+    p.add_argument("--quality", choices=("fast", "balanced", "best"), default=GenerationSettings.quality,
+                   help="the panel's quality (default: %(default)s)")
     p.add_argument("--seconds", type=float, default=8.0, help="longest part of each trial used")
-    p.add_argument("--reaction-strength", type=float, default=None)
+    p.add_argument("--reaction-strength", type=float, default=None, help="the panel's (default: the checkpoint's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--strips", type=Path, default=None, help="folder for picture strips (PNG)")
     p.add_argument("--cleanup", action="store_true",
-                   help="also score the same samples after the pipeline's default cleanup (what the add-on "
-                        "bakes: planted steps) and after the cleanup that locks the model's own contacts")
+                   help="also score the same samples after the pipeline's cleanup (what the add-on bakes)")
     args = p.parse_args(argv)
-    data = load_config(args.data).data
     models = []
     for spec in args.checkpoint:
         name, _, path = spec.rpartition("=")
         models.append((name or Path(path).stem, load_checkpoint(path)))
+    data = load_config(args.data).data if args.data else models[0][1].config.data
     skeleton, fps = models[0][1].skeleton, models[0][1].fps
     clips = actor_clips(skeleton, fps, data.solo_root, data.solo_holdout, args.seconds)
     real = {name: motion_stats(pos, skeleton, fps) for name, pos, _ in clips}
@@ -212,15 +219,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{ref.stance_stretch:.1f} | {ref.contact_share:.2f} | {ref.leg_bone_wobble:.1f} | "
                   f"{ref.root_step_peak:.0f} | | | | |")
         for mname, model in models:
-            raw = _generate(model, pos, args.samples, args.seed, args.reaction_strength)
-            versions = [(mname, raw)]
+            common = dict(samples=args.samples, seed=args.seed, strength=args.reaction_strength, quality=args.quality)
+            versions = [(mname, generate(model, pos, **common))]
             if args.cleanup:
-                from .config import CleanupConfig
-                from .rig.contacts import clean_reaction
-                versions.append((f"{mname} + cleanup", clean_reaction(raw, pos, skeleton, CleanupConfig(), fps)))
-                # the cleanup before planned steps: the model's own foot contacts locked
-                locked = clean_reaction(raw, pos, skeleton, CleanupConfig(steps=False), fps)
-                versions.append((f"{mname} + cleanup, own contacts locked", locked))
+                versions.append((f"{mname} + cleanup", generate(model, pos, clean_up=True, **common)))
             for label, out in versions:
                 _score_row(name, label, out, ref, skeleton, fps, totals)
             if args.strips is not None:

@@ -1,11 +1,14 @@
-"""Motion-quality check: the sampler on three actors, scored against real motion.
+"""Motion-quality check: the product's pipeline on three actors, scored against real motion.
 
 The three actors of issue 9: the CMU pair's actor (`a.bvh`), the procedural demo actor
 (`choreography.handshake_actor`) and a 10 s actor made by playing `a.bvh` forward and back.
 Each reactor is scored with `metrics.motion_quality` next to the actor's own numbers and the
 real reactor's (`b.bvh`), so a seam, jitter or sliding foot shows as a ratio to real motion;
 the closest approach to the actor (roots, wrists) shows whether the interaction still happens.
-`python -m model_core quality` prints the table (also part of `make bench`).
+`python -m model_core quality` prints the table (also part of `make bench`). Every reactor comes
+from `settings.make_pipeline` with the product's settings (`GenerationSettings`: the add-on's and
+the CLI's defaults, `--quality` and `--reaction-strength` as the panel's), so the numbers are
+those of what ships: resampling, the sampler and its repairs, the cleanup and the fit.
 """
 from __future__ import annotations
 
@@ -20,7 +23,8 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as M
-from .rig.contacts import leg_chains
+from .repairs.cleanup import leg_chains
+from .settings import GenerationSettings, make_pipeline
 from .skeleton import Skeleton
 
 CMU_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu_pairs" / "18_01-19_01"
@@ -158,50 +162,28 @@ def raised_arm_keys(reactor: np.ndarray, skeleton: Skeleton, frames: list[int], 
     return keys
 
 
-def pipeline_generator(model, steps: int | None = None, cleanup: bool = True, device: str = "cpu",
-                       strength: float | None = None, **sampler_overrides) -> Generator:
-    """Generate through `ReactionPipeline` (the CLI's and the add-on's path) at the model's fps;
-    strength: one reaction strength for both stages (default: the model's)."""
-    from .pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
+def pipeline_generator(model, settings: GenerationSettings | None = None) -> Generator:
+    """Generate through the product's pipeline (`make_pipeline(model, settings)`, the seed per
+    call) at the model's fps; settings default to the product's, on the CPU."""
+    from .pipeline import ReactionRequest
 
-    over = dict(sampler_overrides, **({"steps": steps} if steps else {}))
-    sampler = dataclasses.replace(model.config.sampler, **over)
-    if strength is not None:
-        sampler = sampler.at_strength(strength)
-    clean = dataclasses.replace(model.config.cleanup, enabled=cleanup)
+    settings = settings or GenerationSettings(device="cpu")
 
     def generate(actor: np.ndarray, seed: int) -> np.ndarray:
-        pipe = ReactionPipeline(model, sampler, PipelineConfig(seed=seed, device=device), cleanup=clean)
+        pipe = make_pipeline(model, dataclasses.replace(settings, seed=seed))
         return pipe(ReactionRequest(actor, model.fps))[0]
 
     return generate
 
 
-def _seed0_pipeline(model, steps: int | None, sampler_overrides: dict | None, strength: float | None,
-                    cleanup_overrides: dict | None = None):
-    """The seed-0 CPU pipeline of the key and pin tables: the model's sampler with `steps` and the
-    overrides, one reaction strength for both stages where given, its cleanup with overrides."""
-    from .pipeline import PipelineConfig, ReactionPipeline
-
-    sampler = dataclasses.replace(model.config.sampler, **({"steps": steps} if steps else {}),
-                                  **(sampler_overrides or {}))
-    if strength is not None:
-        sampler = sampler.at_strength(strength)
-    clean = dataclasses.replace(model.config.cleanup, **(cleanup_overrides or {}))
-    return ReactionPipeline(model, sampler, PipelineConfig(seed=0, device="cpu"), cleanup=clean)
-
-
-def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE,
-                   cleanup_overrides: dict | None = None, sampler_overrides: dict | None = None,
-                   strength: float | None = None) -> list[str]:
+def inbetween_rows(pipe, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) -> list[str]:
     """Markdown rows: two keys unlike the model's pose (`raised_arm_keys` at N/3 and 2N/3) on each
-    test actor, through the pipeline with cleanup: key error, the largest one-frame joint step
-    within +-5 frames of a key against 1.5x the actor's largest, foot sliding within +-8 frames.
-    strength: one reaction strength for both stages (default: the model's)."""
+    test actor, through `pipe` (a ReactionPipeline, e.g. `make_pipeline(model, settings)`): key
+    error, the largest one-frame joint step within +-5 frames of a key against 1.5x the actor's
+    largest, foot sliding within +-8 frames."""
     from .pipeline import ReactionRequest
     from .sampler import Constraints
 
-    pipe = _seed0_pipeline(model, steps, sampler_overrides, strength, cleanup_overrides)
     feet = skeleton.indices(skeleton.feet)
     rows = []
     for clip in test_actors(skeleton, fps, take):
@@ -220,17 +202,15 @@ def inbetween_rows(model, steps: int | None, skeleton: Skeleton, fps: float, tak
     return rows
 
 
-def pin_rows(model, steps: int | None, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE,
-             sampler_overrides: dict | None = None, strength: float | None = None) -> list[str]:
+def pin_rows(pipe, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) -> list[str]:
     """Markdown rows: the reactor's right wrist pinned on the actor's right wrist over the middle
-    third of each test actor, through the pipeline with cleanup: pin error, the root's largest
+    third of each test actor, through `pipe` (a ReactionPipeline): pin error, the root's largest
     floor-plane step once the pin and its easing are over against max(1.5x the actor's largest,
     the relocation speed), and how much the forearm's length varies (bones are kept: 0 where every
     pin is within reach)."""
     from .pipeline import ReactionRequest
     from .sampler import Constraints
 
-    pipe = _seed0_pipeline(model, steps, sampler_overrides, strength)
     sampler = pipe.sampler.config
     wrist, root = skeleton.index(skeleton.right_wrist), skeleton.index(skeleton.root)
     elbow = skeleton.index(skeleton.right_arm[1])
@@ -258,20 +238,14 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m model_core quality", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(STARTER))
-    p.add_argument("--steps", type=int, default=20, help="DDIM / DPM-Solver++ steps")
-    p.add_argument("--sampler", choices=("ddim", "dpmpp2m", "ddpm"), default="ddim",
-                   help="sampling method (the add-on's default is dpmpp2m with 5 steps, the CLI's the "
-                        "checkpoint's own)")
+    p.add_argument("--quality", choices=("fast", "balanced", "best"), default=GenerationSettings.quality,
+                   help=f"the panel's quality (default: {GenerationSettings.quality}, the add-on's and the CLI's)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: physical cores but one)")
     p.add_argument("--seeds", type=int, default=2, help="seeds 0..S-1, pooled")
-    p.add_argument("--no-speed-bound", action="store_true",
-                   help="sample without the root speed bound (sampler.bound_root_speed), as before it")
     p.add_argument("--reaction-strength", type=float, default=None,
-                   help="classifier-free guidance scale on the actor (default: the checkpoint's)")
-    p.add_argument("--relocation-speed", type=float, default=None,
-                   help="m/s: the root speed bound's floor (sampler.relocation_speed; default: the checkpoint's)")
+                   help="the panel's reaction strength (default: the checkpoint's)")
     p.add_argument("--long-minutes", type=float, default=0.0,
-                   help="also time a ping-pong a.bvh clip this long at DDIM-2 and print its peak memory")
+                   help="also time a ping-pong a.bvh clip this long through the pipeline and print its peak memory")
     args = p.parse_args(argv)
     if not (CMU_TAKE / "a.bvh").exists():
         print(f"quality: the CMU take is not at {CMU_TAKE}; nothing to measure", file=sys.stderr)
@@ -279,56 +253,45 @@ def main(argv: list[str] | None = None) -> int:
     from .threads import set_threads
     set_threads(args.threads)
     model = load_checkpoint(args.checkpoint)
-    over = {"method": args.sampler} | ({"bound_root_speed": False} if args.no_speed_bound else {}) | \
-        ({"relocation_speed": args.relocation_speed} if args.relocation_speed is not None else {})
-    name = {"ddim": f"DDIM-{args.steps}", "dpmpp2m": f"DPM-Solver++-{args.steps}", "ddpm": "DDPM"}[args.sampler]
-    print(f"motion quality: {args.checkpoint}, {name}, seeds 0..{args.seeds - 1}"
-          f"{', no root speed bound' if args.no_speed_bound else ''}"
-          f"{f', relocation speed {args.relocation_speed:g} m/s' if args.relocation_speed is not None else ''}"
+    settings = GenerationSettings(quality=args.quality, reaction_strength=args.reaction_strength, device="cpu")
+    pipe = make_pipeline(model, settings)   # seed 0: the key and pin tables
+    print(f"motion quality: {args.checkpoint}, quality {args.quality} ({pipe.sampler.config.method}, "
+          f"{pipe.sampler.config.steps} steps), seeds "
+          f"0..{args.seeds - 1}"
           f"{f', reaction strength {args.reaction_strength:g}' if args.reaction_strength is not None else ''}"
           f"; mm, mm/frame, mm/frame² at {model.fps:g} fps")
     for cleanup in (False, True):
-        rows = quality_table(pipeline_generator(model, args.steps, cleanup, strength=args.reaction_strength, **over),
-                             model.skeleton, model.fps,
-                             tuple(range(args.seeds)))
+        rows = quality_table(pipeline_generator(model, dataclasses.replace(settings, clean_up=cleanup)),
+                             model.skeleton, model.fps, tuple(range(args.seeds)))
         if cleanup:
             rows = [r for r in rows if r[1] == "generated"]
         print(f"\n{'with' if cleanup else 'without'} cleanup\n" + markdown(rows), flush=True)
     head = ("| clip | key error max (mm) | max joint step within ±5 frames of a key (limit) | "
             "foot sliding within ±8 frames (mm/frame) |\n|---|---:|---:|---:|")
-    for label, cleanup_over in (("planned steps", {}), ("own contacts locked", {"steps": False})):
-        rows = inbetween_rows(model, args.steps, model.skeleton, model.fps, cleanup_overrides=cleanup_over,
-                              sampler_overrides=over, strength=args.reaction_strength)
-        print(f"\nin-between, two raised-arm keys, seed 0, cleanup with {label}\n{head}\n" + "\n".join(rows),
-              flush=True)
-    rows = pin_rows(model, args.steps, model.skeleton, model.fps, sampler_overrides=over,
-                    strength=args.reaction_strength)
+    rows = inbetween_rows(pipe, model.skeleton, model.fps)
+    print(f"\nin-between, two raised-arm keys, seed 0, with cleanup\n{head}\n" + "\n".join(rows), flush=True)
+    rows = pin_rows(pipe, model.skeleton, model.fps)
     print("\nright wrist pinned on the actor's right wrist over the middle third, seed 0, with cleanup\n"
           "| clip | pinned frames | pin error max (mm) | root step max after the pin (limit) | "
           "forearm length range (mm) |\n|---|---|---:|---:|---:|\n" + "\n".join(rows), flush=True)
     if args.long_minutes > 0:
-        long_clip(model, args.long_minutes)
+        long_clip(model, args.long_minutes, settings)
     return 0
 
 
-def long_clip(model, minutes: float) -> None:
-    """Time and peak memory (ru_maxrss) of sampling a long ping-pong clip at DDIM-2 (all windows at
-    once), then the time of its cleanup with planned steps and with the old contact lock."""
+def long_clip(model, minutes: float, settings: GenerationSettings | None = None) -> None:
+    """Time and peak memory (ru_maxrss) of one generation of a long ping-pong clip through the
+    product's pipeline (sampling, repairs, cleanup, fit)."""
     import resource
 
-    from .rig.contacts import clean_reaction
-    from .sampler import ReactionSampler
+    from .pipeline import ReactionRequest
 
+    settings = settings or GenerationSettings(device="cpu")
     actor = ping_pong(cmu_pair(model.skeleton, model.fps)[0], int(round(minutes * 60 * model.fps)))
-    sampler = ReactionSampler(model, dataclasses.replace(model.config.sampler, steps=2), device="cpu")
+    pipe = make_pipeline(model, settings)
     started = time.perf_counter()
-    run = sampler.run(actor, seed=0)
-    raw = run.run_to_end()
+    pipe(ReactionRequest(actor, model.fps))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"\n{minutes:g} min clip ({len(actor)} frames, {len(run.starts)} windows, "
-          f"{sampler.config.window_batch} per network call): DDIM-2 in {time.perf_counter() - started:.0f} s, "
-          f"peak RSS {peak:.0f} MB", flush=True)
-    for label, steps in (("planned steps", True), ("own contacts locked", False)):
-        started = time.perf_counter()
-        clean_reaction(raw, actor, model.skeleton, dataclasses.replace(model.config.cleanup, steps=steps), model.fps)
-        print(f"cleanup with {label}: {time.perf_counter() - started:.1f} s", flush=True)
+    print(f"\n{minutes:g} min clip ({len(actor)} frames, {pipe.sampler.config.window_batch} windows per network "
+          f"call, quality {settings.quality}): {time.perf_counter() - started:.0f} s, peak RSS {peak:.0f} MB",
+          flush=True)

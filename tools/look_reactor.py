@@ -1,8 +1,12 @@
-"""Look at one checkpoint's raw reactor closely: a root-centred picture strip and where its
-jitter and speed come from.
+"""Look at one checkpoint's reactor closely: a root-centred picture strip and where its jitter
+and speed come from.
 
     python tools/look_reactor.py CHECKPOINT [--actor walk|demo|pingpong] [--frames 0:120:8]
-                                 [--seeds 2] [--strip out/look.png] [--cleanup] [--strength W] [--no-plant-feet]
+                                 [--seeds 2] [--strip out/look.png] [--cleanup] [--strength W]
+                                 [--quality fast|balanced|best]
+
+The reactor comes from the product's pipeline (`settings.make_pipeline`, the add-on's and the
+CLI's settings): without its cleanup stage by default, with it under --cleanup.
 
 It first prints the model's standardization std of the root and a foot (how much of the
 loss a step's leg swing gets). The strip draws the reactor (seed 0) side view with every frame centred on its own root, so
@@ -10,12 +14,11 @@ the legs are large enough to see whether they step. The printout gives, per seed
 acceleration (mm/frame²) of all joints, the root, the body relative to the root and the
 hand joints, the knee range and step rate of `prior_eval`, and the fastest second of the
 root path (distance travelled, top speed, distance to the actor). The actor's own row comes
-first. `pingpong` is issue 9's 10 s actor (`a.bvh` forward and back; needs ../shared/data).
+first. `pingpong` is a 10 s actor (`a.bvh` forward and back; needs ../shared/data).
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -61,10 +64,9 @@ def describe(motion: np.ndarray, actor: np.ndarray, skeleton, fps: float) -> str
 def main(argv: list[str] | None = None) -> int:
     """CLI entry (see the module docstring)."""
     from model_core.checkpoint import load_checkpoint
-    from model_core.config import CleanupConfig
+    from model_core.pipeline import ReactionRequest
     from model_core.preview import render_strip
-    from model_core.rig.contacts import clean_reaction
-    from model_core.sampler import ReactionSampler
+    from model_core.settings import GenerationSettings, make_pipeline
     from model_core.threads import set_threads
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -75,26 +77,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--strip", type=Path, default=Path("out/look.png"))
     p.add_argument("--cleanup", action="store_true", help="look at the pipeline's cleaned output instead")
     p.add_argument("--strength", type=float, default=None,
-                   help="sampler.reaction_strength (default: the checkpoint's sampler config)")
-    p.add_argument("--no-plant-feet", action="store_true",
-                   help="continued windows: the network's planted feet as it puts them (sampler.plant_feet off)")
+                   help="the panel's reaction strength (default: the checkpoint's)")
+    p.add_argument("--quality", choices=("fast", "balanced", "best"), default=GenerationSettings.quality,
+                   help="the panel's quality (default: %(default)s)")
     args = p.parse_args(argv)
     set_threads(0)
     model = load_checkpoint(args.checkpoint)
     skel, fps = model.skeleton, model.fps
     actor = actor_clip(args.actor, skel, fps)
-    sampler_cfg = model.config.sampler
-    if args.strength is not None:
-        sampler_cfg = sampler_cfg.at_strength(args.strength)
-    if args.no_plant_feet:
-        sampler_cfg = dataclasses.replace(sampler_cfg, plant_feet=False)
-    out = ReactionSampler(model, sampler_cfg, device="cpu").run(
-        actor, variations=args.seeds, seed=0).run_to_end()
-    if args.cleanup:
-        out = clean_reaction(out, actor, skel, CleanupConfig(), fps)
-    print(f"{args.checkpoint}, actor {args.actor} ({len(actor)} frames at {fps:g} fps), "
-          f"{sampler_cfg.method} {sampler_cfg.steps}, reaction strength {sampler_cfg.reaction_strength:g}, "
-          f"{'cleaned' if args.cleanup else 'raw'}{'' if sampler_cfg.plant_feet else ', planted feet not held'}")
+    settings = GenerationSettings(quality=args.quality, seed=0, variations=args.seeds,
+                                  reaction_strength=args.strength, clean_up=args.cleanup, device="cpu")
+    pipe = make_pipeline(model, settings)
+    out = np.asarray(pipe(ReactionRequest(actor, fps)))
+    sampler_cfg = pipe.sampler.config
+    print(f"{args.checkpoint}, actor {args.actor} ({len(actor)} frames at {fps:g} fps), the product's pipeline "
+          f"at quality {args.quality} ({sampler_cfg.method} {sampler_cfg.steps}), reaction strength "
+          f"{sampler_cfg.reaction_strength:g}, {'with' if args.cleanup else 'without'} its cleanup")
     std = model.body_std.numpy()
     layout = "root-relative" if getattr(model, "mixes_joints", lambda _: False)("body") else "window"
     foot = skel.body_names.index("LeftFoot")

@@ -14,6 +14,7 @@ to a reactor that keeps one gap and backs away from an actor who walks up
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -34,13 +35,15 @@ def main(argv: list[str] | None = None) -> int:
     from model_core import quality as Q
     from model_core.checkpoint import load_checkpoint
     from model_core.choreography import handshake_actor
+    from model_core.settings import GenerationSettings
     from model_core.threads import set_threads
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoints", nargs="+")
     p.add_argument("--strength", type=float, default=None, help="reaction strength (default: each checkpoint's)")
     p.add_argument("--seeds", type=int, default=2)
-    p.add_argument("--steps", type=int, default=20, help="DDIM steps")
+    p.add_argument("--quality", choices=("fast", "balanced", "best"), default=GenerationSettings.quality,
+                   help="the panel's quality (default: the product's)")
     args = p.parse_args(argv)
     set_threads(0)
     for path in args.checkpoints:
@@ -50,8 +53,9 @@ def main(argv: list[str] | None = None) -> int:
         actor = handshake_actor(fps=fps, seconds=6.0)[0]
         sampler = model.config.sampler if args.strength is None else model.config.sampler.at_strength(args.strength)
         print(f"{path} (reaction strength {sampler.reaction_strength:g}, hands "
-              f"{sampler.stage_reaction_strength('hand'):g}, DDIM-{args.steps}, {args.seeds} seeds)")
-        raw = Q.pipeline_generator(model, args.steps, False, strength=args.strength)
+              f"{sampler.stage_reaction_strength('hand'):g}, quality {args.quality}, {args.seeds} seeds)")
+        settings = GenerationSettings(quality=args.quality, reaction_strength=args.strength, device="cpu")
+        raw = Q.pipeline_generator(model, dataclasses.replace(settings, clean_up=False))
         for start, what in PHASES:
             a = actor[start:start + window, root]
             r = np.stack([raw(actor[start:start + window], s)[:, root] for s in range(args.seeds)])
@@ -61,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  one window at frame {start:3d} (actor {what}): actor moves in {actor_in.mean():+.2f} m, "
                   f"reactor moves in {reactor_in.mean():+.2f} m, gap {floor_gap(a[0], r[:, 0]).mean():.2f} "
                   f"-> {floor_gap(a[-1], r[:, -1]).mean():.2f} m")
-        clean = Q.pipeline_generator(model, args.steps, True, strength=args.strength)
+        clean = Q.pipeline_generator(model, settings)
         out = np.stack([clean(actor, s)[:, root] for s in range(args.seeds)])
         half = max(1, int(round(fps / 2)))
         gaps = floor_gap(actor[None, :, root], out).mean(0)

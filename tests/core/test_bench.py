@@ -6,6 +6,7 @@ import torch
 from model_core import bench
 from model_core.config import ConfigError, ModelConfig, SamplerConfig, load_config
 from model_core.model import ReMoS
+from model_core.sampler import ReactionSampler
 from model_core.skeleton import preset
 
 REPO = Path(__file__).resolve().parents[2]
@@ -50,7 +51,8 @@ def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
         assert row["body_ms_per_step"] > 0 and row["hand_ms_per_step"] > 0
         assert row["gflop_per_step"] > 0 and row["gflops"] > 0
         assert row["peak_fraction"] == pytest.approx(row["gflops"] / result["machine"]["matmul_peak_gflops"])
-        # two steps, one network call per stage each: the window's FLOPs at the row's own peak
+        # two steps, one network call per stage each (counted): the window's FLOPs at the row's own peak
+        assert (row["body_calls"], row["hand_calls"]) == (2, 2)
         assert row["window_gflop"] == pytest.approx(2 * row["gflop_per_step"])
         peak = result["machine"]["matmul_peak_gflops"]
         if "bf16" in row["sampler"]:
@@ -64,18 +66,28 @@ def test_bench_rows_keep_the_schema_and_add_the_machine_fraction():
     assert "attention kernels alone" in bench.format_table(result)
 
 
-def test_window_flops_count_the_no_actor_pass_of_a_guided_stage():
+def test_the_bench_counts_every_network_call_the_guided_passes_included():
+    """Reaction strength 1: one body and one hand call per step; strength 0.5 on the body (the
+    starter's): the body's network runs twice per step (with the actor and "no actor"), the
+    hands' once; the counts come from the calls themselves, and the window's FLOPs follow them."""
     cfg = load_config("cpu")
     cfg = type(cfg)(**{**cfg.__dict__, "model": ModelConfig(**{**cfg.model.__dict__, "null_actor": True})})
-    model = ReMoS.from_config(cfg, preset("cmu"), window=8)
+    model = ReMoS.from_config(cfg, preset("cmu"), window=8).eval()
+    actor = bench._bench_actor(model, 8)
+    counted = {}
+    for label, sampler in (("plain", SamplerConfig(method="ddim", steps=3, window_overlap=2)),
+                           ("guided", SamplerConfig(method="ddim", steps=3, window_overlap=2, reaction_strength=0.5,
+                                                    hand_reaction_strength=1.0))):
+        with bench.counting_network_calls(model) as calls:
+            ReactionSampler(model, sampler, "cpu").run(actor, seed=0).run_to_end()
+        counted[label] = {stage: c["calls"] for stage, c in calls.items()}
+    assert counted == {"plain": {"body": 3, "hand": 3}, "guided": {"body": 6, "hand": 3}}
+    assert "denoise" not in model.body.__dict__          # the counter is gone afterwards
     flops = {"body": 1000, "hand": 10}
-    plain = SamplerConfig(method="ddim", steps=5)
-    assert bench.window_flops(model, plain, flops) == 5 * 1010
-    guided = SamplerConfig(method="ddim", steps=5, reaction_strength=0.5, hand_reaction_strength=1.0)
-    assert bench.window_flops(model, guided, flops) == 5 * (2 * 1000 + 10)
-    assert bench.window_flops(model, plain.at_strength(2.0), flops) == 5 * 2 * 1010
-    no_null = ReMoS.from_config(load_config("cpu"), preset("cmu"), window=8)   # guidance needs "no actor"
-    assert bench.window_flops(no_null, guided, flops) == 5 * 1010
+    assert bench.window_flops(flops, {"body": {"calls": 6, "windows": 6}, "hand": {"calls": 3, "windows": 3}}) == \
+        6 * 1000 + 3 * 10
+    m = bench.time_sampling(model, "ddim", 3, 8, "cpu")
+    assert (m["body_calls"], m["hand_calls"]) == (3, 3)   # the cpu config samples at strength 1
 
 
 def test_the_attention_floor_follows_the_models_attention_layout():

@@ -2,6 +2,7 @@
 import dataclasses
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -316,7 +317,9 @@ def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
     assert torch.get_num_threads() == threads
     result = json.loads(capsys.readouterr().out)
     names = [r["method"] for r in result["rows"]]
-    assert names == ["GT", "ReMoS DDPM-8", "ReMoS DDIM-2", "nearest neighbour", "w/o diffusion",
+    # every generation row runs the product's pipeline; the first at the product's settings
+    assert names == ["GT", "ReMoS, the product's settings (quality fast: DPMPP2M-5)", "ReMoS DDPM-8",
+                     "ReMoS DDIM-2", "nearest neighbour", "w/o diffusion",
                      "static mean pose", "w/o spatial guidance (DDIM-2)"]
     rows = {r["method"]: r for r in result["rows"]}
     assert all(r["windows"] == 4 for r in result["rows"])  # the held-out end of the take, both roles
@@ -375,3 +378,21 @@ def test_evaluate_adds_a_row_per_reaction_strength(cmu_pair_dir, tmp_path, capsy
     assert "no 'no actor' memory" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="reaction strengths"):
         EvalConfig(reaction_strengths=(11.0,))
+
+
+def test_evaluate_prints_its_table_for_the_shipped_starter(cmu_pair_dir, tmp_path, capsys):
+    """On its own data config (floor-relative windows, augmented training split): the validation
+    windows are the dataset's, and the rows come from the product's pipeline. Few windows, few steps."""
+    from model_core.evaluate import main
+
+    starter = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
+    argv = ["--checkpoint", str(starter), "--skip-ddpm", "--samples", "2", "--max-windows", "2",
+            "--ddim-steps", "2", "--feature-steps", "20", "--features", str(tmp_path / "feat"),
+            "--device", "cpu", "--threads", "1"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    rows = {line.split("|")[1].strip(): line for line in out.splitlines() if line.startswith("| ")}
+    assert "ReMoS, the product's settings (quality fast: DPMPP2M-5)" in rows and "ReMoS DDIM-2" in rows
+    assert {"GT", "nearest neighbour", "static mean pose", "w/o spatial guidance (DDIM-2)"} <= set(rows)
+    product = [c.strip() for c in rows["ReMoS, the product's settings (quality fast: DPMPP2M-5)"].split("|")[2:-1]]
+    assert float(product[0]) > 0 and product[-2] == "2"          # MPJPE body measured, on 2 windows

@@ -15,10 +15,12 @@ from model_core import metrics as M
 from model_core import quality as Q
 from model_core.config import CleanupConfig
 from model_core.model import interaction_masks
-from model_core.rig.contacts import clean_reaction
-from model_core.rig.solve import continue_from, ease_to_targets, two_bone_ik
+from model_core.repairs.cleanup import clean_reaction
+from model_core.repairs.join import continue_from
+from model_core.rig.solve import ease_to_targets, two_bone_ik
 from model_core.pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
 from model_core.sampler import Constraints
+from model_core.settings import GenerationSettings, make_pipeline
 from model_core.skeleton import preset
 
 STARTER = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
@@ -175,7 +177,7 @@ def actors(starter, cmu_pair_dir):
 @pytest.mark.parametrize("clip", ["CMU", "10"])
 def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
     c, real = actors[clip], actors["CMU"].reactor
-    out = Q.pipeline_generator(starter, STEPS)(c.actor, 0)
+    out = Q.pipeline_generator(starter)(c.actor, 0)
     got, own, ref = Q.score(out, c.actor, SKEL), Q.score(c.actor, c.actor, SKEL), Q.score(real, c.actor, SKEL)
     # seams: no one-frame root step stands out from both neighbours (the replacement-only
     # sampler's seams were 0.26-0.50 m steps between steps of ~30 mm)
@@ -198,7 +200,7 @@ def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
 
 def test_demo_actor_has_no_seams_and_no_crouch(starter, actors):
     c, real = actors["demo"], actors["CMU"].reactor
-    out = Q.pipeline_generator(starter, STEPS)(c.actor, 0)
+    out = Q.pipeline_generator(starter)(c.actor, 0)
     got, own = Q.score(out, c.actor, SKEL), Q.score(c.actor, c.actor, SKEL)
     assert got.joint_step_p99 <= 1.5 * own.joint_step_p99, (got, own)
     # the issue's bound: the real partner's sliding (2.1 mm/frame; the uncleaned sampler 6-22)
@@ -210,13 +212,13 @@ def test_demo_actor_has_no_seams_and_no_crouch(starter, actors):
 
 
 def test_demo_reactor_moves_no_faster_than_the_issue_bound_in_any_seed(starter, actors):
-    """The add-on's sampler (DPM-Solver++, 5 steps), seeds 0-3: the demo actor is slow (12 mm/frame),
+    """The product's settings (DPM-Solver++, 5 steps), seeds 0-3: the demo actor is slow (12 mm/frame),
     and the windows that each place the reactor farther away as it approaches used to walk it off
     at 21 mm/frame (6 seeds), a one-frame pace letting a root's jitter pass for speed and the
     cleanup raising the pelvis at 0.4 m/s (docs/results.md, session 15)."""
     c = actors["demo"]
     limit = 1.5 * Q.score(c.actor, c.actor, SKEL).root_step_max
-    generate = Q.pipeline_generator(starter, 5, method="dpmpp2m")
+    generate = Q.pipeline_generator(starter)
     fastest = max(Q.score(generate(c.actor, seed), c.actor, SKEL).root_step_max for seed in range(4))
     assert fastest <= limit, (fastest, limit)
 
@@ -260,16 +262,16 @@ def test_contact_guidance_brings_hands_together_and_keeps_bones(starter, actors)
 
 
 def test_inbetween_rows_meet_the_keys_on_every_test_actor(starter):
-    """What `python -m model_core quality` prints for the keys (docs/results.md quotes it); 2
-    DDIM steps and the old contact lock here, to keep it quick and cover the cleanup override."""
-    rows = Q.inbetween_rows(starter, 2, SKEL, starter.fps, cleanup_overrides={"steps": False})
+    """What `python -m model_core quality` prints for the keys, at the product's settings."""
+    rows = Q.inbetween_rows(make_pipeline(starter, GenerationSettings(device="cpu")), SKEL, starter.fps)
     assert len(rows) == 3
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         error, (step, limit) = float(cells[1]), cells[2].rstrip(")").split(" (")
         assert error < 10.0 and float(step) > 0 and float(limit) > 0, row
     # `quality --reaction-strength` reaches these rows too (the starter stores 0.5)
-    other = Q.inbetween_rows(starter, 2, SKEL, starter.fps, cleanup_overrides={"steps": False}, strength=1.0)
+    other = Q.inbetween_rows(make_pipeline(starter, GenerationSettings(reaction_strength=1.0, device="cpu")),
+                             SKEL, starter.fps)
     assert other != rows
 
 
@@ -277,8 +279,10 @@ def test_keys_with_locked_contacts_keep_the_knee_from_snapping(starter):
     """`quality`'s in-between rows with "Plan steps" off, at the add-on's sampler: every joint's
     step near a key within 1.5x the actor's largest (the demo's knee snapped straight at 100.8
     against 90.8 with hard IK on the locked foot)."""
-    rows = Q.inbetween_rows(starter, 5, SKEL, starter.fps, cleanup_overrides={"steps": False},
-                            sampler_overrides={"method": "dpmpp2m"})
+    locked = dataclasses.replace(starter.config.cleanup, steps=False)
+    sampler = dataclasses.replace(starter.config.sampler, method="dpmpp2m", steps=5)
+    pipe = ReactionPipeline(starter, sampler, PipelineConfig(device="cpu"), cleanup=locked)
+    rows = Q.inbetween_rows(pipe, SKEL, starter.fps)
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         step, limit = cells[2].rstrip(")").split(" (")
@@ -288,7 +292,7 @@ def test_keys_with_locked_contacts_keep_the_knee_from_snapping(starter):
 def test_pin_rows_meet_the_pin_and_walk_back_within_the_bound(starter):
     """What `quality` prints for a right wrist pinned on the actor's over the middle third (the
     add-on's sampler): the pin met, the root within its bound once the pin is over, the forearm kept."""
-    rows = Q.pin_rows(starter, 5, SKEL, starter.fps, sampler_overrides={"method": "dpmpp2m"})
+    rows = Q.pin_rows(make_pipeline(starter, GenerationSettings(device="cpu")), SKEL, starter.fps)
     assert len(rows) == 3
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
