@@ -101,15 +101,14 @@ class ModelConfig:
     # with root_relative: the foot joints (skeleton.feet) enter in window space instead, minus
     # the window's mean root on the floor plane (heights stay floor-relative), so a planted foot
     # is one constant track. Root-relative, a planted foot is the root's track reversed, and any
-    # error in either moves the foot: the starters' feet glide with the root (docs/results.md,
-    # session 17)
+    # error in either moves the foot, and the feet glide with the root
     window_feet: bool = False
     # with window_feet: the feet's floor-plane coordinates enter as per-frame steps (and the
     # window-mean position, scaled, on frame 0), so a planted foot is zero on the scale of a
     # step (~26 mm/frame std) instead of a constant on the scale of where the feet are (~0.2 m):
     # the window-feet starters' planted feet crept 2.1x the real ones' few mm/frame. Single
     # windows then plant their feet as the real ones do; fused clips still creep, as overlapping
-    # windows put the body in different places (docs/results.md, session 18)
+    # windows put the body in different places
     foot_velocity: bool = False
     # > 0: EDM's preconditioning (Karras et al. 2022) with this data std s: the denoiser's x0
     # is c_skip x_t / sqrt(abar_t) + c_out F, sigma_t^2 = (1 - abar_t) / abar_t,
@@ -188,7 +187,7 @@ class SamplerConfig:
     # 0.35 the CMU handshake, whose files' alignment is off by ~0.1-0.2 m, never counts)
     contact_threshold: float = 0.45
     # frames shared by consecutive windows on long clips; the sampler uses at least 2/3 of the
-    # model's window (shorter overlaps measured visibly worse: docs/results.md)
+    # model's window (shorter overlaps leave visible jumps where windows disagree)
     window_overlap: int = 16
     # windows denoised together per network call (all windows of a clip are denoised at every
     # step and their x0 estimates averaged in world space; this bounds memory on long clips)
@@ -197,15 +196,15 @@ class SamplerConfig:
     # than the windows covering that frame move it on average (weighted as in the cross-fade),
     # or relocation_speed (m/s) if that is more; where windows disagree on where the reactor
     # stands it walks to their cross-faded position at that pace. Without it the cross-fade
-    # carried the starter's reactor between the windows' spots at up to 2.4 m/s, faster than
-    # any window moved it (docs/results.md, issue 9). False = the cross-faded positions as they are
+    # carries the starter's reactor between the windows' spots at up to 2.4 m/s, faster than
+    # any window moves it. False = the cross-faded positions as they are
     bound_root_speed: bool = True
     relocation_speed: float = 0.5    # a slow walk
     # ... and, above relocation_speed, no faster than this times the actor's fastest pace within
     # half a second (on a pin or key and its easing: the windows' pace; between keyed root
-    # positions: as fast as they need). Windows inpainting a pin move the body fast: after a wrist
-    # pin released, the starter's reactor dashed 1 m back to where the model wanted it at 2.4 m/s
-    # beside an actor walking at 0.34 (docs/results.md, session 16). 0 = the windows' pace alone
+    # positions: as fast as they need). Windows inpainting a pin move the body fast: uncapped,
+    # after a wrist pin is released the starter's reactor dashes 1 m back to where the model
+    # wants it at 2.4 m/s beside an actor walking at 0.34. 0 = the windows' pace alone
     actor_pace_factor: float = 1.5
     # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only
     constraint_falloff: int = 8
@@ -224,15 +223,14 @@ class SamplerConfig:
     # at every step (MultiDiffusion); "continue", windows sampled one after another, each keyed
     # on its first `continue_context` frames to the clip made so far (a model with
     # model.known_frames > 0 takes them in clean and continues them). Fused, overlapping
-    # windows put the body in different places and the feet creep (the starter's slid 2.1x the
-    # real motion's); windows in order plant them as the real motion does (docs/results.md,
-    # session 19)
+    # windows put the body in different places and the feet creep (the starter's slide 2.1x the
+    # real motion's); windows in order plant them as the real motion does
     long_clips: str = "fused"
     continue_context: int = 8        # frames of the clip so far each continuing window is keyed on
     # continued windows: feet the network plants (the model's [cleanup] contact thresholds, the
     # actor's floor) are held still at every step and the legs re-solved, so the network
-    # denoises around planted feet (`repairs.feet.HoldPlantedFeet`; its feet crept at 4.6
-    # mm/frame beside an actor that stands, docs/results.md, session 22). False = its own feet
+    # denoises around planted feet (`repairs.feet.HoldPlantedFeet`; unheld they creep 4.6
+    # mm/frame beside an actor who stands). False = its own feet
     plant_feet: bool = True
     # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
     # sample after each step (model_core.official.diffusion.arm_guidance), official models only
@@ -384,7 +382,7 @@ class DataConfig:
     time_warp: float = 0.1              # +-10 % speed
     yaw_degrees: float = 15.0           # +- random turn of the canonical facing (train only)
     # share of pair training windows played backwards (both people): one pair take that only
-    # approaches teaches every window to approach whatever the actor does (docs/results.md)
+    # approaches teaches every window to approach whatever the actor does
     time_reverse: float = 0.0
     bvh_scale: float = CMU_UNIT_M       # metres per BVH unit (CMU 0.0564; centimetres 0.01)
     seed: int = 0
