@@ -12,14 +12,10 @@ from __future__ import annotations
 
 import bpy
 import numpy as np
-
-from ._core import core_module
-
-RigRest = core_module("rig.rest").RigRest
-_retarget = core_module("rig.retarget")
-retarget, bone_joint_array = _retarget.retarget, _retarget.bone_joint_array
-_rotations = core_module("rotations")
-Skeleton = core_module("skeleton").Skeleton
+from model_core import rotations as _rotations
+from model_core.rig.rest import RigRest
+from model_core.rig.retarget import bone_joint_array, retarget
+from model_core.skeleton import Skeleton
 
 from .anim_compat import assign_action, current_action, new_action_for, new_fcurve
 from .rig_mapping import MappingError, RigMapping, bone_names_parent_first, finger_chains

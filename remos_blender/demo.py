@@ -18,6 +18,8 @@ from pathlib import Path
 
 import bpy
 import numpy as np
+from model_core import choreography, preview
+from model_core.settings import QUALITIES, GenerationSettings
 
 
 def _stage(timings: dict, name: str, start: float) -> float:
@@ -32,9 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m remos_blender.demo", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="out", help="output folder (default: out)")
-    from remos_blender._core import core_module
-    settings_mod = core_module("settings")
-    QUALITIES, defaults = settings_mod.QUALITIES, settings_mod.GenerationSettings()
+    defaults = GenerationSettings()
     p.add_argument("--quality", choices=list(QUALITIES), default=defaults.quality,
                    help=f"the panel's Quality (default {defaults.quality})")
     p.add_argument("--seed", type=int, default=7, help="the take's seed (default 7)")
@@ -45,12 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     import remos_blender
-    from remos_blender import model_bridge, rig_mapping, scene_io
+    from remos_blender import rig_mapping, scene_io
     from remos_blender.bake import assign_result, bake_reaction
     from remos_blender.rig_builder import build_cmu_rig
-    core = model_bridge.core_module
-    handshake_actor = core("choreography").handshake_actor
-    preview = core("preview")
 
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -62,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scene = bpy.context.scene
         scene.render.fps, scene.render.fps_base = 30, 1.0
-        positions, skeleton = handshake_actor(fps=30.0, seconds=args.seconds)
+        positions, skeleton = choreography.handshake_actor(fps=30.0, seconds=args.seconds)
         frames = positions.shape[0]
         scene.frame_start, scene.frame_end = 1, frames
         actor = build_cmu_rig("Actor")

@@ -12,12 +12,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import model_core
 import numpy as np
+from model_core import settings as core_settings
+from model_core import skeleton as core_skeleton
+from model_core.rig import fit, skeleton_map
 
 from . import torch_env
-from ._core import core, core_module  # the one model_core import shim
 
-if TYPE_CHECKING:  # model_core's torch-importing modules load on the first generation only
+# model_core's torch-importing modules (pipeline, checkpoint, devices) are imported inside the
+# functions that run a generation or read a checkpoint, so the add-on registers without torch.
+if TYPE_CHECKING:
     from model_core.pipeline import Constraints, PipelineRun, ReactionPipeline, ReactionRequest
     from model_core.settings import GenerationSettings
 
@@ -31,7 +36,7 @@ class GenerationError(Exception):
 # ---- checkpoints ------------------------------------------------------------------------------
 def bundled_checkpoint_dir() -> Path:
     """model_core/checkpoints (the starter model shipped with the add-on)."""
-    return Path(core.__file__).resolve().parent / "checkpoints"
+    return Path(model_core.__file__).resolve().parent / "checkpoints"
 
 
 def user_checkpoint_dir(create: bool = False) -> Path | None:
@@ -69,7 +74,8 @@ CPU_WINDOW_BATCH = 4
 def device_name(choice: str) -> str:
     """The torch device ('cpu', 'cuda', 'mps') the panel's AUTO/CPU/CUDA/MPS picks; ValueError if unavailable
     (torch must be importable: check torch_env.torch_status first)."""
-    return str(core_module("devices").resolve_device(choice))
+    from model_core.devices import resolve_device
+    return str(resolve_device(choice))
 
 
 def checkpoint_path(text: str) -> Path:
@@ -93,7 +99,7 @@ def load_model(path: Path, device: str = "cpu"):
     key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size, device)
     model = _model_cache.get(key)
     if model is None:
-        checkpoint = core_module("checkpoint")
+        from model_core import checkpoint
         try:
             model = checkpoint.load_checkpoint(path, device=device)
         except checkpoint.CheckpointError as exc:
@@ -121,7 +127,7 @@ def _described(path: Path) -> tuple[str, dict]:
     if key not in _summary_cache:
         if not torch_env.torch_status()[0]:
             return "", {}
-        checkpoint = core_module("checkpoint")
+        from model_core import checkpoint
         try:
             info = checkpoint.describe_checkpoint(path)
             _summary_cache[key] = (f"{info['skeleton']}, {info['fps']:g} fps, window {info['window']}", info)
@@ -168,7 +174,7 @@ def model_skeleton(text: str, device: str = "cpu"):
             return load_model(checkpoint_path(text), device).skeleton
         except GenerationError:
             pass
-    return core_module("skeleton").preset("cmu")
+    return core_skeleton.preset("cmu")
 
 
 # ---- one generation ---------------------------------------------------------------------------
@@ -197,8 +203,7 @@ def generation_settings(s, threads: int = 0) -> GenerationSettings:
             continue
         value = getattr(s, prop)
         overrides.append((key, value.lower() if isinstance(value, str) else value))
-    settings = core_module("settings")
-    return settings.GenerationSettings(
+    return core_settings.GenerationSettings(
         model=s.checkpoint, quality=s.quality.lower(), seed=s.seed, variations=s.variations,
         reaction_strength=None if s.reaction_from_model else s.reaction_strength,
         hand_contact=s.hand_contact, clean_up=s.cleanup, device=s.device.lower(), threads=threads,
@@ -220,7 +225,7 @@ class Request:
 
     def __post_init__(self) -> None:
         if self.settings is None:
-            object.__setattr__(self, "settings", core_module("settings").GenerationSettings())
+            object.__setattr__(self, "settings", core_settings.GenerationSettings())
 
     @property
     def seed(self) -> int:
@@ -364,7 +369,8 @@ def _scene_constraints(req: Request, reactor, mapping, skeleton, scene) -> Const
         mask |= key_mask
     if not mask.any():
         return None
-    return core_module("pipeline").Constraints(mask, scene_io.to_model_space(positions, scene))
+    from model_core.pipeline import Constraints
+    return Constraints(mask, scene_io.to_model_space(positions, scene))
 
 
 def _rest_joints(context, obj, mapping, skeleton, frame: int) -> np.ndarray:
@@ -388,15 +394,14 @@ def _actor_model_joints(context, actor, mapping, skeleton, f0: int, f1: int) -> 
     scene = context.scene
     specs, hands = rig_mapping.joint_specs(skeleton), set(skeleton.hand_names)
     if any(j in hands and not specs[j].coincident for j in mapping.missing_optional):
-        smap, skeletons = core_module("rig.skeleton_map"), core_module("skeleton")
-        for name in skeletons.PRESETS:
-            source = skeletons.preset(name)
-            if name == skeleton.name or not smap.can_map(source, skeleton):
+        for name in core_skeleton.PRESETS:
+            source = core_skeleton.preset(name)
+            if name == skeleton.name or not skeleton_map.can_map(source, skeleton):
                 continue
             other = rig_mapping.resolve_mapping(actor, source)
             if not other.missing_required and not other.missing_optional:
                 tracks = scene_io.read_joint_tracks(context, actor, other, source, f0, f1)
-                return smap.map_positions(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene),
+                return skeleton_map.map_positions(scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene),
                                           source, skeleton)
     tracks = scene_io.read_joint_tracks(context, actor, mapping, skeleton, f0, f1)
     return scene_io.to_model_space(np.asarray(tracks, dtype=np.float64), scene)
@@ -438,18 +443,17 @@ def prepare(context, request: Request) -> Plan:
         raise GenerationError(str(exc)) from None
     finally:
         scene.frame_set(frame, subframe=subframe)
-    pipeline_mod = core_module("pipeline")
+    from model_core import pipeline as pipeline_mod
     inputs = pipeline_mod.ReactionRequest(actor_world, scene_io.scene_fps(scene), scene_constraints, reactor_rest,
                                           first_frame=f0, frame_label="scene frame")
-    settings_mod = core_module("settings")
     try:
         settings = dataclasses.replace(request.settings, device=device)
         batch = None
         if device == "cpu":   # one network call per UI tick stays short; the batch changes no result
             # a reaction strength other than 1 runs the network twice per call: half the windows
-            strength = settings_mod.build_configs(settings, model).sampler.reaction_strength
+            strength = core_settings.build_configs(settings, model).sampler.reaction_strength
             batch = CPU_WINDOW_BATCH if strength == 1.0 else max(1, CPU_WINDOW_BATCH // 2)
-        pipeline = settings_mod.make_pipeline(model, settings, window_batch=batch)
+        pipeline = core_settings.make_pipeline(model, settings, window_batch=batch)
         pipeline.check(inputs)
     except pipeline_mod.HeightError as exc:
         rig = actor if exc.role == "actor" else reactor
@@ -533,7 +537,7 @@ def _refine_constraints(context, reactor, plan: Plan, action, name: str, created
     action that stands now (None between removing one and baking its replacement), so a failure
     part-way leaves the caller exactly the action to remove."""
     import bpy
-    refit = core_module("rig.fit").refit_constrained
+    refit = fit.refit_constrained   # looked up per call: a test replaces it
     mask, targets = plan.targets.mask, plan.targets.positions
     created = created if created is not None else [action]
     for _ in range(rounds):

@@ -11,9 +11,9 @@ from pathlib import Path
 import bpy
 from bpy.props import CollectionProperty, IntProperty, StringProperty
 from bpy.types import AddonPreferences, Operator, OperatorFileListElement
+from model_core.official import release
 
 from . import torch_env
-from ._core import core_module
 
 ADDON_ID = __package__
 OFFLINE_HINT = ("Blender is offline: enable Edit > Preferences > System > Network > "
@@ -203,7 +203,7 @@ class REMOS_OT_add_model(Operator):
         ok, _v, _d, reason = torch_env.torch_status()
         if not ok:
             return self._fail(context, f"Adding a model needs PyTorch ({reason}); install it above first")
-        importer = core_module("official.importer")
+        from model_core.official import importer   # imports torch: only once torch is there
         log: list[str] = []
         try:
             target = importer.install_model(paths, model_folder(create=True), log=log.append)
@@ -261,7 +261,6 @@ class REMOS_AddonPreferences(AddonPreferences):
         layout.label(text=f"Installs into {install_target()}")
         layout.prop(self, "site_packages")
         layout.prop(self, "cpu_threads")
-        release = core_module("official.release")
         box = layout.box()
         box.label(text="The authors' released Lindy Hop model (body and hand networks)", icon="ARMATURE_DATA")
         for part in wrap(release.LICENCE, 90):

@@ -7,12 +7,7 @@ from __future__ import annotations
 
 import bpy
 from mathutils import Vector
-
-from ._core import core_module
-
-_skeleton = core_module("skeleton")
-CMU_UNIT_M, CMU_BVH_OFFSETS, CMU_BVH_END_SITES = (_skeleton.CMU_UNIT_M, _skeleton.CMU_BVH_OFFSETS,
-                                                  _skeleton.CMU_BVH_END_SITES)
+from model_core.skeleton import CMU_BVH_END_SITES, CMU_BVH_OFFSETS, CMU_UNIT_M
 
 def yup_to_zup_vector(v) -> Vector:
     return Vector((v[0], -v[2], v[1]))

@@ -12,24 +12,12 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
-from ._core import core_module
-
-_mapping = core_module("rig.mapping")
-Skeleton = core_module("skeleton").Skeleton
-
-MappingError = _mapping.MappingError
-RigMapping = _mapping.RigMapping
-RigHierarchy = _mapping.RigHierarchy
-JointSpec = _mapping.JointSpec
-PRESETS = _mapping.PRESETS
-FINGERS = _mapping.FINGERS
-STRUCTURE = _mapping.STRUCTURE
-split_side = _mapping.split_side
-joint_specs = _mapping.joint_specs
-is_tail_joint = _mapping.is_tail_joint
-joint_description = _mapping.joint_description
-mapping_status = _mapping.mapping_status
+from model_core.rig import mapping as _mapping
+from model_core.rig.mapping import (FINGERS, PRESETS, STRUCTURE, JointSpec, MappingError, RigHierarchy,  # noqa: F401
+                                    RigMapping, is_tail_joint, joint_description, joint_specs, mapping_status,
+                                    split_side)
+from model_core.rig.rest import FingerChain
+from model_core.skeleton import Skeleton
 
 OVERRIDE_KEY = "remos_mapping"
 PRESET_KEY = "remos_preset"  # optional: force a naming preset instead of auto-detection
@@ -159,7 +147,6 @@ def bones_parent(obj, bone_name: str) -> str | None:
 
 def finger_chains(obj, mapping: RigMapping | None = None) -> list:
     """The rig's finger chains as `model_core.rig.rest.FingerChain` (indices in parent-first order)."""
-    FingerChain = core_module("rig.rest").FingerChain
 
     order = {n: i for i, n in enumerate(bone_names_parent_first(obj))}
     return [FingerChain(side=side, finger=finger, bones=tuple(order[b] for b in chain))

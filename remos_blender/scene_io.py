@@ -10,13 +10,9 @@ from __future__ import annotations
 
 import bpy
 import numpy as np
-
-from ._core import core_module
-
-_normalization = core_module("normalization")
-yup_from_zup, zup_from_yup = _normalization.yup_from_zup, _normalization.zup_from_yup
-Skeleton = core_module("skeleton").Skeleton
-_rig_mapping = core_module("rig.mapping")
+from model_core.normalization import yup_from_zup, zup_from_yup
+from model_core.rig.mapping import joints_from_bones
+from model_core.skeleton import Skeleton
 
 from .anim_compat import action_keyed_frames, current_action
 from .rig_mapping import MappingError, RigMapping, joint_specs
@@ -102,7 +98,7 @@ def _read_frames(depsgraph_or_context, obj, mapping: RigMapping, skeleton: Skele
             tails[i] = buf.reshape(nb, 3) @ mw[:3, :3].T + mw[:3, 3]
     finally:
         scene.frame_set(frame, subframe=subframe)
-    return _rig_mapping.joints_from_bones(heads, tails, bone_index, mapping, skeleton)
+    return joints_from_bones(heads, tails, bone_index, mapping, skeleton)
 
 
 def read_joint_tracks(depsgraph_or_context, obj, mapping: RigMapping, skeleton: Skeleton,

@@ -5,6 +5,8 @@ import importlib
 import os
 import sys
 
+from model_core import threads   # torch-free: it imports torch only when a count is set
+
 INSTALL_HINT = ("open Edit > Preferences > Add-ons > ReMoS and click Install PyTorch, "
                 "or point 'Existing site-packages' to a folder that contains torch")
 
@@ -45,8 +47,7 @@ def available_devices(torch) -> list[str]:
 
 def default_cpu_threads() -> int:
     """Torch CPU threads when the user sets none: physical cores but one (model_core.threads)."""
-    from ._core import core_module
-    return core_module("threads").default_threads()
+    return threads.default_threads()
 
 
 _holders = 0                 # generations that hold torch's thread count now
@@ -59,8 +60,6 @@ def set_cpu_threads(requested: int = 0) -> int:
     `restore_cpu_threads`: when overlapping generations end, in any order, torch has the count it
     had before the first began."""
     global _holders, _count_before
-    from ._core import core_module
-    threads = core_module("threads")
     requested = min(max(0, int(requested)), threads.max_threads())
     previous = threads.set_threads(requested)
     if _holders == 0:

@@ -191,11 +191,10 @@ def _prepared(settings, scene, pins=()):
 
 def test_a_failure_during_pin_refinement_leaves_no_orphan_action(settings, scene, monkeypatch):
     """The refit after the first bake fails: the half-made action goes too (it was `ReMoS_seed42`)."""
-    from remos_blender._core import core_module
+    from model_core.rig import fit
 
     _prepared(settings, scene, pins=("LeftHand",))
     monkeypatch.setattr(model_bridge, "PIN_TOLERANCE_M", -1.0)    # every round refits
-    fit = core_module("rig.fit")
 
     def broken(*_args, **_kwargs):
         raise RuntimeError("injected refit failure")

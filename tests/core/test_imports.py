@@ -14,6 +14,9 @@ REPO = Path(__file__).resolve().parents[2]
 ALLOWED_CORE = {"pipeline", "settings", "checkpoint", "skeleton", "normalization", "rotations", "devices", "threads"}
 # Checkpoint import of the authors' released weights (Add model... in the preferences).
 ALLOWED_MODULES = {"model_core.official.importer", "model_core.official.release"}
+# The demo script (python -m remos_blender.demo) keys its actor with model_core's choreography and
+# colours and writes its pictures with model_core's preview, as the CLI's previews do.
+ALLOWED_FOR = {"remos_blender.demo": {"choreography", "preview"}}
 
 
 def _module_name(path: Path, package: str) -> str:
@@ -39,9 +42,6 @@ def _imports(package: str) -> dict[str, set[str]]:
                 if not (name + ".").startswith(mod + "."):   # `from . import x` does not import the package back
                     found.add(mod)
                 found |= {f"{mod}.{a.name}" for a in node.names}   # `from . import x` imports module x
-            elif (isinstance(node, ast.Call) and getattr(node.func, "id", None) == "core_module"
-                  and node.args and isinstance(node.args[0], ast.Constant)):
-                found.add(f"model_core.{node.args[0].value}")
         graph[name] = found
     for name, found in graph.items():  # keep edges to modules of the package, drop attribute names
         graph[name] = {m for m in found if m in graph and m != name} | {m for m in found if not m.startswith(package)}
@@ -86,6 +86,11 @@ def test_model_core_never_imports_blender_or_the_addon():
         assert not bad, f"{module} imports {sorted(bad)}"
 
 
+def _allowed_module(dep: str) -> bool:
+    """An allowed module, a name inside one, or a package on the way to one (model_core.official)."""
+    return any(dep == m or dep.startswith(m + ".") or m.startswith(dep + ".") for m in ALLOWED_MODULES)
+
+
 def test_the_addon_reaches_model_core_only_through_the_pipeline_checkpoints_and_the_rig_wing():
     used = set()
     for module, deps in _imports("remos_blender").items():
@@ -93,7 +98,8 @@ def test_the_addon_reaches_model_core_only_through_the_pipeline_checkpoints_and_
             if dep.startswith("model_core."):
                 top = dep.split(".")[1]   # model_core.<top>[.name]
                 used.add(top)
-                assert top == "rig" or top in ALLOWED_CORE or dep in ALLOWED_MODULES, f"{module} reaches {dep}"
+                assert (top == "rig" or top in ALLOWED_CORE | ALLOWED_FOR.get(module, set())
+                        or _allowed_module(dep)), f"{module} reaches {dep}"
     assert {"pipeline", "checkpoint", "rig"} <= used
 
 
@@ -124,10 +130,13 @@ def test_model_core_folders_import_one_way():
     assert "repairs" not in edges.get("rig", set())
 
 
-def test_the_parser_sees_lazy_and_shim_imports():
+def test_the_parser_sees_lazy_and_relative_imports():
     """The checks above would pass on a parser that finds nothing: it must see these edges."""
     graph = _imports("remos_blender")
-    assert "model_core.pipeline" in graph["remos_blender.model_bridge"]        # core_module("pipeline")
+    assert "model_core.devices" in graph["remos_blender.model_bridge"]         # a lazy `from model_core.x import`
+    assert "model_core.pipeline" in graph["remos_blender.model_bridge"]        # a lazy `from model_core import x`
+    assert "model_core.official.importer" in graph["remos_blender.preferences"]   # lazy, inside an operator
+    assert "model_core.rig.mapping" in graph["remos_blender.scene_io"]         # a module-level import
     assert "remos_blender.mapping_list" in graph["remos_blender.properties"]
     assert "remos_blender.scene_io" in graph["remos_blender.model_bridge"]     # a lazy `from . import`
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
