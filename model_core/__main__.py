@@ -116,7 +116,7 @@ def _evaluate(argv: list[str]) -> int:
 
 
 def _generate(argv: list[str]) -> int:
-    from .generate import main as run
+    from .cli.generate import main as run
     return run(argv)
 
 
@@ -131,7 +131,7 @@ def _quality(argv: list[str]) -> int:
 
 
 def _set_defaults(argv: list[str]) -> int:
-    from .set_defaults import main as run
+    from .cli.set_defaults import main as run
     return run(argv)
 
 

@@ -234,7 +234,7 @@ def pin_rows(pipe, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) -> lis
 def main(argv: list[str] | None = None) -> int:
     """`python -m model_core quality`: the table for the starter (or --checkpoint), with and without cleanup."""
     from .checkpoint import load_checkpoint
-    from .generate import STARTER
+    from .settings import STARTER
 
     p = argparse.ArgumentParser(prog="python -m model_core quality", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(STARTER))

@@ -12,7 +12,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
 from bvh_variants import cmu_six_channel_cm, numbered_bvh, studio_bvh  # noqa: E402
 
-from model_core import generate  # noqa: E402
+from model_core.cli import generate  # noqa: E402
 from model_core.motion.bvh import read_bvh, write_bvh  # noqa: E402
 from model_core.skeleton import preset  # noqa: E402
 from remos_blender import rig_mapping, scene_io  # noqa: E402

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import rigs
 
-from model_core import generate
+from model_core.cli import generate
 from model_core.motion.bvh import CMU_UNIT_M, BvhMotion, read_bvh, write_bvh
 from model_core.skeleton import preset
 from remos_blender import model_bridge, rig_mapping, scene_io

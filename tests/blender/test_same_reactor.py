@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 import pytest
 
-from model_core import generate
+from model_core.cli import generate
 from model_core.__main__ import main as cli
 from model_core.choreography import handshake_actor
 from model_core.motion.bvh import joint_positions_for, read_bvh

@@ -74,7 +74,8 @@ def test_checkpoint_from_another_skeleton_is_refused(saved, tmp_path):
     payload["skeleton"] = preset("remocap").describe()
     swapped = tmp_path / "swapped.pt"
     torch.save(payload, swapped)
-    with pytest.raises(CheckpointError, match="another skeleton"):
+    # weights made for one skeleton, stored with another: refused before any network is built
+    with pytest.raises(CheckpointError, match="do not fit the stored skeleton/config"):
         load_checkpoint(swapped)
 
 
@@ -83,7 +84,7 @@ def test_set_defaults_stores_sampler_settings_and_keeps_the_weights(saved, tmp_p
     metadata stay, the change is recorded; bad keys and values are refused with the allowed ones."""
     from model_core.__main__ import main
     from model_core.config import ConfigError
-    from model_core.set_defaults import parse_setting, set_sampler_defaults
+    from model_core.cli.set_defaults import parse_setting, set_sampler_defaults
 
     _model, path = saved
     out = tmp_path / "calibrated.pt"

@@ -147,7 +147,7 @@ _RENAMED = {"--checkpoint": "--model", "--pin-joints": "--pin", "--pin-from": "-
 
 def _cli_words(argv: list[str]) -> list[str]:
     """Old-style flags in the words of the generate parser in use (`--set KEY=VALUE` where it has it)."""
-    from model_core.generate import parser
+    from model_core.cli.generate import parser
 
     known = parser()._option_string_actions
     if "--set" not in known:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from model_core import generate
+from model_core.cli import generate
 from model_core.checkpoint import save_checkpoint
 from model_core.config import ModelConfig, load_config
 from model_core.model import ReMoS

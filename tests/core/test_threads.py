@@ -3,7 +3,7 @@ import os
 import pytest
 import torch
 
-from model_core import generate
+from model_core.cli import generate
 from model_core.threads import default_threads, max_threads, physical_cores, set_threads
 
 

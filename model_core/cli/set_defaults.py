@@ -14,7 +14,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from .config import ConfigError, SamplerConfig, build_section
+from ..config import ConfigError, SamplerConfig, build_section
 
 
 def parse_setting(text: str) -> tuple[str, object]:
@@ -31,7 +31,7 @@ def parse_setting(text: str) -> tuple[str, object]:
 
 def set_sampler_defaults(path: str | Path, values: dict, out: str | Path | None = None) -> Path:
     """Rewrite the checkpoint at `path` (or write `out`) with its sampler settings updated by `values`."""
-    from .checkpoint import load_checkpoint, save_checkpoint
+    from ..checkpoint import load_checkpoint, save_checkpoint
 
     model = load_checkpoint(path)
     current = dataclasses.asdict(model.config.sampler)

@@ -48,18 +48,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError
-from .limits import DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_fps
-from .motion.bvh import CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, format_bvh, forward_kinematics, read_bvh
-from .motion.resample import sample_at
-from .rig.bvh_rig import bvh_hierarchy, bvh_rig, has_position_channels, motion_from_retarget, rest_heads, rest_offsets
-from .rig.mapping import (PRESETS, MappingError, RigMapping, joints_from_bones, load_mapping_file, require_complete,
+from ..config import ConfigError
+from ..limits import DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_fps
+from ..motion.bvh import CMU_UNIT_M, BvhError, BvhMotion, BvhSkeleton, format_bvh, forward_kinematics, read_bvh
+from ..motion.resample import sample_at
+from ..rig.bvh_rig import bvh_hierarchy, bvh_rig, has_position_channels, motion_from_retarget, rest_heads, rest_offsets
+from ..rig.mapping import (PRESETS, MappingError, RigMapping, joints_from_bones, load_mapping_file, require_complete,
                           resolve_mapping)
-from .rig.retarget import bone_joint_array, retarget
-from .safe_io import atomic_outputs, check_output_location, open_npz, refuse_overwriting_inputs
-from .settings import DEVICES, QUALITIES, GenerationSettings
-from .skeleton import PRESETS as SKELETON_PRESETS
-from .skeleton import Skeleton, preset
+from ..rig.retarget import bone_joint_array, retarget
+from ..safe_io import atomic_outputs, check_output_location, open_npz, refuse_overwriting_inputs
+from ..settings import DEVICES, QUALITIES, GenerationSettings
+from ..skeleton import PRESETS as SKELETON_PRESETS
+from ..skeleton import Skeleton, preset
 
 # Standing heights (file units) -> metres per unit, for BVH files that do not say.
 _HEIGHT_UNITS = ((0.8, 2.5, 1.0, "metres"), (10.0, 40.0, CMU_UNIT_M, "CMU units"),
@@ -291,7 +291,7 @@ def build_constraints(args: argparse.Namespace, skeleton: Skeleton, actor: Clip,
                       limits: Limits = DEFAULT_LIMITS):
     """Pins (--pin) and keyframes (--keyframes) from --reactor-from at the actor's frames (sampler
     Constraints), or None."""
-    from .sampler import Constraints
+    from ..sampler import Constraints
 
     if (args.pin or args.keyframes) and not args.reactor_from:
         raise GenerateError("--pin and --keyframes take the reactor's positions from a file: add "
@@ -511,8 +511,8 @@ def check_arguments(args: argparse.Namespace, settings: GenerationSettings, limi
 
 
 def _load_model(settings: GenerationSettings):
-    from . import settings as settings_mod
-    from .checkpoint import CheckpointError, load_checkpoint
+    from .. import settings as settings_mod
+    from ..checkpoint import CheckpointError, load_checkpoint
 
     path = settings.model_path()
     if not settings.model and not path.is_file():
@@ -538,7 +538,7 @@ def _read_actor(args: argparse.Namespace, limits: Limits, skeleton: Skeleton) ->
     maps completely onto another preset with a skeleton map onto the model's (a CMU actor for a
     remocap model: its fingers then come from the map's template hand, not from collapsed joints).
     Its unit and mapping lines are printed once, for the reading that is used."""
-    from .rig.skeleton_map import can_map, map_positions
+    from ..rig.skeleton_map import can_map, map_positions
 
     sources = [preset(n) for n in SKELETON_PRESETS if n != skeleton.name and can_map(preset(n), skeleton)]
     first_error: GenerateError | None = None
@@ -571,8 +571,8 @@ def _read_actor(args: argparse.Namespace, limits: Limits, skeleton: Skeleton) ->
 def reaction(args: argparse.Namespace,
              settings: GenerationSettings | None = None) -> tuple[np.ndarray, Clip, Skeleton]:
     """Read the inputs and run the pipeline: ((K, F, J, 3) reactor joints, the actor, the skeleton)."""
-    from .pipeline import HeightError, PipelineError, ReactionRequest
-    from .settings import make_pipeline
+    from ..pipeline import HeightError, PipelineError, ReactionRequest
+    from ..settings import make_pipeline
 
     settings = settings or settings_from(args)
     limits = settings.limits()
@@ -610,7 +610,7 @@ def reaction(args: argparse.Namespace,
     finally:
         bar.close()
     if to_bvh and actor_skeleton is not skeleton:  # back onto the joints the actor file has
-        from .rig.skeleton_map import map_positions
+        from ..rig.skeleton_map import map_positions
         return map_positions(job.result, skeleton, actor_skeleton), actor, actor_skeleton
     return job.result, actor, skeleton
 
@@ -636,7 +636,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser().parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2, its one line already printed)
         return int(exc.code or 0)
-    from .threads import set_threads
+    from ..threads import set_threads
     try:
         settings = settings_from(args)
         threads_before = set_threads(settings.threads)
