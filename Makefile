@@ -41,6 +41,7 @@ bench: $(STAMP)
 	$(PY) tools/bench_bake.py
 	$(PY) tools/bench_generate.py
 	$(PY) -m model_core quality
+	$(PY) -m model_core interaction
 
 extension: $(STAMP)
 	$(PY) tools/build_extension.py

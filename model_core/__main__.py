@@ -11,6 +11,7 @@ DESCRIPTIONS = {
     "train": "train a model (body stage, then hands) from a config",
     "evaluate": "score a checkpoint against baselines and ablations on held-out windows",
     "quality": "motion-quality table: the product's pipeline on three actors against real motion",
+    "interaction": "interaction table: clearance, travel, feet, timing beside held-out actors and real motion",
     "bench": "sampling speed benchmark (seconds and network calls per clip)",
     "set-defaults": "store sampler/cleanup defaults in a checkpoint",
     "import-official": "convert the released ReMoS weights into a checkpoint",
@@ -101,17 +102,17 @@ def _one_line(exc: Exception) -> tuple[int, str]:
 
 
 def _bench(argv: list[str]) -> int:
-    from .bench import main as run
+    from .research.bench import main as run
     return run(argv)
 
 
 def _train(argv: list[str]) -> int:
-    from .train import main as run
+    from .research.train import main as run
     return run(argv)
 
 
 def _evaluate(argv: list[str]) -> int:
-    from .evaluate import main as run
+    from .research.evaluate import main as run
     return run(argv)
 
 
@@ -126,7 +127,12 @@ def _import_official(argv: list[str]) -> int:
 
 
 def _quality(argv: list[str]) -> int:
-    from .quality import main as run
+    from .research.quality import main as run
+    return run(argv)
+
+
+def _interaction(argv: list[str]) -> int:
+    from .research.interaction_quality import main as run
     return run(argv)
 
 
@@ -137,7 +143,7 @@ def _set_defaults(argv: list[str]) -> int:
 
 COMMANDS = {"bench": _bench, "train": _train, "evaluate": _evaluate,
             "generate": _generate, "import-official": _import_official, "quality": _quality,
-            "set-defaults": _set_defaults}
+            "interaction": _interaction, "set-defaults": _set_defaults}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -30,8 +30,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model_core import metrics as M  # noqa: E402
-from model_core import prior_eval as P  # noqa: E402
+from model_core.research import metrics as M  # noqa: E402
+from model_core.research import prior_eval as P  # noqa: E402
 from model_core.checkpoint import load_checkpoint  # noqa: E402
 from model_core.diffusion import DDIMScheduler  # noqa: E402
 from model_core.motion.dataset import solo_datasets  # noqa: E402

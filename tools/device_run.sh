@@ -12,7 +12,7 @@
 # `paper` and `cpu` configs, DDPM-500, DDIM-50 and DPM-Solver++ 10),
 # train_body.log / train_hand.log and gpu_prior_wide.pt (experiments/configs/gpu_prior_wide.toml: a wider
 # prior, body 5 min then hands 1.5 min by train.time_budget_minutes). Afterwards, here:
-#   python -m model_core.prior_eval --checkpoint gpu=<files_at>/gpu_prior_wide.pt --cleanup
+#   python -m model_core.research.prior_eval --checkpoint gpu=<files_at>/gpu_prior_wide.pt --cleanup
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
@@ -33,7 +33,7 @@ run_steps() {     # $1: python, $2: device, $3: output folder, $4/$5: body/hand 
     torch.cuda.get_device_name() if torch.cuda.is_available() else '')" | tee "$out/machine.txt"
   { PYTHONUNBUFFERED=1 "$py" -m model_core bench --device "$device" --configs cpu,paper \
       --samplers "$samplers" --parity "" --repeats 3 --json > "$out/bench.json" 2> "$out/bench.log" &&
-    "$py" -c "import json, sys; from model_core.bench import format_table
+    "$py" -c "import json, sys; from model_core.research.bench import format_table
 print(format_table(json.load(open(sys.argv[1]))))" "$out/bench.json" | tee "$out/bench.md"; } ||
     echo "bench (see bench.log)" >> "$out/failures.txt"
   PYTHONUNBUFFERED=1 "$py" -m model_core train --config experiments/configs/gpu_prior_wide.toml \

@@ -26,13 +26,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model_core import metrics as M  # noqa: E402
-from model_core import prior_eval as P  # noqa: E402
+from model_core.research import metrics as M  # noqa: E402
+from model_core.research import prior_eval as P  # noqa: E402
 
 
 def actor_clip(name: str, skeleton, fps: float) -> np.ndarray:
     """The named test actor at fps (world, Y-up metres)."""
-    from model_core import quality as Q
+    from model_core.research import quality as Q
     from model_core.choreography import handshake_actor, walking_actor
 
     if name == "walk":

@@ -32,7 +32,7 @@ def floor_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI entry (see the module docstring)."""
-    from model_core import quality as Q
+    from model_core.research import quality as Q
     from model_core.checkpoint import load_checkpoint
     from model_core.choreography import handshake_actor
     from model_core.settings import GenerationSettings

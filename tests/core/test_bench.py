@@ -3,7 +3,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from model_core import bench
+from model_core.research import bench
 from model_core.config import ConfigError, ModelConfig, SamplerConfig, load_config
 from model_core.model import ReMoS
 from model_core.sampler import ReactionSampler

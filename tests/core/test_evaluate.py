@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from model_core import metrics as M
-from model_core.baselines import NearestNeighbour, SamplerPredictor, StaticMeanPose
+from model_core.research import metrics as M
+from model_core.research.baselines import NearestNeighbour, SamplerPredictor, StaticMeanPose
 from model_core.config import ConfigError, DataConfig, config_from_dict
-from model_core.evaluate import COLUMNS, EvalConfig, evaluate, split_mismatch
-from model_core.features import (FeatureConfig, FeatureEncoder, FeatureEncoderError, dataset_arrays,
+from model_core.research.evaluate import COLUMNS, EvalConfig, evaluate, split_mismatch
+from model_core.research.features import (FeatureConfig, FeatureEncoder, FeatureEncoderError, dataset_arrays,
                                  train_feature_encoder)
 from model_core.model import ReMoS
 from model_core.normalization import to_model, window_frame
@@ -296,7 +296,7 @@ def _toml(sections: dict) -> str:
 def test_evaluate_command_on_the_real_cmu_pair(cmu_pair_dir, tmp_path, capsys):
     from model_core.checkpoint import save_checkpoint
     from model_core.config import load_config
-    from model_core.evaluate import main
+    from model_core.research.evaluate import main
 
     data = dataclasses.asdict(load_config("cmu_starter").data) | {"root": str(cmu_pair_dir.parent)}
     tiny = {"d_model": 16, "decoder_layers": 1, "encoder_layers": 1, "heads": 2, "ffn": 32, "dropout": 0.0}
@@ -357,7 +357,7 @@ def test_evaluate_adds_a_row_per_reaction_strength(cmu_pair_dir, tmp_path, capsy
     "no actor" memory; a checkpoint without one is refused with what to do."""
     from model_core.checkpoint import save_checkpoint
     from model_core.config import load_config
-    from model_core.evaluate import main
+    from model_core.research.evaluate import main
 
     data = dataclasses.asdict(load_config("cmu_starter").data) | {"root": str(cmu_pair_dir.parent)}
     tiny = {"d_model": 16, "decoder_layers": 1, "encoder_layers": 1, "heads": 2, "ffn": 32, "dropout": 0.0}
@@ -383,7 +383,7 @@ def test_evaluate_adds_a_row_per_reaction_strength(cmu_pair_dir, tmp_path, capsy
 def test_evaluate_prints_its_table_for_the_shipped_starter(cmu_pair_dir, tmp_path, capsys):
     """On its own data config (floor-relative windows, augmented training split): the validation
     windows are the dataset's, and the rows come from the product's pipeline. Few windows, few steps."""
-    from model_core.evaluate import main
+    from model_core.research.evaluate import main
 
     starter = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints" / "remos_cmu_starter.pt"
     argv = ["--checkpoint", str(starter), "--skip-ddpm", "--samples", "2", "--max-windows", "2",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from model_core.bench import rest_pose
+from model_core.research.bench import rest_pose
 from model_core.config import ModelConfig, load_config
 from model_core.model import ReMoS
 from model_core.networks import ActorMemory, DecoderLayer

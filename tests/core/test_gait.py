@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model_core import metrics as M
+from model_core.research import metrics as M
 from model_core.choreography import walking_actor
 from model_core.config import CleanupConfig
 from model_core.normalization import facing_direction
-from model_core.prior_eval import knee_angles, step_rate
+from model_core.research.prior_eval import knee_angles, step_rate
 from model_core.repairs.cleanup import clean_reaction
 from model_core.repairs.feet import _runs, leg_chains
 from model_core.repairs.gait import FootPlan, cadence, heel_off, plan_steps, reach_drop
@@ -281,7 +281,7 @@ def test_the_pelvis_drops_for_reach_in_time_and_no_faster_than_its_setting():
 def test_prior_eval_counts_how_often_feet_stop_not_only_how_the_stopped_ones_slide():
     """A glide faster than the contact rule's speed is never scored by foot sliding; the contact
     share says so (its feet never stop), and a slow glide is all contact, sliding at its speed."""
-    from model_core.prior_eval import motion_stats
+    from model_core.research.prior_eval import motion_stats
 
     fast, slow = glide(np.full(120, 0.5)), glide(np.full(120, 0.25))
     stepped = clean_reaction(fast, ACTOR, SKEL, CleanupConfig(), FPS)
@@ -292,7 +292,7 @@ def test_prior_eval_counts_how_often_feet_stop_not_only_how_the_stopped_ones_sli
 
 
 def test_leg_bone_wobble_is_zero_for_a_rigid_body_and_reads_a_stretching_shin():
-    from model_core.prior_eval import leg_bone_wobble
+    from model_core.research.prior_eval import leg_bone_wobble
 
     rigid = glide(np.full(60, 1.0))
     assert leg_bone_wobble(rigid, SKEL) < 1e-9
@@ -308,7 +308,7 @@ def test_a_released_lock_catches_up_with_a_foot_that_moved_on():
     """The lock eases out over as long as it takes to catch up with the foot's own track at
     about the release speed, counting how far that track moves on during the ease (sized from
     the gap at the release alone, the demo's foot caught up at 145 mm/frame after a key)."""
-    from model_core.repairs.cleanup import _eased_peak, _lock_eases
+    from model_core.repairs.feet import _eased_peak, _lock_eases
 
     n, blend, max_step = 90, 4, 0.04
     track = np.zeros((n, 1, 3))

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model_core import interaction_quality as iq
+from model_core.research import interaction_quality as iq
 from model_core.skeleton import CMU_REST_OFFSETS_M, preset, rest_positions
 
 SKEL = preset("cmu")

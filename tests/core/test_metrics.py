@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from model_core import metrics as M
+from model_core.research import metrics as M
 
 
 def _rng(seed=0):
@@ -168,7 +168,7 @@ def test_psd_sqrt_squares_back():
 
 
 def test_root_step_spike_flags_a_seam_and_not_smooth_fast_travel():
-    from model_core.metrics import motion_quality
+    from model_core.research.metrics import motion_quality
     n = 60
     t = np.arange(n)[:, None, None]
     fast = np.zeros((n, 2, 3)); fast[..., 0] = 0.08 * t[..., 0]          # 2.4 m/s at 30 fps, smooth

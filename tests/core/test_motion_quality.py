@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from model_core import metrics as M
-from model_core import quality as Q
+from model_core.research import metrics as M
+from model_core.research import quality as Q
 from model_core.config import CleanupConfig
 from model_core.model import interaction_masks
 from model_core.repairs.cleanup import clean_reaction
@@ -193,7 +193,7 @@ def test_no_seam_jitter_sliding_or_floor_penetration(starter, actors, clip):
     # it stands on its legs, not in a crouch: as the real partner does (stance leg 97.7 % of its
     # reach; 96.2-96.5 before the cleanup gave both legs one length and drew a floating wide
     # stance in), or at least at the demo test's 96 % (the crouch it guards against was 94.3-94.7;
-    # the held-out single-person walkers stand at 95.1 %, `python -m model_core.prior_eval`)
+    # the held-out single-person walkers stand at 95.1 %, `python -m model_core.research.prior_eval`)
     stance, real_stance = Q.posture(out, SKEL)["stance_leg_pct"], Q.posture(real, SKEL)["stance_leg_pct"]
     assert stance >= min(real_stance - 1.0, 96.0), (stance, real_stance)
 

@@ -86,7 +86,7 @@ def test_keyed_poses_and_unpinned_clips_are_left_alone():
 def test_a_handshake_pin_through_the_pipeline_keeps_the_forearm(starter, cmu_pair_dir):
     """The starter's right wrist pinned on the CMU actor's right wrist over the handshake (frames
     20-50): met exactly, and the forearm keeps one length (it stretched to 0.38-0.55 m before)."""
-    from model_core import quality as Q
+    from model_core.research import quality as Q
     from model_core.pipeline import PipelineConfig, ReactionPipeline, ReactionRequest
     from model_core.sampler import Constraints
 

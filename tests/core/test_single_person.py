@@ -15,10 +15,10 @@ from model_core.motion.bvh import read_bvh
 from model_core.motion.dataset import solo_datasets
 from model_core.motion.single import cc_to_cmu, load_solo_takes, trial_key
 from model_core.normalization import to_model, to_world, window_frame
-from model_core.prior_eval import knee_angles, seed_spread
+from model_core.research.prior_eval import knee_angles, seed_spread
 from model_core.sampler import ReactionSampler
 from model_core.skeleton import CMU_REST_OFFSETS_M, preset, rest_positions
-from model_core.train import load_recipe, train
+from model_core.research.train import load_recipe, train
 
 
 def starter_first_run():
@@ -256,7 +256,7 @@ def test_pair_steps_that_train_the_actor_pathway_keep_the_single_person_prior(cm
 
 def test_step_rate_counts_alternating_feet_and_not_a_gliding_stance():
     from model_core.choreography import walking_actor
-    from model_core.prior_eval import knee_angles, step_rate
+    from model_core.research.prior_eval import knee_angles, step_rate
     walk, skel = walking_actor(30.0)
     assert 1.0 < step_rate(walk, skel, 30.0) < 4.0               # a walker changes its lead foot
     # the same body frozen in mid-stride and slid along the walk's root path: knees bent, no steps

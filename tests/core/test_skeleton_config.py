@@ -90,7 +90,7 @@ def test_base_inheritance_overrides_only_what_it_names(tmp_path):
 
 def test_every_shipped_config_and_research_config_loads():
     from model_core.config import named_configs
-    from model_core.train import is_recipe, load_recipe
+    from model_core.research.train import is_recipe, load_recipe
     research = Path(__file__).resolve().parents[2] / "experiments" / "configs"
     for name in named_configs() + sorted(research.glob("*.toml")):
         load_recipe(name) if is_recipe(name) else load_config(name)

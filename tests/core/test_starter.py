@@ -10,7 +10,7 @@ from model_core.choreography import handshake_actor
 from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
 from model_core.motion.resample import resample
 from model_core.sampler import ReactionSampler
-from model_core.train import load_recipe
+from model_core.research.train import load_recipe
 
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "model_core" / "checkpoints"
 STARTER = CHECKPOINTS / "remos_cmu_starter.pt"

@@ -8,7 +8,7 @@ from model_core.checkpoint import load_checkpoint, read_payload
 from model_core.config import ConfigError, load_config
 from model_core.motion.dataset import build_datasets
 from model_core.skeleton import preset
-from model_core.train import train, validation_loss
+from model_core.research.train import train, validation_loss
 
 
 def small_config(cmu_pair_dir, tmp_path, steps):
@@ -127,7 +127,7 @@ def test_a_fine_tune_into_window_feet_then_foot_steps_refits_the_body_statistics
 
 
 def test_the_phase_clock_cuts_each_phase_to_its_last_step_once_its_share_is_spent(monkeypatch):
-    from model_core import train as train_module
+    from model_core.research import train as train_module
     now = [0.0]
     monkeypatch.setattr(train_module.time, "time", lambda: now[0])
     # 60 s for one stage of 10 pretraining + 30 pair steps: shares 15 s and 45 s
@@ -159,7 +159,7 @@ def test_a_recipe_chains_its_runs_each_from_the_one_before(cmu_pair_dir, tmp_pat
     """A [[run]] changes what it names and keeps the rest; each run starts from the weights of
     the one before it; a finished run is kept when the recipe starts again; --set applies to all."""
     from model_core.__main__ import main as cli
-    from model_core.train import is_recipe, load_recipe
+    from model_core.research.train import is_recipe, load_recipe
 
     torch.set_num_threads(1)
     recipe = tmp_path / "recipe.toml"

@@ -14,7 +14,7 @@ actor (one standing pose of a held-out trial, held), the CMU pair (with its real
 also mirrored left-right (`mirror`) and turned about Y (`turn`), and the procedural demo actor
 (`choreography.handshake_actor`, for the hand distance while its hand is out).
 
-`python -m model_core.interaction_quality [--seconds S] [--seeds 0 1]` prints the table.
+`python -m model_core interaction [--seconds S] [--seeds 0 1]` prints the table.
 """
 from __future__ import annotations
 
@@ -27,13 +27,13 @@ from typing import TextIO
 
 import numpy as np
 
-from .config import CleanupConfig
-from .repairs.feet import detect_contacts, leg_chains
-from .skeleton import Skeleton
+from ..config import CleanupConfig
+from ..repairs.feet import detect_contacts, leg_chains
+from ..skeleton import Skeleton
 
 UP = 1
 FLOOR = [0, 2]
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SOLO_ROOT = REPO.parent / "shared" / "data" / "cmu_single"
 CMU_TAKE = REPO.parent / "shared" / "data" / "cmu_pairs" / "18_01-19_01"
 
@@ -300,8 +300,8 @@ def held_out_clips(skeleton: Skeleton, fps: float, seconds: float = 6.0, solo_ro
     """The held-out actors at `fps`, each cut to `seconds`: the `trials` (label, trial key) of the
     single-person data, a still actor (`still_pose` of `still_from` held for `seconds`), the CMU pair
     with its real reactor, each mirrored and turned too (`variants`), and the procedural demo actor."""
-    from .motion.resample import resample
-    from .motion.single import load_solo_takes, trial_key
+    from ..motion.resample import resample
+    from ..motion.single import load_solo_takes, trial_key
 
     frames = int(round(seconds * fps))
     takes = {trial_key(t.name): t for t in load_solo_takes(solo_root, skeleton)}
@@ -324,7 +324,7 @@ def held_out_clips(skeleton: Skeleton, fps: float, seconds: float = 6.0, solo_ro
         base.append(Clip("CMU pair a.bvh", actor[:frames], fps, partner=partner[:frames]))
     clips = [v for c in base for v in (variants(c, skeleton) if with_variants else [c])]
     if demo:
-        from .choreography import handshake_actor
+        from ..choreography import handshake_actor
 
         clips.append(Clip("demo actor", handshake_actor(fps=fps, seconds=max(seconds, 6.0))[0], fps, procedural=True))
     return clips
@@ -384,8 +384,8 @@ def interaction_report(model, actors: list[Clip], seeds: tuple[int, ...] = (0, 1
     """Generate a reactor per actor and seed with the product's pipeline (`make_pipeline(model,
     GenerationSettings(seed=s))`, or `settings` with each seed), score it and its raw sample (the same
     run before the cleanup) beside the real motion, and print the table to `file` (None: not)."""
-    from .pipeline import ReactionRequest
-    from .settings import GenerationSettings, make_pipeline
+    from ..pipeline import ReactionRequest
+    from ..settings import GenerationSettings, make_pipeline
 
     skeleton = model.skeleton
     settings = settings or GenerationSettings()
@@ -430,12 +430,12 @@ def markdown(rows: list[Row]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m model_core.interaction_quality`: the table for the starter (or --checkpoint)."""
-    from .checkpoint import load_checkpoint
-    from .settings import STARTER, GenerationSettings
-    from .threads import set_threads
+    """`python -m model_core interaction`: the table for the starter (or --checkpoint)."""
+    from ..checkpoint import load_checkpoint
+    from ..settings import STARTER, GenerationSettings
+    from ..threads import set_threads
 
-    p = argparse.ArgumentParser(prog="python -m model_core.interaction_quality", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m model_core interaction", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(STARTER))
     p.add_argument("--seconds", type=float, default=6.0, help="longest part of each held-out trial used (s)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])

@@ -26,12 +26,12 @@ import torch
 
 from . import metrics as M
 from .baselines import NearestNeighbour, Predictor, StaticMeanPose, identity_frame
-from .config import ConfigError, DataConfig, build_section, load_config
+from ..config import ConfigError, DataConfig, build_section, load_config
 from .features import VERSION as FEATURES_VERSION
 from .features import FeatureConfig, FeatureEncoder, dataset_arrays, train_feature_encoder
-from .normalization import WindowFrame, to_model, to_world, window_frame
-from .settings import GenerationSettings, make_pipeline
-from .skeleton import Skeleton
+from ..normalization import WindowFrame, to_model, to_world, window_frame
+from ..settings import GenerationSettings, make_pipeline
+from ..skeleton import Skeleton
 
 
 @dataclass(frozen=True)
@@ -210,7 +210,7 @@ class PipelinePredictor:
 
     def predict(self, actor_body, actor_hands, samples=1, seed=0, frame: WindowFrame | None = None):
         """K pipeline variations for the window (seeded), in normalized model space."""
-        from .pipeline import ReactionRequest
+        from ..pipeline import ReactionRequest
 
         skel = self.skeleton
         a_body = np.asarray(actor_body, np.float32).reshape(-1, skel.num_body, 3)
@@ -227,7 +227,7 @@ class PipelinePredictor:
 
 def sampler_pipelines(model, sampler, device: str, clean_up: bool = True) -> Callable[[int, int], object]:
     """make(seed, variations) -> a ReactionPipeline of `model` with this SamplerConfig (research rows)."""
-    from .pipeline import PipelineConfig, ReactionPipeline
+    from ..pipeline import PipelineConfig, ReactionPipeline
 
     cleanup = replace(model.config.cleanup, enabled=clean_up)
     return lambda seed, variations: ReactionPipeline(
@@ -452,7 +452,7 @@ def feature_encoders(train, train_arrays: dict, skeleton: Skeleton, data: DataCo
 
 def guidance_note(val: dict[str, np.ndarray], skeleton: Skeleton, threshold: float) -> str:
     """How often spatial guidance would act on the GT validation frames (it needs an interacting wrist)."""
-    from .model import interaction_masks
+    from ..model import interaction_masks
 
     a, r = interaction_masks(torch.from_numpy(val["actor_body"]), torch.from_numpy(val["reactor_body"]),
                              skeleton, threshold)
@@ -533,8 +533,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    from .checkpoint import CheckpointError, load_checkpoint
-    from .motion.dataset import build_datasets
+    from ..checkpoint import CheckpointError, load_checkpoint
+    from ..motion.dataset import build_datasets
 
     args = _parse(argv)
     try:

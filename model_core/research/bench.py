@@ -31,12 +31,12 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
-from .config import ConfigError, SamplerConfig, load_config
-from .model import ReMoS
-from .devices import resolve_device
-from .sampler import ReactionSampler
-from .skeleton import preset
-from .threads import set_threads
+from ..config import ConfigError, SamplerConfig, load_config
+from ..model import ReMoS
+from ..devices import resolve_device
+from ..sampler import ReactionSampler
+from ..skeleton import preset
+from ..threads import set_threads
 
 SKELETON_FOR = {"paper": "remocap", "cpu": "cmu"}
 LONG_RUN_S = 20.0
@@ -273,7 +273,7 @@ def time_sampling(model: ReMoS, method: str, steps: int, frames: int, device: st
 
 
 # ---- sampler parity on the starter ------------------------------------------------------------
-STARTER = Path(__file__).parent / "checkpoints" / "remos_cmu_starter.pt"
+from ..settings import STARTER  # noqa: E402  (the bundled starter checkpoint)
 ODE_STEPS = 100
 PARITY_SAMPLERS = ("ddpm-500", "ddim-50", "ddim-20", "ddim-10", "ddim-5", "dpmpp2m-20", "dpmpp2m-10",
                    "dpmpp2m-8", "dpmpp2m-5", "dpmpp2m-3", "dpmpp2m-10:bfloat16", "dpmpp2m-8:bfloat16",
@@ -315,10 +315,10 @@ def sampler_parity(specs: list[str], checkpoint: Path = STARTER, samples: int = 
     jitter of each sampler relative to DDPM-500 on the checkpoint's validation windows;
     {'skipped': reason} without the data."""
     from .baselines import SamplerPredictor
-    from .checkpoint import load_checkpoint
+    from ..checkpoint import load_checkpoint
     from .evaluate import plain_windows
-    from .motion.dataset import build_datasets
-    from .motion.resample import sample_at
+    from ..motion.dataset import build_datasets
+    from ..motion.resample import sample_at
 
     model = load_checkpoint(checkpoint)
     data = model.config.data
@@ -401,7 +401,7 @@ def run_bench(configs: list[str], frames: int, device: str, full: bool,
               "frames": frames, "repeats": repeats, "rows": []}
     for name in configs:
         if name == "starter":   # the shipped weights and sampler settings, at their own window
-            from .checkpoint import load_checkpoint
+            from ..checkpoint import load_checkpoint
             model = load_checkpoint(STARTER, dev)
             config, skel, window = model.config, model.skeleton, model.window
         else:

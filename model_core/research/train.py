@@ -33,12 +33,12 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader
 
-from .checkpoint import load_checkpoint, read_payload, save_checkpoint
-from .config import (BODY_LAYOUT_FIELDS, CONFIG_DIR, DATA_AUGMENTATIONS, MODEL_REPARAMETRIZATIONS, ConfigError,
+from ..checkpoint import load_checkpoint, read_payload, save_checkpoint
+from ..config import (BODY_LAYOUT_FIELDS, CONFIG_DIR, DATA_AUGMENTATIONS, MODEL_REPARAMETRIZATIONS, ConfigError,
                      RemosConfig, config_from_dict, load_config)
-from .model import ReMoS
-from .devices import resolve_device
-from .skeleton import preset
+from ..model import ReMoS
+from ..devices import resolve_device
+from ..skeleton import preset
 
 
 def _log(msg: str) -> None:
@@ -147,7 +147,7 @@ def _weights_from(path: Path, config: RemosConfig, device, verb: str, fine_tune:
 
 def _fitted_stats(model: ReMoS, train_set, solo_train, skeleton) -> tuple:
     """Body and hand statistics over the training windows (pair and single-person), in the model's layout."""
-    from .motion.dataset import stats_from_samples
+    from ..motion.dataset import stats_from_samples
 
     parts = [train_set.stat_samples()] + ([solo_train.stat_samples()] if solo_train else [])
     return stats_from_samples(parts, skeleton, lambda b: model.network_layout("body", b))
@@ -156,7 +156,7 @@ def _fitted_stats(model: ReMoS, train_set, solo_train, skeleton) -> tuple:
 def train(config: RemosConfig, stages: tuple[str, ...] | None = None, resume: bool = False,
           steps: int | None = None, out_dir: str | None = None) -> Path:
     """Train the configured stages; returns the path of the final checkpoint."""
-    from .motion.dataset import build_datasets, solo_datasets
+    from ..motion.dataset import build_datasets, solo_datasets
 
     tcfg = config.train
     stages = tuple(stages or tcfg.stages)

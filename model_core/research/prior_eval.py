@@ -1,4 +1,4 @@
-"""`python -m model_core.prior_eval`: does the reactor move like a person? Measured per actor clip.
+"""`python -m model_core.research.prior_eval`: does the reactor move like a person? Measured per actor clip.
 
 For each actor clip (held-out single-person CMU trials, the procedural walking actor) and each
 checkpoint, the reactor is generated with K seeds over the whole clip, and compared with the
@@ -37,8 +37,8 @@ import numpy as np
 
 from . import metrics as M
 from .quality import posture
-from .settings import GenerationSettings, make_pipeline
-from .skeleton import Skeleton
+from ..settings import GenerationSettings, make_pipeline
+from ..skeleton import Skeleton
 
 MOVING_SPEED = 0.3   # m/s of the root: the person is stepping
 FOOT_HEIGHT, FOOT_SPEED = 0.05, 0.01   # as `evaluate`
@@ -80,7 +80,7 @@ def moving_frames(positions: np.ndarray, skeleton: Skeleton, fps: float) -> np.n
 
 def step_rate(positions: np.ndarray, skeleton: Skeleton, fps: float) -> float:
     """Lead-foot changes per second over the moving frames (see the module docstring)."""
-    from .normalization import facing_direction
+    from ..normalization import facing_direction
 
     moving = moving_frames(positions, skeleton, fps)
     if moving.sum() < 2:
@@ -144,9 +144,9 @@ def seed_spread(samples: np.ndarray, skeleton: Skeleton) -> float:
 def actor_clips(skeleton: Skeleton, fps: float, solo_root: str, holdout: tuple[str, ...],
                 seconds: float) -> list[tuple[str, np.ndarray, bool]]:
     """(name, positions at fps, is real) for the held-out trials (cut to `seconds`) + the walk."""
-    from .choreography import walking_actor
-    from .motion.resample import resample
-    from .motion.single import load_solo_takes, trial_key
+    from ..choreography import walking_actor
+    from ..motion.resample import resample
+    from ..motion.single import load_solo_takes, trial_key
 
     held = {trial_key(h) for h in holdout}
     clips = []
@@ -162,7 +162,7 @@ def actor_clips(skeleton: Skeleton, fps: float, solo_root: str, holdout: tuple[s
 def generate(model, actor: np.ndarray, samples: int, seed: int, strength: float | None = None,
              clean_up: bool = False, quality: str = GenerationSettings.quality) -> np.ndarray:
     """(K, F, J, 3) reactors to `actor` (at the model's fps) from the product's pipeline."""
-    from .pipeline import ReactionRequest
+    from ..pipeline import ReactionRequest
 
     settings = GenerationSettings(quality=quality, seed=seed, variations=samples, reaction_strength=strength,
                                   clean_up=clean_up, device="cpu")
@@ -171,11 +171,11 @@ def generate(model, actor: np.ndarray, samples: int, seed: int, strength: float 
 
 def main(argv: list[str] | None = None) -> int:
     """CLI: print a markdown table per checkpoint (and the real motion's rows)."""
-    from .checkpoint import load_checkpoint
-    from .config import load_config
-    from .motion.single import trial_key
+    from ..checkpoint import load_checkpoint
+    from ..config import load_config
+    from ..motion.single import trial_key
 
-    p = argparse.ArgumentParser(prog="python -m model_core.prior_eval", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m model_core.research.prior_eval", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", action="append", required=True, metavar="NAME=PATH")
     p.add_argument("--data", default=None, help="config whose data.solo_root/solo_holdout name the trials "
                                                 "(default: the first checkpoint's own data config)")
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
             for label, out in versions:
                 _score_row(name, label, out, ref, skeleton, fps, totals)
             if args.strips is not None:
-                from .preview import render_strip
+                from ..preview import render_strip
                 args.strips.mkdir(parents=True, exist_ok=True)
                 frames = list(np.linspace(0, len(pos) - 1, 8).astype(int))
                 safe = name.replace(" ", "_")
@@ -269,7 +269,7 @@ def _walking_trials(solo_root: str) -> set[str]:
     """Trial keys whose description (any trials.csv under solo_root) mentions walking."""
     import csv
 
-    from .motion.single import trial_key
+    from ..motion.single import trial_key
 
     out = set()
     for table in Path(solo_root).expanduser().rglob("trials.csv"):

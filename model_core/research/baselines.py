@@ -12,9 +12,9 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from .config import SamplerConfig
+from ..config import SamplerConfig
 from .features import dataset_arrays
-from .normalization import WindowFrame, to_model, to_world
+from ..normalization import WindowFrame, to_model, to_world
 
 
 class Predictor(Protocol):
@@ -113,8 +113,8 @@ class SamplerPredictor:
     def __init__(self, checkpoint_path: str | Path | None, sampler_config: SamplerConfig | None = None,
                  device: str = "auto", model=None,
                  progress: Callable[[object], None] | None = None):
-        from .checkpoint import load_checkpoint
-        from .sampler import ReactionSampler
+        from ..checkpoint import load_checkpoint
+        from ..sampler import ReactionSampler
 
         if model is None:
             if checkpoint_path is None:

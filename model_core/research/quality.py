@@ -23,11 +23,11 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as M
-from .repairs.cleanup import leg_chains
-from .settings import GenerationSettings, make_pipeline
-from .skeleton import Skeleton
+from ..repairs.cleanup import leg_chains
+from ..settings import GenerationSettings, make_pipeline
+from ..skeleton import Skeleton
 
-CMU_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu_pairs" / "18_01-19_01"
+CMU_TAKE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "cmu_pairs" / "18_01-19_01"
 
 
 @dataclass(frozen=True)
@@ -41,8 +41,8 @@ class ActorClip:
 
 def cmu_pair(skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) -> tuple[np.ndarray, np.ndarray]:
     """(actor, reactor) of the CMU take at `fps`, calibration frame dropped."""
-    from .motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
-    from .motion.resample import resample
+    from ..motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
+    from ..motion.resample import resample
 
     out = []
     for name in ("a.bvh", "b.bvh"):
@@ -65,7 +65,7 @@ def ping_pong(clip: np.ndarray, frames: int) -> np.ndarray:
 
 def test_actors(skeleton: Skeleton, fps: float, take: Path = CMU_TAKE, long_seconds: float = 10.0) -> list[ActorClip]:
     """The CMU actor (with its real reactor), the demo actor and the ping-pong CMU actor."""
-    from .choreography import handshake_actor
+    from ..choreography import handshake_actor
 
     actor, reactor = cmu_pair(skeleton, fps, take)
     demo, _ = handshake_actor(fps=fps, seconds=6.0)
@@ -165,7 +165,7 @@ def raised_arm_keys(reactor: np.ndarray, skeleton: Skeleton, frames: list[int], 
 def pipeline_generator(model, settings: GenerationSettings | None = None) -> Generator:
     """Generate through the product's pipeline (`make_pipeline(model, settings)`, the seed per
     call) at the model's fps; settings default to the product's, on the CPU."""
-    from .pipeline import ReactionRequest
+    from ..pipeline import ReactionRequest
 
     settings = settings or GenerationSettings(device="cpu")
 
@@ -181,8 +181,8 @@ def inbetween_rows(pipe, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) 
     test actor, through `pipe` (a ReactionPipeline, e.g. `make_pipeline(model, settings)`): key
     error, the largest one-frame joint step within +-5 frames of a key against 1.5x the actor's
     largest, foot sliding within +-8 frames."""
-    from .pipeline import ReactionRequest
-    from .sampler import Constraints
+    from ..pipeline import ReactionRequest
+    from ..sampler import Constraints
 
     feet = skeleton.indices(skeleton.feet)
     rows = []
@@ -208,8 +208,8 @@ def pin_rows(pipe, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) -> lis
     floor-plane step once the pin and its easing are over against max(1.5x the actor's largest,
     the relocation speed), and how much the forearm's length varies (bones are kept: 0 where every
     pin is within reach)."""
-    from .pipeline import ReactionRequest
-    from .sampler import Constraints
+    from ..pipeline import ReactionRequest
+    from ..sampler import Constraints
 
     sampler = pipe.sampler.config
     wrist, root = skeleton.index(skeleton.right_wrist), skeleton.index(skeleton.root)
@@ -233,8 +233,8 @@ def pin_rows(pipe, skeleton: Skeleton, fps: float, take: Path = CMU_TAKE) -> lis
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m model_core quality`: the table for the starter (or --checkpoint), with and without cleanup."""
-    from .checkpoint import load_checkpoint
-    from .settings import STARTER
+    from ..checkpoint import load_checkpoint
+    from ..settings import STARTER
 
     p = argparse.ArgumentParser(prog="python -m model_core quality", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(STARTER))
@@ -250,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (CMU_TAKE / "a.bvh").exists():
         print(f"quality: the CMU take is not at {CMU_TAKE}; nothing to measure", file=sys.stderr)
         return 2
-    from .threads import set_threads
+    from ..threads import set_threads
     set_threads(args.threads)
     model = load_checkpoint(args.checkpoint)
     settings = GenerationSettings(quality=args.quality, reaction_strength=args.reaction_strength, device="cpu")
@@ -284,7 +284,7 @@ def long_clip(model, minutes: float, settings: GenerationSettings | None = None)
     product's pipeline (sampling, repairs, cleanup, fit)."""
     import resource
 
-    from .pipeline import ReactionRequest
+    from ..pipeline import ReactionRequest
 
     settings = settings or GenerationSettings(device="cpu")
     actor = ping_pong(cmu_pair(model.skeleton, model.fps)[0], int(round(minutes * 60 * model.fps)))
