@@ -49,6 +49,9 @@ class GenerationJob:
                 self.result = np.asarray(self._run.result)
                 self.plan.release()
                 break
+            except BaseException:   # a failing step (or Ctrl+C) gives torch's thread count back too
+                self.plan.release()
+                raise
             self._record(progress, time.perf_counter() - s0)
             if time.perf_counter() - t0 >= self.budget_s:
                 break

@@ -142,6 +142,7 @@ def test_generate_reaction_in_blender_with_a_converted_model(scene, release, mod
     missing = [j for j in resolve_mapping(actor, REMOCAP).missing_optional if "Pinky" in j]
     assert bool(missing) == (actor_builder is rigs.build_cmu_rig)   # the CMU rig has no pinky
     plan = model_bridge.prepare(bpy.context, model_bridge.Request.from_scene(scene))
+    plan.release()                     # only its inputs are read: torch's thread count goes back
     fed = plan.inputs.actor            # the actor joints the model sees (model space, remocap)
     for side in ("Left", "Right"):     # both rigs give hand-sized hands (CMU: from the template)
         wrist = fed[:, REMOCAP.index(f"{side}Hand")]

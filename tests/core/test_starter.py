@@ -9,6 +9,7 @@ from model_core.checkpoint import load_checkpoint
 from model_core.choreography import handshake_actor
 from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
 from model_core.motion.resample import resample
+from model_core.repairs import attached_repairs
 from model_core.sampler import ReactionSampler
 from model_core.research.train import load_recipe
 
@@ -117,7 +118,9 @@ def test_the_starter_walks_in_once_on_an_actor_who_stands(starter):
 @pytest.mark.slow
 def test_starter_reacts_to_a_five_second_actor_it_never_saw(starter):
     actor, skel = handshake_actor(fps=30.0, seconds=5.0)
-    out = ReactionSampler(starter, device="cpu").run(actor, seed=3).run_to_end()
+    cfg = starter.config
+    sampler = ReactionSampler(starter, device="cpu", repairs=attached_repairs(cfg.sampler, cfg.cleanup))
+    out = sampler.run(actor, seed=3).run_to_end()
     assert out.shape == (1, 150, skel.num_joints, 3)
     plausible(out[0], actor, skel)
     on_the_floor(out[0], actor, skel)
@@ -128,7 +131,7 @@ def test_starter_reacts_to_the_held_out_cmu_clip(starter, cmu_pair_dir):
     skel = starter.skeleton
     actor = resample(joint_positions_for(skel, read_bvh(cmu_pair_dir / "a.bvh"), CMU_UNIT_M)[1:], 120, 30)
     held_out = actor[int(0.65 * len(actor)):]                  # cmu_starter's holdout range
-    out = ReactionSampler(starter, device="cpu").run(held_out, seed=0).run_to_end()
+    out = ReactionSampler(starter, device="cpu", repairs=attached_repairs(starter.config.sampler, starter.config.cleanup)).run(held_out, seed=0).run_to_end()
     assert out.shape[1] == len(held_out)
     plausible(out[0], held_out, skel)
     on_the_floor(out[0], held_out, skel)
