@@ -47,12 +47,14 @@ RANGES: dict[str, dict[str, tuple[float, float]]] = {
                 "contact_threshold": (0.0, 10.0), "window_overlap": (0, 1024), "window_batch": (1, 4096),
                 "relocation_speed": (0.0, 20.0), "actor_pace_factor": (0.0, 100.0),
                 "constraint_falloff": (0, 240), "contact_guidance": (0.0, 1.0), "reaction_strength": (0.0, 10.0),
-                "hand_reaction_strength": (0.0, 10.0), "continue_context": (1, 1024)},
+                "hand_reaction_strength": (0.0, 10.0), "continue_context": (1, 1024),
+                "clearance": (0.0, 2.0), "forward_speed": (0.0, 20.0)},
     "cleanup": {"smooth_seconds": (0.0, 5.0), "step_start_speed": (0.0, 20.0), "step_adjust_distance": (0.0, 5.0),
                 "step_height": (0.0, 2.0), "contact_height": (0.0, 1.0), "release_height": (0.0, 2.0),
                 "contact_speed": (0.0, 20.0), "release_speed": (0.0, 50.0), "min_contact_seconds": (0.0, 10.0),
                 "blend_seconds": (0.0, 10.0), "floor_percentile": (0.0, 50.0), "max_airborne_seconds": (0.0, 60.0),
-                "reach_drop_speed": (0.0, INF)},   # inf: no limit
+                "reach_drop_speed": (0.0, INF),   # inf: no limit
+                "settle_speed": (0.0, 5.0), "settle_seconds": (0.0, 10.0)},
     "loss": {"reconstruction": (0.0, 1e6), "reaction": (0.0, 1e6), "kinematic": (0.0, 1e6), "velocity": (0.0, 1e6),
              "acceleration": (0.0, 1e6), "bone": (0.0, 1e6), "foot": (0.0, 1e6), "foot_start_epoch": (0, 10 ** 9),
              "foot_contact_speed": (0.0, 10.0)},
@@ -232,6 +234,12 @@ class SamplerConfig:
     # denoises around planted feet (`repairs.feet.HoldPlantedFeet`; unheld they creep 4.6
     # mm/frame beside an actor who stands). False = its own feet
     plant_feet: bool = True
+    # metres between the two torsos' centre lines (Hips-Neck) the reactor keeps on every frame,
+    # stepping aside where the network walks it into the actor (`repairs.clearance`); 0 = off
+    clearance: float = 0.4
+    # m/s above which the reactor turns to face where it travels (pelvis first; the cleanup's
+    # steps follow), where the network backpedals or crabs (`repairs.travel`); 0 = off
+    forward_speed: float = 0.7
     # "remos": guidance on the x0 estimate (ours); "official": the released arm guidance on the
     # sample after each step (model_core.official.diffusion.arm_guidance), official models only
     guidance_kind: str = "remos"
@@ -318,6 +326,10 @@ class CleanupConfig:
     # m/s: the fastest the pelvis is lowered (and raised again) to keep planted feet within the
     # legs' reach; added to the body's own bob (the real partner's pelvis: up to 0.26 m/s)
     reach_drop_speed: float = 0.15
+    # beside an actor whose root moves slower than settle_speed (m/s), the reactor's root is
+    # low-passed over settle_seconds (a Gaussian sigma), so it stands instead of rocking; 0 = off
+    settle_speed: float = 0.15
+    settle_seconds: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 < self.contact_height <= self.release_height:

@@ -8,6 +8,8 @@ its own small config (`base.Repair`):
 - `KeepBoneLengths` (bones.py): a continued window's bones at the clip's lengths so far;
 - `JoinContinuedWindow` (join.py): a continued window carries on from its known frames;
 - `BoundRootPace` (pace.py): the root travels no faster than the windows or the actor allow;
+- `KeepClearance` (clearance.py): the reactor steps aside instead of walking through the actor;
+- `TravelForward` (travel.py): above a slow walk the reactor faces where it travels;
 - `HoldPlantedFeet` (feet.py): planted feet stay put while the network denoises around them;
 - `ContactGuidance` (contact.py): interacting hands pulled together;
 - `ReachPins` (reach.py): the body walks over to a pinned wrist, the arm bends onto it.
@@ -21,14 +23,16 @@ from __future__ import annotations
 from ..config import CleanupConfig, SamplerConfig
 from .base import Repair, RunContext, StepFix
 from .bones import KeepBoneLengths
+from .clearance import KeepClearance
 from .contact import ContactGuidance
 from .feet import HoldPlantedFeet
 from .join import JoinContinuedWindow
 from .pace import BoundRootPace, RootPace
 from .reach import ReachPins
+from .travel import TravelForward
 
 __all__ = ["Repair", "RunContext", "StepFix", "RootPace", "KeepBoneLengths", "JoinContinuedWindow",
-           "BoundRootPace", "HoldPlantedFeet", "ContactGuidance", "ReachPins", "attached_repairs"]
+           "BoundRootPace", "KeepClearance", "TravelForward", "HoldPlantedFeet", "ContactGuidance", "ReachPins", "attached_repairs"]
 
 
 def attached_repairs(sampler: SamplerConfig, cleanup: CleanupConfig) -> list[Repair]:
@@ -37,6 +41,10 @@ def attached_repairs(sampler: SamplerConfig, cleanup: CleanupConfig) -> list[Rep
     pace = RootPace.from_config(sampler)
     repairs: list[Repair] = [KeepBoneLengths(), JoinContinuedWindow(pace.walk if pace.bounded else 0.0),
                              BoundRootPace(pace)]
+    if sampler.clearance > 0:
+        repairs.append(KeepClearance(sampler.clearance))
+    if sampler.forward_speed > 0:
+        repairs.append(TravelForward(sampler.forward_speed))
     if sampler.plant_feet:
         repairs.append(HoldPlantedFeet(cleanup))
     if sampler.contact_guidance > 0:

@@ -75,6 +75,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         release = None if bound is None or not pinned else (root, bound)
     arms = arm_chains(skeleton, body_only=False)
     legs = leg_chains(skeleton)
+    left_first = skeleton.joint_names[legs[0][0]] == skeleton.left_hip if legs else True
     for i in range(len(flat)):
         sigma = cfg.smooth_seconds * fps
         flat[i] = smooth_tracks(flat[i], sigma)
@@ -84,6 +85,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             flat[i][:, hands] = flat[i][:, wrists] + rel
         if cfg.keep_bones:
             flat[i] = keep_bone_lengths(flat[i], skeleton.parents, skeleton.mirror_permutation)
+        if cfg.settle_seconds > 0 and cfg.settle_speed > 0:   # before the feet: they stand with it
+            flat[i] = settled_beside_still_actor(flat[i], actor, root, fps, cfg.settle_speed, cfg.settle_seconds)
         x = flat[i]
         if cfg.ground:   # first: a pin's reach depends on the shoulder's height
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
@@ -95,7 +98,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         plans = [None] * len(legs)
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
-                               cfg.step_height, _foot_keys(x, legs, mask, targets))
+                               cfg.step_height, _foot_keys(x, legs, mask, targets), left_first)
         if pinned or any(p is not None for p in plans):   # legs and low pins in reach: the body comes down
             low = pin_drop_need(x, arms, mask, targets, falloff) if pinned and cfg.ground else None
             speed = cfg.reach_drop_speed if bound is None else _drop_speed(x[:, root], bound, fps, cfg.reach_drop_speed)
@@ -107,6 +110,26 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         flat = np.stack([reach_pins(x, arms, mask, targets, falloff, hands) for x in flat])
         flat = ease_to_targets(flat, mask, targets, falloff)
     return flat.reshape(lead + flat.shape[-3:])
+
+
+def settled_beside_still_actor(x: np.ndarray, actor: np.ndarray, root: int, fps: float, speed: float,
+                               seconds: float) -> np.ndarray:
+    """One motion x (N, J, 3) whose root track is low-passed over `seconds` (a Gaussian sigma), all
+    joints moved with it, on the frames where the actor's root moves slower than `speed` m/s (over
+    half a second; blended in from twice that speed): beside someone standing, a person stands too,
+    shifting weight now and then, instead of rocking on the spot. An actor clip of other frames
+    (the floor's source only) settles nothing."""
+    walk = np.asarray(actor, np.float64)[:, root]
+    if len(walk) != len(x):   # an actor clip of other frames only gives the floor
+        return x
+    pace = np.linalg.norm(np.gradient(smooth_tracks(walk[:, None], 0.25 * fps)[:, 0], axis=0), axis=-1) * fps
+    still = np.clip((2.0 * speed - pace) / speed, 0.0, 1.0)
+    still = smooth_tracks(still[:, None, None], 0.25 * fps)[:, 0, 0]
+    if not still.any():
+        return x
+    track = x[:, root]
+    calm = smooth_tracks(track[:, None], seconds * fps)[:, 0]
+    return x + (still[:, None] * (calm - track))[:, None]
 
 
 def _drop_speed(root: np.ndarray, bound: np.ndarray, fps: float, speed: float) -> np.ndarray:

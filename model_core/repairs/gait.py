@@ -36,6 +36,7 @@ HEEL_OFF_BEHIND = 0.06       # ... on a foot this far behind the hip (blended in
 MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
 STANCE_DROP = 0.02           # metres it may be lowered for the model's standing stance (a wider one is drawn in)
 LIFT_SKEW = 0.8              # swing height peaks early (u ** skew = 0.5), as the knee flexes after toe-off
+TOE_OUT_DEGREES = 15.0       # a planted foot points at most this far off the pelvis's facing (people: 5-10)
 
 
 @dataclass
@@ -89,8 +90,9 @@ KEY_TOLERANCE = 0.03  # m: ... unless it is already this close
 
 def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor: dict[int, float],
                fps: float, start_speed: float, adjust_distance: float, step_height: float,
-               keys: list[FootKeys] | None = None) -> list[FootPlan]:
-    """A gait for the two legs (hip, knee, ankle, joints below) of one motion x (N, J, 3).
+               keys: list[FootKeys] | None = None, left_first: bool = True) -> list[FootPlan]:
+    """A gait for the two legs (hip, knee, ankle, joints below) of one motion x (N, J, 3), the left
+    leg first unless `left_first` is False (which way is the pelvis's front).
 
     floor maps foot joints to their floor level; a planted foot's lowest joint stands on it.
     start_speed (m/s): the pelvis travels faster than this, so the feet walk (stopping at
@@ -111,7 +113,9 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
     travel = np.clip((speed - 0.5 * start_speed) / start_speed, 0.0, 1.0)
     travel = travel * travel * (3 - 2 * travel)                        # 0 standing .. 1 travelling
 
-    feet = _wanted_feet(x, legs, floor, pelvis, across, travel, fps)
+    # the pelvis's forward: up crossed with the left-to-right axis
+    facing = np.stack([across[:, 1], -across[:, 0]], -1) * (1.0 if left_first else -1.0)
+    feet = _wanted_feet(x, legs, floor, pelvis, across, travel, fps, facing)
 
     track = [np.zeros((n, 3)) for _ in legs]
     held = [np.zeros((n,) + f[2].shape[1:]) for f in feet]
@@ -207,12 +211,13 @@ def _front(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], fps: floa
 
 
 def _wanted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor: dict[int, float],
-                 pelvis: np.ndarray, across: np.ndarray, travel: np.ndarray, fps: float
-                 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                 pelvis: np.ndarray, across: np.ndarray, travel: np.ndarray, fps: float,
+                 facing: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per leg, where the body wants the planted foot on each frame: (xz (N, 2), ankle height
     (N,), foot joints below the ankle relative to it (N, B, 3)). Under its hip, a little wider
     or narrower as the model stands, while travelling (`travel` 1); the model's own stance,
-    forward offset included, while standing (`travel` 0)."""
+    forward offset included, while standing (`travel` 0); the foot pointing within TOE_OUT_DEGREES
+    of the pelvis's `facing` (N, 2)."""
     n = len(x)
     hips = np.stack([x[:, leg[0]] for leg in legs])
     half_width = 0.5 * float(np.median(np.linalg.norm(hips[1] - hips[0], axis=-1)))
@@ -230,6 +235,8 @@ def _wanted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], flo
         side = travel * side_travel + (1 - travel) * side_stand
         want = pelvis + across * side[:, None] + ahead * ((1 - travel) * fore)[:, None]
         offsets = x[:, below] - x[:, ankle:ankle + 1]
+        if below:   # the foot points where the pelvis faces, within a natural turn-out
+            offsets = toward_facing(offsets, facing, TOE_OUT_DEGREES)
         if below and below[0] in floor:   # planted flat: ankle and toe at their floor levels
             ankle_y = np.full(n, floor[ankle])
             offsets = flat_foot(offsets, floor[below[0]] - floor[ankle])
@@ -341,6 +348,21 @@ def _rotate_between(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
     k = k / np.maximum(s, 1e-12)
     k, s, c = k[:, None], s[:, None], c[:, None]
     return v * c + np.cross(k, v) * s + k * (k * v).sum(-1, keepdims=True) * (1 - c)
+
+
+def toward_facing(offsets: np.ndarray, front: np.ndarray, limit_degrees: float) -> np.ndarray:
+    """Foot joints (N, B, 3) relative to the ankle, turned about the vertical so the toe (first) points
+    at most `limit_degrees` off `front` (N, 2), the floor-plane direction the body faces."""
+    toe = offsets[:, 0][:, [0, 2]]
+    toe_yaw = np.arctan2(toe[:, 0], toe[:, 1])
+    off = (toe_yaw - np.arctan2(front[:, 0], front[:, 1]) + np.pi) % (2 * np.pi) - np.pi
+    limit = np.radians(limit_degrees)
+    turn = np.clip(off, -limit, limit) - off                          # radians about the vertical
+    c, s = np.cos(turn)[:, None], np.sin(turn)[:, None]
+    out = offsets.copy()
+    out[..., 0] = c * offsets[..., 0] + s * offsets[..., 2]
+    out[..., 2] = -s * offsets[..., 0] + c * offsets[..., 2]
+    return out
 
 
 def flat_foot(offsets: np.ndarray, toe_rise: float) -> np.ndarray:

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..repairs.feet import detect_contacts, leg_chains
+from ..rig.solve import segment_closest_points
 from ..skeleton import Skeleton
 
 UP = 1
@@ -64,20 +65,8 @@ def pelvis_facing(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
 
 def segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
     """(...,) the shortest distance (m) between segments p1-q1 and p2-q2, all (..., 3), per row."""
-    p1, q1, p2, q2 = (np.asarray(v, np.float64) for v in (p1, q1, p2, q2))
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.maximum((d1 * d1).sum(-1), 1e-12)
-    e = np.maximum((d2 * d2).sum(-1), 1e-12)
-    b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
-    denom = a * e - b * b
-    # closest points of the two lines, then clamped onto the segments (Ericson, Real-Time Collision
-    # Detection 5.1.9): s on the first, t on the second
-    s = np.where(denom > 1e-12 * a * e, np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
-    t = (b * s + f) / e
-    s = np.where(t < 0, np.clip(-c / a, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / a, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    gap = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
-    return np.linalg.norm(gap, axis=-1)
+    on_first, on_second = segment_closest_points(p1, q1, p2, q2)
+    return np.linalg.norm(on_first - on_second, axis=-1)
 
 
 def floor_speed(track: np.ndarray, fps: float) -> np.ndarray:

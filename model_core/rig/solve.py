@@ -110,3 +110,22 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
         spread = num / den.clip(min=1e-12) * near
         out = out + spread * (1.0 - m)
     return out
+
+
+def segment_closest_points(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray,
+                           q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(on the first, on the second), each (..., 3): the closest points of segments p1-q1 and p2-q2
+    (all (..., 3), per row): the lines' closest points clamped onto the segments (Ericson,
+    Real-Time Collision Detection 5.1.9)."""
+    p1, q1, p2, q2 = (np.asarray(v, np.float64) for v in (p1, q1, p2, q2))
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.maximum((d1 * d1).sum(-1), 1e-12)
+    e = np.maximum((d2 * d2).sum(-1), 1e-12)
+    b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
+    denom = a * e - b * b
+    s = np.where(denom > 1e-12 * a * e, np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / e
+    s = np.where(t < 0, np.clip(-c / a, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / a, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    return p1 + d1 * s[..., None], p2 + d2 * t[..., None]
+

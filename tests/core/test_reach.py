@@ -172,7 +172,10 @@ def test_a_pin_below_the_arms_reach_is_reached_by_bending_the_knees():
     assert drop[30:51].min() > 0.03 and np.abs(drop[-3:]).max() < 1e-3
     assert np.abs(np.diff(out[:, root, 1])).max() <= 1.05 * cfg.reach_drop_speed / FPS
     feet = SKEL.indices(SKEL.feet)
-    np.testing.assert_allclose(out[:, feet], x[:, feet], atol=2e-3)   # planted where they stood
+    ankles = [j for j in feet if SKEL.joint_names[SKEL.parents[j]] not in SKEL.feet]
+    np.testing.assert_allclose(out[:, ankles], x[:, ankles], atol=2e-3)   # planted where they stood
+    # (the crude pose's toes point sideways: the planted feet turn in toward the facing, on the floor)
+    np.testing.assert_allclose(out[:, feet, 1], x[:, feet, 1], atol=2e-3)
     knee = SKEL.parents[SKEL.index(SKEL.feet[0])]
     hip = SKEL.parents[knee]
     bend = lambda y: np.linalg.norm(y[:, feet[0]] - y[:, hip], axis=-1)   # noqa: E731

@@ -524,7 +524,8 @@ def test_continued_windows_follow_one_another_and_keep_the_seeds(model, actor):
 def test_continued_windows_step_on_at_the_clip_so_fars_velocity(model, actor):
     """Each continuing window's first new frame is the clip's last frame plus its last step
     (body joints; no guidance or keys to move them afterwards): no jump where windows join."""
-    free = dict(long_clips="continue", continue_context=6, contact_guidance=0.0, guidance=0.0)
+    free = dict(long_clips="continue", continue_context=6, contact_guidance=0.0, guidance=0.0, clearance=0.0,
+                forward_speed=0.0)
     run = sampler(model, bound_root_speed=False, **free).run(actor, seed=1)
     body = run.run_to_end()[0][:, SKEL.body_indices].astype(np.float64)
     joins = [a + model.window for a in run.starts[:-1]]
