@@ -1,6 +1,6 @@
 """Motion-quality check: the product's pipeline on three actors, scored against real motion.
 
-The three actors of issue 9: the CMU pair's actor (`a.bvh`), the procedural demo actor
+The three actors: the CMU pair's actor (`a.bvh`), the procedural demo actor
 (`choreography.handshake_actor`) and a 10 s actor made by playing `a.bvh` forward and back.
 Each reactor is scored with `metrics.motion_quality` next to the actor's own numbers and the
 real reactor's (`b.bvh`), so a seam, jitter or sliding foot shows as a ratio to real motion;

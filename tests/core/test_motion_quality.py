@@ -1,4 +1,4 @@
-"""Clean motion by construction (issue 9): metrics, contact cleanup, and the starter on real actors.
+"""Clean motion by construction: metrics, contact cleanup, and the starter on real actors.
 
 The starter tests use few DDIM steps (fast, noisier than the default 50) and the targets of
 the issue, loosened only where noted; the replacement-only sampler this replaced failed every
@@ -213,9 +213,9 @@ def test_demo_actor_has_no_seams_and_no_crouch(starter, actors):
 
 def test_demo_reactor_moves_no_faster_than_the_issue_bound_in_any_seed(starter, actors):
     """The product's settings (DPM-Solver++, 5 steps), seeds 0-3: the demo actor is slow (12 mm/frame),
-    and the windows that each place the reactor farther away as it approaches used to walk it off
-    at 21 mm/frame (6 seeds), a one-frame pace letting a root's jitter pass for speed and the
-    cleanup raising the pelvis at 0.4 m/s (docs/results.md, session 15)."""
+    and windows that each place the reactor farther away as it approaches would walk it off at
+    21 mm/frame where a one-frame pace lets a root's jitter pass for speed, or where the cleanup
+    raises the pelvis at 0.4 m/s."""
     c = actors["demo"]
     limit = 1.5 * Q.score(c.actor, c.actor, SKEL).root_step_max
     generate = Q.pipeline_generator(starter)
