@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "tests" / "blender")]
+sys.path[:0] = [str(REPO), str(REPO / "tests"), str(REPO / "tests" / "blender")]
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
