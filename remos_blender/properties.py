@@ -5,6 +5,10 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
+from model_core.config import CleanupConfig, SamplerConfig
+from model_core.settings import QUALITIES as CORE_QUALITIES
+from model_core.settings import GenerationSettings
+
 from . import mapping_list
 
 
@@ -67,11 +71,9 @@ def _list_rig(context) -> None:
     mapping_list.fill_mapping_rows(context)
 
 
-QUALITIES = [   # model_core.settings.QUALITIES: a sampler and its denoising steps
-    ("FAST", "Fast", "DPM-Solver++ with 5 steps: a usable reaction with the fewest network calls"),
-    ("BALANCED", "Balanced", "DPM-Solver++ with 10 steps"),
-    ("BEST", "Best", "DDIM with 50 steps, the schedule the model card measures"),
-]
+_SAMPLER_NAMES = {"dpmpp2m": "DPM-Solver++", "ddim": "DDIM", "ddpm": "DDPM"}
+QUALITIES = [(name.upper(), name.title(), f"{_SAMPLER_NAMES.get(method, method)} with {steps} denoising steps")
+             for name, (method, steps) in CORE_QUALITIES.items()]   # model_core.settings.QUALITIES
 FRAME_RANGES = [
     ("ACTOR", "Actor's animation", "The frames the actor's action keys (or its NLA strips) span"),
     ("SCENE", "Scene range", "The scene's start to end frame"),
@@ -139,16 +141,16 @@ class REMOS_PG_settings(PropertyGroup):
                                  description="The model is the file below, not an installed one")
     checkpoint: StringProperty(name="Model file", subtype="FILE_PATH",
                                description="ReMoS checkpoint (.pt); empty uses the bundled starter model")
-    quality: EnumProperty(name="Quality", items=QUALITIES, default="FAST",
+    quality: EnumProperty(name="Quality", items=QUALITIES, default=GenerationSettings.quality.upper(),
                           description="Sampler and denoising steps: Fast, Balanced or Best")
-    hand_contact: BoolProperty(name="Hand contact", default=True,
+    hand_contact: BoolProperty(name="Hand contact", default=GenerationSettings.hand_contact,
                                description="Pull the reactor's hand to the actor's where the model says "
                                            "they touch (the model's contact guidance)")
-    cleanup: BoolProperty(name="Clean up", default=True,
+    cleanup: BoolProperty(name="Clean up", default=GenerationSettings.clean_up,
                           description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
                                       "feet; off gives the raw model output")
-    seed: IntProperty(name="Seed", default=0, min=0, description="Random seed (reuse it to repeat a result)")
-    variations: IntProperty(name="Variations", default=1, min=1, max=16,
+    seed: IntProperty(name="Seed", default=GenerationSettings.seed, min=0, description="Random seed (reuse it to repeat a result)")
+    variations: IntProperty(name="Variations", default=GenerationSettings.variations, min=1, max=16,
                             description="Samples generated at once, one action each")
     frame_range: EnumProperty(name="Frames", items=FRAME_RANGES, default="ACTOR",
                               description="Which frames to generate")
@@ -161,34 +163,34 @@ class REMOS_PG_settings(PropertyGroup):
                                       description="Use the reaction strengths stored with the model (the starter's "
                                                   "body 0.5, measured closest to real reactions, and hands 1); off: "
                                                   "the value below, for the whole reaction")
-    reaction_strength: FloatProperty(name="Reaction strength", default=1.0, min=0.0, soft_max=3.0, max=10.0,
+    reaction_strength: FloatProperty(name="Reaction strength", default=SamplerConfig.reaction_strength, min=0.0, soft_max=3.0, max=10.0,
                                      description="How strongly the reaction follows the actor (classifier-free "
                                                  "guidance; 1 = plain, more = follows the actor more, less = more "
                                                  "like the model's single-person motion; any value but 1 runs the "
                                                  "network twice per step; models without a 'no actor' input ignore it)")
-    guidance: FloatProperty(name="Guidance", default=1e-3, min=0.0, soft_max=0.1, precision=4,
+    guidance: FloatProperty(name="Guidance", default=SamplerConfig.guidance, min=0.0, soft_max=0.1, precision=4,
                             description="Spatial guidance strength pulling hands into contact "
                                         "(untouched: the model's)")
-    contact_guidance: FloatProperty(name="Contact guidance", default=0.4, min=0.0, max=1.0,
+    contact_guidance: FloatProperty(name="Contact guidance", default=SamplerConfig.contact_guidance, min=0.0, max=1.0,
                                     description="Share of the gap to the actor's nearest hand closed per "
                                                 "denoising step where the hands interact (untouched: the model's)")
-    contact_threshold: FloatProperty(name="Contact threshold", default=0.45, min=0.01, soft_max=1.0,
+    contact_threshold: FloatProperty(name="Contact threshold", default=SamplerConfig.contact_threshold, min=0.01, soft_max=1.0,
                                      unit="LENGTH",
                                      description="Wrist-to-partner distance below which guidance acts "
                                                  "(untouched: the model's)")
-    key_falloff: IntProperty(name="Key falloff", default=8, min=0, max=60,
+    key_falloff: IntProperty(name="Key falloff", default=SamplerConfig.constraint_falloff, min=0, max=60,
                              description="Model frames over which pins and keys ease in and out "
                                          "(untouched: the model's)")
-    relocation_speed: FloatProperty(name="Relocation speed", default=0.5, min=0.0, soft_max=3.0, precision=2,
+    relocation_speed: FloatProperty(name="Relocation speed", default=SamplerConfig.relocation_speed, min=0.0, soft_max=3.0, precision=2,
                                     description="m/s: the slowest pace at which the reactor walks over to where "
                                                 "the model's windows put it (untouched: the model's)")
     long_clips: EnumProperty(name="Long clips", items=LONG_CLIPS, default="MODEL",
                              description="Clips longer than the model's window (0.8 s for the starter)")
-    plan_steps: BoolProperty(name="Plan steps", default=True,
+    plan_steps: BoolProperty(name="Plan steps", default=CleanupConfig.steps,
                              description="Clean up: where the body travels the feet take planned steps "
                                          "(one planted, one swinging); off locks only the model's own "
                                          "foot contacts, so a gliding model glides (untouched: the model's)")
-    steps: IntProperty(name="Denoising steps", default=5, min=1, max=1000,
+    steps: IntProperty(name="Denoising steps", default=CORE_QUALITIES[GenerationSettings.quality][1], min=1, max=1000,
                        description="Denoising steps per stage (untouched: the quality's; DDPM runs every step)")
 
     pins: CollectionProperty(type=REMOS_PG_pin)

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..rig.solve import chain_lengths, soft_limit
 from ..rig.tracks import UP, rate_limited_above, smooth_tracks
+from ..rotations import axis_rotation
 
 CADENCE = (1.2, 0.6, 3.2)    # steps/s = a + b * speed (m/s), at most c: people's walk-to-run cadence
 SWING = (0.7, 0.14, 1.1)     # a step's swing in steps = a + b * speed, at most c (> 1: a flight phase)
@@ -358,11 +359,7 @@ def toward_facing(offsets: np.ndarray, front: np.ndarray, limit_degrees: float) 
     off = (toe_yaw - np.arctan2(front[:, 0], front[:, 1]) + np.pi) % (2 * np.pi) - np.pi
     limit = np.radians(limit_degrees)
     turn = np.clip(off, -limit, limit) - off                          # radians about the vertical
-    c, s = np.cos(turn)[:, None], np.sin(turn)[:, None]
-    out = offsets.copy()
-    out[..., 0] = c * offsets[..., 0] + s * offsets[..., 2]
-    out[..., 2] = -s * offsets[..., 0] + c * offsets[..., 2]
-    return out
+    return offsets @ np.swapaxes(axis_rotation("Y", np.degrees(turn)), -1, -2)
 
 
 def flat_foot(offsets: np.ndarray, toe_rise: float) -> np.ndarray:

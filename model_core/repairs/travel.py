@@ -5,7 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rig.tracks import FLOOR_PLANE, UP, dilated, smooth_tracks
+from ..rig.tracks import FLOOR_PLANE, dilated, smooth_tracks
+from ..rotations import axis_rotation
 from ..skeleton import Skeleton
 from .base import RunContext, StepFix
 
@@ -16,12 +17,12 @@ FULL_DEGREES = 90.0      # ... and one this far off (sideways, backwards) is tur
 
 
 def facing_yaw(x: np.ndarray, skeleton: Skeleton, body: bool = True) -> np.ndarray:
-    """(N,) yaw (radians about Y, atan2 of the floor-plane x and z) of the pelvis's forward: the hip
-    joints' left-right axis crossed with up."""
+    """(..., N) yaw (radians about Y, atan2 of the floor-plane x and z) of the pelvis's forward in
+    motions x (..., N, J, 3): the hip joints' left-right axis crossed with up."""
     names = skeleton.body_names if body else skeleton.joint_names
-    across = x[:, names.index(skeleton.left_hip)] - x[:, names.index(skeleton.right_hip)]
+    across = x[..., names.index(skeleton.left_hip), :] - x[..., names.index(skeleton.right_hip), :]
     forward = np.cross(across, np.array([0.0, 1.0, 0.0]))
-    return np.arctan2(forward[:, 0], forward[:, 2])
+    return np.arctan2(forward[..., 0], forward[..., 2])
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -56,12 +57,8 @@ def _eased_angle(turn: np.ndarray, fps: float) -> np.ndarray:
 
 def turned(x: np.ndarray, yaw: np.ndarray, pivot: int) -> np.ndarray:
     """Motion x (N, J, 3) turned by yaw (N,) radians about the vertical through joint `pivot` on each frame."""
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    rel = x - x[:, pivot:pivot + 1]
-    out = x.copy()
-    out[..., 0] = x[:, pivot:pivot + 1, 0] + c * rel[..., 0] + s * rel[..., 2]
-    out[..., 2] = x[:, pivot:pivot + 1, 2] - s * rel[..., 0] + c * rel[..., 2]
-    return out
+    centre = x[:, pivot:pivot + 1]
+    return centre + (x - centre) @ np.swapaxes(axis_rotation("Y", np.degrees(yaw)), -1, -2)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,10 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..repairs.feet import detect_contacts, leg_chains
+from ..motion.dataset import mirror_positions
+from ..repairs.travel import facing_yaw
 from ..rig.solve import segment_closest_points
+from ..rotations import axis_rotation
 from ..skeleton import Skeleton
 
 UP = 1
@@ -55,12 +58,10 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def pelvis_facing(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
-    """(..., F, 3) unit floor-plane forward of the pelvis: the hip joints' left-right axis crossed with up."""
-    p = np.asarray(positions, np.float64)
-    across = p[..., skeleton.index(skeleton.left_hip), :] - p[..., skeleton.index(skeleton.right_hip), :]
-    forward = np.cross(across, np.array([0.0, 1.0, 0.0]))
-    forward[..., UP] = 0.0
-    return _unit(forward)
+    """(..., F, 3) unit floor-plane forward of the pelvis (`repairs.travel.facing_yaw`, the direction the
+    forward-travel repair turns the reactor to)."""
+    yaw = facing_yaw(np.asarray(positions, np.float64), skeleton, body=False)
+    return np.stack([np.sin(yaw), np.zeros_like(yaw), np.cos(yaw)], -1)
 
 
 def segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -232,11 +233,9 @@ def hand_distance_out(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton
 
 # ---- actors ------------------------------------------------------------------------------------
 def mirror(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
-    """The clip mirrored left-right: x negated (about the plane x = 0) and left/right joints swapped
-    (`Skeleton.mirror_permutation`), so the mirrored clip is a valid body on the same skeleton."""
-    p = np.asarray(positions, np.float64)[..., skeleton.mirror_permutation, :].copy()
-    p[..., 0] *= -1.0
-    return p
+    """The clip mirrored left-right (`motion.dataset.mirror_positions`: x negated, sides swapped), a
+    valid body on the same skeleton."""
+    return mirror_positions(np.asarray(positions, np.float64), skeleton)
 
 
 def turn(positions: np.ndarray, degrees: float, pivot: np.ndarray | None = None) -> np.ndarray:
@@ -245,9 +244,7 @@ def turn(positions: np.ndarray, degrees: float, pivot: np.ndarray | None = None)
     p = np.asarray(positions, np.float64)
     pivot = np.array(p.reshape(-1, p.shape[-2], 3)[0, 0] if pivot is None else pivot, np.float64)
     pivot[UP] = 0.0
-    a = np.radians(degrees)
-    rot = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
-    return (p - pivot) @ rot.T + pivot
+    return (p - pivot) @ axis_rotation("Y", degrees).T + pivot
 
 
 @dataclass(frozen=True)

@@ -181,24 +181,25 @@ def test_zip_holds_one_checkpoint_and_stays_small(built_zip):
     assert built_zip.stat().st_size <= 3_000_000, f"{built_zip.stat().st_size / 1e6:.2f} MB"
 
 
-def test_a_manifest_that_lists_wheels_itself_is_refused(tmp_path):
+def _repo_with_manifest(tmp_path, old: str, new: str):
+    """A minimal repository whose manifest is the project's with `old` replaced by `new`."""
     repo = tmp_path / "repo"
     for part in ("remos_blender", "model_core"):
         (repo / part).mkdir(parents=True)
         (repo / part / "__init__.py").write_text('__version__ = "0.1.0"\n')
     text = (REPO / "addon_manifest.toml").read_text()
-    (repo / "addon_manifest.toml").write_text(text.replace("[permissions]", 'wheels = ["./wheels/x-1-py3-none-any.whl"]\n\n[permissions]'))
+    (repo / "addon_manifest.toml").write_text(text.replace(old, new))
+    return repo
+
+
+def test_a_manifest_that_lists_wheels_itself_is_refused(tmp_path):
+    repo = _repo_with_manifest(tmp_path, "[permissions]", 'wheels = ["./wheels/x-1-py3-none-any.whl"]\n\n[permissions]')
     with pytest.raises(build_extension.BuildError, match="wheels"):
         build_extension.build(tmp_path / "out", repo=repo)
 
 
 def test_validator_rejects_a_bad_manifest(tmp_path):
-    repo = tmp_path / "repo"
-    for part in ("remos_blender", "model_core"):
-        (repo / part).mkdir(parents=True)
-        (repo / part / "__init__.py").write_text('__version__ = "0.1.0"\n')
-    text = (REPO / "addon_manifest.toml").read_text()
-    (repo / "addon_manifest.toml").write_text(text.replace('type = "add-on"', 'type = "addon"'))
+    repo = _repo_with_manifest(tmp_path, 'type = "add-on"', 'type = "addon"')
     with pytest.raises(build_extension.BuildError, match="type"):
         build_extension.build(tmp_path / "out", repo=repo)
 

@@ -71,3 +71,15 @@ def cmu_six_channel_cm(cmu: BvhMotion, frames: slice = slice(1, 121)) -> BvhMoti
     skeleton = dataclasses.replace(sk, offsets=sk.offsets * (CMU_UNIT_M / 0.01),
                                    channels=tuple(() if e else six for e in sk.end_sites))
     return motion_from_positions(skeleton, world, 1.0, cmu.frame_time)
+
+
+def chain_bvh(depth: int, root: str = "j0", frames: int = 1) -> str:
+    """A BVH of one joint chain `depth` joints deep, every channel 0 on each of `frames` frames."""
+    lines = ["HIERARCHY", f"ROOT {root}", "{", "OFFSET 0 0 0", "CHANNELS 6 Xposition Yposition Zposition "
+             "Zrotation Yrotation Xrotation"]
+    for k in range(1, depth):
+        lines += [f"JOINT j{k}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Yrotation Xrotation"]
+    lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * depth
+    values = " ".join(["0"] * (6 + 3 * (depth - 1)))
+    return "\n".join(lines + ["MOTION", f"Frames: {frames}", "Frame Time: 0.0333333"] + [values] * frames) + "\n"
+

@@ -6,6 +6,8 @@ import math
 import numpy as np
 import pytest
 
+from bvh_variants import chain_bvh
+
 from model_core.motion.bvh import (
     CMU_UNIT_M, BvhError, format_bvh, forward_kinematics, joint_positions_for, motion_from_positions,
     parse_bvh, read_bvh, write_bvh,
@@ -262,25 +264,14 @@ def test_bad_files_give_clear_errors(tmp_path):
         parse_bvh("HIERARCHY ROOT a { OFFSET 0 0 0 }")
 
 
-def _chain_bvh(depth: int) -> str:
-    """A BVH of one joint chain `depth` joints deep (one frame)."""
-    lines = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0", "CHANNELS 6 Xposition Yposition Zposition "
-             "Zrotation Yrotation Xrotation"]
-    for k in range(1, depth):
-        lines += [f"JOINT j{k}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Yrotation Xrotation"]
-    lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * depth
-    values = " ".join(["0"] * (6 + 3 * (depth - 1)))
-    return "\n".join(lines + ["MOTION", "Frames: 1", "Frame Time: 0.0333333", values]) + "\n"
-
-
 def test_deep_hierarchies_are_refused_when_read_and_written_without_recursion():
     """A 1500-deep chain: the reader refuses it in one line (before any sampling); the writer has no
     recursion to run out of (it used to die with RecursionError after sampling)."""
     from model_core.motion.bvh import MAX_DEPTH, BvhMotion, BvhSkeleton
 
     with pytest.raises(BvhError, match=f"nested {MAX_DEPTH + 1} deep"):
-        parse_bvh(_chain_bvh(1500))
-    shallow = parse_bvh(_chain_bvh(MAX_DEPTH - 1))
+        parse_bvh(chain_bvh(1500))
+    shallow = parse_bvh(chain_bvh(MAX_DEPTH - 1))
     again = parse_bvh(format_bvh(shallow)).skeleton
     assert again.names == shallow.skeleton.names and again.parents == shallow.skeleton.parents
     names = tuple(f"j{k}" for k in range(1500))
@@ -292,7 +283,7 @@ def test_deep_hierarchies_are_refused_when_read_and_written_without_recursion():
 
 
 def test_a_utf8_bom_is_read(tmp_path):
-    plain = _chain_bvh(3)
+    plain = chain_bvh(3)
     path = tmp_path / "bom.bvh"
     path.write_bytes(b"\xef\xbb\xbf" + plain.encode())
     assert read_bvh(path).skeleton.names == parse_bvh(plain).skeleton.names

@@ -22,6 +22,8 @@ import numpy as np
 import pytest
 import torch
 
+from bvh_variants import chain_bvh
+
 from model_core import __main__ as cli
 from model_core.motion.bvh import CMU_UNIT_M, joint_positions_for, read_bvh
 from model_core.safe_io import OutputError, atomic_outputs
@@ -191,16 +193,6 @@ def _bvh_with_nan(text: str, frame: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _deep_bvh(depth: int) -> str:
-    lines = ["HIERARCHY", "ROOT Hips", "{", "OFFSET 0 0 0", "CHANNELS 6 Xposition Yposition Zposition "
-             "Zrotation Yrotation Xrotation"]
-    for k in range(1, depth):
-        lines += [f"JOINT j{k}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Yrotation Xrotation"]
-    lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * depth
-    return "\n".join(lines + ["MOTION", "Frames: 2", "Frame Time: 0.0333333"]
-                     + [" ".join(["0"] * (6 + 3 * (depth - 1)))] * 2) + "\n"
-
-
 def _cases(inputs, tmp_path) -> dict:
     """name -> (make argv (creates its files in tmp_path), exit code, words the message must contain)."""
     text, bvh = inputs["text"], inputs["bvh"]
@@ -257,7 +249,7 @@ def _cases(inputs, tmp_path) -> dict:
     add("frames 0", lambda: _generate(inputs, tmp_path, actor=bvh_file("f0.bvh", _cut_bvh(text, 0))), ["no frames"])
     add("channel count", lambda: _generate(inputs, tmp_path, actor=bvh_file(
         "chan.bvh", _cut_bvh(text, 8).replace("CHANNELS 6", "CHANNELS 60", 1))), ["declares 60 channels"])
-    add("BVH 1500 deep", lambda: _generate(inputs, tmp_path, actor=bvh_file("deep.bvh", _deep_bvh(1500))),
+    add("BVH 1500 deep", lambda: _generate(inputs, tmp_path, actor=bvh_file("deep.bvh", chain_bvh(1500, root="Hips", frames=2))),
         ["nested 257 deep", "damaged"])
     for name, mapping, needles in (
             ("mapping Hips and Head swapped", {"Hips": "Head", "Head": "Hips"}, ["no plausible body", "Hips"]),

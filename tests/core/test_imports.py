@@ -8,10 +8,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 # remos_blender -> model_core: the generation path, checkpoints, the rig wing (rig.*), and
-# settings (the one settings object the CLI shares), skeleton (the joint-set type the mapping
+# settings and config (the one settings object the CLI shares, and the defaults the panel shows), skeleton (the joint-set type the mapping
 # speaks), normalization (the Y-up/Z-up axis convention), devices (the one device resolver),
 # threads (the one CPU-thread default), rotations (the quaternion and Euler math the bake writes).
-ALLOWED_CORE = {"pipeline", "settings", "checkpoint", "skeleton", "normalization", "rotations", "devices", "threads"}
+ALLOWED_CORE = {"pipeline", "settings", "config", "checkpoint", "skeleton", "normalization", "rotations", "devices", "threads"}
 # Checkpoint import of the authors' released weights (Add model... in the preferences).
 ALLOWED_MODULES = {"model_core.official.importer", "model_core.official.release"}
 # The demo script (python -m remos_blender.demo) keys its actor with model_core's choreography and
