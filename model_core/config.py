@@ -213,6 +213,10 @@ class SamplerConfig:
     # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
     # closed on each body step where the interaction masks mark contact (arm IK keeps bones); 0 = off
     contact_guidance: float = 0.4
+    # reach timing: a hand the actor holds out toward the reactor is met by the reactor's nearer
+    # hand, palm on palm, for as long as it is held out, eased in before and out after; the body
+    # steps over where it is out of reach (`repairs.timing`). False = the network's own timing
+    reach_timing: bool = True
     # classifier-free guidance on the actor (models with model.null_actor): 1 = plain
     # conditional sampling, > 1 follows the actor more, 0 ignores it
     reaction_strength: float = 1.0

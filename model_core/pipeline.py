@@ -5,15 +5,18 @@ both call, shaped like a diffusers pipeline around its scheduler: the pipeline o
 around the denoising loop, `sampler.ReactionSampler` owns the loop. The stages, in order:
 
 1. `resample_in`: the actor's frames -> model frames covering the WHOLE clip (the last model
-   frame may sit just past the clip's end, clamped), so no actor frame is left out.
+   frame may sit just past the clip's end, clamped), so no actor frame is left out; the actor
+   (and the pins and keys) moved down onto the training data's floor (`floor_lift`).
 2. `model_constraints`: pins and keys at the actor's frames -> model frames (a pin stays on
    every model frame inside its run, a key moves whole to the nearest model frame).
 3. `run`: the sampler's generator (Progress per denoising step; close it to cancel), with the
    repairs the sampler config asks for attached (`repairs.attached_repairs`: bone lengths,
-   continued-window join, root pace, planted feet, contact guidance, reach to pins).
-4. `resample_out`: model frames -> the actor's frames (same fps, same frame count).
+   continued-window join, root pace, reach timing, clearance, forward travel, planted feet,
+   contact guidance, reach to pins).
+4. `raw`: model frames -> the actor's frames (same fps, same frame count), lifted back onto the
+   actor's floor.
 5. `cleanup`: each callable in `cleanup_stages`, in order, on (K, F, J, 3) joints at the
-   actor's frames (contact, floor and key-easing passes plug in here).
+   actor's frames (the contact cleanup, then the offered hands met again).
 6. `fit`: to the target rig's segment lengths (`rig.fit.fit_to_rig`), meeting the pins and keys
    exactly; without a target rig the pinned/keyed joints are set onto their targets.
 
@@ -30,8 +33,10 @@ from .config import CleanupConfig, ConfigError, SamplerConfig
 from .limits import (DEFAULT_LIMITS, InputError, Limits, check_finite_positions, check_finite_result, check_steps,
                      estimate_sampling_bytes, model_frame_count)
 from .motion.resample import frame_times, resample_constraints, sample_at
+from .motion.single import off_floor
 from .repairs import RootPace, attached_repairs
 from .repairs.cleanup import contact_cleanup
+from .repairs.timing import ReachTiming, offered_hands_cleanup
 from .rig.fit import body_height, fit_to_rig
 from .sampler import Constraints, ContinuedRun, Progress, ReactionSampler, SamplingRun
 from .skeleton import Skeleton
@@ -118,6 +123,8 @@ class ReactionPipeline:
         if cleanup.enabled:  # smoothing, bones, floor, planted feet, eased pins/keys
             falloff = sampler.constraint_falloff / self.fps
             self.cleanup_stages.append(contact_cleanup(cleanup, falloff, RootPace.from_config(sampler)))
+            if any(isinstance(r, ReachTiming) for r in self.sampler.repairs):   # hands met again after it
+                self.cleanup_stages.append(offered_hands_cleanup())
 
     @property
     def skeleton(self) -> Skeleton:
@@ -167,9 +174,14 @@ class ReactionPipeline:
         pair = None if targets is None else (targets.mask, targets.positions)
         return np.stack([fit_to_rig(j, request.rest, self.skeleton, pair) for j in joints])
 
+    def raw(self, results: np.ndarray, request: ReactionRequest) -> np.ndarray:
+        """(K, F, J, 3) the sampler's (K, M, J, 3) output at the actor's frames, on the actor's floor
+        (`floor_lift`): the reactor before the cleanup and the fit."""
+        return self.resample_out(results, request.frames, request.fps) + self.floor_lift(request)
+
     def finish(self, results: np.ndarray, request: ReactionRequest) -> np.ndarray:
         """Stages 4-6 on the sampler's (K, M, J, 3) output."""
-        joints = self.resample_out(results, request.frames, request.fps)
+        joints = self.raw(results, request)
         self.check_result(joints, request)
         return self.fit(self.cleanup(joints, request), request)
 
@@ -218,11 +230,22 @@ class ReactionPipeline:
             raise HeightError(role, height, low, high)
         return height
 
+    def floor_lift(self, request: ReactionRequest) -> np.ndarray:
+        """(3,) the shift (m, along Y) from the training data's floor to the actor's
+        (`motion.single.off_floor`: none within the training data's own spread): the network samples
+        beside an actor on the floor it learned, and the reactor it makes is lifted onto the actor's,
+        so a file whose floor is not at zero gets a reactor on its floor, cleanup or not."""
+        return np.array([0.0, off_floor(request.actor, self.skeleton), 0.0])
+
     def run(self, request: ReactionRequest) -> "PipelineRun":
         """Prepare a run (checks the inputs; nothing is sampled until it is iterated)."""
         self.check(request)
-        actor = self.resample_in(request.actor, request.fps)
-        constraints = self.model_constraints(request.targets, request.fps)
+        lift = self.floor_lift(request)
+        actor = self.resample_in(np.asarray(request.actor, np.float64) - lift, request.fps)
+        targets = request.targets
+        if targets is not None:
+            targets = Constraints(np.asarray(targets.mask), np.asarray(targets.positions, np.float64) - lift)
+        constraints = self.model_constraints(targets, request.fps)
         try:
             sampling = self.sampler.run(actor, constraints=constraints, variations=self.config.variations,
                                         seed=self.config.seed)

@@ -187,7 +187,7 @@ def build_configs(settings: GenerationSettings, model, *, window_batch: int | No
     method, steps = QUALITIES[settings.quality]
     sampler = dataclasses.replace(model.config.sampler, method=method, steps=steps)
     if not settings.hand_contact:
-        sampler = dataclasses.replace(sampler, contact_guidance=0.0)
+        sampler = dataclasses.replace(sampler, contact_guidance=0.0, reach_timing=False)
     if settings.reaction_strength is not None:   # the user's strength is the whole reaction's
         sampler = sampler.at_strength(settings.reaction_strength)
     sampler_values = settings.section_overrides("sampler")

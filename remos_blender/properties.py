@@ -144,8 +144,8 @@ class REMOS_PG_settings(PropertyGroup):
     quality: EnumProperty(name="Quality", items=QUALITIES, default=GenerationSettings.quality.upper(),
                           description="Sampler and denoising steps: Fast, Balanced or Best")
     hand_contact: BoolProperty(name="Hand contact", default=GenerationSettings.hand_contact,
-                               description="Pull the reactor's hand to the actor's where the model says "
-                                           "they touch (the model's contact guidance)")
+                               description="Meet a hand the actor holds out, and pull the reactor's hand "
+                                           "to the actor's where the model says they touch")
     cleanup: BoolProperty(name="Clean up", default=GenerationSettings.clean_up,
                           description="Smooth, keep bone lengths, stand on the actor's floor and plant the "
                                       "feet; off gives the raw model output")

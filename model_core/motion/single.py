@@ -129,10 +129,27 @@ def cc_to_cmu(motion: BvhMotion, skeleton: Skeleton) -> np.ndarray:
 PLANTED_JOINT_HEIGHT_M = 0.03
 
 
+# the training data's own spread of that height (the CMU pair's planted joints: 2-5 cm)
+FLOOR_TOLERANCE_M = 0.03
+
+
+def floor_offset(positions: np.ndarray, skeleton: Skeleton) -> float:
+    """How far (m, along Y) a clip's floor is above the training data's: the 5th percentile of its lowest
+    foot joint's height per frame, less `PLANTED_JOINT_HEIGHT_M`."""
+    feet = np.asarray(positions, np.float64)[:, skeleton.indices(skeleton.feet), 1].min(axis=1)
+    return float(np.percentile(feet, 5) - PLANTED_JOINT_HEIGHT_M)
+
+
+def off_floor(positions: np.ndarray, skeleton: Skeleton) -> float:
+    """`floor_offset`, or 0 where the clip's floor is within the training data's own spread of it
+    (`FLOOR_TOLERANCE_M`): such a clip already stands where the network learned to stand."""
+    offset = floor_offset(positions, skeleton)
+    return offset if abs(offset) > FLOOR_TOLERANCE_M else 0.0
+
+
 def _ground(positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     """Shift a clip vertically so a planted foot's lowest joint is `PLANTED_JOINT_HEIGHT_M` up."""
-    feet = positions[:, skeleton.indices(skeleton.feet), 1].min(axis=1)
-    return positions - np.array([0.0, np.percentile(feet, 5) - PLANTED_JOINT_HEIGHT_M, 0.0])
+    return positions - np.array([0.0, floor_offset(positions, skeleton), 0.0])
 
 
 def load_solo_takes(root: str | Path, skeleton: Skeleton) -> list[SoloTake]:

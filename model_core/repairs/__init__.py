@@ -8,6 +8,7 @@ its own small config (`base.Repair`):
 - `KeepBoneLengths` (bones.py): a continued window's bones at the clip's lengths so far;
 - `JoinContinuedWindow` (join.py): a continued window carries on from its known frames;
 - `BoundRootPace` (pace.py): the root travels no faster than the windows or the actor allow;
+- `ReachTiming` (timing.py): a hand the actor offers is met by the reactor's, for as long as it is offered;
 - `KeepClearance` (clearance.py): the reactor steps aside instead of walking through the actor;
 - `TravelForward` (travel.py): above a slow walk the reactor faces where it travels;
 - `HoldPlantedFeet` (feet.py): planted feet stay put while the network denoises around them;
@@ -16,7 +17,7 @@ its own small config (`base.Repair`):
 
 `attached_repairs` is the list a sampler config asks for. The after-run cleanup
 (`cleanup.clean_reaction`: smoothing, bone lengths, floor, planted or stepping feet) is the
-pipeline's `cleanup` stage.
+pipeline's `cleanup` stage; `timing.offered_hands_cleanup` then meets the offered hands again.
 """
 from __future__ import annotations
 
@@ -29,10 +30,11 @@ from .feet import HoldPlantedFeet
 from .join import JoinContinuedWindow
 from .pace import BoundRootPace, RootPace
 from .reach import ReachPins
+from .timing import ReachTiming
 from .travel import TravelForward
 
 __all__ = ["Repair", "RunContext", "StepFix", "RootPace", "KeepBoneLengths", "JoinContinuedWindow",
-           "BoundRootPace", "KeepClearance", "TravelForward", "HoldPlantedFeet", "ContactGuidance", "ReachPins", "attached_repairs"]
+           "BoundRootPace", "KeepClearance", "TravelForward", "HoldPlantedFeet", "ContactGuidance", "ReachTiming", "ReachPins", "attached_repairs"]
 
 
 def attached_repairs(sampler: SamplerConfig, cleanup: CleanupConfig) -> list[Repair]:
@@ -41,6 +43,8 @@ def attached_repairs(sampler: SamplerConfig, cleanup: CleanupConfig) -> list[Rep
     pace = RootPace.from_config(sampler)
     repairs: list[Repair] = [KeepBoneLengths(), JoinContinuedWindow(pace.walk if pace.bounded else 0.0),
                              BoundRootPace(pace)]
+    if sampler.reach_timing:
+        repairs.append(ReachTiming(pace.approach))
     if sampler.clearance > 0:
         repairs.append(KeepClearance(sampler.clearance))
     if sampler.forward_speed > 0:

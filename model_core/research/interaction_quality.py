@@ -220,14 +220,16 @@ def hand_out(actor: np.ndarray, skeleton: Skeleton, fraction: float = HAND_OUT_F
 
 def hand_distance_out(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton) -> float:
     """Hand distance while the actor's hand is out (m): the median over the frames where an actor hand
-    is out (`hand_out`) of the distance from that actor wrist to the reactor's nearest wrist; NaN when
-    the actor's hand is never out."""
+    is out (`hand_out`) of the distance from that hand's palm centre to the reactor's nearest palm
+    centre (`repairs.timing.palm_centres`: palms that touch score a few cm, wrists of a handshake sit
+    about a hand apart); NaN when the actor's hand is never out."""
+    from ..repairs.timing import palm_centres
+
     r, a = np.asarray(reactor, np.float64), np.asarray(actor, np.float64)
     out = hand_out(a, skeleton)
     if not out.any():
         return float("nan")
-    wrists = skeleton.indices([skeleton.left_wrist, skeleton.right_wrist])
-    gaps = np.linalg.norm(a[:, wrists, None] - r[:, None, wrists], axis=-1).min(-1)   # (F, 2) actor wrist -> nearest
+    gaps = np.linalg.norm(palm_centres(a, skeleton)[:, :, None] - palm_centres(r, skeleton)[:, None], axis=-1).min(-1)
     return float(np.median(gaps[out]))
 
 
@@ -393,7 +395,7 @@ def interaction_report(model, actors: list[Clip], seeds: tuple[int, ...] = (0, 1
             request = ReactionRequest(np.asarray(clip.actor, np.float64), float(clip.fps))
             run = pipe.run(request)
             cleaned = run.run_to_end()[0]
-            raw = pipe.resample_out(run.sampling.result, request.frames, request.fps)[0]
+            raw = pipe.raw(run.sampling.result, request)[0]
             rows.append(Row(clip.name, f"seed {seed}", motion_metrics(cleaned, clip, skeleton, raw, real)))
         if file is not None:
             print(f"  {clip.name}: done", file=sys.stderr, flush=True)

@@ -185,10 +185,11 @@ def test_hand_out_sees_an_arm_reaching_forward_only():
 
 def test_hand_distance_while_the_actors_hand_is_out():
     actor = arm_forward(standing(30), slice(10, 20))
-    wrist = SKEL.index("RightHand")
-    # a reactor facing the actor 1.5 m ahead, whose left wrist is 5 cm from the actor's out hand
+    from model_core.repairs.timing import palm_centres
+
+    # a reactor facing the actor 1.5 m ahead, whose left palm is 5 cm from the actor's out palm
     reactor = iq.turn(standing(30), 180.0) + [0, 0, 1.5]
-    shift = actor[:, wrist] + [0, 0, 0.05] - reactor[:, SKEL.index("LeftHand")]
+    shift = palm_centres(actor, SKEL)[:, 1] + [0, 0, 0.05] - palm_centres(reactor, SKEL)[:, 0]
     reactor[:, joints_below("LeftHand")] += shift[:, None]
     assert iq.hand_distance_out(reactor, actor, SKEL) == pytest.approx(0.05)
     assert np.isnan(iq.hand_distance_out(reactor, standing(30), SKEL))       # the actor's hand is never out
