@@ -3,7 +3,10 @@
 Baking turns joint positions into bone rotations, so the rig's own segment lengths decide
 where its joints land. Giving the baker joints that already have the rig's lengths (and hit
 the pins and keys) makes what is baked what was asked for: pinned joints and keyed poses
-come out exactly instead of being off by the model-vs-rig proportion difference.
+come out exactly instead of being off by the model-vs-rig proportion difference. The rig's own
+hip and shoulder girdles are kept (a motion skeleton whose hips or clavicles sit elsewhere would
+otherwise hang the rig's legs or arms from points its pelvis and chest cannot reach), and the
+ankles keep the motion's floor-plane paths, so planted feet stay planted.
 """
 from __future__ import annotations
 
@@ -53,6 +56,174 @@ def body_height(points: np.ndarray, skeleton: Skeleton) -> float:
     return trunk + max(legs, default=0.0)
 
 
+# an ankle keeps the motion's floor-plane path where the rig's leg would shift it by less than the
+# first share of the leg's reach (thigh + shin), fading out by the second
+ANKLE_PATH_FADE = (0.5, 1.0)
+# the shoulder girdle: how far the clavicles lift with the arm (an arm raised past
+# CLAVICLE_LIFT_START degrees from hanging lifts its clavicle by CLAVICLE_LIFT_SHARE of the rest),
+# and how far the chest turns from the pelvis about the trunk at most
+CLAVICLE_LIFT_START = 60.0
+CLAVICLE_LIFT_SHARE = 0.25
+CHEST_TWIST_MAX_DEGREES = 35.0
+# the motion's shoulder line counts (for the chest's turn from the pelvis) as its length's share of
+# the two shoulders' distances from the chest rises through this range (a clear line: about 0.9)
+SHOULDER_LINE_CLEAR = (0.5, 0.8)
+
+
+def _frame(primary: np.ndarray, secondary: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) right-handed frames with columns [primary, secondary made orthogonal, their
+    cross], all unit; `fallback` (3, 3) where the two vectors are degenerate or parallel."""
+    x = primary / np.maximum(np.linalg.norm(primary, axis=-1, keepdims=True), 1e-12)
+    y = secondary - (secondary * x).sum(-1, keepdims=True) * x
+    ny = np.linalg.norm(y, axis=-1, keepdims=True)
+    ok = (np.linalg.norm(primary, axis=-1) > 1e-9) & (ny[..., 0] > 1e-9 * np.maximum(
+        np.linalg.norm(secondary, axis=-1), 1e-300))
+    y = y / np.maximum(ny, 1e-12)
+    out = np.stack([x, y, np.cross(x, y)], axis=-1)
+    return np.where(ok[..., None, None], out, fallback)
+
+
+def _path(parents, joint: int, anchor: int) -> list[int]:
+    """Joints from just below `anchor` down to `joint` (anchor an ancestor of joint)."""
+    path = [joint]
+    while parents[path[-1]] != anchor:
+        path.append(int(parents[path[-1]]))
+    return path[::-1]
+
+
+def _girdles(skeleton: Skeleton, rest: np.ndarray) -> list[tuple[int, int, tuple[int, int], bool]]:
+    """(anchor, trunk joint, (left, right) limb roots, follows the model's lift) per girdle: the
+    pelvis (the root; the first joint up the trunk off it in the rest; the hips; rigid) and the
+    shoulder girdle (the joint both arms branch from; the first joint down the trunk off it in
+    the rest; the shoulders; the clavicles lift with the model)."""
+    parents = skeleton.parents
+    chain = lambda j: [j] + chain(parents[j]) if j >= 0 else []  # noqa: E731  (j up to the root)
+    lh, rh = skeleton.index(skeleton.left_hip), skeleton.index(skeleton.right_hip)
+    ls, rs = skeleton.index(skeleton.left_shoulder), skeleton.index(skeleton.right_shoulder)
+    common = set(chain(ls)) & set(chain(rs))
+    chest = max(common) if common else -1
+    root = skeleton.index(skeleton.root)
+    if chest <= 0 or chest in (ls, rs) or root not in set(chain(lh)) & set(chain(rh)):
+        return []
+    trunk = chain(chest)[::-1]                      # root .. chest
+    reach = max((float(np.linalg.norm(np.diff(rest[p], axis=0), axis=-1).sum()) for p in _legs(skeleton)),
+                default=0.0)
+    off = lambda a, b: np.linalg.norm(rest[a] - rest[b]) > 0.02 * max(reach, 1e-9)  # noqa: E731
+    up = next((j for j in trunk[1:] if off(j, root)), chest)
+    down = next((j for j in trunk[-2::-1] if off(j, chest)), root)
+    return [(root, up, (lh, rh), False), (chest, down, (ls, rs), True)]
+
+
+def _place_girdles(out: np.ndarray, joints: np.ndarray, rest: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """(J,) bool of the joints of `out` (F, J, 3) placed: each girdle's limb roots (and the joints
+    between them and its anchor) put where the rig's own rest girdle puts them, turned into the
+    girdle frame of the motion `joints` (F, J, 3) and hung from the anchor's place in `out`, so a
+    rig keeps its own hip width, shoulder width and shoulder height whatever the motion's
+    skeleton places there.
+
+    Each frame's first axis is the trunk, up (pelvis: the trunk joint minus the root; chest: the
+    chest minus the trunk joint below it), in the motion and in the rest; about it the pelvis
+    turns with the motion's hip line and the chest with the pelvis, plus the motion's shoulder
+    line's turn from the hip line where that line is clear (`SHOULDER_LINE_CLEAR`; a short or
+    crossed line says nothing), at most CHEST_TWIST_MAX_DEGREES. A clavicle lifts (turns up about
+    the chest) only with its arm: by CLAVICLE_LIFT_SHARE of the arm's angle from hanging beyond
+    CLAVICLE_LIFT_START."""
+    parents = np.asarray(skeleton.parents)
+    placed = np.zeros(len(parents), dtype=bool)
+    hip_line = None
+    for anchor, trunk, (left, right), lifts in _girdles(skeleton, rest):
+        sign = 1.0 if lifts else -1.0
+        axis = sign * (joints[:, anchor] - joints[:, trunk])
+        line = joints[:, left] - joints[:, right]
+        if lifts and hip_line is not None:
+            line = _turned_line(axis, hip_line, line, (np.linalg.norm(line, axis=-1) / np.maximum(
+                np.linalg.norm(joints[:, left] - joints[:, anchor], axis=-1)
+                + np.linalg.norm(joints[:, right] - joints[:, anchor], axis=-1), 1e-12)))
+        else:
+            hip_line = line
+        rest_frame = _frame(sign * (rest[anchor] - rest[trunk]), rest[left] - rest[right], np.eye(3))
+        frames = _frame(axis, line, rest_frame)
+        for limb, chain in ((left, skeleton.left_arm), (right, skeleton.right_arm)):
+            lift = np.zeros(len(joints))
+            names = list(chain)
+            at = names.index(skeleton.joint_names[limb]) if skeleton.joint_names[limb] in names else -1
+            if lifts and 0 <= at < len(names) - 1:
+                elbow = skeleton.index(names[at + 1])
+                arm = _unit(joints[:, elbow] - joints[:, limb], -axis)
+                hanging = np.degrees(np.arccos(np.clip((arm * -_unit(axis, rest_frame[:, 0])).sum(-1), -1, 1)))
+                lift = np.radians(CLAVICLE_LIFT_SHARE * np.maximum(hanging - CLAVICLE_LIFT_START, 0.0))
+            turn = _lift(rest_frame.T @ (rest[limb] - rest[anchor]), lift)   # in the girdle's frame
+            for j in _path(parents, limb, anchor):
+                offset = rest_frame.T @ (rest[j] - rest[anchor])
+                out[:, j] = out[:, anchor] + np.einsum("fij,fjk,k->fi", frames, turn, offset)
+                placed[j] = True
+    return placed
+
+
+def _turned_line(axis: np.ndarray, hip_line: np.ndarray, line: np.ndarray, share: np.ndarray) -> np.ndarray:
+    """(F, 3) the hip line turned about `axis` toward the shoulder `line` by the weight of a clear
+    line (its `share`, `SHOULDER_LINE_CLEAR`; none where it points against the hip line), at most
+    CHEST_TWIST_MAX_DEGREES."""
+    from ..rotations import smoothstep
+
+    u = _unit(axis, np.array([0.0, 1.0, 0.0]))
+    flat = lambda v: v - (v * u).sum(-1, keepdims=True) * u  # noqa: E731
+    h, s = flat(hip_line), flat(line)
+    angle = np.arctan2((u * np.cross(h, s)).sum(-1), (h * s).sum(-1))
+    weight = smoothstep(share, *SHOULDER_LINE_CLEAR) * (np.abs(angle) < np.pi / 2)
+    angle = np.clip(weight * angle, -np.radians(CHEST_TWIST_MAX_DEGREES), np.radians(CHEST_TWIST_MAX_DEGREES))
+    c, sn = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    return h * c + np.cross(u, h) * sn + u * (u * h).sum(-1, keepdims=True) * (1 - c)
+
+
+def _lift(offset: np.ndarray, lift: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) rotations in a girdle's frame that turn `offset` (3,) toward the frame's first axis
+    (up) by `lift` (F,) radians (identity where the offset lies along that axis)."""
+    from ..rotations import qaxis_angle, qmatrix
+
+    k = np.cross(offset, np.array([1.0, 0.0, 0.0]))
+    n = np.linalg.norm(k)
+    if n < 1e-12:
+        return np.broadcast_to(np.eye(3), (len(lift), 3, 3)).copy()
+    return qmatrix(qaxis_angle(np.broadcast_to(k / n, (len(lift), 3)), lift))
+
+
+def _keep_ankle_paths(out: np.ndarray, joints: np.ndarray, dirs: np.ndarray, lengths: np.ndarray,
+                      skeleton: Skeleton) -> bool:
+    """Each leg of `out` (F, J, 3) re-solved (in place, `dirs` updated) so its ankle keeps the
+    floor-plane path of the motion's ankle in `joints` at the height the rig's leg gives it: the
+    knee by two-bone IK in the leg's own bend plane, the foot below carried along. A planted
+    foot stays planted on a rig whose thigh, shin or hip width differ from the motion's (summed
+    down the leg, those would slide it as the leg sweeps). A shift of the ankle's path longer than
+    ANKLE_PATH_FADE (of the leg's length) is no slide but a different pose (or a motion whose
+    bones stretch): it fades out there. Returns whether any leg was re-solved."""
+    from ..rotations import smoothstep
+    from .solve import two_bone_ik
+
+    parents = np.asarray(skeleton.parents)
+    solved = False
+    for path in _legs(skeleton):
+        if len(path) != 3:
+            continue
+        hip, knee, ankle = path
+        if lengths[knee] <= 0 or lengths[ankle] <= 0:
+            continue
+        shift = joints[:, ankle] - out[:, ankle]
+        shift[:, 1] = 0.0
+        reach = lengths[knee] + lengths[ankle]
+        fade = 1.0 - smoothstep(np.linalg.norm(shift, axis=-1) / reach, *ANKLE_PATH_FADE)
+        target = out[:, ankle] + fade[:, None] * shift
+        below = [j for j in range(len(parents)) if skeleton.descends(j, ankle)]
+        foot = out[:, below] - out[:, ankle:ankle + 1]
+        out[:, knee], out[:, ankle] = two_bone_ik(out[:, hip], out[:, knee], out[:, ankle], target,
+                                                  lengths[knee], lengths[ankle])
+        out[:, below] = out[:, ankle:ankle + 1] + foot
+        for j in (knee, ankle):
+            dirs[:, j] = _unit(out[:, j] - out[:, parents[j]], dirs[:, j])
+        solved = True
+    return solved
+
+
 def _fk(out: np.ndarray, dirs: np.ndarray, lengths: np.ndarray, parents, which) -> None:
     """Place the joints `which` (J,) bool at parent + length * direction, parents first (in place)."""
     for j in range(1, len(parents)):
@@ -98,11 +269,15 @@ def fit_to_rig(joints: np.ndarray, rest: np.ndarray, skeleton: Skeleton,
                constraints: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(F, J, 3) generated joints -> the rig's segment lengths, meeting (mask, targets).
 
-    rest: (J, 3) the rig's rest joints (its segment lengths). constraints: (mask (F, J) bool,
-    targets (F, J, 3)) in the same space, or None. Directions come from the generated joints;
-    the root keeps its horizontal path (Y is up) and each frame is lifted or lowered so its
-    lowest foot joint keeps its generated height (feet stay on the cleaned-up floor with any
-    leg length). Constrained joints sit on their targets; the
+    rest: (J, 3) the rig's rest joints (its segment lengths, hip and shoulder girdles).
+    constraints: (mask (F, J) bool, targets (F, J, 3)) in the same space, or None. Directions
+    come from the generated joints, except that the hips and shoulders sit where the rig's own
+    rest girdles put them (turned with the generated pelvis and chest, the clavicles lifted only
+    with the arms: `_place_girdles`) and each knee bends so its ankle keeps the generated
+    floor-plane path (`_keep_ankle_paths`: planted feet stay planted); the root keeps its
+    horizontal path (Y is up) and each frame is lifted or lowered so its lowest foot joint keeps
+    its generated height (feet stay on the cleaned-up floor with any leg length). Constrained
+    joints sit on their targets; the
     joints between them and their nearest constrained ancestor (or the root) are solved by
     multi-end FABRIK; when a target is out of reach of the chain from the root, the root
     moves toward it. Other joints follow their parents rigidly.
@@ -115,8 +290,18 @@ def fit_to_rig(joints: np.ndarray, rest: np.ndarray, skeleton: Skeleton,
     dirs = _unit(joints - joints[:, np.maximum(parents, 0)], rest_dirs[None])
     out = joints.copy()
     _fk(out, dirs, lengths, parents, np.ones(J, dtype=bool))
+    placed = _place_girdles(out, joints, rest, skeleton)
+    if placed.any():  # the rig's girdles: their joints' segments take the placed directions
+        below = np.zeros(J, dtype=bool)
+        for j in range(1, J):
+            below[j] = (placed[parents[j]] or below[parents[j]]) and not placed[j]
+        seg = out - out[:, np.maximum(parents, 0)]
+        dirs[:, placed] = _unit(seg[:, placed], dirs[:, placed])
+        _fk(out, dirs, lengths, parents, below)
     feet = [skeleton.index(f) for f in skeleton.feet]
     if feet:  # the rig's legs differ: lift or lower each frame so the lowest foot keeps its height
+        out[..., 1] += (joints[:, feet, 1].min(axis=1) - out[:, feet, 1].min(axis=1))[:, None]
+    if feet and _keep_ankle_paths(out, joints, dirs, lengths, skeleton):  # the lowest foot's height again
         out[..., 1] += (joints[:, feet, 1].min(axis=1) - out[:, feet, 1].min(axis=1))[:, None]
     if constraints is None:
         return out

@@ -17,6 +17,8 @@ COINCIDENT_FRACTION = 0.02  # of the model leg length: a joint nearer its parent
 LIMB_BEND_RAMP = (np.sin(np.radians(10.0)), np.sin(np.radians(25.0)))  # sin(bend): plane twist fades in
 REST_BEND_MIN = np.sin(np.radians(2.0))  # a rest limb bent less than this counts as straight
 SECONDARY_RAMP = (0.05, 0.2)  # sin(angle primary, secondary): two-vector twist fades in
+LINK_ALONG_DEGREES = 30.0  # an unmapped link this near its parent's axis holds no girdle of its own
+LINK_ALONG_SIN = np.sin(np.radians(LINK_ALONG_DEGREES))
 
 
 @dataclass
@@ -26,6 +28,7 @@ class Aim:
     rest: np.ndarray                  # rest vector (3,) in armature space
     pairs: tuple[tuple[int, int], ...]  # (a, b): target J[b] - J[a]; two = cross; none = parent
     ramp: tuple[float, float] = (0.0, 0.0)
+    from_head: bool = False           # one pair (b, b): the target is J[b] minus the bone's posed head
 
 
 @dataclass
@@ -37,8 +40,11 @@ class BonePlan:
     aim_bone: int = -1  # rig bone whose head the primary points at (-1: own tail or finger)
 
 
-def aim_target(joints: np.ndarray, aim: Aim) -> np.ndarray:
-    """(N, 3) target direction of an aim in the model joints (a cross product for two pairs)."""
+def aim_target(joints: np.ndarray, aim: Aim, head: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3) target direction of an aim in the model joints (a cross product for two pairs);
+    an aim `from_head` points from the bone's posed head (N, 3) to its joint."""
+    if aim.from_head:
+        return joints[:, aim.pairs[0][1]] - head
     vecs = [joints[:, b] - joints[:, a] for a, b in aim.pairs]
     return vecs[0] if len(vecs) == 1 else np.cross(vecs[0], vecs[1])
 
@@ -241,8 +247,44 @@ class Planner:
             elif j in upper and out[b] is not None and out[b].aim_bone >= 0:
                 self._add_plane(out, b)
         self._plan_arm_branch(out, (lsh, rsh))
+        self._plan_links(out)
         self._plan_fingers(out)
         return out
+
+    def _plan_links(self, out: list) -> None:
+        """An unmapped bone that carries exactly one mapped bone below it, lies on no mapped
+        bone's aim, and whose rest vector to that child runs along its parent bone (within
+        LINK_ALONG_DEGREES: a rest pose that stacks every bone along one axis, as a Character
+        Creator BVH's all-zero pose does, holds no shoulder girdle) turns that vector toward the
+        child's joint from where its own head is posed, so the child's head lands on its joint
+        as far as the bone's length allows instead of where that rest pose carries it. A link
+        across its parent (a Mixamo or Rigify clavicle in a T- or A-pose) keeps the rest pose's
+        girdle: it stays rigid with its parent."""
+        rest, nb = self.rest, self.rest.num_bones
+        root = self.bone_for(self.model.skel.index(self.model.skel.root), None)
+        on_aim = set()
+        for b, plan in enumerate(out):
+            if plan is not None and plan.aim_bone >= 0:
+                c = int(rest.parents[plan.aim_bone])
+                while c >= 0 and c != b:
+                    on_aim.add(c)
+                    c = int(rest.parents[c])
+        below: list[list[int]] = [[] for _ in range(nb)]  # nearest mapped bones under each bone
+        for c in range(nb - 1, -1, -1):
+            p = int(rest.parents[c])
+            if p >= 0:
+                below[p].extend([c] if self.map[c] >= 0 else below[c])
+        for u in range(nb):
+            if (self.map[u] >= 0 or out[u] is not None or u in on_aim or len(below[u]) != 1
+                    or root < 0 or root not in self.ancestors[u]):
+                continue
+            c = below[u][0]
+            v = self.vec(u, rest.heads[c])
+            p = int(rest.parents[u])
+            if v is None or p < 0 or sin_between(v, rest.tails[p] - rest.heads[p]) > LINK_ALONG_SIN or (
+                    v @ (rest.tails[p] - rest.heads[p]) <= 0):
+                continue
+            out[u] = BonePlan(Aim(v, ((int(self.map[c]), int(self.map[c])),), from_head=True), aim_bone=c)
 
     def _shoulder_joint(self, shoulder: int) -> int:
         """The first joint from the chest toward `shoulder` that is off its parent and has a

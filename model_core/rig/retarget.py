@@ -105,10 +105,11 @@ def _descends(parents: np.ndarray, child: int, ancestor: int) -> bool:
 
 
 # ---- the solver ------------------------------------------------------------------------------
-def _solve(dp: np.ndarray, plan: BonePlan, joints: np.ndarray) -> np.ndarray:
-    """Delta rotation (N, 4) of one bone: swing from the parent's delta, then the twist."""
+def _solve(dp: np.ndarray, plan: BonePlan, joints: np.ndarray, head: np.ndarray) -> np.ndarray:
+    """Delta rotation (N, 4) of one bone posed at `head` (N, 3): swing from the parent's delta,
+    then the twist."""
     if plan.primary.pairs:
-        t = aim_target(joints, plan.primary)
+        t = aim_target(joints, plan.primary, head)
         ds = qmul(qbetween(qrot(dp, plan.primary.rest), t), dp)
     else:  # no aim of its own: the parent's delta carries the primary
         t, ds = qrot(dp, np.broadcast_to(plan.primary.rest, dp[:, 1:].shape)), dp
@@ -192,7 +193,7 @@ def retarget(rest: RigRest, bone_joint: np.ndarray, joints: np.ndarray, skeleton
         if plans[b] is None:
             delta[b] = dp
             continue
-        delta[b] = _solve(dp, plans[b], joints)
+        delta[b] = _solve(dp, plans[b], joints, head[b])
         qr = qrest[b]
         loc = qmul(qmul(qconj(qr), qmul(qconj(dp), delta[b])), qr)
         rotations[:, b] = loc / np.linalg.norm(loc, axis=-1, keepdims=True)

@@ -66,7 +66,13 @@ def test_unconstrained_fit_keeps_directions_and_exact_lengths():
                                atol=1e-12)
     d_gen = generated[:, 1:] - generated[:, PARENTS[1:]]
     d_fit = out[:, 1:] - out[:, PARENTS[1:]]
-    assert (_cos(d_gen, d_fit) > 1 - 1e-12).all()
+    # the hip and shoulder girdles take the rig's own rest shape and the knees bend so the ankles
+    # keep their floor-plane paths (tests/core/test_retarget_feet.py); every other segment keeps
+    # its generated direction
+    own = CMU.indices(["LHipJoint", "LeftUpLeg", "RHipJoint", "RightUpLeg", "LeftShoulder", "LeftArm",
+                       "RightShoulder", "RightArm", "LeftLeg", "LeftFoot", "RightLeg", "RightFoot"])
+    kept = np.setdiff1d(np.arange(1, CMU.num_joints), own) - 1
+    assert (_cos(d_gen, d_fit)[:, kept] > 1 - 1e-12).all()
     # a zero-length generated segment takes the rig's rest direction
     generated[:, CMU.index("LeftForeArm")] = generated[:, CMU.index("LeftArm")]
     out = fit_to_rig(generated, rest, CMU)

@@ -48,12 +48,19 @@ def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def _bone_directions_match(fk: np.ndarray, sampled: np.ndarray) -> tuple[float, int]:
+# bones the fit gives the rig's own shape: the hip and shoulder girdles (the rig's rest girdles,
+# turned with the sample's pelvis and chest) and the legs (knees bent so the ankles keep the
+# sample's floor-plane paths); tests/core/test_retarget_feet.py checks them
+RIG_SHAPED = {"LeftUpLeg", "RightUpLeg", "LeftArm", "RightArm", "LeftLeg", "LeftFoot", "RightLeg", "RightFoot"}
+
+
+def _bone_directions_match(fk: np.ndarray, sampled: np.ndarray, skip=frozenset()) -> tuple[float, int]:
     """Max angle (deg) between each model bone in the BVH's FK and in the samples, and how many bones
-    were compared (the 6 CMU joints with zero offsets, e.g. LHipJoint, have no direction)."""
+    were compared (the 6 CMU joints with zero offsets, e.g. LHipJoint, have no direction; `skip`
+    names bones left out)."""
     worst, compared = 0.0, 0
     for j, p in enumerate(SKEL.parents):
-        if p < 0:
+        if p < 0 or SKEL.joint_names[j] in skip:
             continue
         a, b = fk[:, j] - fk[:, p], sampled[:, j] - sampled[:, p]
         ok = (np.linalg.norm(a, axis=-1) > 1e-6) & (np.linalg.norm(b, axis=-1) > 1e-2)
@@ -73,8 +80,8 @@ def test_bvh_output_is_the_actor_skeleton_with_the_sampled_directions(runs, cmu_
 
     sampled = np.load(runs / "reactor.npz")["positions"][0].astype(np.float64)   # same seed, variation 0
     fk = joint_positions_for(SKEL, out, CMU_UNIT_M)
-    worst, compared = _bone_directions_match(fk, sampled)
-    assert compared == 24 and worst < 1.0, f"{compared} bones, worst {worst:.3f} deg"
+    worst, compared = _bone_directions_match(fk, sampled, RIG_SHAPED)
+    assert compared == 16 and worst < 1.0, f"{compared} bones, worst {worst:.3f} deg"
     # the root's ground path where the model put it; with the file's legs, each frame's lowest foot
     # joint stays at its height in the sampled motion (the feet stay on the cleaned-up floor)
     np.testing.assert_allclose(fk[:, 0, [0, 2]], sampled[:, 0, [0, 2]], atol=1e-4)
