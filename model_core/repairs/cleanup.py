@@ -26,7 +26,7 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..rig.solve import bone_lengths, chain_lengths, ease_to_targets, two_bone_ik, with_bone_lengths
-from ..rig.tracks import FLOOR_PLANE, UP, smooth_tracks
+from ..rig.tracks import FLOOR_PLANE, UP, jitter_smoothed, smooth_tracks
 from ..skeleton import Skeleton
 from .feet import _lock_eases, _lock_weights, _planted, _runs, _toe_pole, _unit, leg_chains
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
@@ -49,19 +49,23 @@ def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...], mirror: np.ndarra
 
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
                    fps: float, mask: np.ndarray | None = None, targets: np.ndarray | None = None,
-                   falloff: int = 0, pace: RootPace | None = None) -> np.ndarray:
+                   falloff: int = 0, pace: RootPace | None = None,
+                   trace: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """The cleaned reactor (..., N, J, 3) at `fps` (see the module docstring); the input is not changed.
 
     actor (N, J, 3) gives the floor; mask/targets (N, J)/(N, J, 3) are the pins and keys,
     met exactly after cleanup with their residual eased over `falloff` frames. pace: the body
     walks over to a pin at its approach speed and away from a released pin no faster than its
     actor cap allows (`RootPace.actor_cap`); None: at the default approach speed, uncapped.
+    trace: a dict that gets the motion after each stage (`STAGES`, in order, each (..., N, J, 3);
+    a stage that does not run leaves the motion as it was).
     """
     reactor = np.asarray(reactor, np.float64)
     if not cfg.enabled:
         return reactor.copy()
     lead = reactor.shape[:-3]
     flat = reactor.reshape((-1,) + reactor.shape[-3:]).copy()
+    record = _recorder(trace, flat.shape, lead)
     feet = skeleton.indices(skeleton.feet)
     floor = np.percentile(np.asarray(actor, np.float64)[:, feet, UP], cfg.floor_percentile, axis=0)
     level = dict(zip(feet.tolist(), floor.tolist()))
@@ -78,38 +82,72 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     left_first = skeleton.joint_names[legs[0][0]] == skeleton.left_hip if legs else True
     for i in range(len(flat)):
         sigma = cfg.smooth_seconds * fps
-        flat[i] = smooth_tracks(flat[i], sigma)
+        flat[i] = jitter_smoothed(flat[i], sigma, cfg.smooth_keep_hz, fps)
         if skeleton.num_hand:  # the hand stage's fingers flicker about the wrist: smooth them more
             hands, wrists = skeleton.hand_indices, skeleton.body_indices[skeleton.hand_wrist_in_body]
-            rel = smooth_tracks(flat[i][:, hands] - flat[i][:, wrists], 2 * sigma)
+            rel = jitter_smoothed(flat[i][:, hands] - flat[i][:, wrists], 2 * sigma, 0.5 * cfg.smooth_keep_hz, fps)
             flat[i][:, hands] = flat[i][:, wrists] + rel
+        record("smooth", i, flat[i])
         if cfg.keep_bones:
             flat[i] = keep_bone_lengths(flat[i], skeleton.parents, skeleton.mirror_permutation)
+        record("bones", i, flat[i])
         if cfg.settle_seconds > 0 and cfg.settle_speed > 0:   # before the feet: they stand with it
             flat[i] = settled_beside_still_actor(flat[i], actor, root, fps, cfg.settle_speed, cfg.settle_seconds)
+        record("settle", i, flat[i])
         x = flat[i]
         if cfg.ground:   # first: a pin's reach depends on the shoulder's height
             own = np.percentile(x[:, feet, UP], cfg.floor_percentile, axis=0)
             x[..., UP] += float(np.median(floor - own))
             x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
+        record("ground", i, x)
         if pinned:   # before the feet: they step with the body
             x[:] = step_toward_pins(x, arms, mask, targets, fps, falloff, release,
                                     RootPace().approach if pace is None else pace.approach)
+        record("step to pins", i, x)
         plans = [None] * len(legs)
         if cfg.lock_feet and cfg.steps and len(legs) == 2:   # the feet walk with the travelling body (gait.py)
             plans = plan_steps(x, legs, level, fps, cfg.step_start_speed, cfg.step_adjust_distance,
                                cfg.step_height, _foot_keys(x, legs, mask, targets), left_first)
+        if trace is not None:   # the feet where the gait puts them (legs not yet solved)
+            aimed = x.copy()
+            for (_, _, ankle, below), plan in zip(legs, plans):
+                if plan is not None:
+                    aimed[:, ankle], aimed[:, below] = plan.ankle, plan.ankle[:, None] + plan.offsets
+            record("gait", i, aimed)
         if pinned or any(p is not None for p in plans):   # legs and low pins in reach: the body comes down
             low = pin_drop_need(x, arms, mask, targets, falloff) if pinned and cfg.ground else None
             speed = cfg.reach_drop_speed if bound is None else _drop_speed(x[:, root], bound, fps, cfg.reach_drop_speed)
             x[..., UP] -= reach_drop(x, legs, plans, fps, speed, low)[:, None]
+        record("reach drop", i, x)
         for (hip, knee, ankle, below), plan in zip(legs, plans):
             _solve_leg(x, hip, knee, ankle, below, level, cfg, fps, plan)
+        record("legs", i, x)
     if pinned:
         hands = hand_joints_by_wrist(skeleton)
         flat = np.stack([reach_pins(x, arms, mask, targets, falloff, hands) for x in flat])
+    for i in range(len(flat)):
+        record("arm reach", i, flat[i])
+    if pinned:
         flat = ease_to_targets(flat, mask, targets, falloff)
+    for i in range(len(flat)):
+        record("pins", i, flat[i])
     return flat.reshape(lead + flat.shape[-3:])
+
+
+# the stages of `clean_reaction`, in order, as its `trace` names them
+# ("gait": the feet where the planned steps put them, knees not yet solved; the motion goes on
+# from "step to pins")
+STAGES = ("smooth", "bones", "settle", "ground", "step to pins", "gait", "reach drop", "legs", "arm reach", "pins")
+
+
+def _recorder(trace: dict[str, np.ndarray] | None, shape: tuple[int, ...], lead: tuple[int, ...]):
+    """record(stage, i, x): motion i's tracks x (N, J, 3) after `stage` into `trace` (None: nothing)."""
+    def record(stage: str, i: int, x: np.ndarray) -> None:
+        if trace is not None:
+            if stage not in trace:
+                trace[stage] = np.zeros(lead + shape[1:])
+            trace[stage].reshape(shape)[i] = x
+    return record
 
 
 def settled_beside_still_actor(x: np.ndarray, actor: np.ndarray, root: int, fps: float, speed: float,
@@ -198,11 +236,12 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     # nearly straight, and the locked foot's IK would flip the knee with it
     pole = _toe_pole(x, hip, knee, ankle, below, target, 0.15 * fps)
     if plan is not None:
-        # a planned step puts the foot where the model's knee did not expect it: bend toward the
-        # body's front (and a little toward the model's own knee), never backwards; smoothed: the
-        # model's knee direction can turn fast, and a turning bend plane swings the knee about a
-        # planted foot
-        pole = smooth_tracks((plan.knee_pole + 0.3 * _unit(x[:, knee] - x[:, hip]))[:, None], 0.15 * fps)[:, 0]
+        # a planned step puts the foot where the model's knee did not expect it: the knee bends
+        # toward where the planned foot points and the pelvis faces (never backwards, whatever
+        # the model's own knee or toes did: a bend plane taken from them turned half a circle in a
+        # swing and swung the knee 390 mm in a frame), smoothed
+        toward = plan.offsets[:, 0] * [1.0, 0.0, 1.0] if plan.offsets.shape[1] else plan.knee_pole
+        pole = smooth_tracks((0.5 * _unit(toward) + plan.knee_pole)[:, None], 0.25 * fps)[:, 0]
         # a foot behind the hip (planted, or just lifted off) may roll up off its toe
         behind = heel_roll_weight(x[:, hip], target, plan.knee_pole, upper + lower)
         target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), behind,
@@ -216,13 +255,14 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
 
 def contact_cleanup(cfg: CleanupConfig, falloff_seconds: float, pace: RootPace | None = None):
     """A ReactionPipeline cleanup stage running `clean_reaction` at the request's fps, with its
-    pins/keys and the sampler's root pace (walking over to and away from a pin)."""
+    pins/keys and the sampler's root pace (walking over to and away from a pin); stage(..., trace=dict)
+    also gets the motion after each of its stages (`clean_reaction`'s trace)."""
 
-    def stage(joints: np.ndarray, request, skeleton: Skeleton) -> np.ndarray:
+    def stage(joints: np.ndarray, request, skeleton: Skeleton, trace: dict | None = None) -> np.ndarray:
         targets = request.targets
         mask = None if targets is None else np.asarray(targets.mask)
         positions = None if targets is None else np.asarray(targets.positions, np.float64)
         return clean_reaction(joints, request.actor, skeleton, cfg, request.fps, mask, positions,
-                              int(round(falloff_seconds * request.fps)), pace)
+                              int(round(falloff_seconds * request.fps)), pace, trace)
 
     return stage

@@ -47,7 +47,7 @@ class FootPlan:
     ankle: np.ndarray     # (N, 3) ankle target
     offsets: np.ndarray   # (N, B, 3) the joints below the ankle, relative to it
     planted: np.ndarray   # (N,) bool: the foot stands still on the floor
-    knee_pole: np.ndarray  # (N, 3) unit: the body's front, where the knee bends to
+    knee_pole: np.ndarray  # (N, 3) unit: the pelvis's front (the knee bends toward it and the foot)
     steps: int            # how many steps it took
 
 
@@ -193,22 +193,8 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
                 spot[k], shape[k], swing[k] = s["to"], s["to_shape"], None
                 planted[k][t] = True
                 steps[k] += 1
-    front = _front(x, legs, fps)
+    front = np.stack([facing[:, 0], np.zeros(n), facing[:, 1]], -1)   # the pelvis's, not the model's toes
     return [FootPlan(track[k], held[k], planted[k], front, steps[k]) for k in range(2)]
-
-
-def _front(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], fps: float) -> np.ndarray:
-    """(N, 3) horizontal unit vector the body faces: where its toes point from the ankles (or,
-    without toe joints, where its knees bend to)."""
-    toes = [leg[3][0] for leg in legs if leg[3]]
-    if toes:
-        front = sum(x[:, t] - x[:, leg[2]] for t, leg in zip(toes, legs))
-    else:  # no toe joints: the knees' bend off the hip-ankle line
-        front = sum(x[:, leg[1]] - 0.5 * (x[:, leg[0]] + x[:, leg[2]]) for leg in legs)
-    front = np.array(front, np.float64)
-    front[:, UP] = 0.0
-    front = _smooth(front, 0.1 * fps)
-    return front / np.maximum(np.linalg.norm(front, axis=-1, keepdims=True), 1e-9)
 
 
 def _wanted_feet(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor: dict[int, float],

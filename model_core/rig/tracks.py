@@ -21,6 +21,46 @@ def smooth_tracks(x: np.ndarray, sigma: float) -> np.ndarray:
     return out
 
 
+def lowpass_tracks(x: np.ndarray, cutoff_hz: float, fps: float) -> np.ndarray:
+    """Zero-phase low-pass along frames of (N, ...) tracks: a second-order Butterworth run forward
+    and backward (flat to about half of `cutoff_hz`, half the power at it, falling as the fourth
+    power of the frequency above), the ends padded by point reflection so a moving track keeps its
+    slope there; a cutoff at or above the Nyquist frequency (or <= 0) leaves the tracks as they are."""
+    x = np.asarray(x, np.float64)
+    n = x.shape[0]
+    if n < 3 or not 0 < cutoff_hz < 0.5 * fps:
+        return x.copy()
+    k = np.tan(np.pi * cutoff_hz / fps)
+    norm = 1.0 / (1.0 + np.sqrt(2.0) * k + k * k)
+    b0, a1, a2 = k * k * norm, 2.0 * (k * k - 1.0) * norm, (1.0 - np.sqrt(2.0) * k + k * k) * norm
+    b1, b2 = 2.0 * b0, b0
+
+    def forward(v: np.ndarray) -> np.ndarray:   # transposed direct form II, started at rest on v[0]
+        z1, z2 = (b1 - a1 + b2 - a2) * v[0], (b2 - a2) * v[0]
+        out = np.empty_like(v)
+        for t in range(len(v)):
+            y = b0 * v[t] + z1
+            z1, z2 = b1 * v[t] - a1 * y + z2, b2 * v[t] - a2 * y
+            out[t] = y
+        return out
+
+    pad = min(n - 1, 3 * int(np.ceil(fps / cutoff_hz)))
+    padded = np.concatenate([2 * x[:1] - x[pad:0:-1], x, 2 * x[-1:] - x[-2:-pad - 2:-1]])
+    return forward(forward(padded)[::-1])[::-1][pad:pad + n]
+
+
+def jitter_smoothed(x: np.ndarray, sigma: float, keep_hz: float, fps: float) -> np.ndarray:
+    """(N, J, 3) tracks with what moves faster than about `keep_hz` Gaussian low-passed (`sigma`
+    frames) and the slower motion kept as it is (`lowpass_tracks`): a sampler's frame-to-frame
+    jitter goes, a stride's or a strike's acceleration stays; keep_hz <= 0: all of it low-passed."""
+    if sigma <= 0 or x.shape[0] < 3:
+        return np.array(x, np.float64, copy=True)
+    if keep_hz <= 0:
+        return smooth_tracks(x, sigma)
+    slow = lowpass_tracks(x, keep_hz, fps)
+    return slow + smooth_tracks(x - slow, sigma)
+
+
 def rate_limited_above(values: np.ndarray, max_step: float | np.ndarray) -> np.ndarray:
     """The lowest (N,) track that is >= `values` everywhere and changes by at most `max_step` per
     frame (a number, or (N,): the change allowed onto each frame; entry 0 unused): each peak
