@@ -127,10 +127,12 @@ def trimmed_bvh(source: str | Path, out: str | Path, seconds: float, skip_first:
 
 @dataclass(frozen=True)
 class RetargetRun:
-    """One run through the CLI's BVH path: the actor, model-space and retargeted joints (F, J, 3)."""
+    """One run through the CLI's BVH path: the actor's, the model-space, the fitted (the joints the
+    BVH writer retargets) and the retargeted (read back from the BVH) joints (F, J, 3)."""
 
     actor: np.ndarray
     model: np.ndarray
+    fitted: np.ndarray
     rig: np.ndarray
     fps: float
     skeleton: Skeleton
@@ -161,7 +163,7 @@ def bvh_run(model, actor_bvh: str | Path, seed: int = 0, settings=None, mirrored
         G.write_result(out, fitted[:1], clip, skeleton, settings.seed)
         back = G.read_clip(out, clip.scale, "reactor", skeleton=skeleton, report=False)
         rig = back.pick(skeleton)
-    return RetargetRun(actor, model_space[0], rig, float(clip.fps), skeleton)
+    return RetargetRun(actor, model_space[0], fitted[0], rig, float(clip.fps), skeleton)
 
 
 @dataclass(frozen=True)
