@@ -24,6 +24,11 @@ Per mapped bone, parents first:
   target limb is bent enough to define a plane (faded in with the bend). Every other bone,
   and a straight limb, keeps the minimal swing: it takes no twist of its own. Where a twist
   is only partly faded in, it is followed continuously over time (frames are in time order).
+- links: an unmapped bone carrying exactly one mapped bone, on no mapped bone's aim, whose rest
+  vector to that child runs along its parent bone (a Character Creator BVH clavicle in the file's
+  all-zero pose, stacked on the spine) turns that vector from its own posed head toward the
+  child's joint, so the child lands on its joint; a link across its parent (a Mixamo or Rigify
+  clavicle in a T- or A-pose) stays rigid with its parent and keeps the rest girdle.
 - fingers: every bone of a FingerChain points along its model finger direction.
 The root bone's head follows the model root joint: horizontal position exact, height along
 `up` scaled by rig leg length / model leg length, so feet meet the floor (the plane through
