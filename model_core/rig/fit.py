@@ -122,7 +122,8 @@ def _place_girdles(out: np.ndarray, joints: np.ndarray, rest: np.ndarray, skelet
     skeleton places there.
 
     Each frame's first axis is the trunk, up (pelvis: the trunk joint minus the root; chest: the
-    chest minus the trunk joint below it), in the motion and in the rest; about it the pelvis
+    chest minus the trunk joint below it) in the motion, and the anchor's offset across the limb
+    line in the rest (`_rest_frame`); about it the pelvis
     turns with the motion's hip line and the chest with the pelvis, plus the motion's shoulder
     line's turn from the hip line where that line is clear (`SHOULDER_LINE_CLEAR`; a short or
     crossed line says nothing), at most CHEST_TWIST_MAX_DEGREES. A clavicle lifts (turns up about
@@ -141,7 +142,7 @@ def _place_girdles(out: np.ndarray, joints: np.ndarray, rest: np.ndarray, skelet
                 + np.linalg.norm(joints[:, right] - joints[:, anchor], axis=-1), 1e-12)))
         else:
             hip_line = line
-        rest_frame = _frame(sign * (rest[anchor] - rest[trunk]), rest[left] - rest[right], np.eye(3))
+        rest_frame = _rest_frame(rest, anchor, trunk, left, right, sign)
         frames = _frame(axis, line, rest_frame)
         for limb, chain in ((left, skeleton.left_arm), (right, skeleton.right_arm)):
             lift = np.zeros(len(joints))
@@ -158,6 +159,22 @@ def _place_girdles(out: np.ndarray, joints: np.ndarray, rest: np.ndarray, skelet
                 out[:, j] = out[:, anchor] + np.einsum("fij,fjk,k->fi", frames, turn, offset)
                 placed[j] = True
     return placed
+
+
+def _rest_frame(rest: np.ndarray, anchor: int, trunk: int, left: int, right: int, sign: float) -> np.ndarray:
+    """(3, 3) a girdle's frame in the rest from its own points alone: first axis the anchor's offset
+    from the limb roots' midpoint, across their line (turned to point up the trunk), second the
+    limb line; so it does not depend on how the rest bends the spine (a file's first frame and
+    its rig's rest pose give one girdle). The rest's trunk where the anchor sits on the line."""
+    line = rest[left] - rest[right]
+    up = rest[anchor] - 0.5 * (rest[left] + rest[right])
+    up = up - (up @ line) / max(float(line @ line), 1e-300) * line
+    trunk_axis = sign * (rest[anchor] - rest[trunk])
+    if np.linalg.norm(up) < 0.05 * max(float(np.linalg.norm(line)), 1e-12):
+        up = trunk_axis
+    elif up @ trunk_axis < 0:
+        up = -up
+    return _frame(up, line, np.eye(3))
 
 
 def _turned_line(axis: np.ndarray, hip_line: np.ndarray, line: np.ndarray, share: np.ndarray) -> np.ndarray:
