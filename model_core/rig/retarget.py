@@ -24,6 +24,11 @@ Per mapped bone, parents first:
   target limb is bent enough to define a plane (faded in with the bend). Every other bone,
   and a straight limb, keeps the minimal swing: it takes no twist of its own. Where a twist
   is only partly faded in, it is followed continuously over time (frames are in time order).
+- links: an unmapped bone carrying exactly one mapped bone, on no mapped bone's aim, whose rest
+  vector to that child runs along its parent bone (a Character Creator BVH clavicle in the file's
+  all-zero pose, stacked on the spine) turns that vector from its own posed head toward the
+  child's joint, so the child lands on its joint; a link across its parent (a Mixamo or Rigify
+  clavicle in a T- or A-pose) stays rigid with its parent and keeps the rest girdle.
 - fingers: every bone of a FingerChain points along its model finger direction.
 The root bone's head follows the model root joint: horizontal position exact, height along
 `up` scaled by rig leg length / model leg length, so feet meet the floor (the plane through
@@ -105,10 +110,11 @@ def _descends(parents: np.ndarray, child: int, ancestor: int) -> bool:
 
 
 # ---- the solver ------------------------------------------------------------------------------
-def _solve(dp: np.ndarray, plan: BonePlan, joints: np.ndarray) -> np.ndarray:
-    """Delta rotation (N, 4) of one bone: swing from the parent's delta, then the twist."""
+def _solve(dp: np.ndarray, plan: BonePlan, joints: np.ndarray, head: np.ndarray) -> np.ndarray:
+    """Delta rotation (N, 4) of one bone posed at `head` (N, 3): swing from the parent's delta,
+    then the twist."""
     if plan.primary.pairs:
-        t = aim_target(joints, plan.primary)
+        t = aim_target(joints, plan.primary, head)
         ds = qmul(qbetween(qrot(dp, plan.primary.rest), t), dp)
     else:  # no aim of its own: the parent's delta carries the primary
         t, ds = qrot(dp, np.broadcast_to(plan.primary.rest, dp[:, 1:].shape)), dp
@@ -192,7 +198,7 @@ def retarget(rest: RigRest, bone_joint: np.ndarray, joints: np.ndarray, skeleton
         if plans[b] is None:
             delta[b] = dp
             continue
-        delta[b] = _solve(dp, plans[b], joints)
+        delta[b] = _solve(dp, plans[b], joints, head[b])
         qr = qrest[b]
         loc = qmul(qmul(qconj(qr), qmul(qconj(dp), delta[b])), qr)
         rotations[:, b] = loc / np.linalg.norm(loc, axis=-1, keepdims=True)
