@@ -246,6 +246,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="the panel's reaction strength (default: the checkpoint's)")
     p.add_argument("--long-minutes", type=float, default=0.0,
                    help="also time a ping-pong a.bvh clip this long through the pipeline and print its peak memory")
+    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
+                   help="which tables: motion (this module's), interaction (`interaction_quality`: clearance, "
+                        "travel, feet, timing beside held-out actors), retarget (`retarget_quality`: the CLI's "
+                        "BVH on the Character Creator rig against model space); default: all three")
     args = p.parse_args(argv)
     if not (CMU_TAKE / "a.bvh").exists():
         print(f"quality: the CMU take is not at {CMU_TAKE}; nothing to measure", file=sys.stderr)
@@ -260,6 +264,33 @@ def main(argv: list[str] | None = None) -> int:
           f"0..{args.seeds - 1}"
           f"{f', reaction strength {args.reaction_strength:g}' if args.reaction_strength is not None else ''}"
           f"; mm, mm/frame, mm/frame² at {model.fps:g} fps")
+    if "motion" in args.parts:
+        motion_tables(model, settings, pipe, args)
+    if "interaction" in args.parts:
+        from .interaction_quality import SOLO_ROOT, held_out_clips, interaction_report
+
+        if (SOLO_ROOT / "bvh").exists():
+            print("\ninteraction beside held-out actors, mirrored and turned, seeds 0 1 (python -m model_core "
+                  "interaction): torso capsule gap, backwards when fast, toe yaw, wrist step, floor, idle, "
+                  "acceleration, palms while the actor's hand is out", flush=True)
+            interaction_report(model, held_out_clips(model.skeleton, float(model.fps)), (0, 1), settings)
+    if "retarget" in args.parts:
+        from .retarget_quality import HELD_OUT, SOLO_BVH, retarget_report
+
+        if SOLO_BVH.exists():
+            print("\nretargeted onto the Character Creator rig (the CLI's BVH), seeds 0 1, against model space",
+                  flush=True)
+            retarget_report(model, [SOLO_BVH / f"{name}.bvh" for name in HELD_OUT], (0, 1), settings)
+    if args.long_minutes > 0:
+        long_clip(model, args.long_minutes, settings)
+    return 0
+
+
+PARTS = ("motion", "interaction", "retarget")
+
+
+def motion_tables(model, settings: GenerationSettings, pipe, args) -> None:
+    """The motion-quality tables (with and without cleanup), the in-between and the pin rows."""
     for cleanup in (False, True):
         rows = quality_table(pipeline_generator(model, dataclasses.replace(settings, clean_up=cleanup)),
                              model.skeleton, model.fps, tuple(range(args.seeds)))
@@ -274,9 +305,6 @@ def main(argv: list[str] | None = None) -> int:
     print("\nright wrist pinned on the actor's right wrist over the middle third, seed 0, with cleanup\n"
           "| clip | pinned frames | pin error max (mm) | root step max after the pin (limit) | "
           "forearm length range (mm) |\n|---|---|---:|---:|---:|\n" + "\n".join(rows), flush=True)
-    if args.long_minutes > 0:
-        long_clip(model, args.long_minutes, settings)
-    return 0
 
 
 def long_clip(model, minutes: float, settings: GenerationSettings | None = None) -> None:
