@@ -178,6 +178,8 @@ class ReachTiming:
         if skeleton.left_wrist not in skeleton.body_names or skeleton.right_wrist not in skeleton.body_names:
             return None
         arms, constrained = arm_chains(skeleton, body_only=True), run.body_mask.any(-1)
+        if run.continues:   # a continued window's known frames are the clip so far, reach included
+            constrained[:run.continues] = False
         # with a user's pins or keys, they place the body: the arm alone reaches
         fps, speed, actor = run.fps, (None if constrained.any() else self.speed), run.actor
 
