@@ -32,7 +32,10 @@ def reactor(model, actor: np.ndarray, clean_up: bool) -> np.ndarray:
 def test_a_raw_reactor_stands_on_a_floor_that_is_not_at_zero(starter, lift):
     """A file whose floor sits 1 m up (a Character Creator BVH read without its root offset: -0.95 m)
     gets a raw reactor on that floor (before, it stood on zero: 1 m off)."""
+    from model_core.motion.single import floor_offset
+
     actor = handshake_actor(fps=FPS, seconds=4.0)[0]
+    actor = actor - [0.0, floor_offset(actor, starter.skeleton), 0.0]     # on the training data's floor
     lifted = actor + [0.0, lift, 0.0]
     raw = reactor(starter, lifted, clean_up=False)
     assert abs(lowest_foot(raw, lifted, starter.skeleton)) < 0.10
