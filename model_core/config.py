@@ -49,7 +49,8 @@ RANGES: dict[str, dict[str, tuple[float, float]]] = {
                 "constraint_falloff": (0, 240), "contact_guidance": (0.0, 1.0), "reaction_strength": (0.0, 10.0),
                 "hand_reaction_strength": (0.0, 10.0), "continue_context": (1, 1024),
                 "clearance": (0.0, 2.0), "forward_speed": (0.0, 20.0)},
-    "cleanup": {"smooth_seconds": (0.0, 5.0), "smooth_keep_hz": (0.0, 1000.0), "step_start_speed": (0.0, 20.0),
+    "cleanup": {"smooth_seconds": (0.0, 5.0), "smooth_keep_hz": (0.0, 1000.0), "spike_ratio": (0.0, 100.0),
+                "step_start_speed": (0.0, 20.0),
                 "step_adjust_distance": (0.0, 5.0),
                 "step_height": (0.0, 2.0), "contact_height": (0.0, 1.0), "release_height": (0.0, 2.0),
                 "contact_speed": (0.0, 20.0), "release_speed": (0.0, 50.0), "min_contact_seconds": (0.0, 10.0),
@@ -314,8 +315,11 @@ class CleanupConfig:
     enabled: bool = True           # False: the raw sampler output (research use)
     smooth_seconds: float = 0.05   # Gaussian sigma of the low-pass on every joint track; 0 = off
     # Hz: motion slower than this is kept as sampled, the low-pass acts on what is faster (the
-    # sampler's jitter); 0 = the low-pass on all of it
-    smooth_keep_hz: float = 0.0
+    # sampler's jitter); 0 = the Gaussian low-pass on all of it
+    smooth_keep_hz: float = 6.0
+    # a joint's one-frame step longer than this x its neighbouring steps (and its median step) is
+    # spread over the frames around it (a seam's jump) before the low-pass; 0 = off
+    spike_ratio: float = 2.0
     keep_bones: bool = True        # every bone back to its median length over the clip
     ground: bool = True            # put the reactor on the actor's floor; no foot under it
     lock_feet: bool = True         # planted feet stay put (two-bone leg IK, knee direction kept)

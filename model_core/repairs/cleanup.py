@@ -1,9 +1,11 @@
 """Contact cleanup of a generated reactor (numpy): floor, planted feet, eased constraints.
 
 `clean_reaction` runs after sampling, on world joint tracks (Y-up metres, any fps):
-1. smooth: a light Gaussian low-pass of every joint track (sampler jitter; the hand joints
-   about their wrist twice as wide), then every bone back to its median length over the clip,
-   a left bone and its right mirror to the same length (parent first, directions kept);
+1. smooth: one-frame jumps spread over their neighbouring frames (`spike_ratio`), then a light
+   Gaussian low-pass of what moves faster than `smooth_keep_hz` in every joint track (sampler
+   jitter; the hand joints about their wrist twice as wide), then every bone back to its median
+   length over the clip, a left bone and its right mirror to the same length (parent first,
+   directions kept, a shrunk bone's low-passed over time);
 2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
    actor's floor (per-foot-joint levels estimated from the actor's feet), then bring down a
    body whose feet stay off the floor longer than a jump (`max_airborne_seconds`, eased);
@@ -25,26 +27,50 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import CleanupConfig
-from ..rig.solve import bone_lengths, chain_lengths, ease_to_targets, two_bone_ik, with_bone_lengths
-from ..rig.tracks import FLOOR_PLANE, UP, jitter_smoothed, smooth_tracks
+from ..rig.solve import bone_lengths, chain_lengths, ease_to_targets, soft_limit, two_bone_ik, with_bone_lengths
+from ..rig.tracks import FLOOR_PLANE, UP, jitter_smoothed, smooth_tracks, spikes_spread
 from ..skeleton import Skeleton
 from .feet import _lock_eases, _lock_weights, _planted, _runs, _toe_pole, _unit, leg_chains
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
 from .pace import RootPace
 from .reach import arm_chains, hand_joints_by_wrist, pin_drop_need, reach_pins, step_toward_pins
 
-def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...], mirror: np.ndarray | None = None) -> np.ndarray:
-    """(N, J, 3) tracks with every bone at its median length, directions kept (parents first).
+# s (a Gaussian sigma): a shrunk bone's direction is low-passed over this long (`keep_bone_lengths`)
+BONE_EASE_SECONDS = 0.15
+# a bone sampled this fraction (or more) shorter than its median follows its low-passed direction
+SHRUNK_BONE = 0.1
+
+
+def keep_bone_lengths(x: np.ndarray, parents: tuple[int, ...], mirror: np.ndarray | None = None,
+                      sigma: float = 0.0) -> np.ndarray:
+    """(N, J, 3) tracks with every bone at its median length, parents first.
 
     mirror (J,): the joint on the other side (`Skeleton.mirror_permutation`); a bone and its
     mirror image then share the mean of their medians (a generated body's shins can differ
-    by 7 cm, and a short leg cannot stand on the floor beside a long one)."""
+    by 7 cm, and a short leg cannot stand on the floor beside a long one). sigma (frames): on
+    the frames where the model shrinks a bone (a collarbone at 6 of its 14 cm) the bone gets its
+    length back along its direction Gaussian low-passed over `sigma` (blended in over the first
+    SHRUNK_BONE of shrinking): a shrunk bone's direction turns fast, and along it the restored
+    child's swing grows with the length ratio (the running shoulder 102 mm/frame against its
+    sampled 76); a bone at its length keeps its sampled direction; sigma 0: every bone along
+    its sampled direction."""
     bones = np.array([(j, p) for j, p in enumerate(parents) if p >= 0], dtype=np.int64).reshape(-1, 2)
     median = np.zeros(len(parents))
     median[bones[:, 0]] = bone_lengths(x, bones)
     if mirror is not None:
         median = 0.5 * (median + median[np.asarray(mirror)])
-    return with_bone_lengths(x, bones, median[bones[:, 0]])
+    if sigma <= 0:
+        return with_bone_lengths(x, bones, median[bones[:, 0]])
+    out = np.array(x, np.float64, copy=True)
+    for c, p in bones:
+        d = x[:, c] - x[:, p]
+        size = np.linalg.norm(d, axis=-1)
+        # 0 where the sampled bone has its length, 1 where it is shrunk by SHRUNK_BONE or more
+        short = np.clip((1.0 - size / max(median[c], 1e-9)) / SHRUNK_BONE, 0.0, 1.0)
+        short = smooth_tracks(short[:, None, None], sigma)[:, 0, 0]
+        aim = (1.0 - short[:, None]) * _unit(d) + short[:, None] * _unit(smooth_tracks(d[:, None], sigma)[:, 0])
+        out[:, c] = out[:, p] + _unit(aim) * median[c]
+    return out
 
 
 def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, cfg: CleanupConfig,
@@ -82,6 +108,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     left_first = skeleton.joint_names[legs[0][0]] == skeleton.left_hip if legs else True
     for i in range(len(flat)):
         sigma = cfg.smooth_seconds * fps
+        flat[i] = spikes_spread(flat[i], cfg.spike_ratio, sigma)   # first: the keep-slow low-pass keeps a jump
         flat[i] = jitter_smoothed(flat[i], sigma, cfg.smooth_keep_hz, fps)
         if skeleton.num_hand:  # the hand stage's fingers flicker about the wrist: smooth them more
             hands, wrists = skeleton.hand_indices, skeleton.body_indices[skeleton.hand_wrist_in_body]
@@ -89,7 +116,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             flat[i][:, hands] = flat[i][:, wrists] + rel
         record("smooth", i, flat[i])
         if cfg.keep_bones:
-            flat[i] = keep_bone_lengths(flat[i], skeleton.parents, skeleton.mirror_permutation)
+            flat[i] = keep_bone_lengths(flat[i], skeleton.parents, skeleton.mirror_permutation, BONE_EASE_SECONDS * fps)
         record("bones", i, flat[i])
         if cfg.settle_seconds > 0 and cfg.settle_speed > 0:   # before the feet: they stand with it
             flat[i] = settled_beside_still_actor(flat[i], actor, root, fps, cfg.settle_speed, cfg.settle_seconds)
@@ -239,9 +266,9 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
         # a planned step puts the foot where the model's knee did not expect it: the knee bends
         # toward where the planned foot points and the pelvis faces (never backwards, whatever
         # the model's own knee or toes did: a bend plane taken from them turned half a circle in a
-        # swing and swung the knee 390 mm in a frame), smoothed
+        # swing and swung the knee 390 mm in a frame), smoothed over PLANNED_POLE_SECONDS
         toward = plan.offsets[:, 0] * [1.0, 0.0, 1.0] if plan.offsets.shape[1] else plan.knee_pole
-        pole = smooth_tracks((0.5 * _unit(toward) + plan.knee_pole)[:, None], 0.25 * fps)[:, 0]
+        pole = smooth_tracks((0.5 * _unit(toward) + plan.knee_pole)[:, None], PLANNED_POLE_SECONDS * fps)[:, 0]
         # a foot behind the hip (planted, or just lifted off) may roll up off its toe
         behind = heel_roll_weight(x[:, hip], target, plan.knee_pole, upper + lower)
         target, offsets = heel_off(x[:, hip], target, offsets, REACH * (upper + lower), behind,
@@ -249,8 +276,35 @@ def _solve_leg(x: np.ndarray, hip: int, knee: int, ankle: int, below: list[int],
     # soft IK for a locked foot too: where the eased body of a key pulls the hip away from it,
     # hard IK snapped the knee straight in a frame (101 mm/frame on the demo, 4 frames after a key)
     soft = (1 - REACH) * (upper + lower)
-    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole, soft)
+    if plan is not None:   # a swinging foot's last straightening eased; a planted one stays put
+        target = _eased_extension(x[:, hip], target, upper + lower, soft, KNEE_EASE_SECONDS * fps, ~plan.planted)
+    x[:, knee], x[:, ankle] = two_bone_ik(x[:, hip], x[:, knee], x[:, ankle], target, upper, lower, pole,
+                                          0.0 if plan is not None else soft)
     x[:, below] = x[:, ankle:ankle + 1] + offsets
+
+
+# s (a Gaussian sigma): a planned step's knee bend direction is low-passed over this long (over
+# 0.25 s it turned a quarter circle within a running swing: the knee 134 mm/frame, its foot 130)
+PLANNED_POLE_SECONDS = 0.4
+# s (a Gaussian sigma): a leg's extension is low-passed over this long where it comes up to full
+# reach (`_eased_extension`)
+KNEE_EASE_SECONDS = 0.05
+
+
+def _eased_extension(hip: np.ndarray, target: np.ndarray, reach: float, soft: float, sigma: float,
+                     swinging: np.ndarray) -> np.ndarray:
+    """IK targets (N, 3) for a leg of `reach` from hips (N, 3): `target` brought within reach
+    (`soft_limit`, soft IK) and, on the `swinging` frames (N,) where the leg comes up to full reach,
+    no farther from the hip than its distance Gaussian low-passed over `sigma` frames: a swing ending
+    beyond reach straightened the knee within the last frame (the walking knee 132 mm/frame where
+    its planned foot moved 124)."""
+    d = target - hip
+    dist = np.linalg.norm(d, axis=-1)
+    limited = soft_limit(dist, reach, soft)
+    eased = np.minimum(limited, smooth_tracks(limited[:, None, None], sigma)[:, 0, 0])
+    near = np.clip((limited - (reach - 4.0 * soft)) / (2.0 * soft), 0.0, 1.0) * swinging   # 1 within 2 soft of reach
+    length = limited + near * (eased - limited)
+    return hip + d * (length / np.maximum(dist, 1e-9))[:, None]
 
 
 def contact_cleanup(cfg: CleanupConfig, falloff_seconds: float, pace: RootPace | None = None):

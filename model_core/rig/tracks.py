@@ -49,16 +49,65 @@ def lowpass_tracks(x: np.ndarray, cutoff_hz: float, fps: float) -> np.ndarray:
     return forward(forward(padded)[::-1])[::-1][pad:pad + n]
 
 
+def _near_steps(size: np.ndarray, span: int) -> np.ndarray:
+    """(2 * span, N - 1, J): each frame's one-frame step sizes (N - 1, J) within `span` frames either
+    side, the step itself left out (the ends repeated)."""
+    n = size.shape[0]
+    padded = np.pad(size, ((span, span), (0, 0)), mode="edge")
+    return np.stack([padded[span + k:span + k + n] for k in range(-span, span + 1) if k], 0)
+
+
+def steps_at_most(x: np.ndarray, bound: np.ndarray, sigma: float) -> np.ndarray:
+    """(N, J, 3) tracks whose one-frame steps keep to bound (N - 1, J) (m/frame): the part of each
+    step beyond it is Gaussian low-passed (`sigma` frames, zero past the ends) along the track's
+    steps and the path rebuilt from them, so an over-long step becomes a ramp over its neighbours
+    (a step into a run of long ones may stay above the bound) and the track is unchanged away from
+    it (an excess within 3 sigma of an end moves the rest of the track by the part spread past it)."""
+    x = np.asarray(x, np.float64)
+    steps = np.diff(x, axis=0)
+    size = np.linalg.norm(steps, axis=-1)
+    excess = steps * np.clip(1.0 - bound / np.maximum(size, 1e-12), 0.0, None)[..., None]
+    if sigma <= 0 or not excess.any():
+        return x.copy()
+    radius = int(np.ceil(3 * sigma))
+    taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    zeros = np.zeros((radius,) + excess.shape[1:])
+    padded = np.concatenate([zeros, excess, zeros])
+    spread = sum(w * padded[i:i + len(excess)] for i, w in enumerate(taps / taps.sum()))
+    return x + np.concatenate([np.zeros_like(x[:1]), np.cumsum(spread - excess, axis=0)])
+
+
+def spikes_spread(x: np.ndarray, ratio: float, sigma: float, span: int = 2) -> np.ndarray:
+    """(N, J, 3) tracks whose one-frame steps stand out spread over their neighbouring frames
+    (`steps_at_most`): a step longer than `ratio` x the larger of the median of the joint's steps
+    within `span` frames either side (itself left out) and the median of all its steps keeps that
+    much, so a one-frame jump (a seam between windows) becomes a ramp and a one-frame spike a blip;
+    ratio <= 0, sigma <= 0 or under 2 * span + 2 frames: unchanged."""
+    x = np.asarray(x, np.float64)
+    if ratio <= 0 or sigma <= 0 or x.shape[0] < 2 * span + 2:
+        return x.copy()
+    size = np.linalg.norm(np.diff(x, axis=0), axis=-1)
+    bound = ratio * np.maximum(np.median(_near_steps(size, span), axis=0), np.median(size, axis=0))
+    return steps_at_most(x, bound, sigma)
+
+
 def jitter_smoothed(x: np.ndarray, sigma: float, keep_hz: float, fps: float) -> np.ndarray:
     """(N, J, 3) tracks with what moves faster than about `keep_hz` Gaussian low-passed (`sigma`
     frames) and the slower motion kept as it is (`lowpass_tracks`): a sampler's frame-to-frame
-    jitter goes, a stride's or a strike's acceleration stays; keep_hz <= 0: all of it low-passed."""
+    jitter goes, a stride's or a strike's acceleration stays, and no step gets longer than x's
+    longest within 2 frames of it (`steps_at_most`); keep_hz <= 0: all of it low-passed (Gaussian)."""
     if sigma <= 0 or x.shape[0] < 3:
         return np.array(x, np.float64, copy=True)
     if keep_hz <= 0:
         return smooth_tracks(x, sigma)
     slow = lowpass_tracks(x, keep_hz, fps)
-    return slow + smooth_tracks(x - slow, sigma)
+    out = slow + smooth_tracks(x - slow, sigma)
+    if x.shape[0] < 6:
+        return out
+    # the low-pass rings where a joint speeds up within a frame or two (a kick's foot 198 ->
+    # 204 mm/frame): no step longer than the longest of x's within 2 frames of it
+    size = np.linalg.norm(np.diff(x, axis=0), axis=-1)
+    return steps_at_most(out, np.maximum(size, _near_steps(size, 2).max(axis=0)), sigma)
 
 
 def rate_limited_above(values: np.ndarray, max_step: float | np.ndarray) -> np.ndarray:

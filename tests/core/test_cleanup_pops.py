@@ -4,7 +4,9 @@ raw sample's largest one-frame step of that joint. A planned step swings the foo
 model's gliding foot moved, so the leg's joints below the hip may move as fast as the gait's
 planned foot does, and no faster (a knee flipping about its planted foot does not). Failed before
 the knee of a planned step bent toward the pelvis's front (the brisk walk's knee: 359 mm/frame
-against its raw 230) and the smoothing kept the slow motion."""
+against its raw 230), before a bone the model shrinks got its length back along its low-passed
+direction (the running shoulder 102 against 76) and before a swing ending out of reach eased the
+leg's last straightening (the walking knee 132 against its planned foot's 124)."""
 import dataclasses
 
 import numpy as np
@@ -46,7 +48,7 @@ def _traced(model, clip, seed: int) -> tuple[np.ndarray, dict]:
         torch.set_num_threads(before)
     raw = pipe.resample_out(run.sampling.result, request.frames, request.fps)
     trace: dict = {}
-    (stage,) = pipe.cleanup_stages
+    stage = pipe.cleanup_stages[0]   # the contact cleanup (`clean_reaction`); the hands are met again after it
     stage(raw, request, model.skeleton, trace=trace)
     return raw[0], {k: v[0] for k, v in trace.items()}
 
