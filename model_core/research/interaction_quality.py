@@ -34,12 +34,12 @@ from ..repairs.travel import facing_yaw
 from ..rig.solve import segment_closest_points
 from ..rotations import axis_rotation
 from ..skeleton import Skeleton
+from .cmu_take import CMU_TAKE
 
 UP = 1
 FLOOR = [0, 2]
 REPO = Path(__file__).resolve().parents[2]
 SOLO_ROOT = REPO.parent / "shared" / "data" / "cmu_single"
-CMU_TAKE = REPO.parent / "shared" / "data" / "cmu_pairs" / "18_01-19_01"
 
 TORSO_RADIUS = 0.12      # m: radius of the Hips-Neck torso capsule (half a torso's depth, about)
 FAST_SPEED = 0.7         # m/s of the root on the floor plane: above it a step counts as travel
@@ -306,7 +306,7 @@ def held_out_clips(skeleton: Skeleton, fps: float, seconds: float = 6.0, solo_ro
         base.append(Clip(f"still ({t.name} frame {f} held)", np.repeat(motion[f:f + 1], max(frames, 3), 0), fps,
                          still=True))
     if (Path(take) / "a.bvh").exists():
-        from .quality import cmu_pair
+        from .cmu_take import cmu_pair
 
         actor, partner = cmu_pair(skeleton, fps, Path(take))
         base.append(Clip("CMU pair a.bvh", actor[:frames], fps, partner=partner[:frames]))
