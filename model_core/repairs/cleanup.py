@@ -9,7 +9,9 @@
 2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
    actor's floor (per-foot-joint levels estimated from the actor's feet), then bring down a
    body whose feet stay off the floor longer than a jump (`max_airborne_seconds`, eased);
-3. feet: with `steps` (the default) the feet walk with the travelling body, a gait planned
+3. pelvis: the hips turned about the root so the pelvis's yaw stays within a few degrees of its
+   heading (`pelvis.steady_pelvis`: a planted foot then points along it);
+   feet: with `steps` (the default) the feet walk with the travelling body, a gait planned
    from the pelvis path (`gait`: one foot planted, the other swinging to where the body will
    be), the pelvis lowered where a planted foot is out of reach; without it, foot contacts
    are detected on the reactor (low and slow, with hysteresis) and each planted foot is
@@ -33,6 +35,7 @@ from ..skeleton import Skeleton
 from .feet import _lock_eases, _lock_weights, _planted, _runs, _toe_pole, _unit, leg_chains
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
 from .pace import RootPace
+from .pelvis import steady_pelvis
 from .reach import arm_chains, hand_joints_by_wrist, pin_drop_need, reach_pins, step_toward_pins
 
 # s (a Gaussian sigma): a shrunk bone's direction is low-passed over this long (`keep_bone_lengths`)
@@ -127,6 +130,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
             x[..., UP] += float(np.median(floor - own))
             x[..., UP] -= sustained_lift(x[:, feet, UP] - floor, round(cfg.max_airborne_seconds * fps), sigma)[:, None]
         record("ground", i, x)
+        x[:] = steady_pelvis(x, skeleton, fps)
+        record("pelvis", i, x)
         if pinned:   # before the feet: they step with the body
             x[:] = step_toward_pins(x, arms, mask, targets, fps, falloff, release,
                                     RootPace().approach if pace is None else pace.approach)
@@ -164,7 +169,7 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
 # the stages of `clean_reaction`, in order, as its `trace` names them
 # ("gait": the feet where the planned steps put them, knees not yet solved; the motion goes on
 # from "step to pins")
-STAGES = ("smooth", "bones", "settle", "ground", "step to pins", "gait", "reach drop", "legs", "arm reach", "pins")
+STAGES = ("smooth", "bones", "settle", "ground", "pelvis", "step to pins", "gait", "reach drop", "legs", "arm reach", "pins")
 
 
 def _recorder(trace: dict[str, np.ndarray] | None, shape: tuple[int, ...], lead: tuple[int, ...]):

@@ -161,7 +161,15 @@ def meet_offered_hands(x: np.ndarray, actor: np.ndarray, weights: np.ndarray, sk
 
     if speed is not None:
         x = step_toward_pins(x, arms, *blended(x), fps, 0, None, speed)
-    return reach_pins(x, arms, *blended(x), 0, carried)
+    out = reach_pins(x, arms, *blended(x), 0, carried)
+    # the IK's elbow (smoothed bend, median bone lengths) is not the model's even where the target is
+    # the model's own wrist: the elbow is blended in with the offer's weight, so it cannot jump where
+    # an offer's easing begins or ends
+    for wrist, frames, side in goals:
+        elbow = next(e for _, e, w in arms if w == wrist)
+        wgt = weights[frames, side, None]
+        out[frames, elbow] = x[frames, elbow] + wgt * (out[frames, elbow] - x[frames, elbow])
+    return out
 
 
 @dataclass(frozen=True)

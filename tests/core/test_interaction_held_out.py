@@ -20,7 +20,7 @@ def model():
     return load_checkpoint(STARTER)
 
 
-def _rows(model, cmu_single_dir, trials, still_from=None, mirrored=False):
+def _rows(model, cmu_single_dir, trials, still_from=None, mirrored=False, seed=0):
     clips = iq.held_out_clips(model.skeleton, float(model.fps), seconds=6.0, solo_root=cmu_single_dir,
                               trials=trials, still_from=still_from, with_variants=mirrored, demo=False,
                               take=cmu_single_dir / "no pair here")
@@ -29,7 +29,7 @@ def _rows(model, cmu_single_dir, trials, still_from=None, mirrored=False):
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return [r for r in iq.interaction_report(model, clips, seeds=(0,), file=None) if r.motion == "seed 0"]
+        return [r for r in iq.interaction_report(model, clips, seeds=(seed,), file=None) if r.motion == f"seed {seed}"]
     finally:
         torch.set_num_threads(before)
 
@@ -46,6 +46,11 @@ def test_beside_a_walk_the_feet_point_where_the_pelvis_faces(model, cmu_single_d
     (row,) = _rows(model, cmu_single_dir, (("walk", "2_2"),))
     assert row.metrics["toe_yaw"] <= 25.0, row.metrics   # real walkers 5-10; before: 35
     assert row.metrics["backwards"] <= 0.25, row.metrics
+
+
+def test_beside_a_brisk_walk_a_twisting_pelvis_keeps_the_planted_toes_in_line(model, cmu_single_dir):
+    (row,) = _rows(model, cmu_single_dir, (("brisk walk", "7_12"),), seed=1)
+    assert row.metrics["toe_yaw"] <= 25.0, row.metrics   # real walkers 5-10; without the steady pelvis: 32
 
 
 def test_beside_a_still_actor_the_reactor_stands(model, cmu_single_dir):
