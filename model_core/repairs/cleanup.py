@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..rig.solve import bone_lengths, chain_lengths, ease_to_targets, soft_limit, two_bone_ik, with_bone_lengths
-from ..rig.tracks import FLOOR_PLANE, UP, jitter_smoothed, smooth_tracks, spikes_spread
+from ..rig.tracks import FLOOR_PLANE, UP, jitter_smoothed, root_at_most, smooth_tracks, spikes_spread
 from ..skeleton import Skeleton
 from .feet import _lock_eases, _lock_weights, _planted, _runs, _toe_pole, _unit, leg_chains
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
@@ -113,6 +113,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         sigma = cfg.smooth_seconds * fps
         flat[i] = spikes_spread(flat[i], cfg.spike_ratio, sigma)   # first: the keep-slow low-pass keeps a jump
         flat[i] = jitter_smoothed(flat[i], sigma, cfg.smooth_keep_hz, fps)
+        if bound is not None:   # the jitter the smoothing keeps does not take the body past its pace bound
+            flat[i] = root_at_most(flat[i][None], root, bound)[0]
         if skeleton.num_hand:  # the hand stage's fingers flicker about the wrist: smooth them more
             hands, wrists = skeleton.hand_indices, skeleton.body_indices[skeleton.hand_wrist_in_body]
             rel = jitter_smoothed(flat[i][:, hands] - flat[i][:, wrists], 2 * sigma, 0.5 * cfg.smooth_keep_hz, fps)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rig.solve import segment_closest_points
+from ..rig.solve import segment_closest_points, two_bone_ik
 from ..rig.tracks import FLOOR_PLANE
 from ..skeleton import Skeleton
 from .base import RunContext, StepFix
@@ -163,12 +163,27 @@ def meet_offered_hands(x: np.ndarray, actor: np.ndarray, weights: np.ndarray, sk
         x = step_toward_pins(x, arms, *blended(x), fps, 0, None, speed)
     out = reach_pins(x, arms, *blended(x), 0, carried)
     # the IK's elbow (smoothed bend, median bone lengths) is not the model's even where the target is
-    # the model's own wrist: the elbow is blended in with the offer's weight, so it cannot jump where
-    # an offer's easing begins or ends
+    # the model's own wrist: bend direction and bone lengths go from the model's to the IK's with the
+    # offer's weight, so the elbow cannot jump where an offer's easing begins or ends
     for wrist, frames, side in goals:
-        elbow = next(e for _, e, w in arms if w == wrist)
-        wgt = weights[frames, side, None]
-        out[frames, elbow] = x[frames, elbow] + wgt * (out[frames, elbow] - x[frames, elbow])
+        shoulder, elbow = next((s, e) for s, e, w in arms if w == wrist)
+        wgt = weights[frames, side]
+        x_, o_ = x[frames], out[frames]
+
+        def blend(a, b):
+            return a + wgt * (b - a)
+        upper = blend(np.linalg.norm(x_[:, elbow] - x_[:, shoulder], axis=-1),
+                      np.linalg.norm(o_[:, elbow] - o_[:, shoulder], axis=-1))
+        lower = blend(np.linalg.norm(x_[:, wrist] - x_[:, elbow], axis=-1),
+                      np.linalg.norm(o_[:, wrist] - o_[:, elbow], axis=-1))
+        bend = x_[:, elbow] + wgt[:, None] * (o_[:, elbow] - x_[:, elbow]) - o_[:, shoulder]
+        new_elbow, new_wrist = two_bone_ik(o_[:, shoulder], o_[:, elbow], o_[:, wrist], o_[:, wrist],
+                                           upper, lower, pole=bend)
+        moved = new_wrist - o_[:, wrist]
+        out[frames, elbow], out[frames, wrist] = new_elbow, new_wrist
+        hand = (carried or {}).get(wrist)
+        if hand is not None and len(hand):
+            out[frames.start:frames.stop, hand] += moved[:, None]
     return out
 
 

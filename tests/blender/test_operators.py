@@ -155,8 +155,10 @@ def test_variations_make_one_action_each_first_assigned(settings, scene):
     settings.variations, settings.seed = 1, 8
     assert bpy.ops.remos.generate_reaction() == {"FINISHED"}
     again = _curves(reactor, reactor.animation_data.action)
-    # (float32 batch noise, ~1e-7 m in the model's output, shows up as ~1e-4 in quaternions)
-    bad = {k: float(np.abs(b[k] - again[k]).max()) for k in b if not np.allclose(b[k], again[k], atol=1e-3)}
+    # (float32 batch noise, ~1e-7 m in the model's output, shows up as ~1e-4 in quaternions; the
+    # cleanup keeps motion below 6 Hz as sampled, so what of it survives reaches ~3e-3 rad in a
+    # leg's Euler angles, 0.15 degrees; another seed differs by tenths of a radian)
+    bad = {k: float(np.abs(b[k] - again[k]).max()) for k in b if not np.allclose(b[k], again[k], atol=5e-3)}
     assert not bad, bad
 
 
