@@ -7,8 +7,8 @@ its own small config (`base.Repair`):
 
 - `KeepBoneLengths` (bones.py): a continued window's bones at the clip's lengths so far;
 - `JoinContinuedWindow` (join.py): a continued window carries on from its known frames;
-- `ReachTiming` (timing.py): a hand the actor offers is met by the reactor's, for as long as it is offered;
 - `BoundRootPace` (pace.py): the root travels no faster than the windows or the actor allow;
+- `ReachTiming` (timing.py): a hand the actor offers is met by the reactor's, for as long as it is offered;
 - `KeepClearance` (clearance.py): the reactor steps aside instead of walking through the actor;
 - `TravelForward` (travel.py): above a slow walk the reactor faces where it travels;
 - `HoldPlantedFeet` (feet.py): planted feet stay put while the network denoises around them;
@@ -41,10 +41,10 @@ def attached_repairs(sampler: SamplerConfig, cleanup: CleanupConfig) -> list[Rep
     """The repairs, in the order they run, that `sampler` asks for (feet found by `cleanup`'s contact
     thresholds)."""
     pace = RootPace.from_config(sampler)
-    repairs: list[Repair] = [KeepBoneLengths(), JoinContinuedWindow(pace.walk if pace.bounded else 0.0)]
-    if sampler.reach_timing:   # before the pace bound: its step toward an offered hand is bounded too
+    repairs: list[Repair] = [KeepBoneLengths(), JoinContinuedWindow(pace.walk if pace.bounded else 0.0),
+                             BoundRootPace(pace)]
+    if sampler.reach_timing:
         repairs.append(ReachTiming(pace.approach))
-    repairs.append(BoundRootPace(pace))
     if sampler.clearance > 0:
         repairs.append(KeepClearance(sampler.clearance))
     if sampler.forward_speed > 0:
