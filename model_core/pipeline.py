@@ -36,7 +36,7 @@ from .motion.resample import frame_times, resample_constraints, sample_at
 from .motion.single import off_floor
 from .repairs import RootPace, attached_repairs
 from .repairs.cleanup import contact_cleanup
-from .repairs.timing import ReachTiming, offered_hands_cleanup
+from .repairs.timing import offered_hands_cleanup
 from .rig.fit import body_height, fit_to_rig
 from .sampler import Constraints, ContinuedRun, Progress, ReactionSampler, SamplingRun
 from .skeleton import Skeleton
@@ -123,7 +123,7 @@ class ReactionPipeline:
         if cleanup.enabled:  # smoothing, bones, floor, planted feet, eased pins/keys
             falloff = sampler.constraint_falloff / self.fps
             self.cleanup_stages.append(contact_cleanup(cleanup, falloff, RootPace.from_config(sampler)))
-            if any(isinstance(r, ReachTiming) for r in self.sampler.repairs):   # hands met again after it
+            if sampler.reach_timing:   # the offered hands met again after it
                 self.cleanup_stages.append(offered_hands_cleanup())
 
     @property

@@ -36,3 +36,14 @@ def cmu_single_dir() -> Path:
     if not (CMU_SINGLE / "asfamc" / "02" / "02.asf").exists() or not any((CMU_SINGLE / "bvh").glob("*.bvh")):
         pytest.skip(f"CMU single-person trials not found at {CMU_SINGLE} (../shared/data is absent)")
     return CMU_SINGLE
+
+
+@pytest.fixture(scope="session")
+def starter_model():
+    """The bundled starter checkpoint, loaded once for the session."""
+    from model_core.checkpoint import load_checkpoint
+    from model_core.settings import STARTER
+
+    if not STARTER.exists():
+        pytest.skip(f"the starter checkpoint {STARTER} is absent")
+    return load_checkpoint(STARTER)

@@ -13,15 +13,11 @@ import numpy as np
 
 from ..rig.tracks import smooth_tracks
 from ..skeleton import Skeleton
-from .travel import facing_yaw, turned
+from .travel import _wrap, facing_yaw, turned
 
 TWIST_DEGREES = 5.0     # the pelvis's yaw stays about this close to its mean heading
 MEAN_SECONDS = 0.5      # the heading: the pelvis's yaw smoothed over about this (a Gaussian sigma)
 EASE_SECONDS = 0.1      # the turn back toward it eased over about this
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def hip_joints(skeleton: Skeleton) -> list[int]:

@@ -21,10 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rig.solve import segment_closest_points, two_bone_ik
+from ..rig.solve import chain_lengths, segment_closest_points, two_bone_ik
 from ..rig.tracks import FLOOR_PLANE
 from ..skeleton import Skeleton
 from .base import RunContext, StepFix
+from .feet import _runs
 from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
 
 OFFER_FRACTION = 0.5      # of the actor's arm length: how far ahead of its shoulder an offered wrist is held
@@ -35,26 +36,14 @@ LEAD_SECONDS = 0.5        # the reach eases in over this before an offer and out
 YIELD_SECONDS = 1.0       # ... and gives way over this around a user's pin or key
 
 
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    """[start, end) spans of True in a (N,) bool array."""
-    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
-
-
-def _median_length(x: np.ndarray, a: int, b: int) -> float:
-    return float(np.median(np.linalg.norm(x[:, b] - x[:, a], axis=-1)))
-
-
 def palm_centres(motion: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     """(..., N, 2, 3) (left, right) palm centres of a full-skeleton motion (..., N, J, 3): halfway from
-    the wrist to the mean of its hand's joints that hang directly off it (the wrist itself without
-    hand joints)."""
+    the wrist to the mean of its hand's joints that hang directly off it (`_palm_base`)."""
     p = np.asarray(motion, np.float64)
     out = []
     for wrist_name, hand in ((skeleton.left_wrist, skeleton.hand_left), (skeleton.right_wrist, skeleton.hand_right)):
         wrist = skeleton.index(wrist_name)
-        off = [skeleton.index(n) for n in hand if skeleton.parents[skeleton.index(n)] == wrist]
-        base = p[..., off, :].mean(-2) if off else p[..., wrist, :]
+        base = p[..., _palm_base(skeleton, wrist, skeleton.indices(list(hand))), :].mean(-2)
         out.append(0.5 * (p[..., wrist, :] + base))
     return np.stack(out, axis=-2)
 
@@ -75,7 +64,7 @@ def offer_weights(actor: np.ndarray, reactor_body: np.ndarray, skeleton: Skeleto
     body = skeleton.body_names
     chest = r[:, [body.index(skeleton.left_arm[0]), body.index(skeleton.right_arm[0])]].mean(1)
     r_arms = arm_chains(skeleton, body_only=True)
-    reach = max(_median_length(r, s, e) + _median_length(r, e, w) for s, e, w in r_arms)
+    reach = max(sum(chain_lengths(r, s, e, w)) for s, e, w in r_arms)
     span = max(1, int(round(MIN_OFFER_SECONDS * fps)))
     lead = max(1, int(round(LEAD_SECONDS * fps)))
     hips, neck = body.index(skeleton.root), body.index("Neck")
@@ -85,7 +74,7 @@ def offer_weights(actor: np.ndarray, reactor_body: np.ndarray, skeleton: Skeleto
     out = np.zeros((len(a), 2))
     out_ahead = []
     for s, e, w in arm_chains(skeleton, body_only=False):
-        arm = _median_length(a, s, e) + _median_length(a, e, w)
+        arm = sum(chain_lengths(a, s, e, w))
         toward = (chest - a[:, s])[:, FLOOR_PLANE]
         toward /= np.maximum(np.linalg.norm(toward, axis=-1, keepdims=True), 1e-9)
         ahead = ((a[:, w] - a[:, s])[:, FLOOR_PLANE] * toward).sum(-1) > OFFER_FRACTION * arm

@@ -12,13 +12,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def model():
-    from model_core.checkpoint import load_checkpoint
-    from model_core.settings import STARTER
-
-    if not STARTER.exists():
-        pytest.skip(f"the starter checkpoint {STARTER} is absent")
-    return load_checkpoint(STARTER)
+def model(starter_model):
+    return starter_model
 
 
 def _ratios(model, clip) -> list[float]:

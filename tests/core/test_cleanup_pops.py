@@ -23,13 +23,8 @@ TOLERANCE = 0.002   # m/frame: CPU noise and a low-pass's ripple
 
 
 @pytest.fixture(scope="module")
-def model():
-    from model_core.checkpoint import load_checkpoint
-    from model_core.settings import STARTER
-
-    if not STARTER.exists():
-        pytest.skip(f"the starter checkpoint {STARTER} is absent")
-    return load_checkpoint(STARTER)
+def model(starter_model):
+    return starter_model
 
 
 def _traced(model, clip, seed: int) -> tuple[np.ndarray, dict]:

@@ -11,13 +11,11 @@ FPS = 30.0
 
 
 @pytest.fixture(scope="module")
-def starter():
-    from model_core.checkpoint import load_checkpoint
-    from model_core.settings import STARTER
+def starter(starter_model):
     from model_core.threads import set_threads
 
     set_threads(0)
-    return load_checkpoint(str(STARTER))
+    return starter_model
 
 
 def reactor(model, actor: np.ndarray, clean_up: bool) -> np.ndarray:

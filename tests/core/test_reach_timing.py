@@ -89,14 +89,13 @@ def test_mirrored_the_other_hand_is_offered(skeleton, demo_actor):
 
 
 @pytest.fixture(scope="module")
-def starter_demo_reactors(demo_actor):
-    from model_core.checkpoint import load_checkpoint
+def starter_demo_reactors(demo_actor, starter_model):
     from model_core.pipeline import ReactionRequest
-    from model_core.settings import STARTER, GenerationSettings, make_pipeline
+    from model_core.settings import GenerationSettings, make_pipeline
     from model_core.threads import set_threads
 
     set_threads(0)
-    model = load_checkpoint(str(STARTER))
+    model = starter_model
     out = []
     for seed in (0, 1):
         pipe = make_pipeline(model, GenerationSettings(seed=seed))

@@ -29,13 +29,9 @@ def walk_file(cmu_single_dir, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def run(walk_file):
+def run(walk_file, starter_model):
     """One run of the CLI's BVH path (seed 0, the add-on's defaults) and its metric rows."""
-    from model_core.checkpoint import load_checkpoint
-    from model_core.settings import STARTER
-
-    model = load_checkpoint(STARTER)
-    out = rq.bvh_run(model, walk_file, seed=0)
+    out = rq.bvh_run(starter_model, walk_file, seed=0)
     rows = {r.motion: r.metrics for r in rq.run_rows("walk", out, 0)}
     return out, rows["actor on the rig"], rows["model space, seed 0"], rows["rig, seed 0"]
 
