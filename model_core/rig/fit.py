@@ -181,7 +181,7 @@ def _turned_line(axis: np.ndarray, hip_line: np.ndarray, line: np.ndarray, share
     """(F, 3) the hip line turned about `axis` toward the shoulder `line` by the weight of a clear
     line (its `share`, `SHOULDER_LINE_CLEAR`; none where it points against the hip line), at most
     CHEST_TWIST_MAX_DEGREES."""
-    from ..rotations import smoothstep
+    from ..rotations import qaxis_angle, qrot, smoothstep
 
     u = _unit(axis, np.array([0.0, 1.0, 0.0]))
     flat = lambda v: v - (v * u).sum(-1, keepdims=True) * u  # noqa: E731
@@ -189,8 +189,7 @@ def _turned_line(axis: np.ndarray, hip_line: np.ndarray, line: np.ndarray, share
     angle = np.arctan2((u * np.cross(h, s)).sum(-1), (h * s).sum(-1))
     weight = smoothstep(share, *SHOULDER_LINE_CLEAR) * (np.abs(angle) < np.pi / 2)
     angle = np.clip(weight * angle, -np.radians(CHEST_TWIST_MAX_DEGREES), np.radians(CHEST_TWIST_MAX_DEGREES))
-    c, sn = np.cos(angle)[:, None], np.sin(angle)[:, None]
-    return h * c + np.cross(u, h) * sn + u * (u * h).sum(-1, keepdims=True) * (1 - c)
+    return qrot(qaxis_angle(u, angle), h)
 
 
 def _lift(offset: np.ndarray, lift: np.ndarray) -> np.ndarray:
