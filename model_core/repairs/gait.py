@@ -7,8 +7,10 @@ feet take turns: one stays planted at a fixed spot on the floor while the other 
 low arc to where the pelvis will be at that foot's next mid-stance, so the body passes over
 each planted foot. The cadence grows with speed as a person's does (`cadence`: 1.5 steps/s
 at 0.5 m/s, 2 at 1.3 m/s, 2.6 at 2.4 m/s), and the swing's share of a step grows with it
-(walk to run). Standing, both feet stay where they were put, drawn in toward the hip where
-the model's stance is wider than the legs reach at its height (`STANCE_DROP`). `reach_drop`
+(walk to run). A planted foot the pelvis turns over by more than `PIVOT_DEGREES` pivots on
+its heel with it (a person turning on the spot). Standing, both feet stay where they were
+put, drawn in toward the hip where the model's stance is wider than the legs reach at its
+height (`STANCE_DROP`). `reach_drop`
 then lowers the pelvis where a planted foot would be out of the leg's reach, which bends the
 knees as a walker's are bent; a planted foot behind the hip rolls up off its toe instead
 (`heel_off`).
@@ -38,6 +40,7 @@ MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
 STANCE_DROP = 0.02           # metres it may be lowered for the model's standing stance (a wider one is drawn in)
 LIFT_SKEW = 0.8              # swing height peaks early (u ** skew = 0.5), as the knee flexes after toe-off
 TOE_OUT_DEGREES = 15.0       # a planted foot points at most this far off the pelvis's facing (people: 5-10)
+PIVOT_DEGREES = 20.0         # a planted foot pivots on its heel where the pelvis turns farther than this from it
 
 
 @dataclass
@@ -178,6 +181,11 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
         for k in range(2):
             s = swing[k]
             if s is None:
+                # a body turning over a planted foot turns the foot with it (a heel pivot) beyond
+                # PIVOT_DEGREES, and the foot keeps the pivot; held fixed, a standing turn of 100
+                # degrees in a second leaves the toes 60-75 degrees off the pelvis until the next step
+                if len(shape[k]):
+                    shape[k] = toward_facing(shape[k][None], facing[t][None], PIVOT_DEGREES)[0]
                 track[k][t], held[k][t], planted[k][t] = spot[k], shape[k], True
                 continue
             u = min(max((phase - s["start"]) / (s["end"] - s["start"]), 0.0), 1.0)

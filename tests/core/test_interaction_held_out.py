@@ -35,6 +35,9 @@ def test_beside_a_mirrored_run_the_reactor_steps_aside_and_runs_forward(model, c
     # capsule clearance + both radii = the torso centre lines' distance (issue: >= 0.30 m; before: 0.25)
     assert m["clearance"] + 2 * iq.TORSO_RADIUS >= 0.30, m
     assert m["backwards"] <= 0.25, m          # before: every fast frame went backwards
+    # the reactor turns round on the spot as the runner passes: its planted feet pivot with the
+    # pelvis (`gait.PIVOT_DEGREES`); held fixed until the next step they were 29 degrees off
+    assert m["toe_yaw"] <= 25.0, m
 
 
 def test_beside_a_walk_the_feet_point_where_the_pelvis_faces(model, cmu_single_dir):
