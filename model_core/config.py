@@ -50,7 +50,7 @@ RANGES: dict[str, dict[str, tuple[float, float]]] = {
                 "hand_reaction_strength": (0.0, 10.0), "continue_context": (1, 1024),
                 "clearance": (0.0, 2.0), "forward_speed": (0.0, 20.0)},
     "cleanup": {"smooth_seconds": (0.0, 5.0), "smooth_keep_hz": (0.0, 1000.0), "spike_ratio": (0.0, 100.0),
-                "step_start_speed": (0.0, 20.0),
+                "arm_pace": (0.0, 100.0), "step_start_speed": (0.0, 20.0),
                 "step_adjust_distance": (0.0, 5.0),
                 "step_height": (0.0, 2.0), "contact_height": (0.0, 1.0), "release_height": (0.0, 2.0),
                 "contact_speed": (0.0, 20.0), "release_speed": (0.0, 50.0), "min_contact_seconds": (0.0, 10.0),
@@ -320,6 +320,9 @@ class CleanupConfig:
     # a joint's one-frame step longer than this x its neighbouring steps (and its median step) is
     # spread over the frames around it (a seam's jump) before the low-pass; 0 = off
     spike_ratio: float = 2.0
+    # an elbow or wrist moves at most this x the actor's fastest one-frame joint step (at least
+    # 2 m/s): a network's arm swing at a punch's speed beside a handshake lags and catches up; 0 = off
+    arm_pace: float = 1.25
     keep_bones: bool = True        # every bone back to its median length over the clip
     ground: bool = True            # put the reactor on the actor's floor; no foot under it
     lock_feet: bool = True         # planted feet stay put (two-bone leg IK, knee direction kept)

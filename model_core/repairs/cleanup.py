@@ -3,7 +3,8 @@
 `clean_reaction` runs after sampling, on world joint tracks (Y-up metres, any fps):
 1. smooth: one-frame jumps spread over their neighbouring frames (`spike_ratio`), then a light
    Gaussian low-pass of what moves faster than `smooth_keep_hz` in every joint track (sampler
-   jitter; the hand joints about their wrist twice as wide), then every bone back to its median
+   jitter; the hand joints about their wrist twice as wide), elbows and wrists no faster than
+   `arm_pace` x the actor's fastest joint (`rig.tracks.limb_at_most`), then every bone back to its median
    length over the clip, a left bone and its right mirror to the same length (parent first,
    directions kept, a shrunk bone's low-passed over time);
 2. ground: shift the reactor vertically (one offset for the clip) so its feet stand on the
@@ -30,7 +31,7 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..rig.solve import bone_lengths, chain_lengths, ease_to_targets, soft_limit, two_bone_ik, with_bone_lengths
-from ..rig.tracks import FLOOR_PLANE, UP, jitter_smoothed, root_at_most, smooth_tracks, spikes_spread
+from ..rig.tracks import FLOOR_PLANE, UP, dilated, jitter_smoothed, limb_at_most, root_at_most, smooth_tracks, spikes_spread
 from ..skeleton import Skeleton
 from .feet import _lock_eases, _lock_weights, _planted, _runs, _toe_pole, _unit, leg_chains
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
@@ -38,6 +39,8 @@ from .pace import RootPace
 from .pelvis import steady_pelvis
 from .reach import arm_chains, hand_joints_by_wrist, pin_drop_need, reach_pins, step_toward_pins
 
+# m/s an arm may always move at, however slow the actor (a gesture beside a still partner)
+ARM_FLOOR_SPEED = 2.0
 # s (a Gaussian sigma): a shrunk bone's direction is low-passed over this long (`keep_bone_lengths`)
 BONE_EASE_SECONDS = 0.15
 # a bone sampled this fraction (or more) shorter than its median follows its low-passed direction
@@ -107,6 +110,8 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         bound = pace.actor_cap(walk, fps, *keyed)
         release = None if bound is None or not pinned else (root, bound)
     arms = arm_chains(skeleton, body_only=False)
+    arm_cap = _arm_cap(actor, flat.shape[-3], arms, cfg.arm_pace, fps, mask, falloff)
+    carried = hand_joints_by_wrist(skeleton) if skeleton.num_hand else {}
     legs = leg_chains(skeleton)
     left_first = skeleton.joint_names[legs[0][0]] == skeleton.left_hip if legs else True
     for i in range(len(flat)):
@@ -115,6 +120,9 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
         flat[i] = jitter_smoothed(flat[i], sigma, cfg.smooth_keep_hz, fps)
         if bound is not None:   # the jitter the smoothing keeps does not take the body past its pace bound
             flat[i] = root_at_most(flat[i][None], root, bound)[0]
+        if arm_cap is not None:  # no arm whips faster than the actor moves (a network's fast swing)
+            for shoulder, elbow, wrist in arms:
+                flat[i] = limb_at_most(flat[i], shoulder, [elbow, wrist], arm_cap, carried)
         if skeleton.num_hand:  # the hand stage's fingers flicker about the wrist: smooth them more
             hands, wrists = skeleton.hand_indices, skeleton.body_indices[skeleton.hand_wrist_in_body]
             rel = jitter_smoothed(flat[i][:, hands] - flat[i][:, wrists], 2 * sigma, 0.5 * cfg.smooth_keep_hz, fps)
@@ -166,6 +174,22 @@ def clean_reaction(reactor: np.ndarray, actor: np.ndarray, skeleton: Skeleton, c
     for i in range(len(flat)):
         record("pins", i, flat[i])
     return flat.reshape(lead + flat.shape[-3:])
+
+
+def _arm_cap(actor: np.ndarray, frames: int, arms: list[tuple[int, int, int]], ratio: float, fps: float,
+             mask: np.ndarray | None, falloff: int) -> np.ndarray | None:
+    """(frames,) m/frame an elbow or wrist may move onto each frame: `ratio` x the actor's fastest one-frame
+    joint step over the clip, at least ARM_FLOOR_SPEED; unbounded within `falloff` frames of a pinned or
+    keyed arm joint (the pins stage meets them); None with ratio 0."""
+    if ratio <= 0:
+        return None
+    a = np.asarray(actor, np.float64)
+    fastest = float(np.linalg.norm(np.diff(a, axis=0), axis=-1).max(initial=0.0))
+    cap = np.full(frames, max(ratio * fastest, ARM_FLOOR_SPEED / fps))
+    if mask is not None:
+        held = np.asarray(mask, bool)[:, [j for arm in arms for j in arm[1:]]].any(-1)
+        cap[dilated(held, max(falloff, 1))] = np.inf
+    return cap
 
 
 # the stages of `clean_reaction`, in order, as its `trace` names them

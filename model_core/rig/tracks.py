@@ -182,6 +182,27 @@ def root_at_most(x: np.ndarray, root: int, cap: np.ndarray) -> np.ndarray:
     return out
 
 
+def limb_at_most(x: np.ndarray, anchor: int, joints: list[int], cap: np.ndarray,
+                 carried: dict[int, np.ndarray] | None = None) -> np.ndarray:
+    """(N, J, 3) tracks x whose `joints` (an elbow, a wrist) move at most about cap[t] m onto frame t
+    (cap (N,), entry 0 unused): each follows its path relative to `anchor` (the shoulder) with steps
+    no longer than what the anchor's own step leaves of the cap, at least half of it (`follow_at_most`:
+    on its path wherever it is slower, lagging and catching up where it is faster); the joints of
+    `carried` (joint -> indices) move with theirs (a hand with its wrist)."""
+    out = np.array(x, np.float64, copy=True)
+    cap = np.asarray(cap, np.float64)
+    base = out[:, anchor]
+    own = np.concatenate([[0.0], np.linalg.norm(np.diff(base, axis=0), axis=-1)])
+    limit = np.where(np.isfinite(cap), np.maximum(cap - own, 0.5 * cap), cap)
+    for j in joints:
+        rel = out[:, j] - base
+        moved = follow_at_most(rel, limit) - rel
+        out[:, j] += moved
+        for c in (carried or {}).get(j, ()):
+            out[:, c] += moved
+    return out
+
+
 def actor_pace_cap(actor_root: np.ndarray, factor: float, fps: float, floor_step: float,
                    keyed: np.ndarray | None = None, keys: np.ndarray | None = None) -> np.ndarray:
     """(N,) m/frame a reactor's root may move onto each frame: `factor` x the fastest pace of
