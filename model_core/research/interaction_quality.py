@@ -429,6 +429,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: physical cores but one)")
     p.add_argument("--no-variants", action="store_true", help="leave out the mirrored and turned actors")
+    p.add_argument("--set", dest="assignments", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting other than the add-on's default, as the CLI's --set (repeatable)")
     args = p.parse_args(argv)
     if not (SOLO_ROOT / "bvh").exists():
         print(f"interaction_quality: the single-person trials are not at {SOLO_ROOT}; nothing to measure",
@@ -436,9 +438,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     set_threads(args.threads)
     model = load_checkpoint(args.checkpoint)
-    settings = GenerationSettings()
+    settings = GenerationSettings().with_assignments(args.assignments)
     clips = held_out_clips(model.skeleton, float(model.fps), args.seconds, with_variants=not args.no_variants)
-    print(f"interaction quality: {args.checkpoint}, the add-on's defaults (quality {settings.quality}), "
+    changed = f" with {' '.join(args.assignments)}" if args.assignments else ""
+    print(f"interaction quality: {args.checkpoint}, the add-on's defaults{changed} (quality {settings.quality}), "
           f"seeds {' '.join(map(str, args.seeds))}, {model.fps:g} fps, held-out clips up to {args.seconds:g} s; "
           f"torso capsules Hips-Neck, radius {TORSO_RADIUS:g} m; fast = root over {FAST_SPEED:g} m/s; "
           f"lowest foot relative to the actor's floor; idle speed over the last {IDLE_SECONDS:g} s of still actors",
