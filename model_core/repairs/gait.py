@@ -40,7 +40,8 @@ MAX_DROP = 0.15              # metres the pelvis may be lowered for reach
 STANCE_DROP = 0.02           # metres it may be lowered for the model's standing stance (a wider one is drawn in)
 LIFT_SKEW = 0.8              # swing height peaks early (u ** skew = 0.5), as the knee flexes after toe-off
 TOE_OUT_DEGREES = 15.0       # a planted foot points at most this far off the pelvis's facing (people: 5-10)
-PIVOT_DEGREES = 20.0         # a planted foot pivots on its heel where the pelvis turns farther than this from it
+PIVOT_DEGREES = 20.0         # a planted foot pivots on its heel where the pelvis turns farther than this from it ...
+PIVOT_TURNING = (45.0, 90.0)  # ... while the pelvis turns faster than this (degrees/s; all of it from the second)
 
 
 @dataclass
@@ -119,6 +120,9 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
 
     # the pelvis's forward: up crossed with the left-to-right axis
     facing = np.stack([across[:, 1], -across[:, 0]], -1) * (1.0 if left_first else -1.0)
+    turning = np.abs(np.gradient(np.unwrap(np.arctan2(facing[:, 0], facing[:, 1])))) * fps if n > 1 else np.zeros(n)
+    slow, fast = np.radians(PIVOT_TURNING)
+    pivot = np.clip((turning - slow) / (fast - slow), 0.0, 1.0)      # 0 walking straight .. 1 turning round
     feet = _wanted_feet(x, legs, floor, pelvis, across, travel, fps, facing)
 
     track = [np.zeros((n, 3)) for _ in legs]
@@ -181,11 +185,12 @@ def plan_steps(x: np.ndarray, legs: list[tuple[int, int, int, list[int]]], floor
         for k in range(2):
             s = swing[k]
             if s is None:
-                # a body turning over a planted foot turns the foot with it (a heel pivot) beyond
-                # PIVOT_DEGREES, and the foot keeps the pivot; held fixed, a standing turn of 100
-                # degrees in a second leaves the toes 60-75 degrees off the pelvis until the next step
-                if len(shape[k]):
-                    shape[k] = toward_facing(shape[k][None], facing[t][None], PIVOT_DEGREES)[0]
+                # a body turning round over a planted foot turns the foot with it (a heel pivot)
+                # beyond PIVOT_DEGREES, and the foot keeps the pivot; held fixed, a turn of 100
+                # degrees in a second leaves the toes 60-75 degrees off the pelvis until the next
+                # step; a walk's pelvis sway turns too slowly to pivot (its toes would slide)
+                if len(shape[k]) and pivot[t] > 0:
+                    shape[k] = toward_facing(shape[k][None], facing[t][None], PIVOT_DEGREES, pivot[t])[0]
                 track[k][t], held[k][t], planted[k][t] = spot[k], shape[k], True
                 continue
             u = min(max((phase - s["start"]) / (s["end"] - s["start"]), 0.0), 1.0)
@@ -345,14 +350,16 @@ def _rotate_between(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v * c + np.cross(k, v) * s + k * (k * v).sum(-1, keepdims=True) * (1 - c)
 
 
-def toward_facing(offsets: np.ndarray, front: np.ndarray, limit_degrees: float) -> np.ndarray:
+def toward_facing(offsets: np.ndarray, front: np.ndarray, limit_degrees: float,
+                  share: float | np.ndarray = 1.0) -> np.ndarray:
     """Foot joints (N, B, 3) relative to the ankle, turned about the vertical so the toe (first) points
-    at most `limit_degrees` off `front` (N, 2), the floor-plane direction the body faces."""
+    at most `limit_degrees` off `front` (N, 2), the floor-plane direction the body faces; `share`
+    (a number or (N,)) of that turn."""
     toe = offsets[:, 0][:, [0, 2]]
     toe_yaw = np.arctan2(toe[:, 0], toe[:, 1])
     off = (toe_yaw - np.arctan2(front[:, 0], front[:, 1]) + np.pi) % (2 * np.pi) - np.pi
     limit = np.radians(limit_degrees)
-    turn = np.clip(off, -limit, limit) - off                          # radians about the vertical
+    turn = (np.clip(off, -limit, limit) - off) * share                # radians about the vertical
     return offsets @ np.swapaxes(axis_rotation("Y", np.degrees(turn)), -1, -2)
 
 
