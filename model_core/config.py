@@ -46,7 +46,7 @@ RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "sampler": {"steps": (1, 100_000), "eta": (0.0, 1.0), "guidance": (0.0, 100.0),
                 "contact_threshold": (0.0, 10.0), "window_overlap": (0, 1024), "window_batch": (1, 4096),
                 "relocation_speed": (0.0, 20.0), "actor_pace_factor": (0.0, 100.0),
-                "constraint_falloff": (0, 240), "contact_guidance": (0.0, 1.0), "reaction_strength": (0.0, 10.0),
+                "constraint_falloff": (0, 240), "key_ease_speed": (0.0, 100.0), "contact_guidance": (0.0, 1.0), "reaction_strength": (0.0, 10.0),
                 "hand_reaction_strength": (0.0, 10.0), "continue_context": (1, 1024),
                 "clearance": (0.0, 2.0), "forward_speed": (0.0, 20.0)},
     "cleanup": {"smooth_seconds": (0.0, 5.0), "smooth_keep_hz": (0.0, 1000.0), "spike_ratio": (0.0, 100.0),
@@ -212,6 +212,10 @@ class SamplerConfig:
     actor_pace_factor: float = 1.5
     # frames over which a pin/key's residual eases in and out (model fps); 0 = replacement only
     constraint_falloff: int = 8
+    # m/s: a pin's or key's correction that the falloff would carry faster than this eases over
+    # more frames (up to 4x the falloff), so a key far from the model's pose (an arm raised 60
+    # degrees) is reached at a person's pace, not within a quarter second; 0 = the falloff alone
+    key_ease_speed: float = 1.5
     # contact guidance: share of the gap between the reactor's hand and the actor's nearest hand
     # closed on each body step where the interaction masks mark contact (arm IK keeps bones); 0 = off
     contact_guidance: float = 0.4

@@ -246,6 +246,8 @@ class ClipWindows:
         return out
 
 
+# a key's correction eases over at most this times `constraint_falloff` (`key_ease_speed`)
+KEY_EASE_LONGEST = 4
 CONTINUE_SEED_STRIDE = 100_003   # seed offset between windows sampled in order
 ACTOR_CACHE_BYTES = 512 * 2 ** 20   # encoded actor windows kept for all steps up to this size
 
@@ -365,12 +367,14 @@ class SamplingRun(_Steps):
         mask, targets = self._padded_constraints()
         bi, hi = skel.body_indices, skel.hand_indices
         repairs = self._begin_repairs(mask, targets)
+        ease_step = cfg.key_ease_speed / float(model.fps)   # m/frame a key's correction eases in at most
 
         def body_fix(world: np.ndarray, x0: np.ndarray) -> np.ndarray:
             for repair in repairs:
                 world = repair(world, x0)
             if mask[:, bi].any():   # constraint inpainting: every pin and key met, its residual eased
-                world = ease_to_targets(world, mask[:, bi], targets[:, bi], cfg.constraint_falloff)
+                world = ease_to_targets(world, mask[:, bi], targets[:, bi], cfg.constraint_falloff,
+                                        ease_step, KEY_EASE_LONGEST * cfg.constraint_falloff)
             return world
 
         a_body = torch.as_tensor(ws.actor_body, device=dev)
@@ -386,7 +390,8 @@ class SamplingRun(_Steps):
 
             def hand_fix(world: np.ndarray, x0: np.ndarray) -> np.ndarray:
                 if mask[:, hi].any():
-                    world = ease_to_targets(world, mask[:, hi], rel_targets, cfg.constraint_falloff)
+                    world = ease_to_targets(world, mask[:, hi], rel_targets, cfg.constraint_falloff,
+                                            ease_step, KEY_EASE_LONGEST * cfg.constraint_falloff)
                 return world
 
             body_t = torch.as_tensor(body_win, dtype=torch.float32, device=dev).flatten(0, 1)

@@ -79,7 +79,7 @@ def with_bone_lengths(x: np.ndarray, bones: np.ndarray, lengths: np.ndarray,
     return out
 
 
-def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
+def ease_to_targets(x, mask: np.ndarray, targets, falloff: int, max_step: float = 0.0, longest: int = 0):
     """Pins/keys met exactly, their residual eased into the `falloff` frames around them.
 
     x (..., N, J, 3) numpy or torch, mask (N, J) bool, targets (N, J, 3) broadcast over the
@@ -89,7 +89,10 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
     keys within reach are averaged with the same weights, and scaled by the nearest key's weight:
     normalized by the summed weights alone, a long run of keys' residual stays at full strength
     for half the falloff and drops within the last few frames (a jump of up to 165 mm/frame²
-    after 16 keyed frames).
+    after 16 keyed frames). max_step (m/frame, 0: off): a joint whose largest residual the
+    raised cosine would carry faster than this eases over as many frames as keep it to that
+    speed, at most `longest` (a key that raises an arm 60 degrees is reached over a second, not
+    a quarter of one).
     """
     m = mask[..., None] * 1.0
     if hasattr(x, "new_tensor"):
@@ -97,12 +100,22 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int):
     resid = (targets - x) * m
     out = x + resid
     if falloff > 0:
-        n = mask.shape[0]
+        n, joints = mask.shape
+        spans = np.full(joints, float(falloff))
+        if max_step > 0 and mask.any():
+            size = resid.abs() if hasattr(resid, "abs") else np.abs(resid)
+            size = (size * size).sum(-1) ** 0.5
+            size = size.reshape((-1,) + tuple(size.shape[-2:])).max(0)   # (N, J) over leading axes
+            size = size.values.detach().cpu().numpy() if hasattr(size, "values") else np.asarray(size, np.float64)
+            need = np.ceil(0.5 * np.pi * size.max(0) / max_step) - 1.0      # the cosine's peak slope
+            spans = np.clip(need, falloff, max(longest, falloff))
+        reach = int(spans.max())
         num, den, near = resid * 0.0, m * 0.0, m * 0.0
-        for d in range(-falloff, falloff + 1):
+        for d in range(-reach, reach + 1):
             if d == 0 or abs(d) >= n:
                 continue
-            w = 0.5 * (1.0 + np.cos(np.pi * d / (falloff + 1)))
+            w = np.where(abs(d) <= spans, 0.5 * (1.0 + np.cos(np.pi * abs(d) / (spans + 1))), 0.0)   # (J,)
+            w = w[:, None] if not hasattr(x, "new_tensor") else x.new_tensor(w[:, None])
             src, dst = (slice(0, n - d), slice(d, n)) if d > 0 else (slice(-d, n), slice(0, n + d))
             num[..., dst, :, :] += w * resid[..., src, :, :]
             den[..., dst, :, :] += w * m[src]

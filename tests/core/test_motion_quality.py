@@ -278,10 +278,9 @@ def test_inbetween_rows_meet_the_keys_on_every_test_actor(starter):
 def test_keys_with_locked_contacts_keep_the_knee_from_snapping(starter):
     """`quality`'s in-between rows with "Plan steps" off, at the add-on's sampler: every joint's
     step near a key within 1.5x the actor's largest (the demo's knee snapped straight at 100.8
-    against 90.8 with hard IK on the locked foot). Beside the demo actor, whose hand is offered
-    when the first key raises the reactor's arm, the hand stage's fingers jump on the frame after
-    that key and the cleanup spreads the jump: its index tip steps 92 mm/frame against 90.8, so
-    that row is held to 1.1x the bound (a snapping knee or elbow: 133-302)."""
+    against 90.8 with hard IK on the locked foot). Beside the demo actor the first key raises the
+    reactor's arm 60 degrees; eased over the falloff alone its index tip stepped 98.9 mm/frame
+    against 90.8, and with `sampler.key_ease_speed` the arm comes down at a person's pace (79)."""
     locked = dataclasses.replace(starter.config.cleanup, steps=False)
     sampler = dataclasses.replace(starter.config.sampler, method="dpmpp2m", steps=5)
     pipe = ReactionPipeline(starter, sampler, PipelineConfig(device="cpu"), cleanup=locked)
@@ -290,8 +289,7 @@ def test_keys_with_locked_contacts_keep_the_knee_from_snapping(starter):
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         step, limit = cells[2].rstrip(")").split(" (")
-        allowed = float(limit) * (1.1 if cells[0] == "demo actor" else 1.0)
-        assert float(cells[1]) < 0.1 and float(step) <= allowed, row
+        assert float(cells[1]) < 0.1 and float(step) <= float(limit), row
 
 
 def test_pin_rows_meet_the_pin_and_walk_back_within_the_bound(starter):
