@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rig.solve import chain_lengths, ease_to_targets, two_bone_ik
+from ..rig.solve import chain_lengths, ease_to_targets, steady_bend, two_bone_ik
 from ..rig.tracks import FLOOR_PLANE, UP, dilated, follow_at_most, rate_limited_above, smooth_tracks
 from ..skeleton import Skeleton
 from .base import RunContext, StepFix
@@ -21,6 +21,7 @@ from .pace import RootPace
 ARM_REACH = 0.98        # of upper + lower arm: the farthest a pin is reached with the elbow bent
 APPROACH_SPEED = RootPace().approach   # m/s: the body walks over to (and back from) a pin out of reach
 EASE_SECONDS = 0.1      # the walk's start and end eased over about this (a Gaussian sigma)
+DOWN = np.array([0.0, -1.0, 0.0])   # where an elbow bends when its own bend gives no side
 
 
 def arm_chains(skeleton: Skeleton, body_only: bool) -> list[tuple[int, int, int]]:
@@ -159,7 +160,7 @@ def reach_pins(x: np.ndarray, arms: list[tuple[int, int, int]], mask: np.ndarray
         pinned = active[:, None]
         # the elbow bends where the model bent it, smoothed: a constraint's edge often has the
         # model's elbow on the other side for a frame, and the IK would flip with it
-        bend = smooth_tracks((x[:, elbow] - 0.5 * (x[:, shoulder] + goal))[:, None], max(falloff, 2) / 2)[:, 0]
+        bend = steady_bend(x[:, shoulder], goal, x[:, elbow] - 0.5 * (x[:, shoulder] + goal), max(falloff, 2) / 2, DOWN)
         new_elbow, new_wrist = two_bone_ik(x[:, shoulder], x[:, elbow], x[:, wrist], goal, upper, lower, pole=bend)
         moved = np.where(pinned, new_wrist - x[:, wrist], 0.0)
         out[:, elbow] = np.where(pinned, new_elbow, x[:, elbow])

@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rig.solve import chain_lengths, segment_closest_points, two_bone_ik
+from ..rig.solve import chain_lengths, segment_closest_points, steady_bend, two_bone_ik
 from ..rig.tracks import FLOOR_PLANE
 from ..skeleton import Skeleton
 from .base import RunContext, StepFix
 from .feet import _runs
-from .reach import arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
+from .reach import DOWN, arm_chains, hand_joints_by_wrist, reach_pins, step_toward_pins
 
 OFFER_FRACTION = 0.5      # of the actor's arm length: how far ahead of its shoulder an offered wrist is held
 REACH_MARGIN = 0.3        # m beyond the reactor's arm length an offered hand may be: a step closes it
@@ -34,6 +34,8 @@ APART = 0.55              # m between the torsos' centre lines: closer, a hand h
 MIN_OFFER_SECONDS = 0.3   # shorter offers are ignored, shorter gaps between offers bridged
 LEAD_SECONDS = 0.5        # the reach eases in over this before an offer and out over this after it
 YIELD_SECONDS = 1.0       # ... and gives way over this around a user's pin or key
+BEND_SECONDS = 0.1        # the reaching elbow's bend plane turns over about this (a Gaussian sigma)
+SOFT_REACH = 0.1          # of the arm: within this of full reach the arm straightens gradually (soft IK)
 
 
 def palm_centres(motion: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -165,9 +167,11 @@ def meet_offered_hands(x: np.ndarray, actor: np.ndarray, weights: np.ndarray, sk
                       np.linalg.norm(o_[:, elbow] - o_[:, shoulder], axis=-1))
         lower = blend(np.linalg.norm(x_[:, wrist] - x_[:, elbow], axis=-1),
                       np.linalg.norm(o_[:, wrist] - o_[:, elbow], axis=-1))
-        bend = x_[:, elbow] + wgt[:, None] * (o_[:, elbow] - x_[:, elbow]) - o_[:, shoulder]
+        bend = steady_bend(o_[:, shoulder], o_[:, wrist],
+                           x_[:, elbow] + wgt[:, None] * (o_[:, elbow] - x_[:, elbow]) - o_[:, shoulder],
+                           BEND_SECONDS * fps, DOWN)
         new_elbow, new_wrist = two_bone_ik(o_[:, shoulder], o_[:, elbow], o_[:, wrist], o_[:, wrist],
-                                           upper, lower, pole=bend)
+                                           upper, lower, pole=bend, soft=SOFT_REACH * float(np.median(upper + lower)))
         moved = new_wrist - o_[:, wrist]
         out[frames, elbow], out[frames, wrist] = new_elbow, new_wrist
         hand = (carried or {}).get(wrist)

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .tracks import smooth_tracks
+
+# m: how much of a default bend direction joins a chain's own, so a nearly straight one keeps a side
+BEND_DEFAULT_WEIGHT = 0.05
+
 
 def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.ndarray,
                 upper: np.ndarray | float | None = None, lower: np.ndarray | float | None = None,
@@ -33,6 +38,28 @@ def two_bone_ik(root: np.ndarray, mid: np.ndarray, end: np.ndarray, target: np.n
     new_mid = root + upper[..., None] * (cos_a[..., None] * u + np.sqrt(1 - cos_a ** 2)[..., None] * pole)
     new_end = root + reach[..., None] * u
     return new_mid, new_end
+
+
+def steady_bend(root: np.ndarray, target: np.ndarray, bend: np.ndarray, sigma: float,
+                default: np.ndarray) -> np.ndarray:
+    """(N, 3) unit bend directions for a two-bone chain over N frames (a `two_bone_ik` pole): `bend`
+    (N, 3) made perpendicular to root -> target (N, 3 each), with BEND_DEFAULT_WEIGHT m of `default`
+    (3,) (an elbow's: down) added so a bend that passes close to the line keeps a side, then
+    low-passed as unit vectors over `sigma` frames and made perpendicular again: where the chain's
+    own bend crosses the line the bend plane turns over a few frames instead of flipping in one
+    (a reaching elbow swung 188 mm in a frame)."""
+    u = target - root
+    u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
+
+    def across(v: np.ndarray) -> np.ndarray:
+        v = v - (v * u).sum(-1, keepdims=True) * u
+        return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+
+    own = bend - (bend * u).sum(-1, keepdims=True) * u
+    side = across(own + BEND_DEFAULT_WEIGHT * across(np.broadcast_to(np.asarray(default, np.float64), own.shape)))
+    if sigma > 0 and len(side) > 1:
+        side = across(smooth_tracks(side[:, None], sigma)[:, 0])
+    return side
 
 
 def soft_limit(dist: np.ndarray, limit: np.ndarray | float, soft: float) -> np.ndarray:
