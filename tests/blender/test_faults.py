@@ -247,7 +247,6 @@ def test_two_generations_at_once_give_torch_its_thread_count_back(settings, scen
 def test_ctrl_c_during_a_scripted_generation_is_one_line(settings, scene, monkeypatch):
     """A real SIGINT while a script's generation samples: one error line, the scene and torch's
     thread count as they were."""
-    import os
     import signal
 
     _prepared(settings, scene)
@@ -256,7 +255,9 @@ def test_ctrl_c_during_a_scripted_generation_is_one_line(settings, scene, monkey
 
     def interrupted(plan):
         run = start(plan)
-        os.kill(os.getpid(), signal.SIGINT)   # Python's handler raises KeyboardInterrupt right here
+        # a SIGINT to this (the main) thread: Python's handler raises KeyboardInterrupt right here
+        # (sent to the process, it may land on one of torch's worker threads and reach Python later)
+        signal.raise_signal(signal.SIGINT)
         return run
 
     monkeypatch.setattr(model_bridge.Plan, "start", interrupted)
