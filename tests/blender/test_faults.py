@@ -248,20 +248,27 @@ def test_ctrl_c_during_a_scripted_generation_is_one_line(settings, scene, monkey
     """A real SIGINT while a script's generation samples: one error line, the scene and torch's
     thread count as they were."""
     import signal
+    import sys
 
     _prepared(settings, scene)
     threads = torch.get_num_threads()
-    start = model_bridge.Plan.start
+    # the Plan of the model_bridge that the registered operator calls: after the suite has
+    # installed and enabled the built extension, that is the extension's copy of the module
+    bridge = sys.modules[bpy.types.REMOS_OT_generate_reaction.__module__].model_bridge
+    start = bridge.Plan.start
 
     def interrupted(plan):
         run = start(plan)
-        # a SIGINT to this (the main) thread: Python's handler raises KeyboardInterrupt right here
-        # (sent to the process, it may land on one of torch's worker threads and reach Python later)
-        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)   # on this thread: Python's handler raises KeyboardInterrupt here
         return run
 
-    monkeypatch.setattr(model_bridge.Plan, "start", interrupted)
-    message = _fails_cleanly(settings, "interrupted")
+    monkeypatch.setattr(bridge.Plan, "start", interrupted)
+    # Python's own Ctrl+C handler, as a script has it (whatever an earlier test left installed)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        message = _fails_cleanly(settings, "interrupted")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert "Traceback" not in message and torch.get_num_threads() == threads
     assert not any(a.name.startswith("ReMoS_seed") for a in bpy.data.actions)
 
