@@ -31,7 +31,8 @@ import numpy as np
 
 from ..config import CleanupConfig
 from ..rig.solve import bone_lengths, chain_lengths, ease_to_targets, soft_limit, two_bone_ik, with_bone_lengths
-from ..rig.tracks import FLOOR_PLANE, UP, dilated, jitter_smoothed, limb_at_most, root_at_most, smooth_tracks, spikes_spread
+from ..rig.tracks import (FLOOR_PLANE, UP, dilated, jitter_smoothed, largest_step, limb_at_most, root_at_most,
+                          smooth_tracks, spikes_spread)
 from ..skeleton import Skeleton
 from .feet import _lock_eases, _lock_weights, _planted, _runs, _toe_pole, _unit, leg_chains
 from .gait import HEEL_OFF_SOFT, REACH, FootKeys, FootPlan, heel_off, heel_roll_weight, plan_steps, reach_drop
@@ -183,9 +184,7 @@ def _arm_cap(actor: np.ndarray, frames: int, arms: list[tuple[int, int, int]], r
     keyed arm joint (the pins stage meets them); None with ratio 0."""
     if ratio <= 0:
         return None
-    a = np.asarray(actor, np.float64)
-    fastest = float(np.linalg.norm(np.diff(a, axis=0), axis=-1).max(initial=0.0))
-    cap = np.full(frames, max(ratio * fastest, ARM_FLOOR_SPEED / fps))
+    cap = np.full(frames, max(ratio * largest_step(actor), ARM_FLOOR_SPEED / fps))
     if mask is not None:
         held = np.asarray(mask, bool)[:, [j for arm in arms for j in arm[1:]]].any(-1)
         cap[dilated(held, max(falloff, 1))] = np.inf

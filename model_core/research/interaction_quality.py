@@ -31,6 +31,7 @@ from ..config import CleanupConfig
 from ..repairs.feet import detect_contacts, leg_chains
 from ..motion.dataset import mirror_positions
 from ..repairs.travel import facing_yaw
+from ..rig.tracks import largest_step
 from ..rig.solve import segment_closest_points
 from ..rotations import axis_rotation
 from ..skeleton import Skeleton
@@ -149,14 +150,6 @@ def toe_pelvis_yaw(motion: np.ndarray, skeleton: Skeleton, fps: float, levels: n
     if not angles:
         return float("nan")
     return float(np.median(np.concatenate(angles)))
-
-
-def largest_step(motion: np.ndarray, joints: np.ndarray | list[int] | None = None) -> float:
-    """The largest one-frame step (m/frame at the motion's fps) of the given joints (default: all)."""
-    p = np.asarray(motion, np.float64)
-    if joints is not None:
-        p = p[:, np.asarray(joints, np.int64)]
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=-1).max(initial=0.0))
 
 
 def wrist_step(motion: np.ndarray, skeleton: Skeleton) -> float:

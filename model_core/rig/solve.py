@@ -130,10 +130,8 @@ def ease_to_targets(x, mask: np.ndarray, targets, falloff: int, max_step: float 
         n, joints = mask.shape
         spans = np.full(joints, float(falloff))
         if max_step > 0 and mask.any():
-            size = resid.abs() if hasattr(resid, "abs") else np.abs(resid)
-            size = (size * size).sum(-1) ** 0.5
-            size = size.reshape((-1,) + tuple(size.shape[-2:])).max(0)   # (N, J) over leading axes
-            size = size.values.detach().cpu().numpy() if hasattr(size, "values") else np.asarray(size, np.float64)
+            r = resid.detach().cpu().numpy() if hasattr(resid, "detach") else np.asarray(resid)
+            size = np.linalg.norm(r, axis=-1).reshape((-1,) + mask.shape).max(0)   # (N, J) over leading axes
             need = np.ceil(0.5 * np.pi * size.max(0) / max_step) - 1.0      # the cosine's peak slope
             spans = np.clip(need, falloff, max(longest, falloff))
         reach = int(spans.max())

@@ -182,6 +182,14 @@ def root_at_most(x: np.ndarray, root: int, cap: np.ndarray) -> np.ndarray:
     return out
 
 
+def largest_step(motion: np.ndarray, joints: np.ndarray | list[int] | None = None) -> float:
+    """The largest one-frame step (m/frame at the motion's fps) of the given joints (default: all)."""
+    p = np.asarray(motion, np.float64)
+    if joints is not None:
+        p = p[:, np.asarray(joints, np.int64)]
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=-1).max(initial=0.0))
+
+
 def limb_at_most(x: np.ndarray, anchor: int, joints: list[int], cap: np.ndarray,
                  carried: dict[int, np.ndarray] | None = None) -> np.ndarray:
     """(N, J, 3) tracks x whose `joints` (an elbow, a wrist) move at most about cap[t] m onto frame t

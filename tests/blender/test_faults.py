@@ -252,8 +252,8 @@ def test_ctrl_c_during_a_scripted_generation_is_one_line(settings, scene, monkey
 
     _prepared(settings, scene)
     threads = torch.get_num_threads()
-    # the Plan of the model_bridge that the registered operator calls: after the suite has
-    # installed and enabled the built extension, that is the extension's copy of the module
+    # the Plan of the model_bridge module the registered operator calls (patched through this
+    # file's import, the whole suite's run generated to the end unpatched)
     bridge = sys.modules[bpy.types.REMOS_OT_generate_reaction.__module__].model_bridge
     start = bridge.Plan.start
 
